@@ -1,0 +1,37 @@
+# The only two commands a newcomer needs: `make run` and `make test`.
+# Every target creates .venv and installs the project into it on first use.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+DURATION ?= 60
+
+.PHONY: run test lint bench clean schema
+
+$(STAMP): pyproject.toml
+	@test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[test]'
+	@touch $(STAMP)
+
+## run: a realistic all-simulated demo station for DURATION seconds (default 60), recorded
+run: $(STAMP)
+	$(BIN)/mimics up --duration $(DURATION)
+
+## test: lint, then unit, conformance and integration tests
+test: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/python -m pytest -q
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+
+## bench: benchmarks, printing tables and writing JSON to bench-results/
+bench: $(STAMP)
+	$(BIN)/python tests/bench/bus.py --out bench-results/bus.json
+
+schema: $(STAMP)
+	$(BIN)/mimics schema
+
+clean:
+	rm -rf $(VENV) .pytest_cache .ruff_cache bench-results

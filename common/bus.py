@@ -1,0 +1,682 @@
+"""The asyncio face of zenoh: publish, subscribe, query, serve, health (DESIGN §5).
+
+zenoh-python calls back on its own threads. This module is the one place that
+bridges them into asyncio, with :class:`_Inbox`: the binding's thread appends to a
+``collections.deque`` and wakes the loop only when a consumer is actually waiting,
+so a busy stream costs one ``call_soon_threadsafe`` per *batch*, not per sample
+(``../shared/notes/zenoh-python.md``: 23–68 k msg/s per-sample vs ~300 k batched).
+
+Delivery (DESIGN §5): sample streams are published with congestion control DROP
+and read through a bounded buffer where the newest data wins (``latest``); commands
+and events are published with BLOCK and read through an unbounded FIFO (``fifo``).
+Every key a bus touches has a :class:`KeyCounter` — messages, rejections, seq
+gaps, local drops, staleness — that ``mimics status`` reads through the service's
+``stats/<service>`` queryable.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import contextlib
+import json
+import logging
+import os
+import threading
+import time
+from collections.abc import AsyncIterator, Awaitable, Callable
+from dataclasses import dataclass, field
+from typing import Any, Generic, Literal, TypeVar
+
+import zenoh
+
+from common import messages as m
+from common.config import ZenohSettings
+
+log = logging.getLogger("mimics.bus")
+
+Delivery = Literal["latest", "fifo"]
+Congestion = Literal["drop", "block"]
+T = TypeVar("T")
+
+_REPLY_ANY_KEY = zenoh.ReplyKeyExpr.ANY
+
+
+# ---------------------------------------------------------------------------
+# Figures per key
+# ---------------------------------------------------------------------------
+
+
+@dataclass(slots=True)
+class KeyCounter:
+    """Live figures for one key in one direction (see :class:`common.messages.KeyStats`)."""
+
+    key: str
+    direction: Literal["in", "out"]
+    messages: int = 0
+    rejected: int = 0
+    gaps: int = 0
+    dropped: int = 0
+    last_seq: int = -1
+    last_mono_ns: int = 0
+    # seq per publisher: several publishers may share a key (e.g. command/difficulty)
+    _seq_by_source: dict[bytes, int] = field(default_factory=dict)
+
+    def count_seq(self, source: bytes, seq: int) -> None:
+        last = self._seq_by_source.get(source)
+        if last is not None and seq > last + 1:
+            self.gaps += seq - last - 1
+        # seq <= last: the publisher restarted (or replays); start counting afresh
+        self._seq_by_source[source] = seq
+        self.last_seq = seq
+
+    def snapshot(self, now_mono_ns: int) -> m.KeyStats:
+        stale = (now_mono_ns - self.last_mono_ns) / 1e9 if self.last_mono_ns else float("nan")
+        return m.KeyStats(
+            key=self.key,
+            direction=self.direction,
+            messages=self.messages,
+            rejected=self.rejected,
+            gaps=self.gaps,
+            dropped=self.dropped,
+            staleness_s=stale,
+            last_seq=self.last_seq,
+        )
+
+
+class _RateLimitedLog:
+    """At most one warning per key every ``period_s``, with the count since the last."""
+
+    def __init__(self, period_s: float = 5.0) -> None:
+        self.period_ns = int(period_s * 1e9)
+        self._last: dict[str, int] = {}
+        self._pending: collections.Counter[str] = collections.Counter()
+
+    def warn(self, key: str, text: str) -> None:
+        now = time.monotonic_ns()
+        self._pending[key] += 1
+        if now - self._last.get(key, -self.period_ns) >= self.period_ns:
+            n = self._pending.pop(key)
+            self._last[key] = now
+            log.warning("%s: %s (%d rejected since last report)", key, text, n)
+
+
+# ---------------------------------------------------------------------------
+# The thread → asyncio bridge
+# ---------------------------------------------------------------------------
+
+
+class _Inbox(Generic[T]):
+    """A deque filled on zenoh's threads, drained on the event loop.
+
+    The producer wakes the loop only if the consumer said it is about to wait:
+    the consumer sets ``_waiting`` *before* its last look at the deque, and the
+    producer reads it *after* appending, so under the GIL no item can be left
+    behind without a wake-up (a spurious extra wake-up is harmless).
+    """
+
+    def __init__(self, loop: asyncio.AbstractEventLoop, maxlen: int | None) -> None:
+        self._loop = loop
+        self._items: collections.deque[T] = collections.deque(maxlen=maxlen)
+        self._maxlen = maxlen
+        self._event = asyncio.Event()
+        self._waiting = False
+        self._closed = False
+        self.dropped = 0
+
+    def push(self, item: T) -> None:
+        """Called on a binding thread."""
+        if self._maxlen is not None and len(self._items) >= self._maxlen:
+            self.dropped += 1  # deque(maxlen) discards the oldest: newest data wins
+        self._items.append(item)
+        if self._waiting:
+            self._waiting = False
+            with contextlib.suppress(RuntimeError):  # loop already closed at exit
+                self._loop.call_soon_threadsafe(self._event.set)
+
+    def close(self) -> None:
+        """Called on the loop or a thread: wakes the consumer, which then stops."""
+        self._closed = True
+        with contextlib.suppress(RuntimeError):
+            self._loop.call_soon_threadsafe(self._event.set)
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    async def drain(self, limit: int = 4096) -> list[T]:
+        """Wait for at least one item, then return up to ``limit`` of them; [] when closed."""
+        items = self._items
+        while not items:
+            if self._closed:
+                return []
+            self._event.clear()
+            self._waiting = True
+            if items or self._closed:
+                self._waiting = False
+                continue
+            await self._event.wait()
+        n = min(len(items), limit)
+        popleft = items.popleft
+        return [popleft() for _ in range(n)]
+
+
+# ---------------------------------------------------------------------------
+# Publishing
+# ---------------------------------------------------------------------------
+
+
+class Publisher:
+    """Publishes messages of one type on one key; stamps ``seq`` and ``t_ns``.
+
+    ``put`` mutates the message's envelope (``seq``, ``t_ns``) in place and
+    returns the bytes sent. With ``congestion="block"`` a put can wait for the
+    network; it is kept on the loop because events are rare and small, and BLOCK
+    exists precisely so that they are not dropped.
+    """
+
+    def __init__(
+        self,
+        bus: Bus,
+        key: str,
+        message_type: Any,
+        congestion: Congestion,
+    ) -> None:
+        self.key = key
+        self.message_type = message_type
+        self._bus = bus
+        cc = zenoh.CongestionControl.DROP if congestion == "drop" else zenoh.CongestionControl.BLOCK
+        prio = zenoh.Priority.DATA if congestion == "drop" else zenoh.Priority.INTERACTIVE_HIGH
+        self._pub = bus.session.declare_publisher(
+            key, congestion_control=cc, priority=prio, express=congestion == "block"
+        )
+        self._source = os.urandom(8)
+        self._seq = 0
+        self.counter = bus._counter(key, "out")
+
+    def put(self, message: m.Message) -> bytes:
+        if self.message_type is not None and not isinstance(message, self.message_type):
+            raise TypeError(
+                f"{self.key} carries {m._type_name(self.message_type)}, "
+                f"not {type(message).__name__}"
+            )
+        message.seq = self._seq
+        message.t_ns = time.time_ns()
+        payload = m.encode(message)
+        self._pub.put(payload, attachment=self._source)
+        self._seq += 1
+        self.counter.messages += 1
+        self.counter.last_seq = message.seq
+        self.counter.last_mono_ns = time.monotonic_ns()
+        return payload
+
+    def put_bytes(self, payload: bytes) -> None:
+        """Publish bytes as they are (replay): no stamping, no type check."""
+        self._pub.put(payload, attachment=self._source)
+        self.counter.messages += 1
+        self.counter.last_mono_ns = time.monotonic_ns()
+
+    @property
+    def matched(self) -> bool:
+        return bool(self._pub.matching_status.matching)
+
+    async def wait_matched(self, timeout: float = 5.0) -> bool:
+        """Wait until at least one subscriber matches (instead of sleeping for discovery)."""
+        if self.matched:
+            return True
+        loop = asyncio.get_running_loop()
+        matched = asyncio.Event()
+
+        def on_status(status: Any) -> None:
+            if status.matching:
+                with contextlib.suppress(RuntimeError):
+                    loop.call_soon_threadsafe(matched.set)
+
+        listener = self._pub.declare_matching_listener(on_status)
+        try:
+            if self.matched:
+                return True
+            try:
+                await asyncio.wait_for(matched.wait(), timeout)
+            except TimeoutError:
+                return False
+            return True
+        finally:
+            listener.undeclare()
+
+    def close(self) -> None:
+        with contextlib.suppress(zenoh.ZError):
+            self._pub.undeclare()
+
+
+# ---------------------------------------------------------------------------
+# Subscribing
+# ---------------------------------------------------------------------------
+
+
+@dataclass(slots=True, frozen=True)
+class RawSample:
+    """A sample as it arrived: the key, the payload bytes unchanged, and times."""
+
+    key: str
+    payload: bytes
+    recv_ns: int  # receiver's wall clock
+    source: bytes  # publisher id from the attachment (b"" if absent)
+
+
+class Subscription(Generic[T]):
+    """An async iterator of the messages on a key expression.
+
+    ``async for msg in sub`` yields decoded messages of the expected type;
+    ``async for batch in sub.batches()`` yields lists (cheaper on busy streams).
+    Undecodable payloads and messages of the wrong type are counted per key as
+    rejected and logged at a limited rate; iteration carries on.
+    """
+
+    def __init__(
+        self,
+        bus: Bus,
+        key_expr: str,
+        expected: Any,
+        delivery: Delivery,
+        maxlen: int,
+        raw: bool,
+    ) -> None:
+        self.key_expr = key_expr
+        self.expected = expected
+        self.delivery = delivery
+        self._bus = bus
+        self._raw = raw
+        self._inbox: _Inbox[tuple[zenoh.Sample, int]] = _Inbox(
+            bus.loop, maxlen if delivery == "latest" else None
+        )
+        self._counters: dict[str, KeyCounter] = {}
+        self._pending: collections.deque[Any] = collections.deque()
+        inbox = self._inbox
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            inbox.push((sample, time.time_ns()))
+
+        self._sub = bus.session.declare_subscriber(key_expr, zenoh.handlers.Callback(on_sample))
+
+    def _counter(self, key: str) -> KeyCounter:
+        c = self._counters.get(key)
+        if c is None:
+            c = self._counters[key] = self._bus._counter(key, "in")
+        return c
+
+    def _convert(self, batch: list[tuple[zenoh.Sample, int]]) -> list[Any]:
+        out: list[Any] = []
+        mono = time.monotonic_ns()
+        dropped = self._inbox.dropped
+        if dropped:
+            self._inbox.dropped = 0
+            self._counter(self.key_expr).dropped += dropped
+        for sample, recv_ns in batch:
+            key = str(sample.key_expr)
+            counter = self._counter(key)
+            counter.messages += 1
+            counter.last_mono_ns = mono
+            payload = sample.payload.to_bytes()
+            att = sample.attachment
+            source = att.to_bytes() if att is not None else b""
+            if sample.kind != zenoh.SampleKind.PUT:
+                continue
+            if self._raw:
+                header = m.peek_header(payload)
+                if header is not None:
+                    counter.count_seq(source, header[1])
+                out.append(RawSample(key, payload, recv_ns, source))
+                continue
+            try:
+                msg = m.decode(payload, self.expected)
+            except m.MessageRejected as exc:
+                counter.rejected += 1
+                self._bus._rejections.warn(key, str(exc))
+                continue
+            counter.count_seq(source, msg.seq)
+            out.append(msg)
+        return out
+
+    async def batches(self, limit: int = 4096) -> AsyncIterator[list[T]]:
+        """Yield lists of messages as they arrive; ends when the subscription closes."""
+        while True:
+            if self._pending:
+                items = list(self._pending)
+                self._pending.clear()
+                yield items
+                continue
+            raw = await self._inbox.drain(limit)
+            if not raw:
+                return
+            items = self._convert(raw)
+            if items:
+                yield items
+
+    def __aiter__(self) -> Subscription[T]:
+        return self
+
+    async def __anext__(self) -> T:
+        while not self._pending:
+            raw = await self._inbox.drain()
+            if not raw:
+                raise StopAsyncIteration
+            self._pending.extend(self._convert(raw))
+        return self._pending.popleft()
+
+    async def next(self, timeout: float | None = None) -> T:
+        """The next message, or ``TimeoutError``."""
+        return await asyncio.wait_for(self.__anext__(), timeout)
+
+    def close(self) -> None:
+        with contextlib.suppress(zenoh.ZError):
+            self._sub.undeclare()
+        self._inbox.close()
+
+
+# ---------------------------------------------------------------------------
+# Queries
+# ---------------------------------------------------------------------------
+
+
+@dataclass(slots=True, frozen=True)
+class IncomingQuery:
+    """What a queryable's handler receives."""
+
+    key: str  # the key expression that was asked
+    parameters: str
+    payload: bytes | None
+
+
+Handler = Callable[[IncomingQuery], Awaitable["m.Message | bytes | None"]]
+
+
+class Queryable:
+    """Answers queries on a key with an async handler, one query at a time, in order."""
+
+    def __init__(self, bus: Bus, key: str, handler: Handler) -> None:
+        self.key = key
+        self._bus = bus
+        self._handler = handler
+        self._inbox: _Inbox[zenoh.Query] = _Inbox(bus.loop, None)
+        inbox = self._inbox
+        self._q = bus.session.declare_queryable(key, zenoh.handlers.Callback(inbox.push))
+        self._task = bus.loop.create_task(self._serve(), name=f"serve {key}")
+
+    async def _serve(self) -> None:
+        while True:
+            batch = await self._inbox.drain()
+            if not batch:
+                return
+            for query in batch:
+                await self._answer(query)
+
+    async def _answer(self, query: zenoh.Query) -> None:
+        with query:  # always finishes the query, or the asker waits for its timeout
+            payload = query.payload.to_bytes() if query.payload is not None else None
+            incoming = IncomingQuery(str(query.key_expr), str(query.parameters), payload)
+            try:
+                result = await self._handler(incoming)
+            except Exception as exc:  # the service must survive a bad query
+                log.exception("query on %s failed", self.key)
+                query.reply_err(f"{type(exc).__name__}: {exc}")
+                return
+            if result is None:
+                return
+            data = result if isinstance(result, bytes) else m.encode(result)
+            query.reply(self.key, data)
+
+    async def aclose(self) -> None:
+        with contextlib.suppress(zenoh.ZError):
+            self._q.undeclare()
+        self._inbox.close()
+        with contextlib.suppress(asyncio.CancelledError):
+            await self._task
+
+
+@dataclass(slots=True, frozen=True)
+class Reply:
+    """One answer to a query: the message, or an error text."""
+
+    key: str
+    message: Any = None
+    error: str | None = None
+
+
+# ---------------------------------------------------------------------------
+# The bus
+# ---------------------------------------------------------------------------
+
+
+def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
+    """A zenoh.Config from our settings (file first, then our explicit fields)."""
+    conf = zenoh.Config.from_file(settings.config_file) if settings.config_file else zenoh.Config()
+    conf.insert_json5("mode", json.dumps(settings.mode))
+    if settings.connect:
+        conf.insert_json5("connect/endpoints", json.dumps(list(settings.connect)))
+    if settings.listen:
+        conf.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
+    conf.insert_json5("scouting/multicast/enabled", json.dumps(settings.multicast))
+    if settings.mode == "client" and settings.wait_for_router:
+        conf.insert_json5("connect/timeout_ms", "-1")
+    return conf
+
+
+class Bus:
+    """One zenoh session seen from asyncio. Use ``async with await Bus.open(...)``.
+
+    Create it inside a running loop; close it before the loop closes (an open
+    session with callbacks keeps the process alive and calls into a dead loop).
+    """
+
+    def __init__(self, session: zenoh.Session, loop: asyncio.AbstractEventLoop) -> None:
+        self.session = session
+        self.loop = loop
+        self._counters: dict[tuple[str, str], KeyCounter] = {}
+        self._rejections = _RateLimitedLog()
+        self._closeables: list[Any] = []
+        self._closed = False
+
+    @classmethod
+    async def open(cls, settings: ZenohSettings) -> Bus:
+        """Open a session (in a thread: a client may wait for its router)."""
+        loop = asyncio.get_running_loop()
+        conf = zenoh_config(settings)
+        session = await asyncio.to_thread(zenoh.open, conf)
+        return cls(session, loop)
+
+    async def __aenter__(self) -> Bus:
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+    @property
+    def zid(self) -> str:
+        return str(self.session.zid())
+
+    def _counter(self, key: str, direction: Literal["in", "out"]) -> KeyCounter:
+        c = self._counters.get((direction, key))
+        if c is None:
+            c = self._counters[(direction, key)] = KeyCounter(key, direction)
+        return c
+
+    def key_stats(self) -> list[m.KeyStats]:
+        """A snapshot of every key's figures."""
+        now = time.monotonic_ns()
+        return [c.snapshot(now) for c in self._counters.values()]
+
+    # -- entities -----------------------------------------------------------
+
+    def publisher(self, key: str, message_type: Any, *, congestion: Congestion) -> Publisher:
+        """A publisher; ``congestion="drop"`` for sample streams, ``"block"`` for events."""
+        pub = Publisher(self, key, message_type, congestion)
+        self._closeables.append(pub)
+        return pub
+
+    def subscribe(
+        self, key_expr: str, expected: Any, *, delivery: Delivery = "fifo", maxlen: int = 256
+    ) -> Subscription[Any]:
+        """Decoded messages of type ``expected`` (a class or union; None = any message)."""
+        if delivery not in ("latest", "fifo"):
+            raise ValueError(f"delivery must be 'latest' or 'fifo', not {delivery!r}")
+        if maxlen < 1:
+            raise ValueError("maxlen must be at least 1")
+        sub: Subscription[Any] = Subscription(self, key_expr, expected, delivery, maxlen, raw=False)
+        self._closeables.append(sub)
+        return sub
+
+    def subscribe_raw(
+        self, key_expr: str, *, delivery: Delivery = "fifo", maxlen: int = 4096
+    ) -> Subscription[RawSample]:
+        """Payloads unchanged, decodable or not (for the recorder)."""
+        sub: Subscription[RawSample] = Subscription(self, key_expr, None, delivery, maxlen, True)
+        self._closeables.append(sub)
+        return sub
+
+    def serve(self, key: str, handler: Handler) -> Queryable:
+        """Answer queries on ``key`` with ``await handler(query)`` (a Message, bytes or None)."""
+        q = Queryable(self, key, handler)
+        self._closeables.append(q)
+        return q
+
+    async def query(
+        self,
+        selector: str,
+        expected: Any = None,
+        *,
+        payload: m.Message | bytes | None = None,
+        timeout: float = 2.0,
+    ) -> list[Reply]:
+        """Ask every matching queryable; returns their replies (``[]`` if none answers).
+
+        Replies that are not a valid ``expected`` message come back as errors.
+        """
+        fut: asyncio.Future[None] = self.loop.create_future()
+        replies: list[zenoh.Reply] = []
+        lock = threading.Lock()
+
+        def on_reply(reply: zenoh.Reply) -> None:
+            with lock:
+                replies.append(reply)
+
+        def on_done() -> None:
+            def resolve() -> None:
+                if not fut.done():
+                    fut.set_result(None)
+
+            with contextlib.suppress(RuntimeError):
+                self.loop.call_soon_threadsafe(resolve)
+
+        data = m.encode(payload) if isinstance(payload, m.Message) else payload
+        self.session.get(
+            selector,
+            zenoh.handlers.Callback(on_reply, on_done),
+            payload=data,
+            timeout=timeout,
+            accept_replies=_REPLY_ANY_KEY,
+        )
+        # zenoh ends the query at its own timeout; the margin covers a slow on_done
+        await asyncio.wait_for(fut, timeout + 1.0)
+        out: list[Reply] = []
+        for reply in replies:
+            ok = reply.ok
+            if ok is None:
+                err = reply.err
+                text = err.payload.to_string() if err is not None else "error"
+                out.append(Reply(key=selector, error=text))
+                continue
+            key = str(ok.key_expr)
+            try:
+                out.append(Reply(key=key, message=m.decode(ok.payload.to_bytes(), expected)))
+            except m.MessageRejected as exc:
+                self._counter(key, "in").rejected += 1
+                out.append(Reply(key=key, error=str(exc)))
+        return out
+
+    # -- health -------------------------------------------------------------
+
+    def token(self, key: str) -> Any:
+        """Declare a liveliness token (alive while this session is, or until undeclared)."""
+        tok = self.session.liveliness().declare_token(key)
+        self._closeables.append(tok)
+        return tok
+
+    async def alive(self, key_expr: str, timeout: float = 2.0) -> list[str]:
+        """Keys of the live tokens matching ``key_expr``."""
+        fut: asyncio.Future[None] = self.loop.create_future()
+        keys: list[str] = []
+
+        def on_reply(reply: zenoh.Reply) -> None:
+            if reply.ok is not None:
+                keys.append(str(reply.ok.key_expr))
+
+        def on_done() -> None:
+            with contextlib.suppress(RuntimeError):
+                self.loop.call_soon_threadsafe(lambda: fut.done() or fut.set_result(None))
+
+        self.session.liveliness().get(
+            key_expr, zenoh.handlers.Callback(on_reply, on_done), timeout=timeout
+        )
+        await asyncio.wait_for(fut, timeout + 1.0)
+        return sorted(set(keys))
+
+    def watch_alive(self, key_expr: str) -> AliveWatch:
+        """An async iterator of ``(key, alive)``: current tokens first, then changes."""
+        watch = AliveWatch(self, key_expr)
+        self._closeables.append(watch)
+        return watch
+
+    # -- lifetime -----------------------------------------------------------
+
+    async def close(self) -> None:
+        """Undeclare everything and close the session (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        for thing in reversed(self._closeables):
+            try:
+                if isinstance(thing, Queryable):
+                    await thing.aclose()
+                elif hasattr(thing, "close"):
+                    thing.close()
+                else:
+                    thing.undeclare()
+            except zenoh.ZError as exc:
+                log.debug("while closing: %s", exc)
+        self._closeables.clear()
+        await asyncio.to_thread(self.session.close)
+
+
+class AliveWatch:
+    """Liveliness changes on a key expression as ``(key, alive)`` pairs."""
+
+    def __init__(self, bus: Bus, key_expr: str) -> None:
+        self._inbox: _Inbox[tuple[str, bool]] = _Inbox(bus.loop, None)
+        self._pending: collections.deque[tuple[str, bool]] = collections.deque()
+        inbox = self._inbox
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            inbox.push((str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
+
+        self._sub = bus.session.liveliness().declare_subscriber(
+            key_expr, zenoh.handlers.Callback(on_sample), history=True
+        )
+
+    def __aiter__(self) -> AliveWatch:
+        return self
+
+    async def __anext__(self) -> tuple[str, bool]:
+        while not self._pending:
+            batch = await self._inbox.drain()
+            if not batch:
+                raise StopAsyncIteration
+            self._pending.extend(batch)
+        return self._pending.popleft()
+
+    async def next(self, timeout: float | None = None) -> tuple[str, bool]:
+        return await asyncio.wait_for(self.__anext__(), timeout)
+
+    def close(self) -> None:
+        with contextlib.suppress(zenoh.ZError):
+            self._sub.undeclare()
+        self._inbox.close()

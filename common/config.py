@@ -1,0 +1,181 @@
+"""One TOML file per station → typed, frozen msgspec Structs (DESIGN §6).
+
+No file is needed: the defaults describe one all-simulated station on loopback.
+``--set section.key=value`` overrides any field (the value is read as TOML, so
+``--set zenoh.connect=["tcp/10.0.0.2:7447"]`` and ``--set monitor.enabled=false``
+work; a bare word is taken as a string). Each service's own settings live under
+``[service.<name>]`` and are checked against that service's Settings Struct when
+it starts (:meth:`StationConfig.section`), so ``common`` never imports a service.
+
+Every error is a :class:`ConfigError` whose text is one line naming the file, the
+field and what was expected; the CLI prints it and exits with code 2.
+"""
+
+from __future__ import annotations
+
+import re
+import tomllib
+from pathlib import Path
+from typing import Any, Literal, TypeVar
+
+import msgspec
+
+S = TypeVar("S", bound=msgspec.Struct)
+
+DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
+
+
+class ConfigError(ValueError):
+    """A configuration problem, phrased for the person who wrote the file."""
+
+
+class ZenohSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
+    """How a process joins the zenoh network.
+
+    ``mode = "client"`` with ``connect = ["tcp/<router>:7447"]`` is the lab set-up;
+    ``config_file`` (json5) is read first for anything else (TLS, access control) and
+    the fields here override it.
+    """
+
+    mode: Literal["peer", "client", "router"] = "peer"
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    multicast: bool = False
+    config_file: str = ""
+    wait_for_router: bool = False
+
+
+class UpSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
+    """What ``mimics up`` starts.
+
+    ``router`` is the endpoint of the router ``up`` embeds (empty: connect to the
+    routers in ``zenoh.connect`` instead). ``record`` is an MCAP path pattern
+    (``{station}``, ``{time}``), empty for none; ``monitor`` an ``.rrd`` path
+    pattern, empty for none.
+    """
+
+    services: tuple[str, ...] = ("subject",)
+    router: str = DEFAULT_ROUTER
+    record: str = "recordings/{station}-{time}.mcap"
+    monitor: str = "recordings/{station}-{time}.rrd"
+    stats_interval_s: float = 10.0
+
+
+class StationConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
+    """One station: one patient, one robot, one game."""
+
+    prefix: str = "mimics"
+    station: str = "s1"
+    zenoh: ZenohSettings = ZenohSettings()
+    up: UpSettings = UpSettings()
+    service: dict[str, dict[str, Any]] = {}
+    source: str = "<defaults>"  # the file it came from, for error messages
+
+    def section(self, name: str, settings_type: type[S]) -> S:
+        """Settings of one service, checked against its Struct (defaults if absent)."""
+        raw = self.service.get(name, {})
+        return _convert(raw, settings_type, self.source, f"service.{name}")
+
+    def keys(self) -> Any:
+        from common.keys import Keys
+
+        return Keys(self.prefix, self.station)
+
+
+def _convert(raw: Any, type_: type[S], source: str, where: str) -> S:
+    try:
+        return msgspec.convert(raw, type_, strict=True)
+    except msgspec.ValidationError as exc:
+        raise ConfigError(f"{source}: {_phrase(str(exc), where)}") from None
+
+
+def _phrase(msgspec_text: str, where: str) -> str:
+    """'Expected `int`, got `str` - at `$.up.x`' → 'up.x: expected int, got str'."""
+    text, _, path = msgspec_text.partition(" - at `")
+    path = path.rstrip("`").removeprefix("$").lstrip(".")
+    field = ".".join(p for p in (where, path) if p) or "(top level)"
+    m = re.match(r"Object contains unknown field `(.+)`", text)
+    if m:
+        field = ".".join(p for p in (field if field != "(top level)" else "", m.group(1)) if p)
+        return f"{field}: unknown field"
+    return f"{field}: {text[0].lower() + text[1:].replace('`', '')}"
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """``"a.b=3"`` → ``(["a", "b"], 3)``; the value is TOML, else a plain string."""
+    path, sep, value = text.partition("=")
+    if not sep or not path.strip():
+        raise ConfigError(f"--set {text!r}: expected section.key=value")
+    parts = [p.strip() for p in path.split(".")]
+    if any(not p for p in parts):
+        raise ConfigError(f"--set {text!r}: empty name in {path!r}")
+    try:
+        parsed = tomllib.loads(f"v = {value}")["v"]
+    except tomllib.TOMLDecodeError:
+        parsed = value
+    return parts, parsed
+
+
+def _apply(data: dict[str, Any], parts: list[str], value: Any, text: str) -> None:
+    node = data
+    for p in parts[:-1]:
+        nxt = node.setdefault(p, {})
+        if not isinstance(nxt, dict):
+            raise ConfigError(f"--set {text!r}: {p} is a value, not a section")
+        node = nxt
+    node[parts[-1]] = value
+
+
+def load(
+    path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = ()
+) -> StationConfig:
+    """Read a station file (or the defaults) and apply ``--set`` overrides."""
+    source = str(path) if path else "<defaults>"
+    data: dict[str, Any] = {}
+    if path:
+        p = Path(path)
+        try:
+            data = tomllib.loads(p.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise ConfigError(f"{source}: no such file") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"{source}: not valid TOML: {exc}") from None
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ConfigError(f"{source}: cannot read: {exc}") from None
+    for text in overrides:
+        parts, value = parse_override(text)
+        _apply(data, parts, value, text)
+    if "source" in data:
+        raise ConfigError(f"{source}: source: unknown field")
+    data["source"] = source
+    config = _convert(data, StationConfig, source, "")
+    _check(config)
+    return config
+
+
+def _check(config: StationConfig) -> None:
+    from common.keys import check_name
+
+    try:
+        for part in config.prefix.split("/"):
+            check_name(part, "prefix part")
+    except ValueError as exc:
+        raise ConfigError(f"{config.source}: prefix: {exc}") from None
+    try:
+        check_name(config.station, "station")
+    except ValueError as exc:
+        raise ConfigError(f"{config.source}: station: {exc}") from None
+    for endpoint in (*config.zenoh.connect, *config.zenoh.listen):
+        if not re.match(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/.+", endpoint):
+            raise ConfigError(
+                f"{config.source}: zenoh: endpoint {endpoint!r} should look like tcp/HOST:PORT"
+            )
+    if config.up.stats_interval_s <= 0:
+        raise ConfigError(f"{config.source}: up.stats_interval_s: expected a positive number")
+
+
+def with_zenoh(config: StationConfig, **changes: Any) -> StationConfig:
+    """A copy with some zenoh fields changed (used by the CLI's common flags)."""
+    return msgspec.structs.replace(
+        config, zenoh=msgspec.structs.replace(config.zenoh, **changes)
+    )

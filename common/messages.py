@@ -1,0 +1,581 @@
+"""Every message that travels on the bus: the schema is the documentation.
+
+Wire format: msgpack arrays (``array_like=True``) whose first element is the
+message's tag (its class name), then the envelope ``seq`` and ``t_ns``, then the
+message's own fields in declaration order. Changing a message is changing a
+protocol: add fields *with defaults* at the end only, so that older payloads still
+decode.
+
+One decoder (:func:`decode`) reads every message; anything it cannot read raises
+:class:`MessageRejected` and nothing else, so a shell can count and log the
+rejection and carry on.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Literal
+
+import msgspec
+import numpy as np
+
+__all__ = [
+    "ALL_MESSAGES",
+    "AnyMessage",
+    "AssistanceCommand",
+    "AssistanceState",
+    "Catch",
+    "CompactState",
+    "ControlReply",
+    "ControlRequest",
+    "DifficultyApplied",
+    "DifficultyCommand",
+    "FeatureVector",
+    "GameEvent",
+    "KeyStats",
+    "Message",
+    "MessageRejected",
+    "Miss",
+    "NDArray",
+    "PeriodEnd",
+    "PeriodStart",
+    "Place",
+    "PreferenceAnswer",
+    "SampleChunk",
+    "ServiceStats",
+    "Spawn",
+    "StreamInfo",
+    "SubjectLatent",
+    "TrialParameters",
+    "UserState",
+    "decode",
+    "encode",
+    "json_schema",
+    "peek_header",
+]
+
+
+class MessageRejected(ValueError):
+    """A payload that is not a valid message (or not the expected one)."""
+
+
+# ---------------------------------------------------------------------------
+# Arrays
+# ---------------------------------------------------------------------------
+
+#: dtypes allowed on the wire: little-endian numbers only, so any client can read them.
+WIRE_DTYPES: frozenset[str] = frozenset(
+    {"<f4", "<f8", "<i2", "<i4", "<i8", "<u2", "<u4", "|u1", "|i1", "|b1"}
+)
+
+
+class NDArray(msgspec.Struct, array_like=True, frozen=True, gc=False):
+    """An n-dimensional array: ``dtype`` (numpy string, little-endian), ``shape``, raw ``data``.
+
+    Sample chunks are ``(n_samples, n_channels)``. :meth:`to_numpy` is a zero-copy,
+    read-only view of ``data``.
+    """
+
+    dtype: str
+    shape: tuple[int, ...]
+    data: bytes
+
+    def __post_init__(self) -> None:
+        if self.dtype not in WIRE_DTYPES:
+            raise ValueError(f"dtype {self.dtype!r} is not one of {sorted(WIRE_DTYPES)}")
+        if any(n < 0 for n in self.shape):
+            raise ValueError(f"negative dimension in shape {self.shape}")
+        expected = math.prod(self.shape) * np.dtype(self.dtype).itemsize
+        if len(self.data) != expected:
+            raise ValueError(
+                f"data holds {len(self.data)} bytes, shape {self.shape} of {self.dtype} "
+                f"needs {expected}"
+            )
+
+    @classmethod
+    def from_numpy(cls, array: np.ndarray) -> NDArray:
+        """Wrap a numpy array (converted to little-endian and C order if needed)."""
+        a = np.asarray(array)
+        dt = a.dtype.newbyteorder("<") if a.dtype.byteorder == ">" else a.dtype
+        a = np.ascontiguousarray(a, dtype=dt)
+        return cls(dtype=a.dtype.str, shape=tuple(int(n) for n in a.shape), data=a.tobytes())
+
+    def to_numpy(self) -> np.ndarray:
+        """A read-only view of the data with its dtype and shape."""
+        return np.frombuffer(self.data, dtype=np.dtype(self.dtype)).reshape(self.shape)
+
+
+# ---------------------------------------------------------------------------
+# Envelope
+# ---------------------------------------------------------------------------
+
+
+class Message(msgspec.Struct, array_like=True, kw_only=True, tag=True, gc=False):
+    """The envelope every message carries.
+
+    ``seq`` counts from 0 per publisher and key (a gap means loss); ``t_ns`` is the
+    publisher's clock in ns since the Unix epoch. The bus stamps both on publish.
+    """
+
+    seq: int = 0
+    t_ns: int = 0
+
+
+def _check_same_length(owner: str, **columns: list[Any]) -> None:
+    lengths = {name: len(col) for name, col in columns.items()}
+    if len(set(lengths.values())) > 1:
+        raise ValueError(f"{owner}: columns differ in length {lengths}")
+
+
+# ---------------------------------------------------------------------------
+# Streams of samples
+# ---------------------------------------------------------------------------
+
+
+class StreamInfo(Message, kw_only=True):
+    """What a sample stream holds; served as a queryable on ``info/<device>``.
+
+    ``version`` changes whenever the rate or the channels change, and every
+    :class:`SampleChunk` carries it, so a consumer knows when to reset.
+    """
+
+    device: str
+    kind: str  # "physio" | "haptic" | …
+    source: str  # "sim" | "lsl" | "file" | "replay"
+    rate: float  # Hz, nominal
+    channels: list[str]
+    units: list[str]
+    dtype: str = "<f4"
+    version: int = 0
+
+    def __post_init__(self) -> None:
+        if not (self.rate > 0 and math.isfinite(self.rate)):
+            raise ValueError(f"rate must be a positive number of Hz, got {self.rate}")
+        _check_same_length("StreamInfo", channels=self.channels, units=self.units)
+
+
+class SampleChunk(Message, kw_only=True):
+    """A block of consecutive samples, ``data`` shaped ``(n_samples, n_channels)``.
+
+    ``t0_ns`` is the time of the first sample (publisher clock, corrected for
+    device clock offset where known); sample ``i`` is at ``t0_ns + i / rate``.
+    ``first_sample`` is the index of the first sample since the stream started, so
+    lost chunks can be measured in samples, not only in messages.
+    """
+
+    device: str
+    t0_ns: int
+    rate: float
+    first_sample: int
+    data: NDArray
+    info_version: int = 0
+
+    def __post_init__(self) -> None:
+        if not (self.rate > 0 and math.isfinite(self.rate)):
+            raise ValueError(f"rate must be a positive number of Hz, got {self.rate}")
+        if len(self.data.shape) != 2:
+            raise ValueError(f"data must be (n_samples, n_channels), got shape {self.data.shape}")
+
+    @property
+    def n_samples(self) -> int:
+        return self.data.shape[0]
+
+    def times_ns(self) -> np.ndarray:
+        """Sample times in ns, shape ``(n_samples,)``."""
+        return self.t0_ns + np.round(np.arange(self.n_samples) * (1e9 / self.rate)).astype(
+            np.int64
+        )
+
+
+# ---------------------------------------------------------------------------
+# Features and the estimates made from them
+# ---------------------------------------------------------------------------
+
+Window = Literal["rest", "period", "sliding"]
+
+
+class FeatureVector(Message, kw_only=True):
+    """One family of features over one window.
+
+    ``values[i]`` is NaN whenever ``valid[i]`` is false, and ``flags[i]`` then says
+    why (``too_few_beats``, ``window_too_short``, ``lead_off``, ``saturation``, …).
+    ``period`` is the game's period index for ``rest``/``period`` windows, -1 for
+    ``sliding``.
+    """
+
+    family: str  # "physio" | "haptic" | "performance"
+    window: Window
+    t_start_ns: int
+    t_end_ns: int
+    names: list[str]
+    values: list[float]
+    valid: list[bool]
+    flags: list[str] = []
+    period: int = -1
+
+    def __post_init__(self) -> None:
+        _check_same_length("FeatureVector", names=self.names, values=self.values, valid=self.valid)
+        if self.flags and len(self.flags) != len(self.names):
+            raise ValueError("FeatureVector: flags must be empty or one per feature")
+        if self.t_end_ns < self.t_start_ns:
+            raise ValueError("FeatureVector: window ends before it starts")
+        for name, value, ok in zip(self.names, self.values, self.valid, strict=True):
+            if ok and not math.isfinite(value):
+                raise ValueError(f"FeatureVector: {name} is flagged valid but is {value}")
+
+    def as_dict(self, *, valid_only: bool = True) -> dict[str, float]:
+        return {
+            n: v
+            for n, v, ok in zip(self.names, self.values, self.valid, strict=True)
+            if ok or not valid_only
+        }
+
+
+class TrialParameters(Message, kw_only=True):
+    """Haptic parameters of one pick-and-place trial (``names``/``values``, NaN if invalid)."""
+
+    trial: int
+    period: int
+    t_start_ns: int
+    t_end_ns: int
+    success: bool
+    names: list[str]
+    values: list[float]
+
+    def __post_init__(self) -> None:
+        _check_same_length("TrialParameters", names=self.names, values=self.values)
+
+
+class AssistanceState(Message, kw_only=True):
+    """The adaptive haptic assistance: current stiffness, completion time, force."""
+
+    stiffness: float  # N/m
+    completion_time: float  # s, of the last trial (NaN before the first)
+    force: float  # N, magnitude of the assistance force now
+    force_max: float  # N, the configured clamp
+    mode: str = "adaptive"
+    stale: bool = False  # robot stream stale: force faded to zero
+
+
+class UserState(Message, kw_only=True):
+    """An estimator's verdict on the user for one period (or a sliding window).
+
+    ``label`` is one of ``classes``; ``probabilities`` align with ``classes`` (empty
+    for estimators without probabilities). ``difficulty_delta`` is the change the
+    estimator recommends (levels, within ±2). Effort/arousal/valence are NaN when
+    the estimator does not produce them.
+    """
+
+    estimator: str
+    period: int
+    label: str
+    classes: list[str]
+    probabilities: list[float] = []
+    difficulty_delta: int = 0
+    confidence: float = math.nan
+    effort: float = math.nan
+    arousal: float = math.nan
+    valence: float = math.nan
+
+    def __post_init__(self) -> None:
+        if self.label not in self.classes:
+            raise ValueError(f"UserState: label {self.label!r} not in classes {self.classes}")
+        if self.probabilities and len(self.probabilities) != len(self.classes):
+            raise ValueError("UserState: probabilities must be empty or one per class")
+
+
+class CompactState(Message, kw_only=True):
+    """The few numbers the RL agent observes (names and values aligned)."""
+
+    period: int
+    names: list[str]
+    values: list[float]
+
+    def __post_init__(self) -> None:
+        _check_same_length("CompactState", names=self.names, values=self.values)
+
+
+# ---------------------------------------------------------------------------
+# Commands
+# ---------------------------------------------------------------------------
+
+ControllerSource = Literal["protocol", "ada", "rl", "manual"]
+
+
+class DifficultyCommand(Message, kw_only=True):
+    """A controller's decision: go to ``level``. The bridge applies only the active source."""
+
+    source: ControllerSource
+    level: int
+    period: int = -1
+    reason: str = ""
+
+
+class AssistanceCommand(Message, kw_only=True):
+    """Switch one assistance mode on or off (with optional numeric parameters)."""
+
+    source: str
+    mode: str
+    enabled: bool
+    params: dict[str, float] = {}
+
+
+# ---------------------------------------------------------------------------
+# Game events (all on game/events)
+# ---------------------------------------------------------------------------
+
+PeriodKind = Literal["rest", "task"]
+
+
+class PeriodStart(Message, kw_only=True):
+    period: int
+    kind: PeriodKind
+    difficulty: int
+    duration_s: float
+
+
+class PeriodEnd(Message, kw_only=True):
+    period: int
+    kind: PeriodKind
+    difficulty: int
+
+
+class Spawn(Message, kw_only=True):
+    ball: int
+    period: int
+    difficulty: int
+    speed: float = math.nan
+    x: float = math.nan
+
+
+class Catch(Message, kw_only=True):
+    ball: int
+    period: int
+    reaction_time_s: float = math.nan
+
+
+class Place(Message, kw_only=True):
+    ball: int
+    period: int
+    success: bool
+    error_m: float = math.nan
+
+
+class Miss(Message, kw_only=True):
+    ball: int
+    period: int
+
+
+class PreferenceAnswer(Message, kw_only=True):
+    """The player's answer to "should it be harder or easier?"."""
+
+    period: int
+    answer: Literal["harder", "easier", "same"]
+
+
+class DifficultyApplied(Message, kw_only=True):
+    """What the bridge did with the difficulty; ``held`` when the controller was silent."""
+
+    period: int
+    level: int
+    previous: int
+    source: str
+    held: bool = False
+    reason: str = ""
+
+
+GameEvent = (
+    PeriodStart | PeriodEnd | Spawn | Catch | Place | Miss | PreferenceAnswer | DifficultyApplied
+)
+
+
+# ---------------------------------------------------------------------------
+# Simulation
+# ---------------------------------------------------------------------------
+
+
+class SubjectLatent(Message, kw_only=True):
+    """The virtual subject's latent state and what its devices should express.
+
+    ``challenge`` is how far the difficulty is above (+) or below (−) what the
+    subject can do now, in difficulty levels; ``arousal``, ``effort``, ``fatigue``
+    lie in [0, 1], ``valence`` in [−1, 1]. The ``*_now`` fields are the physiology
+    the simulated amplifier should produce at this instant.
+    """
+
+    subject: str
+    population: str
+    difficulty: float
+    skill: float
+    challenge: float
+    arousal: float
+    valence: float
+    effort: float
+    fatigue: float
+    p_catch: float
+    p_place: float
+    heart_rate_bpm: float
+    hrv_scale: float  # multiplies resting heart-rate variability; falls with stress
+    lf_hf_ratio: float
+    scl_us: float
+    scr_rate_per_min: float
+    scr_amplitude_us: float
+    resp_rate_bpm: float
+    resp_depth: float  # relative tidal volume, 1 = resting
+    skin_temp_c: float
+    impairment: float = 0.0
+    sim_time_s: float = 0.0
+
+
+# ---------------------------------------------------------------------------
+# Runtime: control and statistics
+# ---------------------------------------------------------------------------
+
+
+class ControlRequest(Message, kw_only=True):
+    """Sent as the payload of a query on ``control/<service>``; empty ``set`` = just get."""
+
+    set: dict[str, str] = {}
+
+
+class ControlReply(Message, kw_only=True):
+    service: str
+    ok: bool
+    settings: dict[str, str] = {}
+    error: str = ""
+
+
+class KeyStats(msgspec.Struct, array_like=True, kw_only=True, gc=False):
+    """Figures for one key as seen by one service."""
+
+    key: str
+    direction: Literal["in", "out"]
+    messages: int = 0  # received (in) or published (out)
+    rejected: int = 0  # undecodable or of the wrong type
+    gaps: int = 0  # messages missing according to seq
+    dropped: int = 0  # dropped by this service's own bounded buffer
+    staleness_s: float = math.nan  # since the last message, NaN if none yet
+    last_seq: int = -1
+
+
+class ServiceStats(Message, kw_only=True):
+    """A service's figures, served on ``stats/<service>`` for ``mimics status``."""
+
+    service: str
+    pid: int
+    host: str
+    started_ns: int
+    keys: list[KeyStats] = []
+
+
+# ---------------------------------------------------------------------------
+# One union, one decoder
+# ---------------------------------------------------------------------------
+
+AnyMessage = (
+    StreamInfo
+    | SampleChunk
+    | FeatureVector
+    | TrialParameters
+    | AssistanceState
+    | UserState
+    | CompactState
+    | DifficultyCommand
+    | AssistanceCommand
+    | PeriodStart
+    | PeriodEnd
+    | Spawn
+    | Catch
+    | Place
+    | Miss
+    | PreferenceAnswer
+    | DifficultyApplied
+    | SubjectLatent
+    | ControlRequest
+    | ControlReply
+    | ServiceStats
+)
+
+ALL_MESSAGES: tuple[type[Message], ...] = AnyMessage.__args__  # type: ignore[attr-defined]
+BY_TAG: dict[str, type[Message]] = {cls.__name__: cls for cls in ALL_MESSAGES}
+
+_encoder = msgspec.msgpack.Encoder()
+_decoder: msgspec.msgpack.Decoder[Any] = msgspec.msgpack.Decoder(AnyMessage)
+
+
+class _Header(msgspec.Struct, array_like=True):
+    """The first three elements of every payload; the rest is skipped unread."""
+
+    tag: str
+    seq: int
+    t_ns: int
+
+
+_header_decoder = msgspec.msgpack.Decoder(_Header)
+_REJECTABLE: tuple[type[BaseException], ...] = (
+    msgspec.DecodeError,
+    msgspec.ValidationError,
+    ValueError,
+    TypeError,
+    OverflowError,
+)
+
+
+def encode(message: Message) -> bytes:
+    """The wire bytes of a message."""
+    return _encoder.encode(message)
+
+
+def decode(payload: bytes | bytearray | memoryview, expected: Any = None) -> Any:
+    """Decode any message; with ``expected`` (a class or a union), insist on that type.
+
+    Raises :class:`MessageRejected` (and nothing else) for undecodable payloads,
+    unknown tags, invalid fields and messages of an unexpected type.
+    """
+    try:
+        message = _decoder.decode(payload)
+    except _REJECTABLE as exc:
+        raise MessageRejected(f"undecodable payload ({len(payload)} B): {exc}") from None
+    except RecursionError:
+        raise MessageRejected("payload nested too deeply") from None
+    if expected is not None and not isinstance(message, expected):
+        raise MessageRejected(f"expected {_type_name(expected)}, got {type(message).__name__}")
+    return message
+
+
+def peek_header(payload: bytes | bytearray | memoryview) -> tuple[str, int, int] | None:
+    """``(tag, seq, t_ns)`` of a payload without decoding its body, or None if unreadable."""
+    try:
+        h = _header_decoder.decode(payload)
+    except (*_REJECTABLE, RecursionError):
+        return None
+    return h.tag, h.seq, h.t_ns
+
+
+def _type_name(tp: Any) -> str:
+    args = getattr(tp, "__args__", None)
+    if args:
+        return " | ".join(a.__name__ for a in args)
+    return getattr(tp, "__name__", str(tp))
+
+
+def json_schema(types: tuple[type[Message], ...] = ALL_MESSAGES) -> dict[str, Any]:
+    """JSON Schema of the given messages (default: all), for clients in other languages.
+
+    Each message is an array: ``[tag, seq, t_ns, field, …]`` in the order listed.
+    """
+    schemas, components = msgspec.json.schema_components(types, ref_template="#/$defs/{name}")
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": "mimics messages (msgpack arrays, first element = tag)",
+        "anyOf": schemas,
+        "$defs": components,
+    }
+
+
+def schema_of(cls: type[Message]) -> dict[str, Any]:
+    """JSON Schema of one message type (as stored with its MCAP channel)."""
+    schema = msgspec.json.schema(cls, ref_template="#/$defs/{name}")
+    schema.setdefault("$schema", "https://json-schema.org/draft/2020-12/schema")
+    return schema
+

@@ -1,0 +1,106 @@
+"""Fixtures shared by every test: loopback zenoh, unique prefixes, leak checks.
+
+Integration tests run real zenoh sessions on 127.0.0.1 with multicast scouting off
+and a unique key prefix per test (DESIGN §9). A test that leaves a zenoh callback
+thread alive (an unclosed session) fails here, not as a hang at exit.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from collections.abc import AsyncIterator, Iterator
+from pathlib import Path
+
+import pytest
+
+from common.bus import Bus
+from common.config import StationConfig, ZenohSettings, load
+
+REPO = Path(__file__).resolve().parent.parent
+SHARED_DATA = REPO.parent / "shared" / "data"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture
+def endpoint() -> str:
+    """A free loopback TCP endpoint for this test's router."""
+    return f"tcp/127.0.0.1:{free_port()}"
+
+
+@pytest.fixture
+def prefix(request: pytest.FixtureRequest) -> str:
+    """A key prefix no other test uses."""
+    name = "".join(c if c.isalnum() else "-" for c in request.node.name)[:40].strip("-")
+    return f"t-{name}-{uuid.uuid4().hex[:8]}"
+
+
+@pytest.fixture
+async def router(endpoint: str) -> AsyncIterator[Bus]:
+    """A zenoh router (a Python session in router mode) listening on ``endpoint``."""
+    bus = await Bus.open(ZenohSettings(mode="router", listen=(endpoint,)))
+    yield bus
+    await bus.close()
+
+
+@pytest.fixture
+def station(prefix: str, endpoint: str) -> StationConfig:
+    """A station config that joins this test's router as a peer, with its own prefix."""
+    return load(
+        None,
+        [f'prefix="{prefix}"', f'zenoh.connect=["{endpoint}"]', "up.stats_interval_s=1.0"],
+    )
+
+
+@pytest.fixture
+async def bus(router: Bus, station: StationConfig) -> AsyncIterator[Bus]:
+    """A peer session connected to the router."""
+    b = await Bus.open(station.zenoh)
+    yield b
+    await b.close()
+
+
+@pytest.fixture
+async def bus2(router: Bus, station: StationConfig) -> AsyncIterator[Bus]:
+    """A second peer session connected to the router."""
+    b = await Bus.open(station.zenoh)
+    yield b
+    await b.close()
+
+
+@pytest.fixture(autouse=True)
+def no_zenoh_threads_left() -> Iterator[None]:
+    """Fail a test that leaves a zenoh callback thread (an unclosed session) behind."""
+    yield
+    deadline = time.monotonic() + 3.0
+    while True:
+        left = [t.name for t in threading.enumerate() if "pyo3" in t.name and t.is_alive()]
+        if not left or time.monotonic() > deadline:
+            break
+        time.sleep(0.05)
+    assert not left, f"zenoh callback threads still alive (unclosed session?): {left}"
+
+
+def python_env() -> dict[str, str]:
+    """Environment for child processes: this repo importable, output unbuffered."""
+    env = dict(os.environ)
+    env["PYTHONUNBUFFERED"] = "1"
+    env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+def spawn(*args: str, **kwargs: object) -> subprocess.Popen[bytes]:
+    """Start ``python -m …`` (or any module) as a child process of the test."""
+    return subprocess.Popen(  # type: ignore[call-overload]
+        [sys.executable, *args], env=python_env(), cwd=REPO, **kwargs
+    )
