@@ -144,6 +144,10 @@ class Keys:
     def health(self, service: str) -> str:
         return f"{self.root}/health/{check_name(service, 'service')}"
 
+    def health_all(self, *, every_station: bool = False) -> str:
+        """Key expression of every health token of this station (or of every station)."""
+        return f"{self.prefix}/*/health/*" if every_station else f"{self.root}/health/*"
+
 
 def message_type_for(key: str) -> Any:
     """The message type of a full key ``<prefix…>/<station>/<relative>``, or None.

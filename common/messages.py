@@ -565,17 +565,24 @@ def json_schema(types: tuple[type[Message], ...] = ALL_MESSAGES) -> dict[str, An
     Each message is an array: ``[tag, seq, t_ns, field, …]`` in the order listed.
     """
     schemas, components = msgspec.json.schema_components(types, ref_template="#/$defs/{name}")
-    return {
-        "$schema": "https://json-schema.org/draft/2020-12/schema",
-        "title": "mimics messages (msgpack arrays, first element = tag)",
-        "anyOf": schemas,
-        "$defs": components,
-    }
+    return _plain_json(
+        {
+            "$schema": "https://json-schema.org/draft/2020-12/schema",
+            "title": "mimics messages (msgpack arrays, first element = tag)",
+            "anyOf": schemas,
+            "$defs": components,
+        }
+    )
+
+
+def _plain_json(value: Any) -> Any:
+    # strict JSON: tuples become lists and NaN defaults become null
+    return msgspec.json.decode(msgspec.json.encode(value))
 
 
 def schema_of(cls: type[Message]) -> dict[str, Any]:
     """JSON Schema of one message type (as stored with its MCAP channel)."""
     schema = msgspec.json.schema(cls, ref_template="#/$defs/{name}")
     schema.setdefault("$schema", "https://json-schema.org/draft/2020-12/schema")
-    return schema
+    return _plain_json(schema)
 

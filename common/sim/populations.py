@@ -47,7 +47,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
 
-__all__ = ["POPULATIONS", "PARAMETER_NAMES", "Dist", "Population", "get_population"]
+__all__ = ["PARAMETER_NAMES", "POPULATIONS", "Dist", "Population", "get_population"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -110,9 +110,9 @@ class Population:
             )
 
 
-def _population(name: str, description: str, **dists: tuple[float, float, float, float]) -> (
-    Population
-):
+def _population(
+    name: str, description: str, **dists: tuple[float, float, float, float]
+) -> Population:
     return Population(
         name=name,
         description=description,

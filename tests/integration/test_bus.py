@@ -1,0 +1,178 @@
+"""common.bus over real zenoh on loopback: pub/sub, queries, health, delivery, figures."""
+
+from __future__ import annotations
+
+import asyncio
+
+import numpy as np
+
+from common import messages as m
+from common.bus import Bus
+from common.config import StationConfig
+
+
+def chunk(i: int) -> m.SampleChunk:
+    data = np.full((8, 2), i, dtype=np.float32)
+    return m.SampleChunk(device="physio", t0_ns=i, rate=256.0, first_sample=8 * i,
+                         data=m.NDArray.from_numpy(data))
+
+
+def stat(bus: Bus, key: str, direction: str = "in") -> m.KeyStats:
+    return next(s for s in bus.key_stats() if s.key == key and s.direction == direction)
+
+
+async def test_pubsub_delivers_in_order_with_envelope(bus: Bus, bus2: Bus,
+                                                      station: StationConfig) -> None:
+    """Messages arrive decoded, in order, stamped with seq from 0 and a wall-clock t_ns."""
+    k = station.keys()
+    sub = bus2.subscribe(k.raw("physio"), m.SampleChunk)
+    pub = bus.publisher(k.raw("physio"), m.SampleChunk, congestion="block")
+    assert await pub.wait_matched(5)
+    for i in range(50):
+        pub.put(chunk(i))
+    got = [await sub.next(5) for _ in range(50)]
+    assert [g.seq for g in got] == list(range(50))
+    assert [int(g.data.to_numpy()[0, 0]) for g in got] == list(range(50))
+    assert all(g.t_ns > 1_600_000_000 * 10**9 for g in got)
+    s = stat(bus2, k.raw("physio"))
+    assert (s.messages, s.rejected, s.gaps, s.last_seq) == (50, 0, 0, 49)
+    assert s.staleness_s >= 0
+
+
+async def test_rejections_are_counted_and_iteration_carries_on(bus: Bus, bus2: Bus,
+                                                               station: StationConfig) -> None:
+    """Garbage and wrong-type payloads are counted as rejected; the next good one arrives."""
+    k = station.keys()
+    sub = bus2.subscribe(k.game_events(), m.GameEvent)
+    pub = bus.publisher(k.game_events(), None, congestion="block")
+    assert await pub.wait_matched(5)
+    pub.put_bytes(b"\x00garbage")
+    pub.put_bytes(m.encode(chunk(1)))  # a valid message, but not a game event
+    pub.put_bytes(m.encode(m.Miss(ball=3, period=1)))
+    got = await sub.next(5)
+    assert isinstance(got, m.Miss) and got.ball == 3
+    s = stat(bus2, k.game_events())
+    assert (s.messages, s.rejected) == (3, 2)
+
+
+async def test_seq_gaps_are_counted_per_publisher(bus: Bus, bus2: Bus,
+                                                  station: StationConfig) -> None:
+    """Missing seq numbers count as gaps; a second publisher on the same key is no gap."""
+    k = station.keys()
+    key = k.command_difficulty()
+    sub = bus2.subscribe(key, m.DifficultyCommand)
+    a = bus.publisher(key, m.DifficultyCommand, congestion="block")
+    b = bus.publisher(key, m.DifficultyCommand, congestion="block")
+    assert await a.wait_matched(5)
+    for seq in (0, 1, 2, 5, 6, 9):  # 3, 4, 7, 8 lost
+        a.put_bytes(m.encode(m.DifficultyCommand(seq=seq, source="rl", level=1)))
+    for _ in range(3):
+        b.put(m.DifficultyCommand(source="manual", level=2))
+    got = [await sub.next(5) for _ in range(9)]
+    assert len(got) == 9
+    s = stat(bus2, key)
+    assert s.gaps == 4
+
+
+async def test_fifo_keeps_everything_latest_keeps_the_newest(bus: Bus, bus2: Bus,
+                                                             station: StationConfig) -> None:
+    """With a consumer that is not reading, fifo keeps all; latest keeps the newest N."""
+    k = station.keys()
+    fifo = bus2.subscribe(k.raw("physio"), m.SampleChunk, delivery="fifo")
+    latest = bus2.subscribe(k.raw("physio"), m.SampleChunk, delivery="latest", maxlen=10)
+    pub = bus.publisher(k.raw("physio"), m.SampleChunk, congestion="block")
+    assert await pub.wait_matched(5)
+    n = 500
+    for i in range(n):
+        pub.put(chunk(i))
+    got_fifo = [await fifo.next(5) for _ in range(n)]
+    assert [g.seq for g in got_fifo] == list(range(n))
+    # everything has reached the latest buffer once the fifo one saw the last message
+    for _ in range(100):
+        if stat(bus2, k.raw("physio")).dropped + 10 >= n:
+            break
+        await asyncio.sleep(0.01)
+    batch = await anext(latest.batches())
+    assert [g.seq for g in batch] == list(range(n - 10, n))
+    assert stat(bus2, k.raw("physio")).dropped == n - 10
+
+
+async def test_drop_publisher_never_blocks(bus: Bus, bus2: Bus, station: StationConfig) -> None:
+    """A DROP publisher keeps going with a slow subscriber; what arrives is in order."""
+    k = station.keys()
+    sub = bus2.subscribe(k.raw("physio"), m.SampleChunk, delivery="latest", maxlen=64)
+    pub = bus.publisher(k.raw("physio"), m.SampleChunk, congestion="drop")
+    assert await pub.wait_matched(5)
+    for i in range(3000):
+        pub.put(chunk(i))
+    last = -1
+    seqs: list[int] = []
+    async for batch in sub.batches():
+        seqs += [g.seq for g in batch]
+        last = seqs[-1]
+        if last == 2999 or len(seqs) > 3000:
+            break
+    assert seqs == sorted(seqs) and seqs[-1] == 2999
+    assert stat(bus, k.raw("physio"), "out").messages == 3000
+
+
+async def test_query_with_and_without_queryable(bus: Bus, bus2: Bus,
+                                                station: StationConfig) -> None:
+    """A query gets the queryable's reply; with none it returns [] without waiting long."""
+    k = station.keys()
+    info = m.StreamInfo(device="physio", kind="physio", source="sim", rate=256.0,
+                        channels=["ECG"], units=["mV"])
+
+    async def handler(q):  # type: ignore[no-untyped-def]
+        return info
+
+    bus.serve(k.info("physio"), handler)
+    for _ in range(50):  # the queryable's declaration travels like any other
+        replies = await bus2.query(k.info("physio"), m.StreamInfo, timeout=1.0)
+        if replies:
+            break
+    assert len(replies) == 1 and replies[0].message.channels == ["ECG"]
+    loop = asyncio.get_running_loop()
+    t0 = loop.time()
+    assert await bus2.query(k.info("nothing"), m.StreamInfo, timeout=2.0) == []
+    assert loop.time() - t0 < 1.5
+
+
+async def test_query_handler_errors_and_payloads(bus: Bus, bus2: Bus,
+                                                 station: StationConfig) -> None:
+    """A handler that raises sends an error reply; the queryable keeps serving."""
+    k = station.keys()
+    calls: list[bytes | None] = []
+
+    async def handler(q):  # type: ignore[no-untyped-def]
+        calls.append(q.payload)
+        if len(calls) == 1:
+            raise RuntimeError("boom")
+        return m.ControlReply(service="x", ok=True)
+
+    bus.serve(k.control("x"), handler)
+    replies: list = []
+    for _ in range(50):
+        replies = await bus2.query(k.control("x"), m.ControlReply,
+                                   payload=m.ControlRequest(), timeout=1.0)
+        if replies:
+            break
+    assert replies[0].error is not None and "boom" in replies[0].error
+    ok = await bus2.query(k.control("x"), m.ControlReply, timeout=1.0)
+    assert ok[0].message.ok is True
+    assert calls[0] is not None and isinstance(m.decode(calls[0]), m.ControlRequest)
+
+
+async def test_health_tokens_appear_and_disappear(bus: Bus, station: StationConfig) -> None:
+    """A service's token is listed while its session lives and goes when it closes."""
+    k = station.keys()
+    watch = bus.watch_alive(k.health_all())
+    other = await Bus.open(station.zenoh)
+    try:
+        other.token(k.health("acquisition"))
+        assert await watch.next(5) == (k.health("acquisition"), True)
+        assert await bus.alive(k.health_all()) == [k.health("acquisition")]
+    finally:
+        await other.close()
+    assert await watch.next(5) == (k.health("acquisition"), False)
+    assert await bus.alive(k.health_all()) == []

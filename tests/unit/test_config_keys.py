@@ -1,0 +1,145 @@
+"""Config: TOML → typed settings, overrides, one-line errors; keys: the one key table."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import msgspec
+import pytest
+
+from common import messages as m
+from common.config import ConfigError, load, parse_override
+from common.keys import KEY_TABLE, Keys, lookup, message_type_for
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+class DemoSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
+    rate: float = 256.0
+    channels: tuple[str, ...] = ("ECG",)
+
+
+def test_defaults_need_no_file() -> None:
+    """With no file the station is the all-simulated loopback default."""
+    c = load()
+    assert (c.prefix, c.station, c.zenoh.mode, c.zenoh.multicast) == ("mimics", "s1", "peer", False)
+    assert c.up.router == "tcp/127.0.0.1:7447"
+    assert c.section("demo", DemoSettings) == DemoSettings()
+
+
+def test_file_and_overrides(tmp_path: Path) -> None:
+    """A TOML file sets fields, and --set overrides win over the file."""
+    f = tmp_path / "station.toml"
+    f.write_text(
+        'station = "bed3"\n[zenoh]\nmode = "client"\nconnect = ["tcp/10.0.0.2:7447"]\n'
+        "[service.demo]\nrate = 512.0\n"
+    )
+    c = load(f, ["service.demo.channels=['ECG','EDA']", "zenoh.multicast=true", "prefix=lab"])
+    assert c.station == "bed3" and c.prefix == "lab"
+    assert c.zenoh.connect == ("tcp/10.0.0.2:7447",) and c.zenoh.multicast is True
+    assert c.section("demo", DemoSettings) == DemoSettings(rate=512.0, channels=("ECG", "EDA"))
+    assert c.keys().raw("physio") == "lab/bed3/raw/physio"
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ("[zenoh]\nmode = 3\n", "station.toml: zenoh.mode: expected str, got int"),
+        ("[zenoh]\nmod = 'peer'\n", "station.toml: zenoh.mod: unknown field"),
+        ("stattion = 'x'\n", "station.toml: stattion: unknown field"),
+        ("[zenoh]\nmode = 'router2'\n", "station.toml: zenoh.mode: invalid enum value 'router2'"),
+        ("station = 'a/b'\n", "station.toml: station: station 'a/b' must be letters"),
+        ("[zenoh]\nconnect = ['10.0.0.2:7447']\n", "endpoint '10.0.0.2:7447' should look like"),
+        ("station = \n", "station.toml: not valid TOML"),
+    ],
+)
+def test_bad_file_gives_one_clear_line(tmp_path: Path, text: str, expected: str) -> None:
+    """Each error names the file, the field and what was expected, in one line."""
+    f = tmp_path / "station.toml"
+    f.write_text(text)
+    with pytest.raises(ConfigError) as info:
+        load(f)
+    msg = str(info.value).replace(str(tmp_path) + "/", "")
+    assert expected in msg
+    assert "\n" not in msg
+
+
+def test_bad_service_section_names_the_field(tmp_path: Path) -> None:
+    """A service's own section is checked against its Settings with the same phrasing."""
+    f = tmp_path / "s.toml"
+    f.write_text("[service.demo]\nrate = 'fast'\n")
+    c = load(f)
+    with pytest.raises(ConfigError, match=r"s.toml: service.demo.rate: expected float, got str"):
+        c.section("demo", DemoSettings)
+
+
+def test_missing_file_and_bad_override() -> None:
+    """A missing file and a malformed --set are ConfigErrors, not tracebacks."""
+    with pytest.raises(ConfigError, match="no such file"):
+        load("/nonexistent/station.toml")
+    with pytest.raises(ConfigError, match=r"expected section\.key=value"):
+        load(None, ["novalue"])
+    assert parse_override("a.b=hello") == (["a", "b"], "hello")
+    assert parse_override("a.b=[1, 2]") == (["a", "b"], [1, 2])
+
+
+def test_keys_are_checked_against_the_table() -> None:
+    """Known relative keys resolve to their one message type; typos raise."""
+    k = Keys("mimics", "s1")
+    assert k.key("raw/physio") == "mimics/s1/raw/physio"
+    assert lookup("state/compact").message is m.CompactState
+    assert lookup("state/lda").message is m.UserState
+    assert message_type_for("lab/a/b/s1/features/haptic") is m.FeatureVector
+    assert message_type_for("mimics/s1/nothing/here") is None
+    with pytest.raises(ValueError, match="unknown key"):
+        k.key("featurs/physio")
+    with pytest.raises(ValueError):
+        k.raw("a/b")
+    with pytest.raises(ValueError):
+        Keys("mimics", "s*")
+
+
+def test_key_table_matches_design_table() -> None:
+    """Every key of DESIGN §3 is in the table (and nothing is listed twice)."""
+    patterns = [r.pattern for r in KEY_TABLE]
+    assert len(patterns) == len(set(patterns))
+    for p in ["raw/{device}", "info/{device}", "features/{family}", "haptics/trial",
+              "haptics/assistance", "state/{estimator}", "state/compact", "command/difficulty",
+              "command/assistance", "game/events", "sim/subject", "control/{service}",
+              "health/{service}"]:
+        assert p in patterns
+
+
+CORE_DIRS = ["common/sim"]
+SHELL_ONLY = {"bus.py", "service.py", "cli.py", "__main__.py", "replay.py"}
+
+
+def _imports(path: Path) -> set[str]:
+    tree = ast.parse(path.read_text())
+    names: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names |= {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            names.add(node.module.split(".")[0])
+    return names
+
+
+def test_cores_import_neither_zenoh_nor_asyncio() -> None:
+    """Cores compute, shells move data: no core module imports zenoh or asyncio."""
+    cores = [p for d in CORE_DIRS for p in (REPO / d).rglob("*.py")]
+    for svc in (REPO / "services").iterdir():
+        if svc.is_dir():
+            cores += [p for p in svc.rglob("*.py") if p.name not in SHELL_ONLY]
+    cores += [REPO / "common" / f for f in ("messages.py", "keys.py", "config.py")]
+    assert cores
+    offenders = {str(p.relative_to(REPO)): _imports(p) & {"zenoh", "asyncio"} for p in cores}
+    offenders = {k: v for k, v in offenders.items() if v}
+    assert not offenders, offenders
+
+
+def test_common_imports_no_service() -> None:
+    """common/ never imports services/ (what two services share lives in common/)."""
+    bad = [str(p) for p in (REPO / "common").rglob("*.py") if "services" in _imports(p)]
+    assert not bad
