@@ -143,6 +143,12 @@ class _Inbox(Generic[T]):
     def __len__(self) -> int:
         return len(self._items)
 
+    def take_all(self) -> list[T]:
+        """Everything queued now, without waiting (the producer may go on appending)."""
+        items = self._items
+        popleft = items.popleft
+        return [popleft() for _ in range(len(items))]
+
     async def drain(self, limit: int = 4096) -> list[T]:
         """Wait for at least one item, then return up to ``limit`` of them; [] when closed."""
         items = self._items
@@ -366,6 +372,19 @@ class Subscription(Generic[T]):
     async def next(self, timeout: float | None = None) -> T:
         """The next message, or ``TimeoutError``."""
         return await asyncio.wait_for(self.__anext__(), timeout)
+
+    def take_pending(self) -> list[T]:
+        """What has arrived but not been handed out yet, without waiting.
+
+        For a service that must not lose what is already in its inbox when it
+        stops (the recorder writes it before finishing its file).
+        """
+        items = list(self._pending)
+        self._pending.clear()
+        raw = self._inbox.take_all()
+        if raw:
+            items.extend(self._convert(raw))
+        return items
 
     def close(self) -> None:
         with contextlib.suppress(zenoh.ZError):

@@ -176,6 +176,4 @@ def _check(config: StationConfig) -> None:
 
 def with_zenoh(config: StationConfig, **changes: Any) -> StationConfig:
     """A copy with some zenoh fields changed (used by the CLI's common flags)."""
-    return msgspec.structs.replace(
-        config, zenoh=msgspec.structs.replace(config.zenoh, **changes)
-    )
+    return msgspec.structs.replace(config, zenoh=msgspec.structs.replace(config.zenoh, **changes))

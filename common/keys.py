@@ -27,8 +27,11 @@ class KeyPattern:
 
     @property
     def regex(self) -> re.Pattern[str]:
-        return re.compile("^" + re.sub(r"\\\{\w+\\\}", r"[A-Za-z0-9][A-Za-z0-9_.-]*",
-                                       re.escape(self.pattern)) + "$")
+        return re.compile(
+            "^"
+            + re.sub(r"\\\{\w+\\\}", r"[A-Za-z0-9][A-Za-z0-9_.-]*", re.escape(self.pattern))
+            + "$"
+        )
 
 
 KEY_TABLE: tuple[KeyPattern, ...] = (
@@ -100,7 +103,7 @@ class Keys:
         head = self.root + "/"
         if not key.startswith(head):
             raise ValueError(f"{key!r} is not under {head!r}")
-        return key[len(head):]
+        return key[len(head) :]
 
     def raw(self, device: str) -> str:
         return f"{self.root}/raw/{check_name(device, 'device')}"

@@ -182,9 +182,7 @@ class SampleChunk(Message, kw_only=True):
 
     def times_ns(self) -> np.ndarray:
         """Sample times in ns, shape ``(n_samples,)``."""
-        return self.t0_ns + np.round(np.arange(self.n_samples) * (1e9 / self.rate)).astype(
-            np.int64
-        )
+        return self.t0_ns + np.round(np.arange(self.n_samples) * (1e9 / self.rate)).astype(np.int64)
 
 
 # ---------------------------------------------------------------------------
@@ -585,4 +583,3 @@ def schema_of(cls: type[Message]) -> dict[str, Any]:
     schema = msgspec.json.schema(cls, ref_template="#/$defs/{name}")
     schema.setdefault("$schema", "https://json-schema.org/draft/2020-12/schema")
     return _plain_json(schema)
-

@@ -46,6 +46,7 @@ from common.keys import lookup
 log = logging.getLogger("mimics.service")
 
 STOP_TIMEOUT_S = 2.0
+PARENT_ENV = "MIMICS_PARENT_PID"  # set by `mimics up` for its children
 
 
 class NoSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -261,6 +262,14 @@ class Service:
         return f"{self.instance}: " + (" | ".join(parts) if parts else "no traffic")
 
 
+async def _orphan_watch(parent_pid: int, stop: asyncio.Event) -> None:
+    """Stop when the parent that started us (``mimics up``) is gone, so no child outlives it."""
+    while os.getppid() == parent_pid:
+        await asyncio.sleep(0.5)
+    log.warning("parent process %d is gone: stopping", parent_pid)
+    stop.set()
+
+
 async def _stats_logger(service: Service, interval_s: float) -> None:
     while True:
         await asyncio.sleep(interval_s)
@@ -302,13 +311,14 @@ async def run_service(
             for name in service.inputs
         ]
         tasks.append(loop.create_task(_stats_logger(service, config.up.stats_interval_s)))
+        parent = os.environ.get(PARENT_ENV)
+        if parent and parent.isdigit():
+            tasks.append(loop.create_task(_orphan_watch(int(parent), stop)))
         bus.token(service.keys.health(service.instance))
         log.info("%s: running (zenoh %s, %s)", service.instance, config.zenoh.mode, bus.zid)
         runner = loop.create_task(service.run(), name="run")
         stopper = loop.create_task(stop.wait(), name="stop")
-        done, _ = await asyncio.wait(
-            {runner, stopper, *tasks}, return_when=asyncio.FIRST_COMPLETED
-        )
+        done, _ = await asyncio.wait({runner, stopper, *tasks}, return_when=asyncio.FIRST_COMPLETED)
         for t in done:
             if t is not stopper and not t.cancelled() and t.exception() is not None:
                 log.error("%s: %s failed", service.instance, t.get_name(), exc_info=t.exception())
@@ -346,13 +356,27 @@ def add_common_flags(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("station and network")
     g.add_argument("--config", metavar="FILE", help="station TOML file (default: built-in)")
     g.add_argument(
-        "--set", metavar="SECTION.KEY=VALUE", action="append", default=[], dest="overrides",
+        "--set",
+        metavar="SECTION.KEY=VALUE",
+        action="append",
+        default=[],
+        dest="overrides",
         help="override a config field (repeatable)",
     )
-    g.add_argument("--connect", metavar="ENDPOINT", action="append", default=[],
-                   help="zenoh endpoint to connect to, e.g. tcp/10.0.0.2:7447 (repeatable)")
-    g.add_argument("--listen", metavar="ENDPOINT", action="append", default=[],
-                   help="zenoh endpoint to listen on (repeatable)")
+    g.add_argument(
+        "--connect",
+        metavar="ENDPOINT",
+        action="append",
+        default=[],
+        help="zenoh endpoint to connect to, e.g. tcp/10.0.0.2:7447 (repeatable)",
+    )
+    g.add_argument(
+        "--listen",
+        metavar="ENDPOINT",
+        action="append",
+        default=[],
+        help="zenoh endpoint to listen on (repeatable)",
+    )
     g.add_argument("--mode", choices=["peer", "client"], help="zenoh mode")
     g.add_argument("--prefix", help="key prefix (default mimics)")
     g.add_argument("--station", help="station id (default s1)")

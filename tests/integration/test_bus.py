@@ -13,16 +13,18 @@ from common.config import StationConfig
 
 def chunk(i: int) -> m.SampleChunk:
     data = np.full((8, 2), i, dtype=np.float32)
-    return m.SampleChunk(device="physio", t0_ns=i, rate=256.0, first_sample=8 * i,
-                         data=m.NDArray.from_numpy(data))
+    return m.SampleChunk(
+        device="physio", t0_ns=i, rate=256.0, first_sample=8 * i, data=m.NDArray.from_numpy(data)
+    )
 
 
 def stat(bus: Bus, key: str, direction: str = "in") -> m.KeyStats:
     return next(s for s in bus.key_stats() if s.key == key and s.direction == direction)
 
 
-async def test_pubsub_delivers_in_order_with_envelope(bus: Bus, bus2: Bus,
-                                                      station: StationConfig) -> None:
+async def test_pubsub_delivers_in_order_with_envelope(
+    bus: Bus, bus2: Bus, station: StationConfig
+) -> None:
     """Messages arrive decoded, in order, stamped with seq from 0 and a wall-clock t_ns."""
     k = station.keys()
     sub = bus2.subscribe(k.raw("physio"), m.SampleChunk)
@@ -39,8 +41,9 @@ async def test_pubsub_delivers_in_order_with_envelope(bus: Bus, bus2: Bus,
     assert s.staleness_s >= 0
 
 
-async def test_rejections_are_counted_and_iteration_carries_on(bus: Bus, bus2: Bus,
-                                                               station: StationConfig) -> None:
+async def test_rejections_are_counted_and_iteration_carries_on(
+    bus: Bus, bus2: Bus, station: StationConfig
+) -> None:
     """Garbage and wrong-type payloads are counted as rejected; the next good one arrives."""
     k = station.keys()
     sub = bus2.subscribe(k.game_events(), m.GameEvent)
@@ -55,8 +58,9 @@ async def test_rejections_are_counted_and_iteration_carries_on(bus: Bus, bus2: B
     assert (s.messages, s.rejected) == (3, 2)
 
 
-async def test_seq_gaps_are_counted_per_publisher(bus: Bus, bus2: Bus,
-                                                  station: StationConfig) -> None:
+async def test_seq_gaps_are_counted_per_publisher(
+    bus: Bus, bus2: Bus, station: StationConfig
+) -> None:
     """Missing seq numbers count as gaps; a second publisher on the same key is no gap."""
     k = station.keys()
     key = k.command_difficulty()
@@ -74,8 +78,9 @@ async def test_seq_gaps_are_counted_per_publisher(bus: Bus, bus2: Bus,
     assert s.gaps == 4
 
 
-async def test_fifo_keeps_everything_latest_keeps_the_newest(bus: Bus, bus2: Bus,
-                                                             station: StationConfig) -> None:
+async def test_fifo_keeps_everything_latest_keeps_the_newest(
+    bus: Bus, bus2: Bus, station: StationConfig
+) -> None:
     """With a consumer that is not reading, fifo keeps all; latest keeps the newest N."""
     k = station.keys()
     fifo = bus2.subscribe(k.raw("physio"), m.SampleChunk, delivery="fifo")
@@ -116,12 +121,14 @@ async def test_drop_publisher_never_blocks(bus: Bus, bus2: Bus, station: Station
     assert stat(bus, k.raw("physio"), "out").messages == 3000
 
 
-async def test_query_with_and_without_queryable(bus: Bus, bus2: Bus,
-                                                station: StationConfig) -> None:
+async def test_query_with_and_without_queryable(
+    bus: Bus, bus2: Bus, station: StationConfig
+) -> None:
     """A query gets the queryable's reply; with none it returns [] without waiting long."""
     k = station.keys()
-    info = m.StreamInfo(device="physio", kind="physio", source="sim", rate=256.0,
-                        channels=["ECG"], units=["mV"])
+    info = m.StreamInfo(
+        device="physio", kind="physio", source="sim", rate=256.0, channels=["ECG"], units=["mV"]
+    )
 
     async def handler(q):  # type: ignore[no-untyped-def]
         return info
@@ -138,8 +145,9 @@ async def test_query_with_and_without_queryable(bus: Bus, bus2: Bus,
     assert loop.time() - t0 < 1.5
 
 
-async def test_query_handler_errors_and_payloads(bus: Bus, bus2: Bus,
-                                                 station: StationConfig) -> None:
+async def test_query_handler_errors_and_payloads(
+    bus: Bus, bus2: Bus, station: StationConfig
+) -> None:
     """A handler that raises sends an error reply; the queryable keeps serving."""
     k = station.keys()
     calls: list[bytes | None] = []
@@ -153,8 +161,9 @@ async def test_query_handler_errors_and_payloads(bus: Bus, bus2: Bus,
     bus.serve(k.control("x"), handler)
     replies: list = []
     for _ in range(50):
-        replies = await bus2.query(k.control("x"), m.ControlReply,
-                                   payload=m.ControlRequest(), timeout=1.0)
+        replies = await bus2.query(
+            k.control("x"), m.ControlReply, payload=m.ControlRequest(), timeout=1.0
+        )
         if replies:
             break
     assert replies[0].error is not None and "boom" in replies[0].error

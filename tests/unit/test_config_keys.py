@@ -104,10 +104,21 @@ def test_key_table_matches_design_table() -> None:
     """Every key of DESIGN §3 is in the table (and nothing is listed twice)."""
     patterns = [r.pattern for r in KEY_TABLE]
     assert len(patterns) == len(set(patterns))
-    for p in ["raw/{device}", "info/{device}", "features/{family}", "haptics/trial",
-              "haptics/assistance", "state/{estimator}", "state/compact", "command/difficulty",
-              "command/assistance", "game/events", "sim/subject", "control/{service}",
-              "health/{service}"]:
+    for p in [
+        "raw/{device}",
+        "info/{device}",
+        "features/{family}",
+        "haptics/trial",
+        "haptics/assistance",
+        "state/{estimator}",
+        "state/compact",
+        "command/difficulty",
+        "command/assistance",
+        "game/events",
+        "sim/subject",
+        "control/{service}",
+        "health/{service}",
+    ]:
         assert p in patterns
 
 

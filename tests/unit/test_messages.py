@@ -20,22 +20,54 @@ def examples() -> list[m.Message]:
     """One valid instance of every message type, with non-default envelope values."""
     env = {"seq": 7, "t_ns": 1_700_000_000_123_456_789}
     return [
-        m.StreamInfo(**env, device="physio", kind="physio", source="sim", rate=256.0,
-                     channels=["ECG", "EDA"], units=["mV", "uS"]),
+        m.StreamInfo(
+            **env,
+            device="physio",
+            kind="physio",
+            source="sim",
+            rate=256.0,
+            channels=["ECG", "EDA"],
+            units=["mV", "uS"],
+        ),
         m.SampleChunk(**env, device="physio", t0_ns=5, rate=256.0, first_sample=512, data=ARR),
-        m.FeatureVector(**env, family="physio", window="period", t_start_ns=1, t_end_ns=2,
-                        names=["hr", "sdnn"], values=[71.5, math.nan], valid=[True, False],
-                        flags=["", "too_few_beats"], period=3),
-        m.TrialParameters(**env, trial=4, period=1, t_start_ns=0, t_end_ns=9, success=True,
-                          names=["path_length"], values=[0.42]),
+        m.FeatureVector(
+            **env,
+            family="physio",
+            window="period",
+            t_start_ns=1,
+            t_end_ns=2,
+            names=["hr", "sdnn"],
+            values=[71.5, math.nan],
+            valid=[True, False],
+            flags=["", "too_few_beats"],
+            period=3,
+        ),
+        m.TrialParameters(
+            **env,
+            trial=4,
+            period=1,
+            t_start_ns=0,
+            t_end_ns=9,
+            success=True,
+            names=["path_length"],
+            values=[0.42],
+        ),
         m.AssistanceState(**env, stiffness=120.0, completion_time=3.2, force=4.0, force_max=20.0),
-        m.UserState(**env, estimator="lda", period=2, label="optimal",
-                    classes=["under", "optimal", "over"], probabilities=[0.1, 0.8, 0.1],
-                    difficulty_delta=1, confidence=0.8),
+        m.UserState(
+            **env,
+            estimator="lda",
+            period=2,
+            label="optimal",
+            classes=["under", "optimal", "over"],
+            probabilities=[0.1, 0.8, 0.1],
+            difficulty_delta=1,
+            confidence=0.8,
+        ),
         m.CompactState(**env, period=2, names=["challenge"], values=[0.3]),
         m.DifficultyCommand(**env, source="rl", level=5, period=2, reason="q"),
-        m.AssistanceCommand(**env, source="therapist", mode="guidance", enabled=True,
-                            params={"k": 1.5}),
+        m.AssistanceCommand(
+            **env, source="therapist", mode="guidance", enabled=True, params={"k": 1.5}
+        ),
         m.PeriodStart(**env, period=1, kind="task", difficulty=3, duration_s=60.0),
         m.PeriodEnd(**env, period=1, kind="task", difficulty=3),
         m.Spawn(**env, ball=10, period=1, difficulty=3, speed=0.4, x=0.1),
@@ -44,16 +76,39 @@ def examples() -> list[m.Message]:
         m.Miss(**env, ball=11, period=1),
         m.PreferenceAnswer(**env, period=1, answer="harder"),
         m.DifficultyApplied(**env, period=2, level=5, previous=3, source="rl", held=False),
-        m.SubjectLatent(**env, subject="s", population="healthy", difficulty=3.0, skill=4.0,
-                        challenge=-1.0, arousal=0.3, valence=0.2, effort=0.5, fatigue=0.1,
-                        p_catch=0.8, p_place=0.7, heart_rate_bpm=75.0, hrv_scale=1.0,
-                        lf_hf_ratio=1.5, scl_us=5.0, scr_rate_per_min=2.0,
-                        scr_amplitude_us=0.3, resp_rate_bpm=15.0, resp_depth=1.0,
-                        skin_temp_c=33.0),
+        m.SubjectLatent(
+            **env,
+            subject="s",
+            population="healthy",
+            difficulty=3.0,
+            skill=4.0,
+            challenge=-1.0,
+            arousal=0.3,
+            valence=0.2,
+            effort=0.5,
+            fatigue=0.1,
+            p_catch=0.8,
+            p_place=0.7,
+            heart_rate_bpm=75.0,
+            hrv_scale=1.0,
+            lf_hf_ratio=1.5,
+            scl_us=5.0,
+            scr_rate_per_min=2.0,
+            scr_amplitude_us=0.3,
+            resp_rate_bpm=15.0,
+            resp_depth=1.0,
+            skin_temp_c=33.0,
+        ),
         m.ControlRequest(**env, set={"active": "rl"}),
         m.ControlReply(**env, service="bridge", ok=True, settings={"active": "rl"}),
-        m.ServiceStats(**env, service="x", pid=1, host="h", started_ns=3,
-                       keys=[m.KeyStats(key="a/b", direction="in", messages=3, gaps=1)]),
+        m.ServiceStats(
+            **env,
+            service="x",
+            pid=1,
+            host="h",
+            started_ns=3,
+            keys=[m.KeyStats(key="a/b", direction="in", messages=3, gaps=1)],
+        ),
     ]
 
 
@@ -103,16 +158,32 @@ def test_ndarray_big_endian_is_converted() -> None:
         (msgspec.msgpack.encode(["NoSuchTag", 0, 0]), "unknown tag"),
         (msgspec.msgpack.encode(["Miss", 0, 0, "one", 2]), "wrong field type"),
         (msgspec.msgpack.encode(["Miss", 0, 0]), "missing required fields"),
-        (msgspec.msgpack.encode(["SampleChunk", 0, 0, "d", 0, 256.0, 0,
-                                 ["<f4", [4, 2], b"\x00" * 3]]), "array bytes do not match shape"),
-        (msgspec.msgpack.encode(["SampleChunk", 0, 0, "d", 0, 256.0, 0,
-                                 ["object", [1, 1], b"\x00" * 8]]), "dtype not allowed"),
-        (msgspec.msgpack.encode(["StreamInfo", 0, 0, "d", "physio", "sim", -1.0, [], []]),
-         "negative rate"),
-        (msgspec.msgpack.encode(["UserState", 0, 0, "lda", 1, "bogus", ["a", "b"]]),
-         "label not among classes"),
-        (msgspec.msgpack.encode(["FeatureVector", 0, 0, "physio", "period", 0, 1,
-                                 ["hr"], [float("nan")], [True]]), "NaN flagged valid"),
+        (
+            msgspec.msgpack.encode(
+                ["SampleChunk", 0, 0, "d", 0, 256.0, 0, ["<f4", [4, 2], b"\x00" * 3]]
+            ),
+            "array bytes do not match shape",
+        ),
+        (
+            msgspec.msgpack.encode(
+                ["SampleChunk", 0, 0, "d", 0, 256.0, 0, ["object", [1, 1], b"\x00" * 8]]
+            ),
+            "dtype not allowed",
+        ),
+        (
+            msgspec.msgpack.encode(["StreamInfo", 0, 0, "d", "physio", "sim", -1.0, [], []]),
+            "negative rate",
+        ),
+        (
+            msgspec.msgpack.encode(["UserState", 0, 0, "lda", 1, "bogus", ["a", "b"]]),
+            "label not among classes",
+        ),
+        (
+            msgspec.msgpack.encode(
+                ["FeatureVector", 0, 0, "physio", "period", 0, 1, ["hr"], [float("nan")], [True]]
+            ),
+            "NaN flagged valid",
+        ),
     ],
 )
 def test_invalid_payloads_are_rejected(payload: bytes, why: str) -> None:
@@ -130,8 +201,9 @@ def test_wrong_type_for_key_is_rejected() -> None:
 
 def test_old_payload_without_new_trailing_fields_still_decodes() -> None:
     """A payload from before a defaulted field was added decodes with the default."""
-    full = msgspec.msgpack.decode(m.encode(m.DifficultyApplied(
-        period=1, level=2, previous=1, source="rl")))
+    full = msgspec.msgpack.decode(
+        m.encode(m.DifficultyApplied(period=1, level=2, previous=1, source="rl"))
+    )
     old = full[:-2]  # drop `held` and `reason`, as an older publisher would
     out = m.decode(msgspec.msgpack.encode(old))
     assert out.held is False and out.reason == ""
@@ -176,7 +248,7 @@ def test_fuzz_mutated_valid_payloads_raise_only_rejection(
     for pos, val in flips:
         buf[pos % len(buf)] = val
     if cut:
-        del buf[-min(cut, len(buf) - 1):]
+        del buf[-min(cut, len(buf) - 1) :]
     try:
         out = m.decode(bytes(buf))
     except m.MessageRejected:

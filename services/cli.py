@@ -1,0 +1,312 @@
+"""The `mimics` command: the composition root. Services are imported lazily.
+
+Every subcommand has ``--help`` and the common flags ``--config``, ``--set``,
+``--connect``, ``--listen``, ``--mode``, ``--prefix``, ``--station``. Exit codes:
+0 done, 1 a service failed, 2 bad configuration or arguments, 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import importlib
+import json
+import math
+import signal
+import sys
+import time
+from typing import Any
+
+from common import messages as m
+from common.config import ConfigError, StationConfig, with_zenoh
+from common.service import Service, add_common_flags, config_from_args, run_service, setup_logging
+
+#: service name → "module:Class"; `mimics up` and `mimics run` start these.
+SERVICES: dict[str, str] = {
+    "subject": "services.subject.service:SubjectService",
+    "recorder": "services.recorder.service:Recorder",
+    "monitor": "services.monitor.service:Monitor",
+}
+
+
+def service_class(name: str) -> type[Service]:
+    try:
+        target = SERVICES[name]
+    except KeyError:
+        known = ", ".join(sorted(SERVICES))
+        raise ConfigError(f"unknown service {name!r}; known services: {known}") from None
+    module, _, cls = target.partition(":")
+    return getattr(importlib.import_module(module), cls)  # type: ignore[no-any-return]
+
+
+def _connect_default(config: StationConfig) -> StationConfig:
+    """Processes other than routers join the station's router unless told otherwise."""
+    z = config.zenoh
+    if z.mode != "router" and not z.connect and not z.listen and config.up.router:
+        return with_zenoh(config, connect=(config.up.router,))
+    return config
+
+
+def _config(args: argparse.Namespace, extra: list[str] | None = None) -> StationConfig:
+    """The config from the common flags plus subcommand-made overrides."""
+    args.overrides = [*args.overrides, *(extra or [])]
+    return _connect_default(config_from_args(args))
+
+
+def _run(cls: type[Service], config: StationConfig) -> int:
+    config.section(cls.name, cls.Settings)  # a bad section is exit 2, before any network
+    with contextlib.suppress(KeyboardInterrupt):
+        return asyncio.run(run_service(cls, config))
+    return 130
+
+
+def _toml(value: str) -> str:
+    return json.dumps(value)  # a JSON string is a valid TOML basic string
+
+
+# ---------------------------------------------------------------------------
+# subcommands
+# ---------------------------------------------------------------------------
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    cls = service_class(args.service)
+    return _run(cls, _config(args))
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    extra = [f"service.recorder.path={_toml(args.out)}"]
+    if args.keys:
+        extra.append(f"service.recorder.keys={_toml(args.keys)}")
+    return _run(service_class("recorder"), _config(args, extra))
+
+
+VIEWER_SCHEMES = ("rerun://", "rerun+http://", "rerun+https://", "http://", "https://")
+
+
+def cmd_monitor(args: argparse.Namespace) -> int:
+    # `--connect URL` names a viewer, `--connect tcp/…` a zenoh endpoint: the schemes differ
+    viewers = [c for c in args.connect if c.startswith(VIEWER_SCHEMES)]
+    args.connect = [c for c in args.connect if not c.startswith(VIEWER_SCHEMES)]
+    if len(viewers) > 1 or (viewers and args.viewer):
+        raise ConfigError("mimics monitor: give one viewer URL")
+    args.viewer = args.viewer or (viewers[0] if viewers else None)
+    if not (args.save or args.serve or args.viewer or args.spawn):
+        raise ConfigError(
+            "mimics monitor: say where to: --save FILE.rrd, --serve PORT, "
+            "--connect rerun+http://HOST:PORT/proxy or --spawn"
+        )
+    extra = []
+    if args.save:
+        extra.append(f"service.monitor.save={_toml(args.save)}")
+    if args.serve:
+        extra.append(f"service.monitor.serve_port={int(args.serve)}")
+    if args.viewer:
+        extra.append(f"service.monitor.connect={_toml(args.viewer)}")
+    if args.spawn:
+        extra.append("service.monitor.spawn=true")
+    return _run(service_class("monitor"), _config(args, extra))
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from services.recorder import replay
+
+    config = _config(args)
+    remap = None
+    if args.remap:
+        src, sep, dst = args.remap.partition("=")
+        if not sep:
+            raise ConfigError(f"--remap {args.remap!r}: expected FROM=TO, e.g. mimics/s1=mimics/s2")
+        remap = (src, dst)
+    return replay.main(config, args.input, speed=args.speed, fast=args.fast, remap=remap)
+
+
+def cmd_schema(args: argparse.Namespace) -> int:
+    if args.type:
+        unknown = [t for t in args.type if t not in m.BY_TAG]
+        if unknown:
+            raise ConfigError(f"unknown message {unknown[0]!r}; known: {', '.join(m.BY_TAG)}")
+        schema = m.json_schema(tuple(m.BY_TAG[t] for t in args.type))
+    else:
+        schema = m.json_schema()
+    print(json.dumps(schema, indent=2, allow_nan=False))
+    return 0
+
+
+def cmd_router(args: argparse.Namespace) -> int:
+    from common.bus import Bus
+
+    listen = tuple(args.listen) or ("tcp/127.0.0.1:7447",)
+    config = config_from_args(args)
+    config = with_zenoh(config, mode="router", listen=listen, connect=tuple(args.connect))
+
+    async def serve() -> int:
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop.set)
+        try:
+            bus = await Bus.open(config.zenoh)
+        except Exception as exc:  # zenoh.ZError: port in use, bad endpoint
+            print(f"mimics router: cannot listen on {', '.join(listen)}: {exc}", file=sys.stderr)
+            return 1
+        print(f"mimics router {bus.zid} listening on {', '.join(listen)}", file=sys.stderr)
+        try:
+            await stop.wait()
+        finally:
+            await bus.close()
+        return 0
+
+    return asyncio.run(serve())
+
+
+def cmd_status(args: argparse.Namespace) -> int:
+    from common.bus import Bus
+
+    config = _config(args)
+    keys = config.keys()
+
+    async def ask() -> list[tuple[str, str, m.ServiceStats | None]]:
+        async with await Bus.open(config.zenoh) as bus:
+            # a peer needs a moment to learn the router's tokens; wait on the link, not a sleep
+            deadline = time.monotonic() + 2.0
+            while not list(bus.session.info.routers_zid()) and time.monotonic() < deadline:
+                await asyncio.sleep(0.05)
+            tokens = await bus.alive(keys.health_all(every_station=args.all), timeout=args.timeout)
+            out = []
+            for token in tokens:
+                parts = token.split("/")
+                station, service = parts[-3], parts[-1]
+                stats_key = "/".join([*parts[:-2], "stats", service])
+                replies = await bus.query(stats_key, m.ServiceStats, timeout=args.timeout)
+                stats = next((r.message for r in replies if r.message is not None), None)
+                out.append((station, service, stats))
+            return out
+
+    rows = asyncio.run(ask())
+    if args.json:
+        print(json.dumps([_as_json(st, sv, s) for st, sv, s in rows], indent=2, allow_nan=False))
+        return 0
+    if not rows:
+        where = ", ".join(config.zenoh.connect) or "multicast"
+        print(
+            f"no live services under {keys.prefix}/ (looked via {where}); is `mimics up` running?"
+        )
+        return 0
+    now = time.time_ns()
+    for station, service, s in rows:
+        if s is None:
+            print(f"{station}/{service}: alive, no figures (stats query unanswered)")
+            continue
+        up_s = (now - s.started_ns) / 1e9
+        print(f"{station}/{service}  pid {s.pid} on {s.host}, up {up_s:.0f} s")
+        for k in sorted(s.keys, key=lambda k: (k.direction, k.key)):
+            rel = k.key.removeprefix(f"{keys.prefix}/{station}/")
+            stale = "-" if math.isnan(k.staleness_s) else f"{k.staleness_s:.1f} s"
+            print(
+                f"    {k.direction:<3} {rel:<32} {k.messages:>9} msgs  rej {k.rejected:<5}"
+                f" gaps {k.gaps:<5} drop {k.dropped:<5} stale {stale}"
+            )
+    return 0
+
+
+def _as_json(station: str, service: str, s: m.ServiceStats | None) -> dict[str, Any]:
+    import msgspec
+
+    out: dict[str, Any] = {"station": station, "service": service, "stats": None}
+    if s is not None:
+        keys = [
+            {
+                k: (None if isinstance(v, float) and math.isnan(v) else v)
+                for k, v in msgspec.structs.asdict(ks).items()
+            }
+            for ks in s.keys
+        ]
+        out["stats"] = {**msgspec.structs.asdict(s), "keys": keys}
+    return out
+
+
+def cmd_up(args: argparse.Namespace) -> int:
+    from services.up import up
+
+    config = config_from_args(args)
+    for name in config.up.services:
+        cls = service_class(name)
+        config.section(name, cls.Settings)
+    return up(config, args, duration=args.duration)
+
+
+# ---------------------------------------------------------------------------
+# parser
+# ---------------------------------------------------------------------------
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="mimics",
+        description="Closed-loop, physiology-aware robot rehabilitation on Eclipse Zenoh.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def add(name: str, fn: Any, help_: str) -> argparse.ArgumentParser:
+        p = sub.add_parser(name, help=help_, description=help_)
+        add_common_flags(p)
+        p.set_defaults(fn=fn)
+        return p
+
+    p = add("up", cmd_up, "start the station's services (+ recorder, monitor) and watch them")
+    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+
+    p = add("run", cmd_run, "run one service in the foreground")
+    p.add_argument("service", help=f"one of: {', '.join(sorted(SERVICES))}")
+
+    add("router", cmd_router, "a zenoh router in a Python session (for labs without zenohd)")
+
+    p = add("status", cmd_status, "live services per station, with their per-key figures")
+    p.add_argument("--all", action="store_true", help="every station under the prefix")
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.add_argument("--timeout", type=float, default=1.0, metavar="S", help="query timeout")
+
+    p = add("record", cmd_record, "record every sample of the bus to MCAP, bytes unchanged")
+    p.add_argument("out", metavar="OUT.mcap")
+    p.add_argument("--keys", metavar="EXPR", help="key expression (default: <prefix>/**)")
+
+    p = add("replay", cmd_replay, "re-publish an MCAP recording with its timing")
+    p.add_argument("input", metavar="IN.mcap")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--speed", type=float, default=1.0, metavar="X", help="time scale (2 = 2×)")
+    g.add_argument("--fast", action="store_true", help="as fast as possible, lossless")
+    p.add_argument("--remap", metavar="FROM=TO", help="replace a key prefix, e.g. mimics/s1=x/s9")
+
+    p = add("monitor", cmd_monitor, "live view in rerun: save .rrd, serve gRPC, or connect")
+    p.add_argument("--save", metavar="FILE.rrd", help="write everything to an .rrd file")
+    p.add_argument("--serve", type=int, metavar="PORT", help="serve gRPC for a viewer to join")
+    p.add_argument(
+        "--viewer",
+        metavar="URL",
+        help="connect to a running viewer "
+        "(rerun+http://HOST:PORT/proxy; `--connect URL` does the same)",
+    )
+    p.add_argument("--spawn", action="store_true", help="spawn a local viewer (needs a display)")
+
+    p = add("schema", cmd_schema, "print the JSON Schema of every message (or of some)")
+    p.add_argument("type", nargs="*", help="message names (default: all)")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    setup_logging(args.verbose)
+    try:
+        return int(args.fn(args))
+    except ConfigError as exc:
+        print(f"mimics: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,202 @@
+"""`mimics up`: one station's services as child processes, watched until they stop.
+
+Order matters for "record everything": the embedded router comes first, then the
+recorder and the monitor (and `up` waits for their health tokens), then the
+station's services. Stopping goes the other way: producers get SIGINT first, and
+the recorder and monitor last, so they see every message and finalise their files.
+A child that exits on its own with a non-zero code stops the whole station and
+makes `up` exit 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import os
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from common.bus import Bus
+from common.config import StationConfig, ZenohSettings
+from common.service import PARENT_ENV
+
+GRACE_S = 5.0
+HEALTH_TIMEOUT_S = 20.0
+
+
+@dataclass
+class Child:
+    name: str
+    argv: list[str]
+    proc: asyncio.subprocess.Process | None = None
+    code: int | None = None
+    killed: bool = False
+    waiter: asyncio.Task[int] | None = field(default=None, repr=False)
+
+
+def expand(pattern: str, station: str) -> str:
+    return pattern.format(station=station, time=time.strftime("%Y%m%d-%H%M%S"))
+
+
+def _forwarded_flags(args: argparse.Namespace, connect: tuple[str, ...]) -> list[str]:
+    flags: list[str] = []
+    if args.config:
+        flags += ["--config", args.config]
+    for o in args.overrides:
+        flags += ["--set", o]
+    if args.prefix:
+        flags += ["--prefix", args.prefix]
+    if args.station:
+        flags += ["--station", args.station]
+    for c in connect:
+        flags += ["--connect", c]
+    if args.mode:
+        flags += ["--mode", args.mode]
+    if args.verbose:
+        flags.append("-v")
+    return flags
+
+
+def plan(
+    config: StationConfig, args: argparse.Namespace
+) -> tuple[list[Child], list[Child], dict[str, str]]:
+    """(observers, producers, files): the recorder/monitor and the station's services."""
+    connect = config.zenoh.connect or ((config.up.router,) if config.up.router else ())
+    flags = _forwarded_flags(args, connect)
+    base = [sys.executable, "-m", "services.cli"]
+    observers: list[Child] = []
+    files: dict[str, str] = {}
+    if config.up.record:
+        files["recording"] = expand(config.up.record, config.station)
+        observers.append(Child("recorder", [*base, "record", files["recording"], *flags]))
+    if config.up.monitor:
+        files["monitor"] = expand(config.up.monitor, config.station)
+        observers.append(Child("monitor", [*base, "monitor", "--save", files["monitor"], *flags]))
+    producers = [Child(n, [*base, "run", n, *flags]) for n in config.up.services]
+    for path in files.values():
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+    return observers, producers, files
+
+
+def say(text: str) -> None:
+    print(f"up: {text}", file=sys.stderr, flush=True)
+
+
+async def _start(child: Child) -> None:
+    # own session: a terminal's Ctrl-C reaches only `up`, which then stops the children
+    # in order; the parent pid lets a child stop itself if `up` dies without doing so
+    env = {**os.environ, PARENT_ENV: str(os.getpid())}
+    child.proc = await asyncio.create_subprocess_exec(*child.argv, env=env, start_new_session=True)
+    child.waiter = asyncio.create_task(child.proc.wait(), name=child.name)
+
+
+async def _wait_alive(
+    watch: object, names: set[str], config: StationConfig, alive: set[str]
+) -> None:
+    keys = config.keys()
+    wanted = {keys.health(n) for n in names}
+    deadline = time.monotonic() + HEALTH_TIMEOUT_S
+    while not wanted <= alive:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            missing = sorted(k.rsplit("/", 1)[-1] for k in wanted - alive)
+            say(f"still waiting for {', '.join(missing)} after {HEALTH_TIMEOUT_S:.0f} s")
+            return
+        with contextlib.suppress(TimeoutError):
+            key, is_alive = await watch.next(left)  # type: ignore[attr-defined]
+            (alive.add if is_alive else alive.discard)(key)
+
+
+async def _stop(children: list[Child]) -> None:
+    running = [c for c in children if c.proc is not None and c.proc.returncode is None]
+    for c in running:
+        with contextlib.suppress(ProcessLookupError):
+            c.proc.send_signal(signal.SIGINT)  # type: ignore[union-attr]
+    if running:
+        _, pending = await asyncio.wait([c.waiter for c in running], timeout=GRACE_S)  # type: ignore[misc]
+        for c in running:
+            if c.waiter in pending:
+                say(f"{c.name} did not stop within {GRACE_S:.0f} s: killing pid {c.proc.pid}")  # type: ignore[union-attr]
+                c.killed = True
+                with contextlib.suppress(ProcessLookupError):
+                    c.proc.kill()  # type: ignore[union-attr]
+                await c.waiter  # type: ignore[misc]
+    for c in children:
+        if c.proc is not None:
+            c.code = c.proc.returncode
+
+
+async def _up(config: StationConfig, args: argparse.Namespace, duration: float | None) -> int:
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    embed = bool(config.up.router) and not config.zenoh.connect and config.zenoh.mode != "client"
+    settings = ZenohSettings(mode="router", listen=(config.up.router,)) if embed else config.zenoh
+    try:
+        bus = await Bus.open(settings)
+    except Exception as exc:  # zenoh.ZError: the port is taken, typically
+        where = config.up.router if embed else ", ".join(config.zenoh.connect)
+        say(f"cannot open zenoh on {where}: {exc}")
+        if embed:
+            say(
+                "another `mimics up` or a zenohd may be running; stop it, or choose another "
+                "port with --set up.router=tcp/127.0.0.1:7448"
+            )
+        return 1
+    if embed:
+        say(f"router listening on {config.up.router} (station {config.prefix}/{config.station})")
+    observers, producers, files = plan(config, args)
+    everyone = observers + producers
+    alive: set[str] = set()
+    code = 0
+    try:
+        watch = bus.watch_alive(config.keys().health_all())
+        for c in observers:
+            await _start(c)
+        await _wait_alive(watch, {c.name for c in observers}, config, alive)
+        for c in producers:
+            await _start(c)
+        await _wait_alive(watch, {c.name for c in everyone}, config, alive)
+        names = ", ".join(c.name for c in everyone) or "nothing"
+        say(f"running: {names}" + (f" for {duration:g} s" if duration else "; Ctrl-C stops"))
+        waiters = {c.waiter: c for c in everyone if c.waiter is not None}
+        stopper = asyncio.create_task(stop.wait())
+        timer = asyncio.create_task(asyncio.sleep(duration if duration else 1e9))
+        done, _ = await asyncio.wait(
+            {stopper, timer, *waiters}, return_when=asyncio.FIRST_COMPLETED
+        )
+        for t in done:
+            if t in waiters:
+                c = waiters[t]
+                rc = t.result()
+                say(f"{c.name} exited on its own with code {rc}: stopping the station")
+                code = 1 if rc != 0 else code
+        stopper.cancel()
+        timer.cancel()
+    finally:
+        await _stop(producers)
+        await _stop(observers)
+        await bus.close()
+    for c in everyone:
+        if c.killed or (c.code not in (0, None)):
+            code = 1
+    summary = {c.name: c.code for c in everyone}
+    say(f"stopped; exit codes {json.dumps(summary)}")
+    for what, path in files.items():
+        if Path(path).exists():
+            say(f"{what}: {path} ({Path(path).stat().st_size / 1e6:.2f} MB)")
+    if "monitor" in files:
+        say(f"view it with: rerun {files['monitor']}")
+    return code
+
+
+def up(config: StationConfig, args: argparse.Namespace, *, duration: float | None) -> int:
+    with contextlib.suppress(KeyboardInterrupt):
+        return asyncio.run(_up(config, args, duration))
+    return 130
