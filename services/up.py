@@ -21,7 +21,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from common.bus import Bus
+from common.bus import AliveWatch, Bus
 from common.config import StationConfig, ZenohSettings
 from common.service import PARENT_ENV
 
@@ -96,19 +96,22 @@ async def _start(child: Child) -> None:
 
 
 async def _wait_alive(
-    watch: object, names: set[str], config: StationConfig, alive: set[str]
+    watch: AliveWatch, children: list[Child], config: StationConfig, alive: set[str]
 ) -> None:
+    """Until every child's health token is up, a child has exited, or the timeout."""
     keys = config.keys()
-    wanted = {keys.health(n) for n in names}
+    wanted = {keys.health(c.name) for c in children}
     deadline = time.monotonic() + HEALTH_TIMEOUT_S
     while not wanted <= alive:
+        if any(c.proc is not None and c.proc.returncode is not None for c in children):
+            return  # the main loop reports it
         left = deadline - time.monotonic()
         if left <= 0:
             missing = sorted(k.rsplit("/", 1)[-1] for k in wanted - alive)
             say(f"still waiting for {', '.join(missing)} after {HEALTH_TIMEOUT_S:.0f} s")
             return
         with contextlib.suppress(TimeoutError):
-            key, is_alive = await watch.next(left)  # type: ignore[attr-defined]
+            key, is_alive = await watch.next(min(left, 0.5))
             (alive.add if is_alive else alive.discard)(key)
 
 
@@ -159,10 +162,10 @@ async def _up(config: StationConfig, args: argparse.Namespace, duration: float |
         watch = bus.watch_alive(config.keys().health_all())
         for c in observers:
             await _start(c)
-        await _wait_alive(watch, {c.name for c in observers}, config, alive)
+        await _wait_alive(watch, observers, config, alive)
         for c in producers:
             await _start(c)
-        await _wait_alive(watch, {c.name for c in everyone}, config, alive)
+        await _wait_alive(watch, everyone, config, alive)
         names = ", ".join(c.name for c in everyone) or "nothing"
         say(f"running: {names}" + (f" for {duration:g} s" if duration else "; Ctrl-C stops"))
         waiters = {c.waiter: c for c in everyone if c.waiter is not None}

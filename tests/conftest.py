@@ -7,29 +7,18 @@ thread alive (an unclosed session) fails here, not as a hang at exit.
 
 from __future__ import annotations
 
-import os
-import socket
-import subprocess
-import sys
 import threading
 import time
 import uuid
 from collections.abc import AsyncIterator, Iterator
-from pathlib import Path
 
 import pytest
 
 from common.bus import Bus
 from common.config import StationConfig, ZenohSettings, load
+from tests.support import REPO, SHARED_DATA, free_port, python_env, spawn
 
-REPO = Path(__file__).resolve().parent.parent
-SHARED_DATA = REPO.parent / "shared" / "data"
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+__all__ = ["REPO", "SHARED_DATA", "free_port", "python_env", "spawn"]
 
 
 @pytest.fixture
@@ -89,18 +78,3 @@ def no_zenoh_threads_left() -> Iterator[None]:
             break
         time.sleep(0.05)
     assert not left, f"zenoh callback threads still alive (unclosed session?): {left}"
-
-
-def python_env() -> dict[str, str]:
-    """Environment for child processes: this repo importable, output unbuffered."""
-    env = dict(os.environ)
-    env["PYTHONUNBUFFERED"] = "1"
-    env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
-    return env
-
-
-def spawn(*args: str, **kwargs: object) -> subprocess.Popen[bytes]:
-    """Start ``python -m …`` (or any module) as a child process of the test."""
-    return subprocess.Popen(  # type: ignore[call-overload]
-        [sys.executable, *args], env=python_env(), cwd=REPO, **kwargs
-    )

@@ -1,0 +1,164 @@
+"""The `mimics` command: help, exit codes, a service alone, `up`, `status`."""
+
+from __future__ import annotations
+
+import asyncio
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from common import messages as m
+from common.bus import Bus
+from common.config import StationConfig
+from tests.support import REPO, python_env, spawn
+
+SUBCOMMANDS = ["up", "run", "router", "status", "record", "replay", "monitor", "schema"]
+
+
+def mimics(*args: str, timeout: float = 30) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "services.cli", *args],
+        capture_output=True, text=True, timeout=timeout, env=python_env(), cwd=REPO,
+    )
+
+
+@pytest.mark.parametrize("sub", SUBCOMMANDS)
+def test_every_subcommand_has_help_with_common_flags(sub: str) -> None:
+    """`mimics <sub> --help` works and lists the common flags."""
+    out = mimics(sub, "--help")
+    assert out.returncode == 0, out.stderr
+    for flag in ("--config", "--connect", "--listen", "--mode", "--prefix", "--station", "--set"):
+        assert flag in out.stdout, (sub, flag)
+
+
+def test_bad_config_is_one_line_and_exit_2(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """A bad station file or --set gives one clear line and exit code 2, before any network."""
+    f = tmp_path / "bad.toml"
+    f.write_text("[service.subject]\nrate_hz = 'fast'\n")
+    out = mimics("run", "subject", "--config", str(f))
+    assert out.returncode == 2
+    lines = [line for line in out.stderr.splitlines() if line.strip()]
+    assert lines == [f"mimics: {f}: service.subject.rate_hz: expected float, got str"]
+    out = mimics("run", "nosuch")
+    assert out.returncode == 2 and "unknown service 'nosuch'" in out.stderr
+    out = mimics("up", "--set", "zenoh.mode=bogus")
+    assert out.returncode == 2 and "zenoh.mode" in out.stderr
+
+
+def test_schema_prints_valid_json_for_every_message() -> None:
+    """`mimics schema` prints strict JSON naming every message type."""
+    import json
+
+    out = mimics("schema")
+    assert out.returncode == 0
+    schema = json.loads(out.stdout)
+    assert set(schema["$defs"]) >= {c.__name__ for c in m.ALL_MESSAGES}
+
+
+async def test_service_alone_serves_stats_and_stops_on_sigint(
+    router: Bus, bus: Bus, station: StationConfig, endpoint: str, prefix: str
+) -> None:
+    """`python -m services.subject` publishes, answers stats/control, stops on SIGINT in < 2 s."""
+    k = station.keys()
+    watch = bus.watch_alive(k.health_all())
+    sub = bus.subscribe(k.sim_subject(), m.SubjectLatent)
+    proc = spawn("-m", "services.subject", "--connect", endpoint, "--prefix", prefix,
+                 "--set", "service.subject.rate_hz=20")
+    try:
+        assert await watch.next(20) == (k.health("subject"), True)
+        first = await sub.next(10)
+        assert first.population == "healthy"
+        stats = await bus.query(k.stats("subject"), m.ServiceStats, timeout=2)
+        assert stats and stats[0].message.pid == proc.pid
+        reply = await bus.query(k.control("subject"), m.ControlReply, timeout=2,
+                                payload=m.ControlRequest(set={"difficulty": "9"}))
+        assert reply[0].message.ok and reply[0].message.settings["difficulty"] == "9"
+        bad = await bus.query(k.control("subject"), m.ControlReply, timeout=2,
+                              payload=m.ControlRequest(set={"nonsense": "1"}))
+        assert not bad[0].message.ok and "nonsense" in bad[0].message.error
+        for _ in range(100):  # the published state follows the new difficulty
+            if (await sub.next(5)).difficulty == 9:
+                break
+        else:
+            pytest.fail("sim/subject never showed difficulty 9")
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        code = await asyncio.to_thread(proc.wait, 10)
+        assert code == 0
+        assert time.monotonic() - t0 < 2.5
+        assert await watch.next(5) == (k.health("subject"), False)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+async def test_subject_follows_game_events(router: Bus, bus: Bus, station: StationConfig,
+                                           endpoint: str, prefix: str) -> None:
+    """Once the game speaks, the subject takes its difficulty and rests from game/events."""
+    k = station.keys()
+    watch = bus.watch_alive(k.health("subject"))
+    sub = bus.subscribe(k.sim_subject(), m.SubjectLatent, delivery="latest", maxlen=1)
+    events = bus.publisher(k.game_events(), m.GameEvent, congestion="block")
+    proc = spawn("-m", "services.subject", "--connect", endpoint, "--prefix", prefix)
+    try:
+        assert (await watch.next(20))[1] is True
+        assert await events.wait_matched(10)
+        events.put(m.PeriodStart(period=1, kind="task", difficulty=3, duration_s=60))
+        events.put(m.DifficultyApplied(period=1, level=7, previous=3, source="rl"))
+        for _ in range(100):
+            latent = await sub.next(5)
+            if latent.difficulty == 7:
+                break
+        else:
+            pytest.fail("subject did not take the applied difficulty")
+        reply = await bus.query(k.control("subject"), m.ControlReply, timeout=2)
+        assert reply[0].message.settings["following_game"] == "true"
+    finally:
+        proc.send_signal(signal.SIGINT)
+        await asyncio.to_thread(proc.wait, 10)
+
+
+async def test_up_runs_station_and_status_lists_it(prefix: str, endpoint: str) -> None:
+    """`mimics up --duration` starts the station's services, `status` sees them, exit 0."""
+    port_flag = f"up.router={endpoint!r}".replace("'", '"')
+    proc = spawn("-m", "services.cli", "up", "--duration", "6", "--prefix", prefix,
+                 "--set", port_flag, "--set", 'up.record=""', "--set", 'up.monitor=""',
+                 stderr=subprocess.PIPE, text=True)
+    try:
+        from common.config import ZenohSettings
+
+        async with await Bus.open(ZenohSettings(connect=(endpoint,))) as b:
+            from common.keys import Keys
+
+            k = Keys(prefix, "s1")
+            watch = b.watch_alive(k.health_all())
+            assert await watch.next(30) == (k.health("subject"), True)
+        out = await asyncio.to_thread(
+            mimics, "status", "--prefix", prefix, "--connect", endpoint)
+        assert out.returncode == 0, out.stderr
+        assert "s1/subject" in out.stdout and "sim/subject" in out.stdout
+        code = await asyncio.to_thread(proc.wait, 30)
+        err = proc.stderr.read()  # type: ignore[union-attr]
+        assert code == 0, err
+        assert 'exit codes {"subject": 0}' in err
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def test_up_exits_nonzero_when_a_service_crashes(prefix: str, endpoint: str) -> None:
+    """A service that fails at start makes `up` stop the station and exit 1."""
+    port_flag = f"up.router={endpoint!r}".replace("'", '"')
+    out = subprocess.run(
+        [sys.executable, "-m", "services.cli", "up", "--duration", "30", "--prefix", prefix,
+         "--set", port_flag, "--set", 'up.record=""', "--set", 'up.monitor=""',
+         "--set", 'service.subject.population="martian"'],
+        capture_output=True, text=True, timeout=60, env=python_env(), cwd=REPO,
+    )
+    assert out.returncode == 1, out.stderr
+    assert "subject exited on its own with code 1" in out.stderr
