@@ -17,13 +17,14 @@ game with twice as many levels has steps half as large.
 
 =============  ================================================================
 band           ``|x| <= 1``: the optimal-challenge band (flow)
-arousal        first order, tau 20 s, towards ``a_rest + r (h(x) - a_rest)``,
-               ``h`` a logistic from 0.1 (bored) through 0.4 (band) to 0.9
-               (overload), ``r`` the individual reactivity; 0.2 at rest
-effort         first order, tau 8 s, towards a bump: low when bored, about 0.9
-               in the band, highest just above it and collapsing beyond
-               ``x ~ 3.5`` (giving up, as in motivational intensity theory);
-               scaled down by fatigue; 0 at rest
+arousal        first order, tau 20 s, towards ``a_rest + r (h(x) - a_rest)``
+               softly bounded to (0, 1), ``h`` a logistic from 0.1 (bored)
+               through 0.4 (band) to 1 (overload), ``r`` the individual
+               reactivity; ``a_rest`` = 0.2, the target at rest
+effort         first order, tau 8 s: low when bored, 0.7-0.8 in the band, rising
+               to about 0.9 above it, collapsing beyond ``x ~ 5.5`` (giving up,
+               as in motivational intensity theory); scaled down by fatigue;
+               0 at rest
 valence        first order, tau 20 s, towards ``0.7 flow - 0.9 frustration -
                0.9 boredom - 0.3 fatigue``; boredom accumulates with tau 90 s
                while below the band, so valence drifts down over minutes
@@ -31,11 +32,21 @@ fatigue        ``dF/dt = f E (1 - F) - 0.1/min (1 - E) F``: builds with effort
                at the individual rate ``f``, recovers in minutes when resting
 skill          grows at the individual learning rate with effort near the band,
                saturating one level above the top
+p_catch        ``0.98 (1 - 0.15 impairment)(1 - 0.2 F) / (1 + exp((x - 1.5)/0.8))``
+p_place        ``0.97 (1 - 0.3 impairment)(1 - 0.25 F) / (1 + exp((x - 1)/0.8))``,
+               for a caught ball
+answers        ordered logit of the challenge averaged over the last minute of
+               play around the band edges (temperature ``0.25 + noise``), mixed
+               with a uniform lapse of probability ``answer_noise``
 =============  ================================================================
 
+Every physiological target below rises (HRV falls) strictly with the
+difficulty over ``-4 <= x <= 3``; far above, effort collapses and the
+effort-driven part of heart rate and breathing falls back.
+
 Physiology (targets for the simulated amplifier), with ``a = arousal - 0.2``:
-heart rate ``rest + 25 a + 10 E + 5 F`` bpm (up to about +30 bpm);
-HRV scale ``rest * exp(-1.2 a+ - 0.6 E)``; LF/HF ``rest * exp(1.2 a + 0.3 E)``
+heart rate ``rest + 28 a + 6 E + 5 F`` bpm (up to about +30 bpm);
+HRV scale ``rest * exp(-1.2 a+ - 0.3 E)``; LF/HF ``rest * exp(1.2 a + 0.3 E)``
 (about 1.5 at rest, 3-6 under stress); SCL ``rest * exp(0.9 a)``; SCR rate
 ``2 exp(2.6 a)`` per min (about 2 at rest, 10-16 aroused); SCR amplitude
 ``0.15 (SCL_rest / 6)^0.5 (1 + 2 a+)`` µS; respiration ``rest + 6 a + 5 E``
@@ -97,6 +108,16 @@ def _sig(z: float) -> float:
 
 def _clip(x: float, lo: float, hi: float) -> float:
     return lo if x < lo else hi if x > hi else x
+
+
+def _squash(a: float) -> float:
+    # Bounds arousal in (0, 1) yet keeps it strictly increasing, so that a more
+    # reactive subject still shows "harder" in physiology near saturation.
+    if a >= AROUSAL_REST:
+        return AROUSAL_REST + (1.0 - AROUSAL_REST) * math.tanh(
+            (a - AROUSAL_REST) / (1.0 - AROUSAL_REST)
+        )
+    return AROUSAL_REST - AROUSAL_REST * math.tanh((AROUSAL_REST - a) / AROUSAL_REST)
 
 
 def _relax(x: float, target: float, dt: float, tau: float) -> float:
@@ -498,10 +519,11 @@ class VirtualSubject:
             a_target, e_target, v_target, b_target = AROUSAL_REST, 0.0, VALENCE_REST, 0.0
             learn = 0.0
         else:
-            h = 0.1 + 0.85 * _sig(0.9 * (x - 0.8))
-            a_target = _clip(AROUSAL_REST + p.arousal_reactivity * (h - AROUSAL_REST), 0.0, 1.0)
-            bump = _sig(1.2 * (x + 1.5)) * (1.0 - _sig(1.2 * (x - 4.0)))
-            e_target = (0.05 + 0.9 * bump) * (1.0 - 0.5 * s.fatigue)
+            h = 0.08 + _sig(0.9 * (x - 0.8))
+            a_target = _squash(AROUSAL_REST + p.arousal_reactivity * (h - AROUSAL_REST))
+            engage = 0.05 + 0.75 * _sig(1.2 * (x + 1.5)) + 0.15 * _sig(x - 1.5)
+            give_up = _sig(2.5 * (x - 5.5))
+            e_target = engage * (1.0 - give_up) * (1.0 - 0.5 * s.fatigue)
             b_target = _sig(2.0 * (-x - 1.5))
             flow = math.exp(-0.5 * (x / 1.2) ** 2)
             frustration = _sig(2.0 * (x - 1.5))
@@ -578,7 +600,7 @@ class VirtualSubject:
             p_catch=self.p_catch,
             p_place=self.p_place,
             heart_rate_bpm=p.rest_hr_bpm + 28.0 * a + 6.0 * e + 5.0 * f,
-            hrv_scale=p.rest_hrv_scale * math.exp(-1.2 * a_pos - 0.6 * e),
+            hrv_scale=p.rest_hrv_scale * math.exp(-1.2 * a_pos - 0.3 * e),
             lf_hf_ratio=p.rest_lf_hf * math.exp(1.2 * a + 0.3 * e),
             scl_us=p.rest_scl_us * math.exp(0.9 * a),
             scr_rate_per_min=2.0 * math.exp(2.6 * a),
