@@ -318,6 +318,8 @@ class Subscription(Generic[T]):
             self._inbox.dropped = 0
             self._counter(self.key_expr).dropped += dropped
         for sample, recv_ns in batch:
+            if sample.kind != zenoh.SampleKind.PUT:
+                continue  # nobody here publishes deletes; they carry no message
             key = str(sample.key_expr)
             counter = self._counter(key)
             counter.messages += 1
@@ -325,8 +327,6 @@ class Subscription(Generic[T]):
             payload = sample.payload.to_bytes()
             att = sample.attachment
             source = att.to_bytes() if att is not None else b""
-            if sample.kind != zenoh.SampleKind.PUT:
-                continue
             if self._raw:
                 header = m.peek_header(payload)
                 if header is not None:

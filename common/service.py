@@ -85,12 +85,15 @@ class Input:
     absolute: bool = False  # raw inputs only: the key is not under <prefix>/<station>/
     name: str = ""
 
-    def __set_name__(self, owner: type, name: str) -> None:
-        object.__setattr__(self, "name", name)
+    def __post_init__(self) -> None:
+        # checked here, not in __set_name__, where Python 3.11 would wrap the ValueError
         if self.absolute and not self.raw:
-            raise ValueError(f"input {name}: absolute keys are only allowed for raw inputs")
+            raise ValueError(f"input {self.key!r}: absolute keys are only for raw inputs")
         if not self.absolute:
             _check_relative(self.key, self.type, self.raw)
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        object.__setattr__(self, "name", name)
 
     def __get__(self, obj: Any, owner: type | None = None) -> Any:
         if obj is None:
@@ -107,9 +110,11 @@ class Output:
     congestion: Congestion | None = None
     name: str = ""
 
+    def __post_init__(self) -> None:
+        _check_relative(self.key, self.type, False)
+
     def __set_name__(self, owner: type, name: str) -> None:
         object.__setattr__(self, "name", name)
-        _check_relative(self.key, self.type, False)
 
     def resolved_congestion(self) -> Congestion:
         if self.congestion is not None:
@@ -189,6 +194,8 @@ class Service:
                 self.full_key(out.key), out.type, congestion=out.resolved_congestion()
             )
         for name, inp in self.inputs.items():
+            if not hasattr(self, f"on_{name}_batch") and not hasattr(self, f"on_{name}"):
+                raise TypeError(f"{type(self).__name__} declares input {name!r} but no on_{name}")
             key = self.full_key(inp.key, absolute=inp.absolute)
             if inp.raw:
                 sub = self.bus.subscribe_raw(key, delivery=inp.delivery, maxlen=inp.maxlen)
@@ -200,8 +207,6 @@ class Service:
         sub = self._subscriptions[name]
         batch_handler = getattr(self, f"on_{name}_batch", None)
         handler = getattr(self, f"on_{name}", None)
-        if batch_handler is None and handler is None:
-            raise TypeError(f"{type(self).__name__} declares input {name!r} but no on_{name}")
         async for batch in sub.batches():
             if batch_handler is not None:
                 await self._guard(batch_handler, batch, name)
