@@ -1,10 +1,17 @@
 """The asyncio face of zenoh: publish, subscribe, query, serve, health (DESIGN §5).
 
 zenoh-python calls back on its own threads. This module is the one place that
-bridges them into asyncio, with :class:`_Inbox`: the binding's thread appends to a
+bridges them into asyncio, with :class:`_Inbox`: a thread appends to a
 ``collections.deque`` and wakes the loop only when a consumer is actually waiting,
 so a busy stream costs one ``call_soon_threadsafe`` per *batch*, not per sample
 (``../shared/notes/zenoh-python.md``: 23–68 k msg/s per-sample vs ~300 k batched).
+
+Subscriptions go one step further: zenoh queues their samples in a Rust FIFO
+channel, and a pump thread waits on it with the GIL released and moves everything
+that has arrived in one go (:func:`_pump`). A Python callback per sample would
+take the GIL once per sample; on this 2-core machine the pump delivered ~1.5× the
+raw-bytes rate of the callback bridge (tests/bench/bus.py, same run). Queries,
+queryables and liveliness keep plain callbacks: they are rare.
 
 Delivery (DESIGN §5): sample streams are published with congestion control DROP
 and read through a bounded buffer where the newest data wins (``latest``); commands
@@ -28,6 +35,7 @@ from collections.abc import AsyncIterator, Awaitable, Callable
 from dataclasses import dataclass, field
 from typing import Any, Generic, Literal, TypeVar
 
+import msgspec
 import zenoh
 
 from common import messages as m
@@ -40,6 +48,7 @@ Congestion = Literal["drop", "block"]
 T = TypeVar("T")
 
 _REPLY_ANY_KEY = zenoh.ReplyKeyExpr.ANY
+_PUT = zenoh.SampleKind.PUT
 
 
 # ---------------------------------------------------------------------------
@@ -134,6 +143,18 @@ class _Inbox(Generic[T]):
             with contextlib.suppress(RuntimeError):  # loop already closed at exit
                 self._loop.call_soon_threadsafe(self._event.set)
 
+    def push_many(self, batch: list[T]) -> None:
+        """Called on a pump thread with everything the channel held."""
+        if self._maxlen is not None:
+            over = len(self._items) + len(batch) - self._maxlen
+            if over > 0:
+                self.dropped += over
+        self._items.extend(batch)
+        if self._waiting:
+            self._waiting = False
+            with contextlib.suppress(RuntimeError):
+                self._loop.call_soon_threadsafe(self._event.set)
+
     def close(self) -> None:
         """Called on the loop or a thread: wakes the consumer, which then stops."""
         self._closed = True
@@ -186,16 +207,20 @@ class Publisher:
         key: str,
         message_type: Any,
         congestion: Congestion,
+        express: bool | None = None,
     ) -> None:
         self.key = key
         self.message_type = message_type
         self._bus = bus
         cc = zenoh.CongestionControl.DROP if congestion == "drop" else zenoh.CongestionControl.BLOCK
         prio = zenoh.Priority.DATA if congestion == "drop" else zenoh.Priority.INTERACTIVE_HIGH
+        # express (no batching) suits rare events: it cuts latency but caps a bulk BLOCK
+        # stream at ~25 k msg/s (tests/bench/bus.py), so bulk senders pass express=False
+        self.express = congestion == "block" if express is None else express
         self._pub = bus.session.declare_publisher(
-            key, congestion_control=cc, priority=prio, express=congestion == "block"
+            key, congestion_control=cc, priority=prio, express=self.express
         )
-        self._source = os.urandom(8)
+        self._source = zenoh.ZBytes(os.urandom(8))  # converted once, not on every put
         self._seq = 0
         self.counter = bus._counter(key, "out")
 
@@ -259,9 +284,13 @@ class Publisher:
 # ---------------------------------------------------------------------------
 
 
-@dataclass(slots=True, frozen=True)
-class RawSample:
-    """A sample as it arrived: the key, the payload bytes unchanged, and times."""
+class RawSample(msgspec.Struct, frozen=True, gc=False):
+    """A sample as it arrived: the key, the payload bytes unchanged, and times.
+
+    ``recv_ns`` is the wall-clock time the batch holding the sample was taken off
+    the inbox (samples are taken as soon as they arrive, so this is within the
+    loop's latency of the arrival; one clock read per batch keeps the hot path short).
+    """
 
     key: str
     payload: bytes
@@ -292,17 +321,28 @@ class Subscription(Generic[T]):
         self.delivery = delivery
         self._bus = bus
         self._raw = raw
-        self._inbox: _Inbox[tuple[zenoh.Sample, int]] = _Inbox(
+        self._inbox: _Inbox[zenoh.Sample] = _Inbox(
             bus.loop, maxlen if delivery == "latest" else None
         )
         self._counters: dict[str, KeyCounter] = {}
         self._pending: collections.deque[Any] = collections.deque()
-        inbox = self._inbox
-
-        def on_sample(sample: zenoh.Sample) -> None:
-            inbox.push((sample, time.time_ns()))
-
-        self._sub = bus.session.declare_subscriber(key_expr, zenoh.handlers.Callback(on_sample))
+        # without wildcards the subscribed key is every sample's key: no per-sample str()
+        wild = "*" in key_expr or "$" in key_expr
+        self._fixed: KeyCounter | None = None if wild else self._counter(key_expr)
+        # zenoh queues samples in Rust (no GIL); one pump thread per subscription moves
+        # them to the inbox a batch at a time. FIFO capacity bounds memory: when full,
+        # zenoh holds back delivery (BLOCK publishers wait, DROP ones drop) — never a
+        # silent loss on this side.
+        self._sub = bus.session.declare_subscriber(
+            key_expr, zenoh.handlers.FifoChannel(CHANNEL_CAPACITY)
+        )
+        self._pump = threading.Thread(
+            target=_pump,
+            args=(self._sub.handler, self._inbox),
+            daemon=True,
+            name=f"mimics-pump {key_expr}",
+        )
+        self._pump.start()
 
     def _counter(self, key: str) -> KeyCounter:
         c = self._counters.get(key)
@@ -310,37 +350,67 @@ class Subscription(Generic[T]):
             c = self._counters[key] = self._bus._counter(key, "in")
         return c
 
-    def _convert(self, batch: list[tuple[zenoh.Sample, int]]) -> list[Any]:
-        out: list[Any] = []
+    def _convert(self, batch: list[zenoh.Sample]) -> list[Any]:
         mono = time.monotonic_ns()
-        dropped = self._inbox.dropped
-        if dropped:
-            self._inbox.dropped = 0
-            self._counter(self.key_expr).dropped += dropped
-        for sample, recv_ns in batch:
-            if sample.kind != zenoh.SampleKind.PUT:
-                continue  # nobody here publishes deletes; they carry no message
-            key = str(sample.key_expr)
-            counter = self._counter(key)
-            counter.messages += 1
-            counter.last_mono_ns = mono
+        inbox = self._inbox
+        if inbox.dropped:
+            self._counter(self.key_expr).dropped += inbox.dropped
+            inbox.dropped = 0
+        fixed = self._fixed
+        if fixed is not None:
+            fixed.messages += len(batch)
+            fixed.last_mono_ns = mono
+        if self._raw:
+            return self._convert_raw(batch, fixed, mono)
+        out: list[Any] = []
+        append = out.append
+        expected = self.expected
+        decode = m.decode
+        key = self.key_expr
+        counter = fixed
+        for sample in batch:
+            if fixed is None:
+                key = str(sample.key_expr)
+                counter = self._counter(key)
+                counter.messages += 1
+                counter.last_mono_ns = mono
+            # no kind check (0.2 us): nobody publishes deletes, and one would carry
+            # an empty payload, which is counted as a rejection like any other
+            try:
+                msg = decode(sample.payload.to_bytes(), expected)
+            except m.MessageRejected as exc:
+                counter.rejected += 1  # type: ignore[union-attr]
+                self._bus._rejections.warn(key, str(exc))
+                continue
+            att = sample.attachment
+            counter.count_seq(att.to_bytes() if att is not None else b"", msg.seq)  # type: ignore[union-attr]
+            append(msg)
+        return out
+
+    def _convert_raw(
+        self, batch: list[zenoh.Sample], fixed: KeyCounter | None, mono: int
+    ) -> list[RawSample]:
+        out: list[RawSample] = []
+        append = out.append
+        recv_ns = time.time_ns()
+        peek = m.peek_header
+        key = self.key_expr
+        counter = fixed
+        for sample in batch:
+            if fixed is None:
+                key = str(sample.key_expr)
+                counter = self._counter(key)
+                counter.messages += 1
+                counter.last_mono_ns = mono
+            if sample.kind != _PUT:
+                continue
             payload = sample.payload.to_bytes()
             att = sample.attachment
             source = att.to_bytes() if att is not None else b""
-            if self._raw:
-                header = m.peek_header(payload)
-                if header is not None:
-                    counter.count_seq(source, header[1])
-                out.append(RawSample(key, payload, recv_ns, source))
-                continue
-            try:
-                msg = m.decode(payload, self.expected)
-            except m.MessageRejected as exc:
-                counter.rejected += 1
-                self._bus._rejections.warn(key, str(exc))
-                continue
-            counter.count_seq(source, msg.seq)
-            out.append(msg)
+            header = peek(payload)
+            if header is not None:
+                counter.count_seq(source, header[1])  # type: ignore[union-attr]
+            append(RawSample(key, payload, recv_ns, source))
         return out
 
     async def batches(self, limit: int = 4096) -> AsyncIterator[list[T]]:
@@ -395,6 +465,28 @@ class Subscription(Generic[T]):
 # ---------------------------------------------------------------------------
 # Queries
 # ---------------------------------------------------------------------------
+
+
+CHANNEL_CAPACITY = 1 << 16
+PUMP_BATCH = 4096
+
+
+def _pump(handler: Any, inbox: _Inbox[Any]) -> None:
+    """Move samples from zenoh's channel to the inbox, a batch per GIL acquisition.
+
+    ``recv`` waits in Rust with the GIL released; ``try_recv`` then empties what
+    else has arrived, so a busy stream costs one hand-off per batch, not per sample.
+    """
+    recv, try_recv = handler.recv, handler.try_recv
+    with contextlib.suppress(zenoh.ZError):  # the channel closes when undeclared
+        while True:
+            batch = [recv()]
+            while len(batch) < PUMP_BATCH:
+                item = try_recv()
+                if item is None:
+                    break
+                batch.append(item)
+            inbox.push_many(batch)
 
 
 @dataclass(slots=True, frozen=True)
@@ -526,9 +618,15 @@ class Bus:
 
     # -- entities -----------------------------------------------------------
 
-    def publisher(self, key: str, message_type: Any, *, congestion: Congestion) -> Publisher:
-        """A publisher; ``congestion="drop"`` for sample streams, ``"block"`` for events."""
-        pub = Publisher(self, key, message_type, congestion)
+    def publisher(
+        self, key: str, message_type: Any, *, congestion: Congestion, express: bool | None = None
+    ) -> Publisher:
+        """A publisher; ``congestion="drop"`` for sample streams, ``"block"`` for events.
+
+        ``express`` (default: on for BLOCK) sends each message at once instead of
+        batching; turn it off for bulk lossless streams such as a fast replay.
+        """
+        pub = Publisher(self, key, message_type, congestion, express)
         self._closeables.append(pub)
         return pub
 

@@ -73,7 +73,11 @@ def no_zenoh_threads_left() -> Iterator[None]:
     yield
     deadline = time.monotonic() + 3.0
     while True:
-        left = [t.name for t in threading.enumerate() if "pyo3" in t.name and t.is_alive()]
+        left = [
+            t.name
+            for t in threading.enumerate()
+            if ("pyo3" in t.name or t.name.startswith("mimics-pump")) and t.is_alive()
+        ]
         if not left or time.monotonic() > deadline:
             break
         time.sleep(0.05)

@@ -150,7 +150,10 @@ async def replay(
             if pub is None:
                 dst = remap_key(src, remap)
                 congestion = congestion_for(dst, fast=fast)
-                pub = pubs[src] = bus.publisher(dst, None, congestion=congestion)
+                # fast = bulk: batching (express off) is what makes BLOCK quick
+                pub = pubs[src] = bus.publisher(
+                    dst, None, congestion=congestion, express=False if fast else None
+                )
             return pub
 
         for key in summ.keys:
