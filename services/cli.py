@@ -122,6 +122,27 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return replay.main(config, args.input, speed=args.speed, fast=args.fast, remap=remap)
 
 
+def cmd_inspect(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from services.recorder.mcap_reader import repair, summary
+
+    if not Path(args.input).is_file():
+        raise ConfigError(f"{args.input}: no such file")
+    s = summary(args.input)
+    span = (s.end_ns - s.start_ns) / 1e9 if s.messages else 0.0
+    state = "complete" if s.complete else "torn (not finished; readable up to the tear)"
+    print(f"{s.path}: {s.messages} messages over {span:.1f} s, {len(s.keys)} keys, {state}")
+    for k in sorted(s.keys.values(), key=lambda k: k.key):
+        print(f"    {k.key:<48} {k.messages:>9}  {k.schema or '(no schema)'}")
+    for name, meta in s.metadata.items():
+        print(f"    metadata {name}: " + ", ".join(f"{a}={b}" for a, b in sorted(meta.items())))
+    if args.repair:
+        report = repair(args.input, args.repair)
+        print(f"repaired into {args.repair}: {report.records} messages")
+    return 0
+
+
 def cmd_schema(args: argparse.Namespace) -> int:
     if args.type:
         unknown = [t for t in args.type if t not in m.BY_TAG]
@@ -278,6 +299,10 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--speed", type=float, default=1.0, metavar="X", help="time scale (2 = 2×)")
     g.add_argument("--fast", action="store_true", help="as fast as possible, lossless")
     p.add_argument("--remap", metavar="FROM=TO", help="replace a key prefix, e.g. mimics/s1=x/s9")
+
+    p = add("inspect", cmd_inspect, "what an MCAP recording holds; --repair a torn one")
+    p.add_argument("input", metavar="IN.mcap")
+    p.add_argument("--repair", metavar="OUT.mcap", help="copy what is readable into a new file")
 
     p = add("monitor", cmd_monitor, "live view in rerun: save .rrd, serve gRPC, or connect")
     p.add_argument("--save", metavar="FILE.rrd", help="write everything to an .rrd file")

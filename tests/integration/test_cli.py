@@ -15,7 +15,9 @@ from common.bus import Bus
 from common.config import StationConfig
 from tests.support import REPO, python_env, spawn
 
-SUBCOMMANDS = ["up", "run", "router", "status", "record", "replay", "monitor", "schema"]
+SUBCOMMANDS = [
+    "up", "run", "router", "status", "record", "replay", "inspect", "monitor", "schema"
+]
 
 
 def mimics(*args: str, timeout: float = 30) -> subprocess.CompletedProcess[str]:
@@ -162,3 +164,28 @@ def test_up_exits_nonzero_when_a_service_crashes(prefix: str, endpoint: str) -> 
     )
     assert out.returncode == 1, out.stderr
     assert "subject exited on its own with code 1" in out.stderr
+
+
+def test_inspect_reports_keys_and_repairs_a_torn_file(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """`mimics inspect` counts messages per key, says when a file is torn, and repairs it."""
+    from services.recorder.mcap_writer import McapRecorder
+
+    path = tmp_path / "r.mcap"
+    rec = McapRecorder(str(path), chunk_size=1024)
+    for i in range(200):
+        key = "mimics/s1/game/events" if i % 2 else "mimics/s1/other/thing"
+        rec.write(key, m.encode(m.Miss(seq=i, ball=i, period=0)), 1_000 + i)
+    rec.finish()
+    out = mimics("inspect", str(path))
+    assert out.returncode == 0, out.stderr
+    assert "200 messages" in out.stdout and "complete" in out.stdout
+    assert "mimics/s1/game/events" in out.stdout and "GameEvent" not in out.stdout
+    torn = tmp_path / "torn.mcap"
+    torn.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    fixed = tmp_path / "fixed.mcap"
+    out = mimics("inspect", str(torn), "--repair", str(fixed))
+    assert out.returncode == 0 and "torn" in out.stdout
+    n = int(out.stdout.split(" messages")[0].rsplit(" ", 1)[-1])
+    assert 0 < n < 200
+    out = mimics("inspect", str(fixed))
+    assert f"{n} messages" in out.stdout and "complete" in out.stdout
