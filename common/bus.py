@@ -611,6 +611,12 @@ class Bus:
             c = self._counters[(direction, key)] = KeyCounter(key, direction)
         return c
 
+    def count_rejected(self, key: str, reason: str) -> None:
+        """Count (and log, rate-limited) a payload a service rejected itself, e.g. after
+        decoding a raw sample, so that `mimics status` shows it on its key."""
+        self._counter(key, "in").rejected += 1
+        self._rejections.warn(key, reason)
+
     def key_stats(self) -> list[m.KeyStats]:
         """A snapshot of every key's figures."""
         now = time.monotonic_ns()

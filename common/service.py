@@ -329,6 +329,9 @@ async def run_service(
                 log.error("%s: %s failed", service.instance, t.get_name(), exc_info=t.exception())
                 code = 1
         tasks += [runner, stopper]
+    except ConfigError as exc:  # a setting only checkable at start (e.g. no sink): one line
+        log.error("%s: %s", service.instance, exc)
+        code = 2
     except Exception:
         log.exception("%s: failed to start", service.instance)
         code = 1
