@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import json
 import signal
 import subprocess
 import sys
@@ -52,8 +53,6 @@ def test_bad_config_is_one_line_and_exit_2(tmp_path) -> None:  # type: ignore[no
 
 def test_schema_prints_valid_json_for_every_message() -> None:
     """`mimics schema` prints strict JSON naming every message type."""
-    import json
-
     out = mimics("schema")
     assert out.returncode == 0
     schema = json.loads(out.stdout)
@@ -124,29 +123,34 @@ async def test_subject_follows_game_events(router: Bus, bus: Bus, station: Stati
         await asyncio.to_thread(proc.wait, 10)
 
 
-async def test_up_runs_station_and_status_lists_it(prefix: str, endpoint: str) -> None:
-    """`mimics up --duration` starts the station's services, `status` sees them, exit 0."""
+async def test_up_runs_station_status_lists_it_and_sigint_stops_it(
+    prefix: str, endpoint: str
+) -> None:
+    """`mimics up` starts the station's services, `status` sees them, SIGINT stops all, exit 0."""
+    from common.config import ZenohSettings
+    from common.keys import Keys
+
     port_flag = f"up.router={endpoint!r}".replace("'", '"')
-    proc = spawn("-m", "services.cli", "up", "--duration", "6", "--prefix", prefix,
+    proc = spawn("-m", "services.cli", "up", "--duration", "120", "--prefix", prefix,
                  "--set", port_flag, "--set", 'up.record=""', "--set", 'up.monitor=""',
                  stderr=subprocess.PIPE, text=True)
     try:
-        from common.config import ZenohSettings
-
+        k = Keys(prefix, "s1")
         async with await Bus.open(ZenohSettings(connect=(endpoint,))) as b:
-            from common.keys import Keys
-
-            k = Keys(prefix, "s1")
             watch = b.watch_alive(k.health_all())
             assert await watch.next(30) == (k.health("subject"), True)
-        out = await asyncio.to_thread(
-            mimics, "status", "--prefix", prefix, "--connect", endpoint)
-        assert out.returncode == 0, out.stderr
-        assert "s1/subject" in out.stdout and "sim/subject" in out.stdout
-        code = await asyncio.to_thread(proc.wait, 30)
-        err = proc.stderr.read()  # type: ignore[union-attr]
-        assert code == 0, err
-        assert 'exit codes {"subject": 0}' in err
+            sub = b.subscribe(k.sim_subject(), m.SubjectLatent)
+            await sub.next(10)  # it publishes, so status has figures to show
+            out = await asyncio.to_thread(
+                mimics, "status", "--prefix", prefix, "--connect", endpoint, "--timeout", "3")
+            assert out.returncode == 0, out.stderr
+            assert "s1/subject" in out.stdout and "sim/subject" in out.stdout, out.stdout
+            proc.send_signal(signal.SIGINT)
+            code = await asyncio.to_thread(proc.wait, 30)
+            err = proc.stderr.read()  # type: ignore[union-attr]
+            assert code == 0, err
+            assert 'exit codes {"subject": 0}' in err
+            assert await watch.next(10) == (k.health("subject"), False)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -189,3 +193,30 @@ def test_inspect_reports_keys_and_repairs_a_torn_file(tmp_path) -> None:  # type
     assert 0 < n < 200
     out = mimics("inspect", str(fixed))
     assert f"{n} messages" in out.stdout and "complete" in out.stdout
+
+
+def test_up_records_and_monitors_the_demo_station(prefix: str, endpoint: str, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """`make run`'s path: up with recorder and monitor leaves an MCAP and an .rrd of the subject."""
+    from services.monitor.rerun_log import read_rrd
+    from services.recorder.mcap_reader import read_records
+
+    mcap, rrd = tmp_path / "demo.mcap", tmp_path / "demo.rrd"
+    out = subprocess.run(
+        [sys.executable, "-m", "services.cli", "up", "--duration", "4", "--prefix", prefix,
+         "--set", f"up.router={json.dumps(endpoint)}",
+         "--set", f"up.record={json.dumps(str(mcap))}",
+         "--set", f"up.monitor={json.dumps(str(rrd))}",
+         "--set", "service.subject.rate_hz=20"],
+        capture_output=True, text=True, timeout=90, env=python_env(), cwd=REPO,
+    )
+    assert out.returncode == 0, out.stderr
+    assert 'exit codes {"recorder": 0, "monitor": 0, "subject": 0}' in out.stderr
+    records, report = read_records(mcap)
+    assert report.complete
+    subject = [r for r in records if r.key == f"{prefix}/s1/sim/subject"]
+    assert len(subject) >= 40  # 20 Hz for ~4 s, all of it: the observers started first
+    seqs = [m.decode(r.payload).seq for r in subject]
+    assert seqs == list(range(len(seqs)))  # from the first message, none missing
+    entities = read_rrd(rrd)
+    hr = entities.get("sim/subject/heart_rate_bpm", [])
+    assert len(hr) >= len(subject) - 2
