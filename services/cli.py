@@ -194,7 +194,13 @@ def cmd_status(args: argparse.Namespace) -> int:
             deadline = time.monotonic() + 2.0
             while not list(bus.session.info.routers_zid()) and time.monotonic() < deadline:
                 await asyncio.sleep(0.05)
-            tokens = await bus.alive(keys.health_all(every_station=args.all), timeout=args.timeout)
+            # right after joining, the router may not yet route our queries: ask again
+            # until something answers or the timeout is spent (an empty station costs it)
+            deadline = time.monotonic() + args.timeout
+            pattern = keys.health_all(every_station=args.all)
+            tokens = await bus.alive(pattern, timeout=0.25)
+            while not tokens and time.monotonic() < deadline:
+                tokens = await bus.alive(pattern, timeout=0.25)
             out = []
             for token in tokens:
                 parts = token.split("/")
@@ -287,7 +293,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = add("status", cmd_status, "live services per station, with their per-key figures")
     p.add_argument("--all", action="store_true", help="every station under the prefix")
     p.add_argument("--json", action="store_true", help="machine-readable output")
-    p.add_argument("--timeout", type=float, default=1.0, metavar="S", help="query timeout")
+    p.add_argument("--timeout", type=float, default=2.0, metavar="S", help="query timeout")
 
     p = add("record", cmd_record, "record every sample of the bus to MCAP, bytes unchanged")
     p.add_argument("out", metavar="OUT.mcap")
