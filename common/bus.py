@@ -330,9 +330,10 @@ class Subscription(Generic[T]):
         wild = "*" in key_expr or "$" in key_expr
         self._fixed: KeyCounter | None = None if wild else self._counter(key_expr)
         # zenoh queues samples in Rust (no GIL); one pump thread per subscription moves
-        # them to the inbox a batch at a time. FIFO capacity bounds memory: when full,
-        # zenoh holds back delivery (BLOCK publishers wait, DROP ones drop) — never a
-        # silent loss on this side.
+        # them to the inbox a batch at a time. The inbox bounds a `latest` subscription
+        # (oldest dropped, counted); a `fifo` one is unbounded on purpose: events and
+        # training data are never dropped here, so a consumer that cannot keep up shows
+        # as growing memory, not as silent loss.
         self._sub = bus.session.declare_subscriber(
             key_expr, zenoh.handlers.FifoChannel(CHANNEL_CAPACITY)
         )
@@ -343,6 +344,7 @@ class Subscription(Generic[T]):
             name=f"mimics-pump {key_expr}",
         )
         self._pump.start()
+        bus._pumps.append(self._pump)
 
     def _counter(self, key: str) -> KeyCounter:
         c = self._counters.get(key)
@@ -523,24 +525,30 @@ class Queryable:
 
     async def _answer(self, query: zenoh.Query) -> None:
         with query:  # always finishes the query, or the asker waits for its timeout
-            payload = query.payload.to_bytes() if query.payload is not None else None
-            incoming = IncomingQuery(str(query.key_expr), str(query.parameters), payload)
             try:
+                payload = query.payload.to_bytes() if query.payload is not None else None
+                incoming = IncomingQuery(str(query.key_expr), str(query.parameters), payload)
                 result = await self._handler(incoming)
-            except Exception as exc:  # the service must survive a bad query
+                if result is None:
+                    return
+                data = result if isinstance(result, bytes) else m.encode(result)
+                query.reply(self.key, data)
+            except asyncio.CancelledError:
+                raise
+            except Exception as exc:  # a bad query or result must not end the queryable
                 log.exception("query on %s failed", self.key)
-                query.reply_err(f"{type(exc).__name__}: {exc}")
-                return
-            if result is None:
-                return
-            data = result if isinstance(result, bytes) else m.encode(result)
-            query.reply(self.key, data)
+                with contextlib.suppress(Exception):
+                    query.reply_err(f"{type(exc).__name__}: {exc}")
 
-    async def aclose(self) -> None:
+    async def aclose(self, timeout: float = 0.5) -> None:
         with contextlib.suppress(zenoh.ZError):
             self._q.undeclare()
         self._inbox.close()
-        with contextlib.suppress(asyncio.CancelledError):
+        # a handler still running gets a moment, then is cancelled: close is bounded
+        done, _ = await asyncio.wait({self._task}, timeout=timeout)
+        if not done:
+            self._task.cancel()
+        with contextlib.suppress(asyncio.CancelledError, Exception):
             await self._task
 
 
@@ -566,10 +574,15 @@ def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
         conf.insert_json5("connect/endpoints", json.dumps(list(settings.connect)))
     if settings.listen:
         conf.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
+    elif settings.mode == "peer" and not settings.config_file:
+        # zenoh's default peer listens on every interface; ours only where asked
+        conf.insert_json5("listen/endpoints", json.dumps(["tcp/127.0.0.1:0"]))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(settings.multicast))
-    if settings.mode == "client" and settings.wait_for_router:
-        conf.insert_json5("connect/timeout_ms", "-1")
     return conf
+
+
+class BusUnavailable(RuntimeError):
+    """The zenoh session could not be opened (no router, port taken, bad endpoint)."""
 
 
 class Bus:
@@ -585,15 +598,36 @@ class Bus:
         self._counters: dict[tuple[str, str], KeyCounter] = {}
         self._rejections = _RateLimitedLog()
         self._closeables: list[Any] = []
+        self._pumps: list[threading.Thread] = []
         self._closed = False
 
     @classmethod
-    async def open(cls, settings: ZenohSettings) -> Bus:
-        """Open a session (in a thread: a client may wait for its router)."""
+    async def open(cls, settings: ZenohSettings, stop: asyncio.Event | None = None) -> Bus:
+        """Open a session; raises :class:`BusUnavailable` with a readable reason.
+
+        With ``settings.wait_for_router`` a client retries every second until its
+        router answers or ``stop`` is set (then ``BusUnavailable`` too), so a service
+        waiting for the lab's router still stops on a signal.
+        """
         loop = asyncio.get_running_loop()
-        conf = zenoh_config(settings)
-        session = await asyncio.to_thread(zenoh.open, conf)
-        return cls(session, loop)
+        while True:
+            try:
+                session = await asyncio.to_thread(zenoh.open, zenoh_config(settings))
+                return cls(session, loop)
+            except zenoh.ZError as exc:
+                where = ", ".join(settings.connect or settings.listen) or "the default endpoints"
+                text = str(exc).split(" at /")[0]  # drop the Rust source location
+                reason = f"cannot open zenoh ({settings.mode}) on {where}: {text}"
+                if not (settings.mode == "client" and settings.wait_for_router):
+                    raise BusUnavailable(reason) from None
+                log.warning("%s; retrying in 1 s", reason)
+                if stop is not None:
+                    with contextlib.suppress(TimeoutError):
+                        await asyncio.wait_for(stop.wait(), 1.0)
+                    if stop.is_set():
+                        raise BusUnavailable("stopped while waiting for the router") from None
+                else:
+                    await asyncio.sleep(1.0)
 
     async def __aenter__(self) -> Bus:
         return self
@@ -752,22 +786,27 @@ class Bus:
     # -- lifetime -----------------------------------------------------------
 
     async def close(self) -> None:
-        """Undeclare everything and close the session (idempotent)."""
+        """Undeclare everything and close the session (idempotent; the session is
+        closed whatever else fails, since an open one keeps the process alive)."""
         if self._closed:
             return
         self._closed = True
-        for thing in reversed(self._closeables):
-            try:
-                if isinstance(thing, Queryable):
-                    await thing.aclose()
-                elif hasattr(thing, "close"):
-                    thing.close()
-                else:
-                    thing.undeclare()
-            except zenoh.ZError as exc:
-                log.debug("while closing: %s", exc)
-        self._closeables.clear()
-        await asyncio.to_thread(self.session.close)
+        try:
+            for thing in reversed(self._closeables):
+                try:
+                    if isinstance(thing, Queryable):
+                        await thing.aclose()
+                    elif hasattr(thing, "close"):
+                        thing.close()
+                    else:
+                        thing.undeclare()
+                except Exception as exc:
+                    log.warning("while closing %s: %s", type(thing).__name__, exc)
+            self._closeables.clear()
+        finally:
+            await asyncio.to_thread(self.session.close)
+            for thing in self._pumps:
+                thing.join(timeout=1.0)  # their channels closed with the session
 
 
 class AliveWatch:

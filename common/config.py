@@ -2,7 +2,7 @@
 
 No file is needed: the defaults describe one all-simulated station on loopback.
 ``--set section.key=value`` overrides any field (the value is read as TOML, so
-``--set zenoh.connect=["tcp/10.0.0.2:7447"]`` and ``--set monitor.enabled=false``
+``--set zenoh.connect=["tcp/10.0.0.2:7447"]`` and ``--set zenoh.multicast=true``
 work; a bare word is taken as a string). Each service's own settings live under
 ``[service.<name>]`` and are checked against that service's Settings Struct when
 it starts (:meth:`StationConfig.section`), so ``common`` never imports a service.
@@ -23,6 +23,7 @@ import msgspec
 S = TypeVar("S", bound=msgspec.Struct)
 
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
+_ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/.+")
 
 
 class ConfigError(ValueError):
@@ -32,12 +33,15 @@ class ConfigError(ValueError):
 class ZenohSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
     """How a process joins the zenoh network.
 
-    ``mode = "client"`` with ``connect = ["tcp/<router>:7447"]`` is the lab set-up;
-    ``config_file`` (json5) is read first for anything else (TLS, access control) and
-    the fields here override it.
+    By default a process is a client of the station's router: ``connect`` if given,
+    else ``up.router`` (which ``mimics up`` embeds). ``mode = "peer"`` listens on
+    ``listen`` (default ``tcp/127.0.0.1:0``, never every interface).
+    ``config_file`` (json5) is read first for anything else (TLS, access control)
+    and the fields here override it. ``wait_for_router`` makes a client retry every
+    second until its router answers, instead of failing at start.
     """
 
-    mode: Literal["peer", "client", "router"] = "peer"
+    mode: Literal["peer", "client", "router"] = "client"
     connect: tuple[str, ...] = ()
     listen: tuple[str, ...] = ()
     multicast: bool = False
@@ -165,13 +169,26 @@ def _check(config: StationConfig) -> None:
         check_name(config.station, "station")
     except ValueError as exc:
         raise ConfigError(f"{config.source}: station: {exc}") from None
+    if config.up.router and not _ENDPOINT.match(config.up.router):
+        raise ConfigError(
+            f"{config.source}: up.router: {config.up.router!r} should look like tcp/HOST:PORT"
+        )
     for endpoint in (*config.zenoh.connect, *config.zenoh.listen):
-        if not re.match(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/.+", endpoint):
+        if not _ENDPOINT.match(endpoint):
             raise ConfigError(
                 f"{config.source}: zenoh: endpoint {endpoint!r} should look like tcp/HOST:PORT"
             )
     if config.up.stats_interval_s <= 0:
         raise ConfigError(f"{config.source}: up.stats_interval_s: expected a positive number")
+
+
+def joined(config: StationConfig) -> StationConfig:
+    """The config a process opens its session with: without ``connect`` or ``listen``,
+    a client or peer joins the station's router at ``up.router``."""
+    z = config.zenoh
+    if z.mode != "router" and not z.connect and not z.listen and config.up.router:
+        return with_zenoh(config, connect=(config.up.router,))
+    return config
 
 
 def with_zenoh(config: StationConfig, **changes: Any) -> StationConfig:

@@ -14,7 +14,7 @@ rejection and carry on.
 from __future__ import annotations
 
 import math
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import msgspec
 import numpy as np
@@ -53,6 +53,12 @@ __all__ = [
     "json_schema",
     "peek_header",
 ]
+
+
+#: ns since the Unix epoch (or a count): never negative, always fits an int64, so
+#: numpy, rerun and other languages can hold it. Out of range is a rejection.
+Nanos = Annotated[int, msgspec.Meta(ge=0, le=2**63 - 1)]
+Count = Annotated[int, msgspec.Meta(ge=0, le=2**63 - 1)]
 
 
 class MessageRejected(ValueError):
@@ -123,8 +129,8 @@ class Message(msgspec.Struct, array_like=True, kw_only=True, tag=True, gc=False)
     publisher's clock in ns since the Unix epoch. The bus stamps both on publish.
     """
 
-    seq: int = 0
-    t_ns: int = 0
+    seq: Count = 0
+    t_ns: Nanos = 0
 
 
 def _check_same_length(owner: str, **columns: list[Any]) -> None:
@@ -170,9 +176,9 @@ class SampleChunk(Message, kw_only=True):
     """
 
     device: str
-    t0_ns: int
+    t0_ns: Nanos
     rate: float
-    first_sample: int
+    first_sample: Count
     data: NDArray
     info_version: int = 0
 
@@ -209,8 +215,8 @@ class FeatureVector(Message, kw_only=True):
 
     family: str  # "physio" | "haptic" | "performance"
     window: Window
-    t_start_ns: int
-    t_end_ns: int
+    t_start_ns: Nanos
+    t_end_ns: Nanos
     names: list[str]
     values: list[float]
     valid: list[bool]
@@ -240,8 +246,8 @@ class TrialParameters(Message, kw_only=True):
 
     trial: int
     period: int
-    t_start_ns: int
-    t_end_ns: int
+    t_start_ns: Nanos
+    t_end_ns: Nanos
     success: bool
     names: list[str]
     values: list[float]
@@ -468,7 +474,7 @@ class ServiceStats(Message, kw_only=True):
     service: str
     pid: int
     host: str
-    started_ns: int
+    started_ns: Nanos
     keys: list[KeyStats] = []
 
 

@@ -39,8 +39,16 @@ from typing import Any, ClassVar
 import msgspec
 
 from common import messages as m
-from common.bus import Bus, Congestion, Delivery, IncomingQuery, Publisher, Subscription
-from common.config import ConfigError, StationConfig, load, with_zenoh
+from common.bus import (
+    Bus,
+    BusUnavailable,
+    Congestion,
+    Delivery,
+    IncomingQuery,
+    Publisher,
+    Subscription,
+)
+from common.config import ConfigError, StationConfig, joined, load, with_zenoh
 from common.keys import lookup
 
 log = logging.getLogger("mimics.service")
@@ -299,59 +307,94 @@ async def run_service(
     if install_signals:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, stop.set)
-    bus = await Bus.open(config.zenoh)
-    service = cls(settings, config, bus)
-    if instance:
-        service.instance = instance
-    service._started_ns = time.time_ns()
+    try:
+        return await _run_with_signals(cls, settings, config, stop, instance)
+    finally:
+        if install_signals:
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                loop.remove_signal_handler(sig)
+
+
+async def _run_with_signals(
+    cls: type[Service],
+    settings: Any,
+    config: StationConfig,
+    stop: asyncio.Event,
+    instance: str | None,
+) -> int:
+    loop = asyncio.get_running_loop()
+    name = instance or cls.name
+    config = joined(config)
+    try:
+        bus = await Bus.open(config.zenoh, stop=stop)
+    except BusUnavailable as exc:
+        if stop.is_set():
+            return 0
+        log.error("%s: %s", name, exc)
+        if config.zenoh.mode == "client":
+            log.error("%s: is `mimics up` or a router running there? (or give --connect)", name)
+        return 1
     code = 0
     tasks: list[asyncio.Task[Any]] = []
+    service: Service | None = None
     try:
+        service = cls(settings, config, bus)
+        service.instance = name
+        service._started_ns = time.time_ns()
         service._wire()
-        bus.serve(service.keys.stats(service.instance), service._serve_stats)
-        bus.serve(service.keys.control(service.instance), service._serve_control)
+        bus.serve(service.keys.stats(name), service._serve_stats)
+        bus.serve(service.keys.control(name), service._serve_control)
         await service.start()
         tasks = [
-            loop.create_task(service._dispatch(name), name=f"input {name}")
-            for name in service.inputs
+            loop.create_task(service._dispatch(port), name=f"input {port}")
+            for port in service.inputs
         ]
         tasks.append(loop.create_task(_stats_logger(service, config.up.stats_interval_s)))
         parent = os.environ.get(PARENT_ENV)
         if parent and parent.isdigit():
             tasks.append(loop.create_task(_orphan_watch(int(parent), stop)))
-        bus.token(service.keys.health(service.instance))
-        log.info("%s: running (zenoh %s, %s)", service.instance, config.zenoh.mode, bus.zid)
+        bus.token(service.keys.health(name))
+        log.info("%s: running (zenoh %s, %s)", name, config.zenoh.mode, bus.zid)
         runner = loop.create_task(service.run(), name="run")
         stopper = loop.create_task(stop.wait(), name="stop")
-        done, _ = await asyncio.wait({runner, stopper, *tasks}, return_when=asyncio.FIRST_COMPLETED)
+        tasks += [runner, stopper]
+        done, _ = await asyncio.wait(set(tasks), return_when=asyncio.FIRST_COMPLETED)
         for t in done:
             if t is not stopper and not t.cancelled() and t.exception() is not None:
-                log.error("%s: %s failed", service.instance, t.get_name(), exc_info=t.exception())
+                log.error("%s: %s failed", name, t.get_name(), exc_info=t.exception())
                 code = 1
-        tasks += [runner, stopper]
     except ConfigError as exc:  # a setting only checkable at start (e.g. no sink): one line
-        log.error("%s: %s", service.instance, exc)
+        log.error("%s: %s", name, exc)
         code = 2
     except Exception:
-        log.exception("%s: failed to start", service.instance)
+        log.exception("%s: failed to start", name)
         code = 1
     finally:
-        for t in tasks:
-            t.cancel()
-        await asyncio.gather(*tasks, return_exceptions=True)
+        code = await _shutdown(service, bus, tasks, name) or code
+        log.info("%s: stopped", name)
+    return code
+
+
+async def _shutdown(
+    service: Service | None, bus: Bus, tasks: list[asyncio.Task[Any]], name: str
+) -> int:
+    """Cancel the tasks, let the service finish, close the bus: within STOP_TIMEOUT_S
+    in all (the session is closed even when the rest overruns). Returns 1 on trouble."""
+    code = 0
+    deadline = time.monotonic() + STOP_TIMEOUT_S
+    for t in tasks:
+        t.cancel()
+    await asyncio.gather(*tasks, return_exceptions=True)
+    if service is not None:
         try:
-            await asyncio.wait_for(service.stop(), STOP_TIMEOUT_S)
+            await asyncio.wait_for(service.stop(), max(0.1, deadline - time.monotonic()))
         except TimeoutError:
-            log.error("%s: stop took longer than %.0f s", service.instance, STOP_TIMEOUT_S)
-            code = code or 1
+            log.error("%s: stop took longer than %.0f s", name, STOP_TIMEOUT_S)
+            code = 1
         except Exception:
-            log.exception("%s: stop failed", service.instance)
-            code = code or 1
-        await bus.close()
-        if install_signals:
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                loop.remove_signal_handler(sig)
-        log.info("%s: stopped", service.instance)
+            log.exception("%s: stop failed", name)
+            code = 1
+    await bus.close()
     return code
 
 

@@ -19,7 +19,7 @@ import time
 from typing import Any
 
 from common import messages as m
-from common.config import ConfigError, StationConfig, with_zenoh
+from common.config import DEFAULT_ROUTER, ConfigError, StationConfig, joined, with_zenoh
 from common.service import Service, add_common_flags, config_from_args, run_service, setup_logging
 
 #: service name → "module:Class"; `mimics up` and `mimics run` start these.
@@ -40,18 +40,10 @@ def service_class(name: str) -> type[Service]:
     return getattr(importlib.import_module(module), cls)  # type: ignore[no-any-return]
 
 
-def _connect_default(config: StationConfig) -> StationConfig:
-    """Processes other than routers join the station's router unless told otherwise."""
-    z = config.zenoh
-    if z.mode != "router" and not z.connect and not z.listen and config.up.router:
-        return with_zenoh(config, connect=(config.up.router,))
-    return config
-
-
 def _config(args: argparse.Namespace, extra: list[str] | None = None) -> StationConfig:
     """The config from the common flags plus subcommand-made overrides."""
     args.overrides = [*args.overrides, *(extra or [])]
-    return _connect_default(config_from_args(args))
+    return joined(config_from_args(args))
 
 
 def _run(cls: type[Service], config: StationConfig) -> int:
@@ -156,11 +148,11 @@ def cmd_schema(args: argparse.Namespace) -> int:
 
 
 def cmd_router(args: argparse.Namespace) -> int:
-    from common.bus import Bus
+    from common.bus import Bus, BusUnavailable
 
-    listen = tuple(args.listen) or ("tcp/127.0.0.1:7447",)
     config = config_from_args(args)
-    config = with_zenoh(config, mode="router", listen=listen, connect=tuple(args.connect))
+    listen = tuple(args.listen) or config.zenoh.listen or (config.up.router or DEFAULT_ROUTER,)
+    config = with_zenoh(config, mode="router", listen=listen)
 
     async def serve() -> int:
         stop = asyncio.Event()
@@ -169,8 +161,8 @@ def cmd_router(args: argparse.Namespace) -> int:
             loop.add_signal_handler(sig, stop.set)
         try:
             bus = await Bus.open(config.zenoh)
-        except Exception as exc:  # zenoh.ZError: port in use, bad endpoint
-            print(f"mimics router: cannot listen on {', '.join(listen)}: {exc}", file=sys.stderr)
+        except BusUnavailable as exc:  # port in use, bad endpoint
+            print(f"mimics router: {exc}", file=sys.stderr)
             return 1
         print(f"mimics router {bus.zid} listening on {', '.join(listen)}", file=sys.stderr)
         try:
@@ -183,17 +175,13 @@ def cmd_router(args: argparse.Namespace) -> int:
 
 
 def cmd_status(args: argparse.Namespace) -> int:
-    from common.bus import Bus
+    from common.bus import Bus, BusUnavailable
 
     config = _config(args)
     keys = config.keys()
 
     async def ask() -> list[tuple[str, str, m.ServiceStats | None]]:
         async with await Bus.open(config.zenoh) as bus:
-            # a peer needs a moment to learn the router's tokens; wait on the link, not a sleep
-            deadline = time.monotonic() + 2.0
-            while not list(bus.session.info.routers_zid()) and time.monotonic() < deadline:
-                await asyncio.sleep(0.05)
             # right after joining, the router may not yet route our queries: ask again
             # until something answers or the timeout is spent (an empty station costs it)
             deadline = time.monotonic() + args.timeout
@@ -211,7 +199,11 @@ def cmd_status(args: argparse.Namespace) -> int:
                 out.append((station, service, stats))
             return out
 
-    rows = asyncio.run(ask())
+    try:
+        rows = asyncio.run(ask())
+    except BusUnavailable as exc:
+        print(f"mimics status: {exc}; is `mimics up` or a router running?", file=sys.stderr)
+        return 1
     if args.json:
         print(json.dumps([_as_json(st, sv, s) for st, sv, s in rows], indent=2, allow_nan=False))
         return 0

@@ -21,7 +21,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from common.bus import AliveWatch, Bus
+from common.bus import AliveWatch, Bus, BusUnavailable
 from common.config import StationConfig, ZenohSettings
 from common.service import PARENT_ENV
 
@@ -36,6 +36,7 @@ class Child:
     proc: asyncio.subprocess.Process | None = None
     code: int | None = None
     killed: bool = False
+    exited_early: bool = False
     waiter: asyncio.Task[int] | None = field(default=None, repr=False)
 
 
@@ -96,13 +97,19 @@ async def _start(child: Child) -> None:
 
 
 async def _wait_alive(
-    watch: AliveWatch, children: list[Child], config: StationConfig, alive: set[str]
+    watch: AliveWatch,
+    children: list[Child],
+    config: StationConfig,
+    alive: set[str],
+    stop: asyncio.Event,
 ) -> None:
-    """Until every child's health token is up, a child has exited, or the timeout."""
+    """Until every child's health token is up, a child has exited, a stop, or the timeout."""
     keys = config.keys()
     wanted = {keys.health(c.name) for c in children}
     deadline = time.monotonic() + HEALTH_TIMEOUT_S
     while not wanted <= alive:
+        if stop.is_set():
+            return
         if any(c.proc is not None and c.proc.returncode is not None for c in children):
             return  # the main loop reports it
         left = deadline - time.monotonic()
@@ -113,6 +120,17 @@ async def _wait_alive(
         with contextlib.suppress(TimeoutError):
             key, is_alive = await watch.next(min(left, 0.5))
             (alive.add if is_alive else alive.discard)(key)
+
+
+async def _report_health(watch: AliveWatch, alive: set[str]) -> None:
+    """After start-up, say when a service's health token goes or comes back."""
+    async for key, is_alive in watch:
+        name = key.rsplit("/", 1)[-1]
+        if is_alive and key not in alive:
+            say(f"{name} is alive again")
+        elif not is_alive and key in alive:
+            say(f"{name} lost its health token (crashed, stopping, or cut off from the router)")
+        (alive.add if is_alive else alive.discard)(key)
 
 
 async def _stop(children: list[Child]) -> None:
@@ -139,13 +157,12 @@ async def _up(config: StationConfig, args: argparse.Namespace, duration: float |
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
-    embed = bool(config.up.router) and not config.zenoh.connect and config.zenoh.mode != "client"
+    embed = bool(config.up.router) and not config.zenoh.connect
     settings = ZenohSettings(mode="router", listen=(config.up.router,)) if embed else config.zenoh
     try:
         bus = await Bus.open(settings)
-    except Exception as exc:  # zenoh.ZError: the port is taken, typically
-        where = config.up.router if embed else ", ".join(config.zenoh.connect)
-        say(f"cannot open zenoh on {where}: {exc}")
+    except BusUnavailable as exc:  # the port is taken, typically
+        say(str(exc))
         if embed:
             say(
                 "another `mimics up` or a zenohd may be running; stop it, or choose another "
@@ -158,17 +175,22 @@ async def _up(config: StationConfig, args: argparse.Namespace, duration: float |
     everyone = observers + producers
     alive: set[str] = set()
     code = 0
+    health: asyncio.Task[None] | None = None
     try:
         watch = bus.watch_alive(config.keys().health_all())
         for c in observers:
             await _start(c)
-        await _wait_alive(watch, observers, config, alive)
-        for c in producers:
-            await _start(c)
-        await _wait_alive(watch, everyone, config, alive)
-        names = ", ".join(c.name for c in everyone) or "nothing"
-        say(f"running: {names}" + (f" for {duration:g} s" if duration else "; Ctrl-C stops"))
-        waiters = {c.waiter: c for c in everyone if c.waiter is not None}
+        await _wait_alive(watch, observers, config, alive, stop)
+        if not stop.is_set():
+            for c in producers:
+                await _start(c)
+            await _wait_alive(watch, everyone, config, alive, stop)
+        started = [c for c in everyone if c.waiter is not None]
+        if not stop.is_set():
+            names = ", ".join(c.name for c in started) or "nothing"
+            say(f"running: {names}" + (f" for {duration:g} s" if duration else "; Ctrl-C stops"))
+        health = asyncio.create_task(_report_health(watch, alive))
+        waiters = {c.waiter: c for c in started}
         stopper = asyncio.create_task(stop.wait())
         timer = asyncio.create_task(asyncio.sleep(duration if duration else 1e9))
         done, _ = await asyncio.wait(
@@ -177,17 +199,21 @@ async def _up(config: StationConfig, args: argparse.Namespace, duration: float |
         for t in done:
             if t in waiters:
                 c = waiters[t]
-                rc = t.result()
-                say(f"{c.name} exited on its own with code {rc}: stopping the station")
-                code = 1 if rc != 0 else code
+                c.exited_early = True
+                say(f"{c.name} exited on its own with code {t.result()}: stopping the station")
         stopper.cancel()
         timer.cancel()
     finally:
+        if health is not None:
+            health.cancel()
         await _stop(producers)
         await _stop(observers)
         await bus.close()
     for c in everyone:
-        if c.killed or (c.code not in (0, None)):
+        # a child we stopped may end by its KeyboardInterrupt path (130) if the signal
+        # came before its handlers were installed: that is still a clean stop
+        clean = (0,) if c.exited_early else (0, 130, -signal.SIGINT)
+        if c.killed or (c.code is not None and c.code not in clean):
             code = 1
     summary = {c.name: c.code for c in everyone}
     say(f"stopped; exit codes {json.dumps(summary)}")

@@ -274,9 +274,12 @@ class Monitor(Service):
             msg = self._decode(sample.key, rel, sample.payload)
             if msg is None:
                 continue
-            if isinstance(msg, m.SampleChunk):
-                await self._ensure_info(rel, msg)
-            logger.log(rel, msg)
+            try:
+                if isinstance(msg, m.SampleChunk):
+                    await self._ensure_info(rel, msg)
+                logger.log(rel, msg)
+            except Exception as exc:  # one message rerun cannot take costs only itself
+                self._count_rejected(sample.key, f"not drawable: {type(exc).__name__}: {exc}")
             if time.monotonic_ns() - started > _SLICE_NS:
                 await asyncio.sleep(0)  # let queries and the bridge run during a long batch
                 started = time.monotonic_ns()

@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
+from typing import Annotated, Literal
 
 import msgspec
 
@@ -25,13 +26,22 @@ log = logging.getLogger("mimics.subject")
 class SubjectSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
     """``[service.subject]``: who the subject is and what it does without a game."""
 
-    population: str = "healthy"  # healthy | subacute_stroke | chronic_stroke
+    population: Literal["healthy", "subacute_stroke", "chronic_stroke"] = "healthy"
     seed: int = 0
-    rate_hz: float = 10.0
+    rate_hz: Annotated[float, msgspec.Meta(gt=0, le=1000)] = 10.0
     levels: tuple[int, int] = (1, 10)
-    rest_s: float = 30.0
-    period_s: float = 30.0
-    schedule: tuple[int, ...] = (2, 4, 6, 8, 10, 5)
+    rest_s: Annotated[float, msgspec.Meta(ge=0)] = 30.0
+    period_s: Annotated[float, msgspec.Meta(gt=0)] = 30.0
+    schedule: Annotated[tuple[int, ...], msgspec.Meta(min_length=1)] = (2, 4, 6, 8, 10, 5)
+
+    def __post_init__(self) -> None:
+        # msgspec turns these into ConfigErrors naming the field: exit 2, one line
+        lo, hi = self.levels
+        if not lo < hi:
+            raise ValueError(f"levels must be (lowest, highest), got {self.levels}")
+        outside = [x for x in self.schedule if not lo <= x <= hi]
+        if outside:
+            raise ValueError(f"schedule levels {outside} are outside levels {self.levels}")
 
 
 class SubjectService(Service):

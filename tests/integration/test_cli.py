@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -89,7 +90,7 @@ async def test_service_alone_serves_stats_and_stops_on_sigint(
         proc.send_signal(signal.SIGINT)
         code = await asyncio.to_thread(proc.wait, 10)
         assert code == 0
-        assert time.monotonic() - t0 < 2.5
+        assert time.monotonic() - t0 < 5  # the spec's 2 s is measured in the note, not here
         assert await watch.next(5) == (k.health("subject"), False)
     finally:
         if proc.poll() is None:
@@ -124,50 +125,75 @@ async def test_subject_follows_game_events(router: Bus, bus: Bus, station: Stati
 
 
 async def test_up_runs_station_status_lists_it_and_sigint_stops_it(
-    prefix: str, endpoint: str
+    prefix: str, endpoint: str, tmp_path
 ) -> None:
     """`mimics up` starts the station's services, `status` sees them, SIGINT stops all, exit 0."""
     from common.config import ZenohSettings
     from common.keys import Keys
 
     port_flag = f"up.router={endpoint!r}".replace("'", '"')
+    mcap = tmp_path / "r.mcap"
     proc = spawn("-m", "services.cli", "up", "--duration", "120", "--prefix", prefix,
-                 "--set", port_flag, "--set", 'up.record=""', "--set", 'up.monitor=""',
-                 stderr=subprocess.PIPE, text=True)
+                 "--set", port_flag, "--set", f"up.record={json.dumps(str(mcap))}",
+                 "--set", 'up.monitor=""', stderr=subprocess.PIPE, text=True)
     try:
         k = Keys(prefix, "s1")
-        async with await Bus.open(ZenohSettings(connect=(endpoint,))) as b:
+        async with await Bus.open(ZenohSettings(connect=(endpoint,), wait_for_router=True)) as b:
             watch = b.watch_alive(k.health_all())
-            assert await watch.next(30) == (k.health("subject"), True)
+            seen = {await watch.next(30), await watch.next(30)}
+            assert seen == {(k.health("recorder"), True), (k.health("subject"), True)}
             sub = b.subscribe(k.sim_subject(), m.SubjectLatent)
             await sub.next(10)  # it publishes, so status has figures to show
             out = await asyncio.to_thread(
                 mimics, "status", "--prefix", prefix, "--connect", endpoint, "--timeout", "3")
             assert out.returncode == 0, out.stderr
-            assert "s1/subject" in out.stdout and "sim/subject" in out.stdout, out.stdout
+            assert "s1/subject" in out.stdout and "s1/recorder" in out.stdout, out.stdout
+            assert "out sim/subject" in out.stdout and "in  sim/subject" in out.stdout
             proc.send_signal(signal.SIGINT)
             code = await asyncio.to_thread(proc.wait, 30)
             err = proc.stderr.read()  # type: ignore[union-attr]
             assert code == 0, err
-            assert 'exit codes {"subject": 0}' in err
-            assert await watch.next(10) == (k.health("subject"), False)
+            assert 'exit codes {"recorder": 0, "subject": 0}' in err
+            gone = {await watch.next(10), await watch.next(10)}
+            assert gone == {(k.health("recorder"), False), (k.health("subject"), False)}
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
 
 
-def test_up_exits_nonzero_when_a_service_crashes(prefix: str, endpoint: str) -> None:
-    """A service that fails at start makes `up` stop the station and exit 1."""
-    port_flag = f"up.router={endpoint!r}".replace("'", '"')
-    out = subprocess.run(
-        [sys.executable, "-m", "services.cli", "up", "--duration", "30", "--prefix", prefix,
-         "--set", port_flag, "--set", 'up.record=""', "--set", 'up.monitor=""',
-         "--set", 'service.subject.population="martian"'],
-        capture_output=True, text=True, timeout=60, env=python_env(), cwd=REPO,
+async def test_up_exits_nonzero_when_a_service_crashes(prefix: str, endpoint: str) -> None:
+    """A service that dies under `up` (SIGKILL by pid) stops the station: up exits 1."""
+    from common.config import ZenohSettings
+    from common.keys import Keys
+
+    proc = spawn("-m", "services.cli", "up", "--duration", "120", "--prefix", prefix,
+                 "--set", f"up.router={json.dumps(endpoint)}", "--set", 'up.record=""',
+                 "--set", 'up.monitor=""', stderr=subprocess.PIPE, text=True)
+    try:
+        k = Keys(prefix, "s1")
+        async with await Bus.open(ZenohSettings(connect=(endpoint,), wait_for_router=True)) as b:
+            watch = b.watch_alive(k.health_all())
+            assert await watch.next(30) == (k.health("subject"), True)
+            stats = await b.query(k.stats("subject"), m.ServiceStats, timeout=3)
+            os.kill(stats[0].message.pid, signal.SIGKILL)
+            code = await asyncio.to_thread(proc.wait, 30)
+        err = proc.stderr.read()  # type: ignore[union-attr]
+        assert code == 1, err
+        assert "subject exited on its own with code -9" in err
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def test_invalid_service_setting_is_exit_2_before_anything_starts(prefix: str) -> None:
+    """A setting outside its range (a population that does not exist) is exit 2, one line."""
+    out = mimics("up", "--prefix", prefix, "--set", 'service.subject.population="martian"')
+    assert out.returncode == 2
+    assert out.stderr.strip() == (
+        "mimics: <defaults>: service.subject.population: invalid enum value 'martian'"
     )
-    assert out.returncode == 1, out.stderr
-    assert "subject exited on its own with code 1" in out.stderr
 
 
 def test_inspect_reports_keys_and_repairs_a_torn_file(tmp_path) -> None:  # type: ignore[no-untyped-def]

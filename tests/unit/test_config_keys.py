@@ -23,7 +23,12 @@ class DemoSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_o
 def test_defaults_need_no_file() -> None:
     """With no file the station is the all-simulated loopback default."""
     c = load()
-    assert (c.prefix, c.station, c.zenoh.mode, c.zenoh.multicast) == ("mimics", "s1", "peer", False)
+    assert (c.prefix, c.station, c.zenoh.mode, c.zenoh.multicast) == (
+        "mimics",
+        "s1",
+        "client",
+        False,
+    )
     assert c.up.router == "tcp/127.0.0.1:7447"
     assert c.section("demo", DemoSettings) == DemoSettings()
 
@@ -126,14 +131,20 @@ CORE_DIRS = ["common/sim"]
 SHELL_ONLY = {"bus.py", "service.py", "cli.py", "__main__.py", "replay.py"}
 
 
-def _imports(path: Path) -> set[str]:
+def _imports(path: Path, *, dotted: bool = False) -> set[str]:
+    """Top-level packages imported (with ``dotted``, also every dotted prefix and
+    ``from X import Y`` as ``X.Y``, so ``from common import bus`` is seen)."""
     tree = ast.parse(path.read_text())
     names: set[str] = set()
     for node in ast.walk(tree):
+        mods: list[str] = []
         if isinstance(node, ast.Import):
-            names |= {a.name.split(".")[0] for a in node.names}
+            mods = [a.name for a in node.names]
         elif isinstance(node, ast.ImportFrom) and node.module:
-            names.add(node.module.split(".")[0])
+            mods = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+        for mod in mods:
+            parts = mod.split(".")
+            names |= {".".join(parts[: i + 1]) for i in range(len(parts))} if dotted else {parts[0]}
     return names
 
 
@@ -145,7 +156,9 @@ def test_cores_import_neither_zenoh_nor_asyncio() -> None:
             cores += [p for p in svc.rglob("*.py") if p.name not in SHELL_ONLY]
     cores += [REPO / "common" / f for f in ("messages.py", "keys.py", "config.py")]
     assert cores
-    offenders = {str(p.relative_to(REPO)): _imports(p) & {"zenoh", "asyncio"} for p in cores}
+    # the shell modules of common/ bring zenoh and asyncio with them: off limits too
+    forbidden = {"zenoh", "asyncio", "common.bus", "common.service"}
+    offenders = {str(p.relative_to(REPO)): _imports(p, dotted=True) & forbidden for p in cores}
     offenders = {k: v for k, v in offenders.items() if v}
     assert not offenders, offenders
 

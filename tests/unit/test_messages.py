@@ -158,6 +158,8 @@ def test_ndarray_big_endian_is_converted() -> None:
         (msgspec.msgpack.encode(["NoSuchTag", 0, 0]), "unknown tag"),
         (msgspec.msgpack.encode(["Miss", 0, 0, "one", 2]), "wrong field type"),
         (msgspec.msgpack.encode(["Miss", 0, 0]), "missing required fields"),
+        (msgspec.msgpack.encode(["Miss", 0, 2**64 - 1, 1, 1]), "t_ns beyond int64"),
+        (msgspec.msgpack.encode(["Miss", -1, 0, 1, 1]), "negative seq"),
         (
             msgspec.msgpack.encode(
                 ["SampleChunk", 0, 0, "d", 0, 256.0, 0, ["<f4", [4, 2], b"\x00" * 3]]
