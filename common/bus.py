@@ -449,10 +449,17 @@ class Subscription(Generic[T]):
         """What has arrived but not been handed out yet, without waiting.
 
         For a service that must not lose what is already in its inbox when it
-        stops (the recorder writes it before finishing its file).
+        stops (the recorder writes it before finishing its file). It ends the
+        subscription: nothing more arrives afterwards.
         """
         items = list(self._pending)
         self._pending.clear()
+        if self._pump.is_alive():
+            # what zenoh still holds in the channel counts as arrived: undeclare, then
+            # let the pump move the rest into the inbox before it sees the channel close
+            with contextlib.suppress(zenoh.ZError):
+                self._sub.undeclare()
+            self._pump.join(timeout=1.0)
         raw = self._inbox.take_all()
         if raw:
             items.extend(self._convert(raw))

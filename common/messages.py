@@ -462,7 +462,7 @@ class KeyStats(msgspec.Struct, array_like=True, kw_only=True, gc=False):
     direction: Literal["in", "out"]
     messages: int = 0  # received (in) or published (out)
     rejected: int = 0  # undecodable or of the wrong type
-    gaps: int = 0  # messages missing according to seq
+    gaps: int = 0  # missing according to seq, for any reason (own drops included)
     dropped: int = 0  # dropped by this service's own bounded buffer
     staleness_s: float = math.nan  # since the last message, NaN if none yet
     last_seq: int = -1
