@@ -24,7 +24,7 @@ from typing import Literal
 import msgspec
 
 from common.bus import Bus, RawSample
-from common.config import StationConfig
+from common.config import ConfigError, StationConfig
 from common.service import Input, Service
 from services.recorder.mcap_writer import DEFAULT_COMPRESSION, McapRecorder
 
@@ -112,6 +112,11 @@ class Recorder(Service):
         started_ns = time.time_ns()
         started = dt.datetime.fromtimestamp(started_ns / 1e9).astimezone()
         self.path = expand_path(s.path, self.keys.station, started)
+        if Path(self.path).exists() and not s.overwrite:
+            raise ConfigError(
+                f"service.recorder.path: {self.path} exists; choose another name "
+                "or set service.recorder.overwrite=true"
+            )
         Path(self.path).parent.mkdir(parents=True, exist_ok=True)
         keys = self.full_key(self.inputs["everything"].key, absolute=True)
         self.core = McapRecorder(

@@ -524,8 +524,9 @@ async def rt_ping_bus(
         pub = bus.publisher(PING_KEY, m.SampleChunk, congestion="block")
         if not await pub.wait_matched(10.0):
             raise RuntimeError("publisher found no subscriber")
-        # ids in first_sample tell a late warm-up echo from the awaited one
-        for ident in range(-warmup, 0):
+        # ids in first_sample tell a late warm-up echo from the awaited one (warm-up ids
+        # are above the measured ones: first_sample is a count, never negative)
+        for ident in range(10**9, 10**9 + warmup):
             chunk.first_sample = ident
             pub.put(chunk)
             with contextlib.suppress(TimeoutError):

@@ -246,3 +246,16 @@ def test_up_records_and_monitors_the_demo_station(prefix: str, endpoint: str, tm
     entities = read_rrd(rrd)
     hr = entities.get("sim/subject/heart_rate_bpm", [])
     assert len(hr) >= len(subject) - 2
+
+
+async def test_record_never_overwrites_a_recording(router: Bus, endpoint: str, prefix: str,
+                                                    tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """`mimics record` onto an existing file refuses with one line and exit 2, file intact."""
+    path = tmp_path / "old.mcap"
+    path.write_bytes(b"precious")
+    out = await asyncio.to_thread(
+        mimics, "record", str(path), "--connect", endpoint, "--prefix", prefix)
+    assert out.returncode == 2, out.stderr
+    assert "exists; choose another name" in out.stderr
+    assert "Traceback" not in out.stderr
+    assert path.read_bytes() == b"precious"
