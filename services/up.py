@@ -124,10 +124,12 @@ async def _wait_alive(
 
 async def _report_health(watch: AliveWatch, alive: set[str]) -> None:
     """After start-up, say when a service's health token goes or comes back."""
+    seen = set(alive)
     async for key, is_alive in watch:
         name = key.rsplit("/", 1)[-1]
         if is_alive and key not in alive:
-            say(f"{name} is alive again")
+            say(f"{name} is alive again" if key in seen else f"{name} joined the station")
+            seen.add(key)
         elif not is_alive and key in alive:
             say(f"{name} lost its health token (crashed, stopping, or cut off from the router)")
         (alive.add if is_alive else alive.discard)(key)
