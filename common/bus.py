@@ -347,9 +347,11 @@ class Subscription(Generic[T]):
         bus._pumps.append(self._pump)
 
     def _counter(self, key: str) -> KeyCounter:
+        # per subscription, not per bus: two subscriptions that both see a key would
+        # otherwise count its messages twice and take each other's seqs for gaps
         c = self._counters.get(key)
         if c is None:
-            c = self._counters[key] = self._bus._counter(key, "in")
+            c = self._counters[key] = KeyCounter(key, "in")
         return c
 
     def _convert(self, batch: list[zenoh.Sample]) -> list[Any]:
@@ -606,6 +608,7 @@ class Bus:
         self._rejections = _RateLimitedLog()
         self._closeables: list[Any] = []
         self._pumps: list[threading.Thread] = []
+        self._subscriptions: list[Subscription[Any]] = []
         self._closed = False
 
     @classmethod
@@ -655,13 +658,20 @@ class Bus:
     def count_rejected(self, key: str, reason: str) -> None:
         """Count (and log, rate-limited) a payload a service rejected itself, e.g. after
         decoding a raw sample, so that `mimics status` shows it on its key."""
-        self._counter(key, "in").rejected += 1
+        counter = next(
+            (sub._counters[key] for sub in self._subscriptions if key in sub._counters),
+            None,
+        )
+        (counter or self._counter(key, "in")).rejected += 1
         self._rejections.warn(key, reason)
 
     def key_stats(self) -> list[m.KeyStats]:
-        """A snapshot of every key's figures."""
+        """A snapshot of every key's figures (one row per subscription that saw it)."""
         now = time.monotonic_ns()
-        return [c.snapshot(now) for c in self._counters.values()]
+        rows = [c.snapshot(now) for c in self._counters.values()]
+        for sub in self._subscriptions:
+            rows += [c.snapshot(now) for c in sub._counters.values()]
+        return rows
 
     # -- entities -----------------------------------------------------------
 
@@ -687,6 +697,7 @@ class Bus:
             raise ValueError("maxlen must be at least 1")
         sub: Subscription[Any] = Subscription(self, key_expr, expected, delivery, maxlen, raw=False)
         self._closeables.append(sub)
+        self._subscriptions.append(sub)
         return sub
 
     def subscribe_raw(
@@ -695,6 +706,7 @@ class Bus:
         """Payloads unchanged, decodable or not (for the recorder)."""
         sub: Subscription[RawSample] = Subscription(self, key_expr, None, delivery, maxlen, True)
         self._closeables.append(sub)
+        self._subscriptions.append(sub)
         return sub
 
     def serve(self, key: str, handler: Handler) -> Queryable:

@@ -460,7 +460,7 @@ class KeyStats(msgspec.Struct, array_like=True, kw_only=True, gc=False):
 
     key: str
     direction: Literal["in", "out"]
-    messages: int = 0  # received (in) or published (out)
+    messages: int = 0  # delivered to the service (in) or published (out)
     rejected: int = 0  # undecodable or of the wrong type
     gaps: int = 0  # missing according to seq, for any reason (own drops included)
     dropped: int = 0  # dropped by this service's own bounded buffer

@@ -102,8 +102,11 @@ async def test_fifo_keeps_everything_latest_keeps_the_newest(
             if got_latest[-1] == n - 1:
                 break
     assert got_latest == sorted(got_latest)
-    dropped = next(s.dropped for s in bus2.key_stats() if s.key == k.raw("physio"))
-    assert dropped > 0 and dropped + len(got_latest) == n
+    rows = {r.dropped > 0: r for r in bus2.key_stats() if r.key == k.raw("physio")}
+    assert set(rows) == {False, True}  # one row per subscription, each counting its own
+    assert (rows[False].messages, rows[False].gaps) == (n, 0)  # fifo: all, no false gaps
+    assert rows[True].messages == len(got_latest)
+    assert rows[True].dropped + len(got_latest) == n
 
 
 async def test_drop_publisher_keeps_order_and_never_waits(
