@@ -1,0 +1,363 @@
+"""R-peak detection: a causal streaming core with bounded look-ahead, and its offline face.
+
+Pure numpy/scipy (no zenoh, no asyncio). :class:`RPeakDetector` is a stateful
+transformer: call it on chunks of any size, it returns the absolute sample indices
+of the R peaks it confirmed during that call. :func:`detect_r_peaks` runs the very
+same core over a whole signal, so streaming and offline give identical peaks.
+
+Algorithm (Pan & Tompkins 1985, with a search-back bounded in time)
+--------------------------------------------------------------------
+1. Non-finite samples are replaced by the last finite sample (a hold), so a NaN
+   never poisons the filter states.
+2. Band-pass 5–15 Hz (Butterworth, order 2 per edge, causal ``lfilter`` with carried
+   state) removes baseline wander, T waves and mains/EMG noise; five-point derivative;
+   squaring; moving-window integration over 150 ms (MWI).
+3. Candidates are the local maxima of the MWI. A candidate ``c`` is only *considered*
+   if it dominates the MWI on ``[c - D, c + D]`` (``D`` = ``dominance`` = 0.2 s), so
+   the decision for ``c`` is taken as soon as sample ``c + D`` has arrived.
+4. Adaptive thresholds as Pan–Tompkins: running signal and noise peak levels SPKI and
+   NPKI (exponential, weight 1/8), ``THR1 = NPKI + (SPKI − NPKI)/4``,
+   ``THR2 = THR1/2``, initialised from the first ``learning`` seconds (2 s).
+   A dominant candidate is a beat if it is past the refractory period (200 ms) after
+   the previous beat, is not a T wave (within 360 ms of the previous beat with less
+   than half its maximal slope), and either exceeds THR1, or exceeds THR2 while at
+   least ``searchback`` × the median of the last 8 RR intervals (0.8) has elapsed:
+   the classic search-back, but decided within the look-ahead instead of after
+   1.66 RR. The peak level used to update SPKI is capped at twice SPKI, so a motion
+   artefact cannot blind the detector; after more than ``max(2 RR, 2 s)`` without a
+   beat, each rejected dominant candidate halves SPKI towards NPKI (recovery after
+   lead-off or a gain change).
+5. An accepted candidate is refined to the maximum of the ECG high-passed at 0.5 Hz
+   (causal, order 2) within the 250 ms before the MWI peak (``polarity`` may select
+   the minimum or the absolute maximum instead).
+
+Latency: a beat is confirmed when the sample ``D`` = 0.2 s after its MWI peak
+arrives, i.e. about 0.3–0.35 s after the R peak (the MWI peak lags the R peak by the
+filter delay plus half the integration window). The only exception is the start of
+a stream: nothing is decided before the 2 s learning period has been seen.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import signal as sps
+
+__all__ = ["RPeakDetector", "RPeakSettings", "detect_r_peaks"]
+
+
+@dataclass(frozen=True, slots=True)
+class RPeakSettings:
+    """Parameters of :class:`RPeakDetector`, in seconds and hertz."""
+
+    band: tuple[float, float] = (5.0, 15.0)
+    integration: float = 0.150
+    dominance: float = 0.200
+    refractory: float = 0.200
+    t_wave: float = 0.360
+    learning: float = 2.0
+    searchback: float = 0.8
+    refine: float = 0.250
+    highpass: float = 0.5
+    polarity: str = "positive"
+
+
+_POLARITIES = ("positive", "negative", "absolute")
+# MWI level below which a local maximum is floating-point noise (a flat line gives
+# ~1e-28; a 1 mV-class QRS gives ~1e2 in mV, ~1e-4 even when the ECG is in volts).
+_FLOOR = 1e-18
+
+
+class _Core:
+    """Mutable state for one stream at one rate (rebuilt on reset)."""
+
+    def __init__(self, rate: float, s: RPeakSettings) -> None:
+        self.rate = rate
+        nyq = rate / 2.0
+        lo, hi = s.band
+        hi = min(hi, 0.45 * rate)
+        if not 0 < lo < hi < nyq:
+            raise ValueError(f"band {s.band} Hz does not fit rate {rate} Hz")
+        self.b_bp, self.a_bp = sps.butter(2, [lo, hi], btype="band", fs=rate)
+        self.b_hp, self.a_hp = sps.butter(2, s.highpass, btype="high", fs=rate)
+        self.b_der = np.array([2.0, 1.0, 0.0, -1.0, -2.0]) * (rate / 8.0)
+        self.n_int = max(1, round(s.integration * rate))
+        self.b_int = np.full(self.n_int, 1.0 / self.n_int)
+        self.z_bp = np.zeros(len(self.a_bp) - 1)
+        self.z_hp = np.zeros(len(self.a_hp) - 1)
+        self.z_der = np.zeros(len(self.b_der) - 1)
+        self.z_int = np.zeros(self.n_int - 1)
+        self.last_finite = 0.0
+        self.first_sample = True
+
+        self.D = max(1, round(s.dominance * rate))
+        self.refractory = round(s.refractory * rate)
+        self.t_wave = round(s.t_wave * rate)
+        self.learn_n = max(1, round(s.learning * rate))
+        self.refine_n = max(1, round(s.refine * rate))
+        self.history = max(self.D, self.refine_n, self.n_int) + 2
+        self.searchback = s.searchback
+        self.polarity = s.polarity
+
+        # sample buffers, covering absolute indices [start, n)
+        self.start = 0
+        self.n = 0
+        self.hp = np.zeros(0)
+        self.sq = np.zeros(0)
+        self.mwi = np.zeros(0)
+        self.learn_mwi: list[np.ndarray] = []
+        self.next_check = 1  # first index that may still become a candidate
+        self.pending: list[int] = []  # candidates awaiting their look-ahead
+
+        # detection state
+        self.initialised = False
+        self.spki = 0.0
+        self.npki = 0.0
+        self.last_c = -(10**12)  # MWI index of the last beat
+        self.last_r = -(10**12)  # R index of the last beat
+        self.last_slope = 0.0
+        self.rr: list[int] = []
+
+    # -- filtering -------------------------------------------------------------
+    def _clean(self, x: np.ndarray) -> np.ndarray:
+        good = np.isfinite(x)
+        if good.all():
+            out = x
+        else:
+            # forward-fill from the last finite sample (vectorised)
+            idx = np.where(good, np.arange(len(x)), -1)
+            np.maximum.accumulate(idx, out=idx)
+            out = np.where(idx >= 0, x[np.maximum(idx, 0)], self.last_finite)
+        if len(out) and self.first_sample:
+            # start the filters at rest on the first value to avoid a start-up step
+            first = out[0]
+            self.z_hp = sps.lfilter_zi(self.b_hp, self.a_hp) * first
+            self.z_bp = sps.lfilter_zi(self.b_bp, self.a_bp) * first
+            self.first_sample = False
+        if len(out):
+            self.last_finite = float(out[-1])
+        return out
+
+    def feed(self, x: np.ndarray) -> list[int]:
+        x = self._clean(np.asarray(x, dtype=np.float64).reshape(-1))
+        if len(x) == 0:
+            return []
+        hp, self.z_hp = sps.lfilter(self.b_hp, self.a_hp, x, zi=self.z_hp)
+        bp, self.z_bp = sps.lfilter(self.b_bp, self.a_bp, x, zi=self.z_bp)
+        der, self.z_der = sps.lfilter(self.b_der, [1.0], bp, zi=self.z_der)
+        sq = der * der
+        mwi, self.z_int = sps.lfilter(self.b_int, [1.0], sq, zi=self.z_int)
+        if not self.initialised and self.n < self.learn_n:
+            self.learn_mwi.append(mwi[: self.learn_n - self.n])
+        self.hp = np.concatenate((self.hp, hp))
+        self.sq = np.concatenate((self.sq, sq))
+        self.mwi = np.concatenate((self.mwi, mwi))
+        self.n += len(x)
+        self._find_candidates()
+        beats = self._decide(final=False)
+        self._trim()
+        return beats
+
+    def flush(self) -> list[int]:
+        beats = self._decide(final=True)
+        self._trim()
+        return beats
+
+    # -- candidates and decisions ------------------------------------------------
+    def _find_candidates(self) -> None:
+        lo = max(self.next_check, self.start + 1)
+        hi = self.n - 1  # need i + 1 < n
+        if hi <= lo:
+            return
+        m = self.mwi
+        o = self.start
+        prev = m[lo - 1 - o : hi - 1 - o]
+        cur = m[lo - o : hi - o]
+        nxt = m[lo + 1 - o : hi + 1 - o]
+        idx = np.flatnonzero((cur > prev) & (cur >= nxt)) + lo
+        self.pending.extend(idx.tolist())
+        self.next_check = hi
+
+    def _init_thresholds(self) -> None:
+        learn = np.concatenate(self.learn_mwi) if self.learn_mwi else np.zeros(1)
+        self.spki = float(np.max(learn)) / 3.0
+        self.npki = float(np.mean(learn)) / 2.0
+        self.initialised = True
+        self.learn_mwi = []
+
+    def _decide(self, *, final: bool) -> list[int]:
+        if not self.initialised:
+            if self.n >= self.learn_n or (final and self.n > 0):
+                self._init_thresholds()
+            else:
+                return []
+        beats: list[int] = []
+        keep: list[int] = []
+        o = self.start
+        m = self.mwi
+        for k, c in enumerate(self.pending):
+            if c + self.D >= self.n and not final:
+                keep = self.pending[k:]
+                break
+            p = m[c - o]
+            if p <= _FLOOR:
+                continue  # rounding noise of a flat line, not a signal
+            lo_i = max(c - self.D, o)
+            hi_i = min(c + self.D + 1, self.n)
+            if p < m[lo_i - o : hi_i - o].max():
+                continue  # not dominant: neither beat nor noise peak
+            r = self._classify(c, p)
+            if r is not None:
+                beats.append(r)
+        else:
+            keep = []
+        self.pending = keep
+        return beats
+
+    def _classify(self, c: int, p: float) -> int | None:
+        o = self.start
+        elapsed = c - self.last_c
+        thr1 = self.npki + 0.25 * (self.spki - self.npki)
+        thr2 = 0.5 * thr1
+        rr_med = float(np.median(self.rr)) if self.rr else self.rate
+        slope = float(self.sq[max(c - self.n_int, o) - o : c + 1 - o].max())
+        # a T wave: close to the previous beat with less than half its slope (squared: 1/4)
+        t_wave = elapsed < self.t_wave and slope < 0.25 * self.last_slope
+        is_beat = (
+            elapsed >= self.refractory
+            and not t_wave
+            and (p >= thr1 or (p >= thr2 and elapsed >= self.searchback * rr_med))
+        )
+        if not is_beat:
+            self.npki = 0.125 * p + 0.875 * self.npki
+            if elapsed > max(2.0 * rr_med, 2.0 * self.rate):
+                self.spki = max(0.5 * self.spki, self.npki)
+            return None
+        self.spki = 0.125 * min(p, 2.0 * self.spki if self.spki > 0 else p) + 0.875 * self.spki
+        lo_r = max(c - self.refine_n, self.last_r + self.refractory // 2 + 1, o)
+        seg = self.hp[lo_r - o : c + 1 - o]
+        if self.polarity == "negative":
+            r = lo_r + int(np.argmin(seg))
+        elif self.polarity == "absolute":
+            r = lo_r + int(np.argmax(np.abs(seg)))
+        else:
+            r = lo_r + int(np.argmax(seg))
+        if self.last_r >= 0:
+            self.rr.append(r - self.last_r)
+            del self.rr[:-8]
+        self.last_c = c
+        self.last_r = r
+        self.last_slope = slope
+        return r
+
+    def _trim(self) -> None:
+        if not self.initialised:
+            return  # keep everything until the thresholds are learnt (≤ learning period)
+        keep_from = self.n - self.history
+        if self.pending:
+            keep_from = min(keep_from, self.pending[0] - self.history)
+        keep_from = max(keep_from, self.start)
+        cut = keep_from - self.start
+        if cut > 0:
+            self.hp = self.hp[cut:]
+            self.sq = self.sq[cut:]
+            self.mwi = self.mwi[cut:]
+            self.start = keep_from
+
+
+class RPeakDetector:
+    """Streaming R-peak detector (stateful transformer).
+
+    Parameters
+    ----------
+    rate : float
+        Sampling rate of the ECG in Hz (tested at 100, 360 and 1000 Hz).
+    settings : RPeakSettings, optional
+        Algorithm parameters; see the module docstring.
+
+    Attributes
+    ----------
+    n_samples_ : int
+        Samples consumed since the last reset.
+    peaks_ : list of int
+        Every peak confirmed since the last reset (absolute sample indices).
+
+    Examples
+    --------
+    >>> det = RPeakDetector(rate=360.0)
+    >>> new = det(chunk)            # doctest: +SKIP
+    >>> tail = det.flush()          # at the end of a recording  # doctest: +SKIP
+    """
+
+    def __init__(self, *, rate: float, settings: RPeakSettings | None = None) -> None:
+        self.rate = rate
+        self.settings = settings
+        self._core: _Core | None = None
+
+    def _settings(self) -> RPeakSettings:
+        s = self.settings if self.settings is not None else RPeakSettings()
+        if s.polarity not in _POLARITIES:
+            raise ValueError(f"polarity must be one of {_POLARITIES}, got {s.polarity!r}")
+        return s
+
+    def reset(self, rate: float | None = None) -> RPeakDetector:
+        """Forget the stream (optionally switching to a new ``rate``); returns ``self``."""
+        if rate is not None:
+            self.rate = rate
+        if not (np.isfinite(self.rate) and self.rate > 0):
+            raise ValueError(f"rate must be a positive number, got {self.rate!r}")
+        self._core = _Core(float(self.rate), self._settings())
+        self.peaks_: list[int] = []
+        return self
+
+    @property
+    def n_samples_(self) -> int:
+        return self._core.n if self._core is not None else 0
+
+    def __call__(self, chunk: np.ndarray, *, rate: float | None = None) -> np.ndarray:
+        """Consume ``chunk`` (shape (n,)); return the peaks confirmed now, shape (k,) int64.
+
+        Passing a ``rate`` different from the current one resets the detector first.
+        """
+        if self._core is None or (rate is not None and rate != self.rate):
+            self.reset(rate)
+        chunk = np.asarray(chunk, dtype=np.float64)
+        if chunk.ndim != 1:
+            raise ValueError(f"chunk must be one-dimensional, got shape {chunk.shape}")
+        core = self._core
+        if core is None:  # pragma: no cover - reset() always builds it
+            raise RuntimeError("detector has no state")
+        new = core.feed(chunk)
+        self.peaks_.extend(new)
+        return np.asarray(new, dtype=np.int64)
+
+    def flush(self) -> np.ndarray:
+        """Decide the candidates still waiting for look-ahead (end of a recording)."""
+        if self._core is None:
+            return np.zeros(0, dtype=np.int64)
+        new = self._core.flush()
+        self.peaks_.extend(new)
+        return np.asarray(new, dtype=np.int64)
+
+
+def detect_r_peaks(
+    signal: np.ndarray, rate: float, *, settings: RPeakSettings | None = None
+) -> np.ndarray:
+    """R-peak sample indices of a whole ECG, by the streaming core of :class:`RPeakDetector`.
+
+    Parameters
+    ----------
+    signal : ndarray, shape (n_samples,)
+        ECG in any unit; NaN/Inf are held at the last finite value.
+    rate : float
+        Sampling rate in Hz.
+
+    Returns
+    -------
+    ndarray of int64, shape (n_peaks,)
+        Sorted sample indices of the R peaks.
+    """
+    det = RPeakDetector(rate=rate, settings=settings)
+    first = det(np.asarray(signal, dtype=np.float64))
+    return np.concatenate((first, det.flush()))
