@@ -1,0 +1,355 @@
+"""The amplifier device protocol every acquisition device follows (DESIGN §7, §10).
+
+Like mne-lsl's ``Player``: :meth:`~AmplifierDevice.start` returns the device,
+:meth:`~AmplifierDevice.stop` ends it, the device is a context manager, and chunks
+of consecutive samples come out. A device is *polled*: the (later, async) shell
+calls ``read(now_ns)`` from its loop and publishes what comes back. Nothing here
+imports zenoh or asyncio.
+
+Timing against a target clock
+-----------------------------
+A device started at ``start_ns`` puts sample ``k`` at exactly
+``start_ns + round(k * 1e9 / rate)`` ns. ``read(now_ns)`` returns every *whole*
+chunk of ``chunk_n = max(1, round(chunk_s * rate))`` samples whose last sample is
+due at or before ``now_ns``, in order. Sample times are computed from the sample
+index, never accumulated, so the stream cannot drift, and it never skips: after a
+long pause ``read`` catches up with several chunks at once. A finite source (a
+file) ends with one shorter chunk.
+
+========================  ======================================================
+``info``                  :class:`DeviceInfo`: name, channels, units, rate, …
+``start(start_ns=None)``  begin streaming (``None``: the clock's now); returns self
+``stop()``                stop; ``read`` then raises; ``start`` again restarts
+``read(now_ns=None)``     the chunks due by ``now_ns`` (``None``: the clock's now);
+                          ``ClockedDevice.read`` also takes ``max_chunks``
+``running``               between ``start`` and ``stop``
+``with device: …``        ``start`` on entry (if not running), ``stop`` on exit
+========================  ======================================================
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from types import TracebackType
+from typing import Literal, Protocol, Self, runtime_checkable
+
+import numpy as np
+
+from common.messages import NDArray, SampleChunk, StreamInfo
+
+__all__ = [
+    "DEFAULT_CHUNK_S",
+    "AmplifierDevice",
+    "ClockedDevice",
+    "DeviceChunk",
+    "DeviceInfo",
+    "Source",
+    "check_rate",
+    "chunk_samples",
+    "default_units",
+    "to_sample_chunk",
+    "to_stream_info",
+]
+
+Source = Literal["sim", "file", "lsl", "replay"]
+
+#: default chunk duration, s (a g.USBamp-class amplifier delivers blocks of ~10-30 ms)
+DEFAULT_CHUNK_S = 0.02
+
+
+@dataclass(frozen=True, slots=True)
+class DeviceInfo:
+    """What a device streams. ``version`` changes whenever rate or channels change."""
+
+    name: str
+    channels: tuple[str, ...]
+    units: tuple[str, ...]
+    rate: float  # Hz, nominal
+    source: Source
+    dtype: str = "<f4"
+    version: int = 0
+    kind: str = "physio"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "rate", check_rate(self.rate))
+        object.__setattr__(self, "channels", tuple(self.channels))
+        object.__setattr__(self, "units", tuple(self.units))
+        if not self.channels:
+            raise ValueError("a device needs at least one channel")
+        if len(self.units) != len(self.channels):
+            raise ValueError(
+                f"{len(self.channels)} channels but {len(self.units)} units: "
+                f"{self.channels} / {self.units}"
+            )
+        if len(set(self.channels)) != len(self.channels):
+            raise ValueError(f"duplicate channel names in {self.channels}")
+
+    @property
+    def n_channels(self) -> int:
+        return len(self.channels)
+
+
+@dataclass(frozen=True, slots=True)
+class DeviceChunk:
+    """Consecutive samples: ``data`` float32 ``(n_samples, n_channels)``.
+
+    Sample ``i`` of the chunk is sample ``first_sample + i`` of the stream, at
+    ``t0_ns + round(i * 1e9 / rate)``.
+    """
+
+    t0_ns: int
+    first_sample: int
+    data: np.ndarray = field(repr=False)
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.data.shape[0])
+
+
+@runtime_checkable
+class AmplifierDevice(Protocol):
+    """What every amplifier device offers (simulated, LSL inlet, file replay)."""
+
+    @property
+    def info(self) -> DeviceInfo: ...
+
+    @property
+    def running(self) -> bool: ...
+
+    def start(self, start_ns: int | None = None) -> Self: ...
+
+    def stop(self) -> None: ...
+
+    def read(self, now_ns: int | None = None) -> list[DeviceChunk]: ...
+
+    def __enter__(self) -> Self: ...
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None: ...
+
+
+def check_rate(rate: object) -> float:
+    """``rate`` as a float of Hz; ValueError unless it is a finite number > 0."""
+    try:
+        value = float(rate) if not isinstance(rate, bool | str | bytes) else math.nan  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"rate must be a positive number of Hz, got {rate!r}")
+    return value
+
+
+def chunk_samples(chunk_s: float, rate: float) -> int:
+    """Samples per chunk: ``max(1, round(chunk_s * rate))``; ValueError if ``chunk_s <= 0``."""
+    if not (math.isfinite(chunk_s) and chunk_s > 0):
+        raise ValueError(f"chunk_s must be a positive number of seconds, got {chunk_s!r}")
+    return max(1, round(chunk_s * rate))
+
+
+class ClockedDevice(ABC):
+    """A device whose samples are produced on demand against the target clock.
+
+    Subclasses set ``self._info`` and implement :meth:`_generate` (and
+    :meth:`_reset` when they hold state); the timing, start/stop and context
+    manager live here, so a simulated device goes through exactly the path a
+    replayed one does.
+
+    Parameters
+    ----------
+    chunk_s : float
+        Chunk duration, s; chunks hold ``max(1, round(chunk_s * rate))`` samples.
+    clock : callable, optional
+        Returns now in ns; used when ``start``/``read`` get no time. Default
+        :func:`time.time_ns`.
+    """
+
+    _info: DeviceInfo
+
+    def __init__(self, *, chunk_s: float, clock: Callable[[], int] | None = None) -> None:
+        self._chunk_s = float(chunk_s)
+        self._clock = clock if clock is not None else time.time_ns
+        self._start_ns: int | None = None
+        self._next_sample = 0
+        self._ended = False
+
+    # -- protocol ---------------------------------------------------------------
+
+    @property
+    def info(self) -> DeviceInfo:
+        return self._info
+
+    @property
+    def running(self) -> bool:
+        return self._start_ns is not None
+
+    @property
+    def chunk_n(self) -> int:
+        """Samples per chunk."""
+        return chunk_samples(self._chunk_s, self._info.rate)
+
+    @property
+    def start_ns(self) -> int | None:
+        """When sample 0 is (or was) due; None before the first start."""
+        return self._start_ns
+
+    @property
+    def samples_read(self) -> int:
+        """Samples delivered since start (the next chunk's ``first_sample``)."""
+        return self._next_sample
+
+    @property
+    def ended(self) -> bool:
+        """A finite source has delivered its last sample."""
+        return self._ended
+
+    def start(self, start_ns: int | None = None) -> Self:
+        """Start streaming with sample 0 due at ``start_ns`` (default now); returns self."""
+        if self.running:
+            raise RuntimeError(f"device {self._info.name!r} is already running")
+        t0 = int(self._clock() if start_ns is None else start_ns)
+        if t0 < 0:
+            raise ValueError(f"start_ns must be >= 0, got {t0}")
+        self._reset()
+        self._next_sample = 0
+        self._ended = False
+        self._start_ns = t0
+        return self
+
+    def stop(self) -> None:
+        """Stop streaming (idempotent)."""
+        self._start_ns = None
+
+    def __enter__(self) -> Self:
+        return self if self.running else self.start()
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.stop()
+
+    def sample_time_ns(self, k: int) -> int:
+        """When sample ``k`` is due (the device must have been started)."""
+        if self._start_ns is None:
+            raise RuntimeError(f"device {self._info.name!r} is not running")
+        return self._start_ns + round(k * 1e9 / self._info.rate)
+
+    def samples_due(self, now_ns: int) -> int:
+        """How many samples are due at ``now_ns`` (those with time <= now)."""
+        if self._start_ns is None:
+            raise RuntimeError(f"device {self._info.name!r} is not running")
+        elapsed = int(now_ns) - self._start_ns
+        if elapsed < 0:
+            return 0
+        rate = self._info.rate
+        # float estimate, then exact integer correction against sample_time_ns
+        k = math.floor(elapsed * rate / 1e9)
+        while k > 0 and round(k * 1e9 / rate) > elapsed:
+            k -= 1
+        while round((k + 1) * 1e9 / rate) <= elapsed:
+            k += 1
+        return k + 1
+
+    def read(
+        self, now_ns: int | None = None, *, max_chunks: int | None = None
+    ) -> list[DeviceChunk]:
+        """Every whole chunk due by ``now_ns`` (default now), oldest first.
+
+        ``max_chunks`` bounds the work of one call (a shell catching up after a
+        stall); the rest comes with the next calls, nothing is skipped.
+        """
+        if self._start_ns is None:
+            raise RuntimeError(f"device {self._info.name!r} is not running: call start()")
+        if max_chunks is not None and max_chunks < 1:
+            raise ValueError(f"max_chunks must be >= 1 or None, got {max_chunks}")
+        now = int(self._clock() if now_ns is None else now_ns)
+        due = self.samples_due(now)
+        n = self.chunk_n
+        limit = math.inf if max_chunks is None else max_chunks
+        out: list[DeviceChunk] = []
+        while not self._ended and due - self._next_sample >= n and len(out) < limit:
+            k = self._next_sample
+            take = self._available(k, n)
+            if take < n:
+                self._ended = True
+            if take <= 0:
+                break
+            data = np.ascontiguousarray(self._generate(k, take), dtype=np.float32)
+            if data.shape != (take, self._info.n_channels):
+                raise RuntimeError(
+                    f"{type(self).__name__}._generate returned shape {data.shape}, "
+                    f"expected {(take, self._info.n_channels)}"
+                )
+            out.append(DeviceChunk(t0_ns=self.sample_time_ns(k), first_sample=k, data=data))
+            self._next_sample = k + take
+        return out
+
+    # -- for subclasses ---------------------------------------------------------
+
+    @abstractmethod
+    def _generate(self, first_sample: int, n: int) -> np.ndarray:
+        """Samples ``first_sample .. first_sample + n - 1``, shape ``(n, n_channels)``.
+
+        Called with consecutive, non-overlapping ranges from 0 after each start.
+        """
+
+    def _available(self, first_sample: int, n: int) -> int:
+        """How many of the ``n`` samples from ``first_sample`` exist (a file may end)."""
+        return n
+
+    def _reset(self) -> None:  # noqa: B027 -- optional hook, stateless devices keep it empty
+        """Return to the state before sample 0 (called by ``start``)."""
+
+
+def to_stream_info(info: DeviceInfo, *, seq: int = 0, t_ns: int = 0) -> StreamInfo:
+    """The :class:`~common.messages.StreamInfo` message describing a device."""
+    return StreamInfo(
+        seq=seq,
+        t_ns=t_ns,
+        device=info.name,
+        kind=info.kind,
+        source=info.source,
+        rate=float(info.rate),
+        channels=list(info.channels),
+        units=list(info.units),
+        dtype=info.dtype,
+        version=info.version,
+    )
+
+
+def to_sample_chunk(
+    chunk: DeviceChunk, info: DeviceInfo, *, seq: int = 0, t_ns: int = 0
+) -> SampleChunk:
+    """The :class:`~common.messages.SampleChunk` message carrying a device chunk."""
+    if chunk.data.ndim != 2 or chunk.data.shape[1] != info.n_channels:
+        raise ValueError(
+            f"chunk of shape {chunk.data.shape} does not match {info.n_channels} channels"
+        )
+    return SampleChunk(
+        seq=seq,
+        t_ns=t_ns,
+        device=info.name,
+        t0_ns=chunk.t0_ns,
+        rate=float(info.rate),
+        first_sample=chunk.first_sample,
+        data=NDArray.from_numpy(chunk.data.astype(np.dtype(info.dtype), copy=False)),
+        info_version=info.version,
+    )
+
+
+def default_units(channels: Sequence[str]) -> tuple[str, ...]:
+    """Conventional units for well-known channel names ("a.u." otherwise)."""
+    return tuple(_UNITS.get(c.upper(), "a.u.") for c in channels)
+
+
+_UNITS = {"ECG": "mV", "EDA": "uS", "GSR": "uS", "RSP": "a.u.", "TEMP": "degC", "PPG": "a.u."}
