@@ -25,6 +25,7 @@ from common.service import Service, add_common_flags, config_from_args, run_serv
 #: service name → "module:Class"; `mimics up` and `mimics run` start these.
 SERVICES: dict[str, str] = {
     "subject": "services.subject.service:SubjectService",
+    "acquisition": "services.acquisition.service:Acquisition",
     "recorder": "services.recorder.service:Recorder",
     "monitor": "services.monitor.service:Monitor",
 }
@@ -133,6 +134,24 @@ def cmd_inspect(args: argparse.Namespace) -> int:
         report = repair(args.input, args.repair)
         print(f"repaired into {args.repair}: {report.records} messages")
     return 0
+
+
+def cmd_features(args: argparse.Namespace) -> int:
+    from services.acquisition.offline import main as features_main
+    from services.acquisition.offline import parse_columns
+
+    try:
+        return features_main(
+            args.file,
+            rate=args.rate,
+            columns=parse_columns(args.columns),
+            window_s=args.window,
+            step_s=args.step,
+            as_json=args.json,
+            peaks_out=args.peaks,
+        )
+    except ValueError as exc:
+        raise ConfigError(f"features: {exc}") from None
 
 
 def cmd_schema(args: argparse.Namespace) -> int:
@@ -312,6 +331,20 @@ def build_parser() -> argparse.ArgumentParser:
         "(rerun+http://HOST:PORT/proxy; `--connect URL` does the same)",
     )
     p.add_argument("--spawn", action="store_true", help="spawn a local viewer (needs a display)")
+
+    p = add("features", cmd_features, "physiological features of a recording (CSV or WFDB)")
+    p.add_argument("file", metavar="FILE", help="a CSV with a header row, or a WFDB .hea/.dat")
+    p.add_argument("--rate", type=float, metavar="HZ", help="Hz (CSV; WFDB: from the header)")
+    p.add_argument(
+        "--columns",
+        required=True,
+        metavar="ECG=col,EDA=col,RSP=col[,TEMP=col]",
+        help="which column holds which signal",
+    )
+    p.add_argument("--window", type=float, metavar="S", help="window length (default: whole)")
+    p.add_argument("--step", type=float, metavar="S", help="step between windows (default: S)")
+    p.add_argument("--json", action="store_true", help="JSON lines instead of a table")
+    p.add_argument("--peaks", metavar="OUT.csv", help="write R-peak times and sample indices")
 
     p = add("schema", cmd_schema, "print the JSON Schema of every message (or of some)")
     p.add_argument("type", nargs="*", help="message names (default: all)")

@@ -18,7 +18,8 @@ from common.config import StationConfig
 from tests.support import REPO, python_env, spawn
 
 SUBCOMMANDS = [
-    "up", "run", "router", "status", "record", "replay", "inspect", "monitor", "schema"
+    "up", "run", "router", "status", "record", "replay", "inspect", "monitor", "schema",
+    "features",
 ]
 
 
@@ -135,7 +136,8 @@ async def test_up_runs_station_status_lists_it_and_sigint_stops_it(
     mcap = tmp_path / "r.mcap"
     proc = spawn("-m", "services.cli", "up", "--duration", "120", "--prefix", prefix,
                  "--set", port_flag, "--set", f"up.record={json.dumps(str(mcap))}",
-                 "--set", 'up.monitor=""', stderr=subprocess.PIPE, text=True)
+                 "--set", 'up.monitor=""', "--set", 'up.services=["subject"]',
+                 stderr=subprocess.PIPE, text=True)
     try:
         k = Keys(prefix, "s1")
         async with await Bus.open(ZenohSettings(connect=(endpoint,), wait_for_router=True)) as b:
@@ -169,7 +171,8 @@ async def test_up_exits_nonzero_when_a_service_crashes(prefix: str, endpoint: st
 
     proc = spawn("-m", "services.cli", "up", "--duration", "120", "--prefix", prefix,
                  "--set", f"up.router={json.dumps(endpoint)}", "--set", 'up.record=""',
-                 "--set", 'up.monitor=""', stderr=subprocess.PIPE, text=True)
+                 "--set", 'up.monitor=""', "--set", 'up.services=["subject"]',
+                 stderr=subprocess.PIPE, text=True)
     try:
         k = Keys(prefix, "s1")
         async with await Bus.open(ZenohSettings(connect=(endpoint,), wait_for_router=True)) as b:
@@ -236,16 +239,22 @@ def test_up_records_and_monitors_the_demo_station(prefix: str, endpoint: str, tm
         capture_output=True, text=True, timeout=90, env=python_env(), cwd=REPO,
     )
     assert out.returncode == 0, out.stderr
-    assert 'exit codes {"recorder": 0, "monitor": 0, "subject": 0}' in out.stderr
+    assert ('exit codes {"recorder": 0, "monitor": 0, "subject": 0, "acquisition": 0}'
+            in out.stderr)
     records, report = read_records(mcap)
     assert report.complete
     subject = [r for r in records if r.key == f"{prefix}/s1/sim/subject"]
     assert len(subject) >= 40  # 20 Hz for ~4 s, all of it: the observers started first
     seqs = [m.decode(r.payload).seq for r in subject]
     assert seqs == list(range(len(seqs)))  # from the first message, none missing
+    chunks = [m.decode(r.payload) for r in records if r.key == f"{prefix}/s1/raw/physio"]
+    assert len(chunks) >= 100  # ~50 chunks/s of the simulated amplifier
+    assert [c.first_sample for c in chunks] == [
+        i * chunks[0].n_samples for i in range(len(chunks))]  # every sample, in order
     entities = read_rrd(rrd)
     hr = entities.get("sim/subject/heart_rate_bpm", [])
     assert len(hr) >= len(subject) - 2
+    assert "raw/physio/ECG" in entities  # channel names from the info/physio queryable
 
 
 async def test_record_never_overwrites_a_recording(router: Bus, endpoint: str, prefix: str,

@@ -1,0 +1,182 @@
+"""The acquisition shell: a biosignal amplifier onto ``raw/physio``, features onto
+``features/physio``.
+
+It owns no algorithm: the device (simulated or a file) yields chunks against its
+own target clock; each chunk is published and fed to the pure feature extractor;
+windows are cut for the rest baseline and each task period (boundaries from
+``game/events``) and over a sliding window. The simulated amplifier expresses the
+virtual subject on ``sim/subject``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from typing import Annotated, Literal
+
+import msgspec
+
+from common import messages as m
+from common.bus import IncomingQuery
+from common.config import ConfigError
+from common.service import Input, Output, Service
+from services.acquisition.devices.base import (
+    AmplifierDevice,
+    to_sample_chunk,
+    to_stream_info,
+)
+from services.acquisition.devices.csvfile import CsvFileDevice
+from services.acquisition.devices.simulated import SimulatedAmplifier
+from services.acquisition.features import PhysioFeatureExtractor, to_feature_vector
+
+log = logging.getLogger("mimics.acquisition")
+
+ROLES = ("ECG", "EDA", "RSP", "TEMP")
+
+
+class AcquisitionSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
+    """``[service.acquisition]``: which amplifier, and how features are windowed."""
+
+    source: Literal["sim", "csv"] = "sim"
+    device: str = "physio"  # the key: raw/<device>, info/<device>
+    rate: Annotated[float, msgspec.Meta(gt=0, le=40_000)] = 256.0
+    channels: tuple[str, ...] = ROLES  # sim: which signals; csv: the roles of `columns`
+    chunk_s: Annotated[float, msgspec.Meta(gt=0, le=1)] = 0.02
+    seed: int = 0
+    csv_path: str = ""
+    csv_columns: dict[str, str] = {}  # role -> CSV column, e.g. {ECG = "ECG"}
+    loop: bool = True
+    features: bool = True
+    sliding_window_s: Annotated[float, msgspec.Meta(gt=0)] = 60.0
+    sliding_step_s: Annotated[float, msgspec.Meta(gt=0)] = 5.0
+
+    def __post_init__(self) -> None:
+        if self.source == "csv" and not self.csv_path:
+            raise ValueError("csv_path is required when source = 'csv'")
+        unknown = [c for c in self.channels if c not in ROLES]
+        if unknown:
+            raise ValueError(f"channels {unknown} are not among {ROLES}")
+
+
+class Acquisition(Service):
+    """Biosignal amplifier (simulated or file) → raw chunks and physiological features."""
+
+    name = "acquisition"
+    Settings = AcquisitionSettings
+
+    subject = Input("sim/subject", m.SubjectLatent, delivery="latest", maxlen=1)
+    events = Input("game/events", m.GameEvent, delivery="fifo")
+    raw = Output("raw/{device}", m.SampleChunk)
+    features = Output("features/physio", m.FeatureVector)
+
+    async def start(self) -> None:
+        s: AcquisitionSettings = self.settings
+        self.device: AmplifierDevice = self._make_device(s)
+        info = self.device.info
+        self.stream_info = to_stream_info(info)
+        roles = {c: i for i, c in enumerate(info.channels) if c in ROLES}
+        self.extractor = (
+            PhysioFeatureExtractor(rate=info.rate, channels=roles) if s.features else None
+        )
+        self.bus.serve(self.keys.info(s.device), self._serve_info)
+        self.period_start_s: float | None = None
+        self.period: m.PeriodStart | None = None
+        self.next_sliding_s = s.sliding_window_s
+        self.windows_published = 0
+        self.device.start()
+        log.info(
+            "acquisition: %s %s at %g Hz, channels %s",
+            info.source, s.device, info.rate, ",".join(info.channels),
+        )
+
+    def _make_device(self, s: AcquisitionSettings) -> AmplifierDevice:
+        if s.source == "sim":
+            return SimulatedAmplifier(
+                rate=s.rate, channels=s.channels, seed=s.seed, chunk_s=s.chunk_s, name=s.device
+            )
+        columns = s.csv_columns or {c: c for c in s.channels}
+        try:
+            return CsvFileDevice(
+                s.csv_path, s.rate, columns, loop=s.loop, chunk_s=s.chunk_s, name=s.device
+            )
+        except ValueError as exc:
+            raise ConfigError(f"service.acquisition: {exc}") from None
+
+    async def _serve_info(self, _q: IncomingQuery) -> m.Message:
+        return self.stream_info
+
+    # -- inputs -----------------------------------------------------------------
+
+    async def on_subject(self, latent: m.SubjectLatent) -> None:
+        if isinstance(self.device, SimulatedAmplifier):
+            try:
+                self.device.set_latent(latent)
+            except ValueError as exc:  # a latent the simulator cannot express: keep the last
+                self.bus.count_rejected(self.keys.sim_subject(), str(exc))
+
+    async def on_events(self, event: m.GameEvent) -> None:
+        if self.extractor is None:
+            return
+        if isinstance(event, m.PeriodStart):
+            self.period, self.period_start_s = event, self._stream_s(event.t_ns)
+        elif isinstance(event, m.PeriodEnd) and self.period is not None:
+            start, self.period_start_s = self.period_start_s, None
+            kind = "rest" if event.kind == "rest" else "period"
+            end = self._stream_s(event.t_ns)
+            # the window can be cut once the samples up to its end have arrived
+            await self._when_samples_reach(end)
+            self._publish_window(start or 0.0, end, kind, event.period)
+            self.period = None
+
+    def _stream_s(self, t_ns: int) -> float:
+        start = self.device.start_ns  # type: ignore[attr-defined]
+        return max(0.0, (t_ns - start) / 1e9)
+
+    def _samples_s(self) -> float:
+        return self.device.samples_read / self.device.info.rate  # type: ignore[attr-defined]
+
+    async def _when_samples_reach(self, t_s: float, timeout_s: float = 2.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        while self._samples_s() < t_s and time.monotonic() < deadline:
+            await asyncio.sleep(self.settings.chunk_s)
+
+    def _publish_window(self, t0: float, t1: float, window: str, period: int) -> None:
+        if self.extractor is None:
+            return
+        w = self.extractor.window(t0, t1)
+        start_ns = self.device.start_ns  # type: ignore[attr-defined]
+        fv = to_feature_vector(w, window=window, t0_ns=start_ns, period=period)  # type: ignore[arg-type]
+        self.features.put(fv)
+        self.windows_published += 1
+
+    # -- the device loop ----------------------------------------------------------
+
+    async def run(self) -> None:
+        s: AcquisitionSettings = self.settings
+        info = self.device.info
+        while True:
+            for chunk in self.device.read(time.time_ns()):
+                self.raw.put(to_sample_chunk(chunk, info))
+                if self.extractor is not None:
+                    self.extractor(chunk.data, chunk.first_sample)
+            if self.extractor is not None:
+                now_s = self._samples_s()
+                while now_s >= self.next_sliding_s:
+                    end = self.next_sliding_s
+                    self._publish_window(end - s.sliding_window_s, end, "sliding", -1)
+                    self.next_sliding_s += s.sliding_step_s
+            if getattr(self.device, "ended", False):
+                log.info("acquisition: the file has ended")
+                return
+            await asyncio.sleep(s.chunk_s)
+
+    async def stop(self) -> None:
+        self.device.stop()
+
+    def control_get(self) -> dict[str, str]:
+        return {
+            "source": self.settings.source,
+            "samples": str(getattr(self.device, "samples_read", 0)),
+            "windows": str(self.windows_published),
+        }
