@@ -84,6 +84,7 @@ class Acquisition(Service):
         self.period: m.PeriodStart | None = None
         self.next_sliding_s = s.sliding_window_s
         self.windows_published = 0
+        self.bad_chunks = 0
         self.device.start()
         log.info(
             "acquisition: %s %s at %g Hz, channels %s",
@@ -159,7 +160,11 @@ class Acquisition(Service):
             for chunk in self.device.read(time.time_ns()):
                 self.raw.put(to_sample_chunk(chunk, info))
                 if self.extractor is not None:
-                    self.extractor(chunk.data, chunk.first_sample)
+                    try:
+                        self.extractor(chunk.data, chunk.first_sample)
+                    except ValueError as exc:  # a chunk the cores cannot take: flag, go on
+                        self.bad_chunks += 1
+                        self.bus.count_rejected(self.raw.key, f"not used for features: {exc}")
             if self.extractor is not None:
                 now_s = self._samples_s()
                 while now_s >= self.next_sliding_s:
@@ -179,4 +184,5 @@ class Acquisition(Service):
             "source": self.settings.source,
             "samples": str(getattr(self.device, "samples_read", 0)),
             "windows": str(self.windows_published),
+            "bad_chunks": str(self.bad_chunks),
         }
