@@ -125,10 +125,12 @@ class RespProcessor:
             raise ValueError(f"band_hz must satisfy 0 < lo < hi < fs/2, got {self.band_hz}")
         sos = sps.butter(2, [lo, hi], btype="bandpass", fs=self.fs, output="sos")
         self._filt = CausalSOS(sos)
-        b, a = sps.sos2tf(sos)
         centre = math.sqrt(lo * hi)
-        _, gd = sps.group_delay((b, a), w=[centre], fs=self.fs)
-        self._delay = float(gd[0]) / self.fs
+        # the cascade's delay is the sum of its sections' (the (b, a) form of a narrow
+        # band-pass loses precision at high rates: 0.69 s instead of 0.75 s at 1 kHz)
+        gd = sum(float(sps.group_delay((sec[:3], sec[3:]), w=[centre], fs=self.fs)[1][0])
+                 for sec in sos)
+        self._delay = gd / self.fs
         self._dec = _decimation(self.fs)
         fsd = self.fs / self._dec
         self._raw = History(round(self.history_s * self.fs) + 1)
