@@ -268,3 +268,20 @@ async def test_record_never_overwrites_a_recording(router: Bus, endpoint: str, p
     assert "exists; choose another name" in out.stderr
     assert "Traceback" not in out.stderr
     assert path.read_bytes() == b"precious"
+
+
+def test_features_cli_on_a_real_recording(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """`mimics features` runs the cores over a real CSV, writes the peaks, exits 2 on bad input."""
+    from tests.support import SHARED_DATA
+
+    csv = SHARED_DATA / "nk_bio_resting_5min_100hz.csv"
+    assert csv.exists(), f"shared data missing: {csv}"
+    peaks = tmp_path / "peaks.csv"
+    out = mimics("features", str(csv), "--rate", "100", "--columns", "ECG=ECG,RSP=RSP",
+                 "--peaks", str(peaks))
+    assert out.returncode == 0, out.stderr
+    assert "433 R peaks" in out.stdout + out.stderr
+    assert len(peaks.read_text().strip().splitlines()) == 1 + 433
+    bad = mimics("features", str(csv), "--rate", "100", "--columns", "ECG=NOPE")
+    assert bad.returncode == 2
+    assert bad.stderr.strip().startswith("mimics: features:") and "NOPE" in bad.stderr
