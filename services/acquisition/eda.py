@@ -142,9 +142,11 @@ class CausalSOS:
 
     def dc_delay(self, fs: float) -> float:
         """Group delay near DC, in seconds."""
-        b, a = sps.sos2tf(self.sos)
-        _, gd = sps.group_delay((b, a), w=[1e-4], fs=fs)
-        return float(gd[0]) / fs
+        # summed over sections: the (b, a) form loses precision at high rates
+        gd = sum(
+            float(sps.group_delay((sec[:3], sec[3:]), w=[1e-4], fs=fs)[1][0]) for sec in self.sos
+        )
+        return gd / fs
 
 
 def _longest_run(mask: np.ndarray) -> int:
