@@ -28,6 +28,7 @@ lint: $(STAMP)
 ## bench: benchmarks, printing tables and writing JSON to bench-results/
 bench: $(STAMP)
 	$(BIN)/python tests/bench/bus.py --out bench-results/bus.json
+	$(BIN)/python tests/bench/acquisition.py --out bench-results/acquisition.json
 
 schema: $(STAMP)
 	$(BIN)/mimics schema
