@@ -71,13 +71,14 @@ def test_inlet_resolves_by_name_and_returns_the_ramp_in_order(
     assert dev.info.source == "lsl" and dev.info.units == ("mV", "a.u.")
     chunks = []
     with dev:
-        deadline = time.monotonic() + 5.0
+        deadline = time.monotonic() + 10.0
         while sum(c.n_samples for c in chunks) < RATE and time.monotonic() < deadline:
             chunks += dev.read()
+            time.sleep(0.005)  # poll like the service does: a busy loop starves the outlet
         offset_ns = dev.offset_ns
         correction = dev.correction_s
     n = sum(c.n_samples for c in chunks)
-    assert n >= RATE, f"only {n} samples within 5 s"
+    assert n >= RATE, f"only {n} samples within 10 s"
     assert {c.n_samples for c in chunks} == {5}  # chunk_s 0.02 at 250 Hz
     assert [c.first_sample for c in chunks] == list(range(0, n, 5))
     got = np.concatenate([c.data for c in chunks])
@@ -109,9 +110,10 @@ def test_timestamp_jump_and_step_back_are_counted_and_end_a_chunk() -> None:
         for k, ts in enumerate(stamps):
             outlet.push_sample(_ramp(k), ts)
         chunks = []
-        deadline = time.monotonic() + 5.0
+        deadline = time.monotonic() + 10.0
         while sum(c.n_samples for c in chunks) < 30 and time.monotonic() < deadline:
             chunks += dev.read()
+            time.sleep(0.005)
     assert dev.info.channels == ("ECG", "EDA", "RSP", "TEMP")  # LSL labels by default
     assert (dev.gaps, dev.backwards) == (1, 1)
     sizes = [(c.first_sample, c.n_samples) for c in chunks]
