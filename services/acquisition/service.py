@@ -27,6 +27,8 @@ from services.acquisition.devices.base import (
     to_stream_info,
 )
 from services.acquisition.devices.csvfile import CsvFileDevice
+from services.acquisition.devices.lsl import LslInletDevice
+from services.acquisition.devices.mcap import McapReplayDevice
 from services.acquisition.devices.simulated import SimulatedAmplifier
 from services.acquisition.features import PhysioFeatureExtractor, to_feature_vector
 
@@ -38,7 +40,7 @@ ROLES = ("ECG", "EDA", "RSP", "TEMP")
 class AcquisitionSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
     """``[service.acquisition]``: which amplifier, and how features are windowed."""
 
-    source: Literal["sim", "csv"] = "sim"
+    source: Literal["sim", "csv", "lsl", "replay"] = "sim"
     device: str = "physio"  # the key: raw/<device>, info/<device>
     rate: Annotated[float, msgspec.Meta(gt=0, le=40_000)] = 256.0
     channels: tuple[str, ...] = ROLES  # sim: which signals; csv: the roles of `columns`
@@ -46,6 +48,11 @@ class AcquisitionSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=Tru
     seed: int = 0
     csv_path: str = ""
     csv_columns: dict[str, str] = {}  # role -> CSV column, e.g. {ECG = "ECG"}
+    lsl_name: str = ""  # source = "lsl": the stream's name, or
+    lsl_type: str = ""  # its type (e.g. "EEG", "Biosig")
+    lsl_channels: dict[str, int] = {}  # role -> channel index in the LSL stream
+    replay_path: str = ""  # source = "replay": an MCAP recording with raw/<device>
+    replay_channels: tuple[str, ...] = ()  # names of the recorded columns (default ch0..)
     loop: bool = True
     features: bool = True
     sliding_window_s: Annotated[float, msgspec.Meta(gt=0)] = 60.0
@@ -54,6 +61,10 @@ class AcquisitionSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=Tru
     def __post_init__(self) -> None:
         if self.source == "csv" and not self.csv_path:
             raise ValueError("csv_path is required when source = 'csv'")
+        if self.source == "lsl" and not (self.lsl_name or self.lsl_type):
+            raise ValueError("lsl_name or lsl_type is required when source = 'lsl'")
+        if self.source == "replay" and not self.replay_path:
+            raise ValueError("replay_path is required when source = 'replay'")
         unknown = [c for c in self.channels if c not in ROLES]
         if unknown:
             raise ValueError(f"channels {unknown} are not among {ROLES}")
@@ -85,10 +96,16 @@ class Acquisition(Service):
         self.next_sliding_s = s.sliding_window_s
         self.windows_published = 0
         self.bad_chunks = 0
+        self.samples_seen = 0
+        self.last_t0_ns: int | None = None
+        self.last_first_sample = 0
         self.device.start()
         log.info(
             "acquisition: %s %s at %g Hz, channels %s",
-            info.source, s.device, info.rate, ",".join(info.channels),
+            info.source,
+            s.device,
+            info.rate,
+            ",".join(info.channels),
         )
 
     def _make_device(self, s: AcquisitionSettings) -> AmplifierDevice:
@@ -96,12 +113,27 @@ class Acquisition(Service):
             return SimulatedAmplifier(
                 rate=s.rate, channels=s.channels, seed=s.seed, chunk_s=s.chunk_s, name=s.device
             )
-        columns = s.csv_columns or {c: c for c in s.channels}
         try:
-            return CsvFileDevice(
-                s.csv_path, s.rate, columns, loop=s.loop, chunk_s=s.chunk_s, name=s.device
+            if s.source == "csv":
+                columns = s.csv_columns or {c: c for c in s.channels}
+                return CsvFileDevice(
+                    s.csv_path, s.rate, columns, loop=s.loop, chunk_s=s.chunk_s, name=s.device
+                )
+            if s.source == "replay":
+                return McapReplayDevice(
+                    s.replay_path,
+                    device=s.device,
+                    loop=s.loop,
+                    channels=s.replay_channels or None,
+                    name=s.device,
+                )
+            return LslInletDevice(
+                name=s.lsl_name or None,
+                type=s.lsl_type or None,
+                channels=s.lsl_channels or None,
+                chunk_s=s.chunk_s,
             )
-        except ValueError as exc:
+        except (ValueError, LookupError, OSError) as exc:
             raise ConfigError(f"service.acquisition: {exc}") from None
 
     async def _serve_info(self, _q: IncomingQuery) -> m.Message:
@@ -131,11 +163,15 @@ class Acquisition(Service):
             self.period = None
 
     def _stream_s(self, t_ns: int) -> float:
-        start = self.device.start_ns  # type: ignore[attr-defined]
-        return max(0.0, (t_ns - start) / 1e9)
+        """A wall-clock time as seconds of the stream (sample index / rate), from the
+        newest chunk's own stamp, so it holds for devices on a remote clock (LSL) too."""
+        if self.last_t0_ns is None:
+            return 0.0
+        rate = self.device.info.rate
+        return max(0.0, self.last_first_sample / rate + (t_ns - self.last_t0_ns) / 1e9)
 
     def _samples_s(self) -> float:
-        return self.device.samples_read / self.device.info.rate  # type: ignore[attr-defined]
+        return self.samples_seen / self.device.info.rate
 
     async def _when_samples_reach(self, t_s: float, timeout_s: float = 2.0) -> None:
         deadline = time.monotonic() + timeout_s
@@ -146,8 +182,11 @@ class Acquisition(Service):
         if self.extractor is None:
             return
         w = self.extractor.window(t0, t1)
-        start_ns = self.device.start_ns  # type: ignore[attr-defined]
-        fv = to_feature_vector(w, window=window, t0_ns=start_ns, period=period)  # type: ignore[arg-type]
+        # t0_ns: the wall time of sample 0, so window bounds come out on the wall clock
+        zero_ns = (self.last_t0_ns or 0) - round(
+            self.last_first_sample / self.device.info.rate * 1e9
+        )
+        fv = to_feature_vector(w, window=window, t0_ns=max(0, zero_ns), period=period)  # type: ignore[arg-type]
         self.features.put(fv)
         self.windows_published += 1
 
@@ -159,6 +198,8 @@ class Acquisition(Service):
         while True:
             for chunk in self.device.read(time.time_ns()):
                 self.raw.put(to_sample_chunk(chunk, info))
+                self.last_t0_ns, self.last_first_sample = chunk.t0_ns, chunk.first_sample
+                self.samples_seen = chunk.first_sample + chunk.n_samples
                 if self.extractor is not None:
                     try:
                         self.extractor(chunk.data, chunk.first_sample)

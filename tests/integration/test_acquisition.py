@@ -59,3 +59,38 @@ async def test_acquisition_streams_raw_and_cuts_windows(bus: Bus, station: Stati
     finally:
         stop.set()
         assert await asyncio.wait_for(runner, 10) == 0
+
+
+async def test_acquisition_replays_a_recording_sample_for_sample(
+    bus: Bus, station: StationConfig, tmp_path
+) -> None:  # type: ignore[no-untyped-def]
+    """source = "replay": a recording's raw chunks come out again, same samples, in order."""
+    import numpy as np
+
+    from services.acquisition.devices.base import to_sample_chunk
+    from services.acquisition.devices.simulated import SimulatedAmplifier
+    from services.recorder.mcap_writer import McapRecorder
+
+    amp = SimulatedAmplifier(rate=256.0, seed=5, name="physio")
+    amp.start(start_ns=10**18)
+    recorded = amp.read(10**18 + 2 * 10**9)  # 2 s of signal
+    path = tmp_path / "rec.mcap"
+    rec = McapRecorder(str(path))
+    for i, c in enumerate(recorded):
+        msg = to_sample_chunk(c, amp.info, seq=i, t_ns=c.t0_ns)
+        rec.write("mimics/s1/raw/physio", m.encode(msg), c.t0_ns)
+    rec.finish()
+    config = msgspec.structs.replace(station, service={"acquisition": {
+        "source": "replay", "replay_path": str(path), "loop": False,
+        "replay_channels": ["ECG", "EDA", "RSP", "TEMP"]}})
+    k = config.keys()
+    raw = bus.subscribe(k.raw("physio"), m.SampleChunk)
+    watch = bus.watch_alive(k.health("acquisition"))
+    runner = asyncio.create_task(run_service(Acquisition, config, install_signals=False))
+    assert (await watch.next(15))[1] is True
+    got = [await raw.next(10) for _ in range(len(recorded))]
+    assert await asyncio.wait_for(runner, 15) == 0  # the file ended: the service ends, 0
+    np.testing.assert_array_equal(
+        np.concatenate([g.data.to_numpy() for g in got]),
+        np.concatenate([c.data for c in recorded]),
+    )
