@@ -97,6 +97,7 @@ class Acquisition(Service):
         self.windows_published = 0
         self.bad_chunks = 0
         self.samples_seen = 0
+        self.device_trouble: dict[str, int] = {}
         self.last_t0_ns: int | None = None
         self.last_first_sample = 0
         self.device.start()
@@ -197,7 +198,14 @@ class Acquisition(Service):
         info = self.device.info
         while True:
             for chunk in self.device.read(time.time_ns()):
-                self.raw.put(to_sample_chunk(chunk, info))
+                try:
+                    self.raw.put(to_sample_chunk(chunk, info))
+                except ValueError as exc:  # e.g. a chunk of the wrong width: flag it, go on
+                    self.bad_chunks += 1
+                    self.bus.count_rejected(self.raw.key, f"device chunk refused: {exc}")
+                    continue
+                if chunk.first_sample < self.samples_seen:
+                    self.bus.count_rejected(self.raw.key, "device went back in samples")
                 self.last_t0_ns, self.last_first_sample = chunk.t0_ns, chunk.first_sample
                 self.samples_seen = chunk.first_sample + chunk.n_samples
                 if self.extractor is not None:
@@ -212,10 +220,20 @@ class Acquisition(Service):
                     end = self.next_sliding_s
                     self._publish_window(end - s.sliding_window_s, end, "sliding", -1)
                     self.next_sliding_s += s.sliding_step_s
+            self._report_device_trouble()
             if getattr(self.device, "ended", False):
                 log.info("acquisition: the file has ended")
                 return
             await asyncio.sleep(s.chunk_s)
+
+    def _report_device_trouble(self) -> None:
+        """Gaps and steps back that a device counted (LSL, replay) get one log line each
+        time they grow; the windows over them are flagged by the extractor."""
+        for name in ("gaps", "backwards"):
+            n = getattr(self.device, name, 0)
+            if n > self.device_trouble.get(name, 0):
+                log.warning("acquisition: the device reports %d %s so far", n, name)
+                self.device_trouble[name] = n
 
     async def stop(self) -> None:
         self.device.stop()
@@ -226,4 +244,5 @@ class Acquisition(Service):
             "samples": str(getattr(self.device, "samples_read", 0)),
             "windows": str(self.windows_published),
             "bad_chunks": str(self.bad_chunks),
+            **{k: str(v) for k, v in self.device_trouble.items()},
         }

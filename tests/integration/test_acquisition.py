@@ -94,3 +94,47 @@ async def test_acquisition_replays_a_recording_sample_for_sample(
         np.concatenate([g.data.to_numpy() for g in got]),
         np.concatenate([c.data for c in recorded]),
     )
+
+
+async def test_bad_device_chunks_are_counted_and_the_service_carries_on(
+    bus: Bus, station: StationConfig, monkeypatch
+) -> None:  # type: ignore[no-untyped-def]
+    """A chunk of the wrong width and one with NaNs: counted/flagged, later chunks still flow."""
+    import numpy as np
+
+    from services.acquisition.devices.base import DeviceChunk
+    from services.acquisition.devices.simulated import SimulatedAmplifier
+
+    class Faulty(SimulatedAmplifier):
+        def read(self, now_ns=None, **kw):  # type: ignore[no-untyped-def, override]
+            out = super().read(now_ns, **kw)
+            for i, c in enumerate(out):
+                if c.first_sample == 5 * 10:  # the 11th chunk is too narrow
+                    out[i] = DeviceChunk(t0_ns=c.t0_ns, first_sample=c.first_sample,
+                                         data=c.data[:, :2].copy())
+                elif c.first_sample == 5 * 20:  # the 21st holds NaNs
+                    bad = c.data.copy()
+                    bad[:, 0] = np.nan
+                    out[i] = DeviceChunk(t0_ns=c.t0_ns, first_sample=c.first_sample, data=bad)
+            return out
+
+    monkeypatch.setattr(
+        Acquisition, "_make_device",
+        lambda self, s: Faulty(rate=s.rate, channels=s.channels, seed=1, chunk_s=s.chunk_s,
+                               name=s.device))
+    config = msgspec.structs.replace(station, service={"acquisition": {"rate": 256.0}})
+    k = config.keys()
+    raw = bus.subscribe(k.raw("physio"), m.SampleChunk)
+    stop = asyncio.Event()
+    runner = asyncio.create_task(run_service(Acquisition, config, stop=stop,
+                                             install_signals=False))
+    try:
+        firsts = [(await raw.next(10)).first_sample for _ in range(40)]
+        assert 50 not in firsts and 100 in firsts and firsts[-1] > 100
+        reply = await bus.query(k.control("acquisition"), m.ControlReply, timeout=3)
+        assert reply[0].message.settings["bad_chunks"] == "1"
+        stats = (await bus.query(k.stats("acquisition"), m.ServiceStats, timeout=3))[0].message
+        assert any(s.key == k.raw("physio") and s.rejected >= 1 for s in stats.keys)
+    finally:
+        stop.set()
+        assert await asyncio.wait_for(runner, 10) == 0
