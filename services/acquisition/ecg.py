@@ -43,6 +43,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import signal as sps
+from scipy.ndimage import maximum_filter1d
 
 __all__ = ["RPeakDetector", "RPeakSettings", "detect_r_peaks"]
 
@@ -108,7 +109,7 @@ class _Core:
         self.mwi = np.zeros(0)
         self.learn_mwi: list[np.ndarray] = []
         self.next_check = 1  # first index that may still become a candidate
-        self.pending: list[int] = []  # candidates awaiting their look-ahead
+        self.pending = np.zeros(0, dtype=np.int64)  # candidates awaiting their look-ahead
 
         # detection state
         self.initialised = False
@@ -118,6 +119,7 @@ class _Core:
         self.last_r = -(10**12)  # R index of the last beat
         self.last_slope = 0.0
         self.rr: list[int] = []
+        self.rr_med = rate  # median of ``rr`` (the rate, i.e. 1 s, while it is empty)
 
     # -- filtering -------------------------------------------------------------
     def _clean(self, x: np.ndarray) -> np.ndarray:
@@ -176,7 +178,7 @@ class _Core:
         cur = m[lo - o : hi - o]
         nxt = m[lo + 1 - o : hi + 1 - o]
         idx = np.flatnonzero((cur > prev) & (cur >= nxt)) + lo
-        self.pending.extend(idx.tolist())
+        self.pending = np.concatenate((self.pending, idx)) if len(self.pending) else idx
         self.next_check = hi
 
     def _init_thresholds(self) -> None:
@@ -192,36 +194,59 @@ class _Core:
                 self._init_thresholds()
             else:
                 return []
+        pending = self.pending
+        # candidates whose look-ahead [c - D, c + D] is complete (all of them when final)
+        k = len(pending) if final else int(np.searchsorted(pending, self.n - self.D))
+        if k == 0:
+            return []
+        cand = pending[:k]
+        self.pending = pending[k:]
         beats: list[int] = []
-        keep: list[int] = []
-        o = self.start
-        m = self.mwi
-        for k, c in enumerate(self.pending):
-            if c + self.D >= self.n and not final:
-                keep = self.pending[k:]
-                break
-            p = m[c - o]
-            if p <= _FLOOR:
-                continue  # rounding noise of a flat line, not a signal
-            lo_i = max(c - self.D, o)
-            hi_i = min(c + self.D + 1, self.n)
-            if p < m[lo_i - o : hi_i - o].max():
-                continue  # not dominant: neither beat nor noise peak
-            r = self._classify(c, p)
+        for c, p, slope in self._dominant(cand):
+            r = self._classify(c, p, slope)
             if r is not None:
                 beats.append(r)
-        else:
-            keep = []
-        self.pending = keep
         return beats
 
-    def _classify(self, c: int, p: float) -> int | None:
+    def _dominant(self, cand: np.ndarray) -> list[tuple[int, float, float]]:
+        """The candidates that dominate the MWI on ``[c - D, c + D]``: (c, level, slope).
+
+        The window is clipped to the buffered samples, and candidates at the
+        floating-point noise level of a flat line are dropped. The test does not depend
+        on the detection state, so it is screened for the whole batch at once; so is the
+        slope, the maximum of the squared derivative over the integration window
+        ``[c - n_int, c]``.
+        """
+        o, n, d, m = self.start, self.n, self.D, self.mwi
+        lo = max(int(cand[0]) - d, o)
+        hi = min(int(cand[-1]) + d + 1, n)
+        seg = m[lo - o : hi - o]
+        p = m[cand - o]
+        if np.isfinite(seg).all():
+            # centred running maximum over 2D + 1 samples; "nearest" padding = clipping
+            peak = maximum_filter1d(seg, 2 * d + 1, mode="nearest")[cand - lo]
+            keep = np.flatnonzero((p > _FLOOR) & (p >= peak))
+            c_ok = cand[keep]
+            # clipping the window to the buffer start repeats a sample already in it
+            win = np.maximum(c_ok[:, None] + np.arange(-self.n_int, 1), o) - o
+            slope = self.sq[win].max(axis=1)
+            return list(zip(c_ok.tolist(), p[keep].tolist(), slope.tolist(), strict=True))
+        out: list[tuple[int, float, float]] = []  # non-finite MWI: ndarray.max semantics
+        for c, pc in zip(cand.tolist(), p.tolist(), strict=True):
+            if pc <= _FLOOR:
+                continue  # rounding noise of a flat line, not a signal
+            if pc < m[max(c - d, o) - o : min(c + d + 1, n) - o].max():
+                continue  # not dominant: neither beat nor noise peak
+            slope = float(self.sq[max(c - self.n_int, o) - o : c + 1 - o].max())
+            out.append((c, pc, slope))
+        return out
+
+    def _classify(self, c: int, p: float, slope: float) -> int | None:
         o = self.start
         elapsed = c - self.last_c
         thr1 = self.npki + 0.25 * (self.spki - self.npki)
         thr2 = 0.5 * thr1
-        rr_med = float(np.median(self.rr)) if self.rr else self.rate
-        slope = float(self.sq[max(c - self.n_int, o) - o : c + 1 - o].max())
+        rr_med = self.rr_med
         # a T wave: close to the previous beat with less than half its slope (squared: 1/4)
         t_wave = elapsed < self.t_wave and slope < 0.25 * self.last_slope
         is_beat = (
@@ -246,6 +271,7 @@ class _Core:
         if self.last_r >= 0:
             self.rr.append(r - self.last_r)
             del self.rr[:-8]
+            self.rr_med = _median(self.rr)
         self.last_c = c
         self.last_r = r
         self.last_slope = slope
@@ -255,8 +281,8 @@ class _Core:
         if not self.initialised:
             return  # keep everything until the thresholds are learnt (≤ learning period)
         keep_from = self.n - self.history
-        if self.pending:
-            keep_from = min(keep_from, self.pending[0] - self.history)
+        if len(self.pending):
+            keep_from = min(keep_from, int(self.pending[0]) - self.history)
         keep_from = max(keep_from, self.start)
         cut = keep_from - self.start
         if cut > 0:
@@ -264,6 +290,13 @@ class _Core:
             self.sq = self.sq[cut:]
             self.mwi = self.mwi[cut:]
             self.start = keep_from
+
+
+def _median(x: list[int]) -> float:
+    """``float(np.median(x))`` for a short non-empty list, without numpy's overhead."""
+    v = sorted(x)
+    h = len(v) // 2
+    return float(v[h]) if len(v) % 2 else (v[h - 1] + v[h]) / 2
 
 
 class RPeakDetector:
