@@ -16,15 +16,11 @@ import argparse
 import asyncio
 import contextlib
 import datetime as dt
-import importlib.metadata
 import json
 import math
 import multiprocessing as mp
 import os
-import platform
 import signal
-import socket
-import statistics
 import sys
 import time
 import traceback
@@ -32,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from benchlib import finite, free_port, machine, median, table
 
 DATA = Path(__file__).resolve().parents[3] / "shared" / "data"
 MITDB = DATA / "mitdb_100" / "100.hea"
@@ -342,12 +339,6 @@ def streaming_case(
 # ---------------------------------------------------------------------------
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def zsettings(listen_port: int, connect_port: int | None) -> Any:
     from common.config import ZenohSettings
 
@@ -460,29 +451,6 @@ def percentiles_us(values_ns: list[int], skip: int) -> dict[str, float]:
 # ---------------------------------------------------------------------------
 
 
-def median(values: list[float]) -> float:
-    vals = [v for v in values if v == v]
-    return statistics.median(vals) if vals else float("nan")
-
-
-def table(header: list[str], rows: list[list[str]], left: int = 1) -> str:
-    widths = [max(len(r[i]) for r in [header, *rows]) for i in range(len(header))]
-
-    def line(cells: list[str]) -> str:
-        out = [
-            c.ljust(w) if i < left else c.rjust(w)
-            for i, (c, w) in enumerate(zip(cells, widths, strict=True))
-        ]
-        return "| " + " | ".join(out) + " |"
-
-    sep = (
-        "|"
-        + "|".join("-" * (w + 1) + (":" if i >= left else "-") for i, w in enumerate(widths))
-        + "|"
-    )
-    return "\n".join([line(header), sep, *(line(r) for r in rows)])
-
-
 def fmt(x: float, digits: int = 4) -> str:
     if x != x:
         return "—"
@@ -491,37 +459,6 @@ def fmt(x: float, digits: int = 4) -> str:
 
 def rel(a: float, b: float) -> float:
     return (a - b) / abs(b) if b == b and a == a and b != 0 else float("nan")
-
-
-def machine() -> dict[str, Any]:
-    cpu = ""
-    with contextlib.suppress(OSError):
-        for text in Path("/proc/cpuinfo").read_text().splitlines():
-            if text.startswith("model name"):
-                cpu = text.split(":", 1)[1].strip()
-                break
-    versions = {}
-    for pkg in ("eclipse-zenoh", "msgspec", "numpy", "scipy", "neurokit2"):
-        with contextlib.suppress(importlib.metadata.PackageNotFoundError):
-            versions[pkg] = importlib.metadata.version(pkg)
-    return dict(
-        nproc=os.cpu_count(),
-        cpu=cpu,
-        platform=platform.platform(),
-        python=platform.python_version(),
-        versions=versions,
-        loadavg_at_start=[round(x, 2) for x in os.getloadavg()],
-    )
-
-
-def finite(obj: Any) -> Any:
-    if isinstance(obj, float):
-        return None if obj != obj else obj
-    if isinstance(obj, dict):
-        return {k: finite(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [finite(v) for v in obj]
-    return obj
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -535,7 +472,7 @@ def main(argv: list[str] | None = None) -> int:
     warm_s, measure_s = (WINDOW_S, 20.0) if quick else (WINDOW_S, 60.0)
     lat_reps, lat_s = (1, 2.0) if quick else (3, 5.0)
     started = time.monotonic()
-    info = machine()
+    info = machine(("eclipse-zenoh", "msgspec", "numpy", "scipy", "neurokit2"))
     print(
         f"acquisition benchmark ({'quick' if quick else 'full'}): {info['nproc']} CPUs, "
         f"Python {info['python']}, {info['versions']}",

@@ -21,11 +21,8 @@ import importlib.util
 import json
 import multiprocessing as mp
 import os
-import platform
 import re
 import signal
-import socket
-import statistics
 import struct
 import sys
 import threading
@@ -38,6 +35,7 @@ from typing import Any
 
 import numpy as np
 import zenoh
+from benchlib import finite, free_port, machine, median, table
 
 from common import messages as m
 from common.bus import Bus, zenoh_config
@@ -94,12 +92,6 @@ def bus_class(impl: str | None) -> type[Bus]:
         spec.loader.exec_module(module)
         _IMPLS[impl] = module
     return _IMPLS[impl].Bus  # type: ignore[no-any-return]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def settings(listen_port: int, connect_port: int | None) -> ZenohSettings:
@@ -873,11 +865,6 @@ def attempt(pair: Pair, what: str, fn: Callable[[], dict[str, Any]]) -> dict[str
     return res
 
 
-def median(values: list[float]) -> float:
-    vals = [v for v in values if v == v]  # drop NaN
-    return statistics.median(vals) if vals else float("nan")
-
-
 def rotated(items: list[Any], k: int) -> list[Any]:
     k %= len(items)
     return items[k:] + items[:k]
@@ -900,44 +887,6 @@ def fmt_us(x: float) -> str:
     return "—" if x != x else f"{x:.0f}"
 
 
-def table(header: list[str], rows: list[list[str]], left: int = 1) -> str:
-    widths = [max(len(r[i]) for r in [header, *rows]) for i in range(len(header))]
-
-    def line(cells: list[str]) -> str:
-        out = [
-            c.ljust(w) if i < left else c.rjust(w)
-            for i, (c, w) in enumerate(zip(cells, widths, strict=True))
-        ]
-        return "| " + " | ".join(out) + " |"
-
-    sep = (
-        "|"
-        + "|".join("-" * (w + 1) + (":" if i >= left else "-") for i, w in enumerate(widths))
-        + "|"
-    )
-    return "\n".join([line(header), sep, *(line(r) for r in rows)])
-
-
-def machine() -> dict[str, Any]:
-    cpu = ""
-    with contextlib.suppress(OSError):
-        for text in Path("/proc/cpuinfo").read_text().splitlines():
-            if text.startswith("model name"):
-                cpu = text.split(":", 1)[1].strip()
-                break
-    return dict(
-        nproc=os.cpu_count(),
-        usable_cpus=len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
-        cpu=cpu,
-        platform=platform.platform(),
-        python=platform.python_version(),
-        zenoh=importlib.metadata.version("eclipse-zenoh"),
-        msgspec=importlib.metadata.version("msgspec"),
-        numpy=importlib.metadata.version("numpy"),
-        loadavg_at_start=[round(x, 2) for x in os.getloadavg()],
-    )
-
-
 def paired_ratio(
     runs: dict[tuple[str, str], list[dict[str, Any] | None]],
     variant: str,
@@ -950,17 +899,6 @@ def paired_ratio(
     if not mine or not theirs:
         return float("nan")
     return median([a[key] / b[key] for a, b in zip(mine, theirs, strict=True) if a and b])
-
-
-def finite(obj: Any) -> Any:
-    """NaN (a figure that could not be measured) as null, so the JSON is strict."""
-    if isinstance(obj, float):
-        return None if obj != obj else obj
-    if isinstance(obj, dict):
-        return {k: finite(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [finite(v) for v in obj]
-    return obj
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -1005,7 +943,8 @@ def main(argv: list[str] | None = None) -> int:
     payload_bytes = {label: len(m.encode(make_chunk(size))) for label, size in SIZES.items()}
     print(
         f"bus benchmark ({'quick' if quick else 'full'}, {reps} repetition(s)): "
-        f"{info['nproc']} CPUs, Python {info['python']}, zenoh {info['zenoh']}; "
+        f"{info['nproc']} CPUs, Python {info['python']}, "
+        f"zenoh {info['versions']['eclipse-zenoh']}; "
         f"SampleChunk payloads {payload_bytes}",
         flush=True,
     )
