@@ -82,9 +82,10 @@ import numpy as np
 
 from common.messages import FeatureVector
 from services.acquisition.ecg import RPeakDetector
-from services.acquisition.eda import EDAProcessor, History, signal_flags
+from services.acquisition.eda import EDAProcessor
 from services.acquisition.hrv import HRV_NAMES, hrv_features
 from services.acquisition.resp import RespProcessor
+from services.acquisition.streaming import History, signal_flags
 from services.acquisition.temperature import TemperatureProcessor
 
 __all__ = [

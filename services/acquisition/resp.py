@@ -41,7 +41,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import signal as sps
 
-from services.acquisition.eda import CausalSOS, History, _decimation, signal_flags
+from services.acquisition.streaming import CausalSOS, History, decimation, signal_flags
 
 __all__ = ["Breath", "RespFeatures", "RespProcessor", "resp_features"]
 
@@ -131,7 +131,7 @@ class RespProcessor:
         gd = sum(float(sps.group_delay((sec[:3], sec[3:]), w=[centre], fs=self.fs)[1][0])
                  for sec in sos)
         self._delay = gd / self.fs
-        self._dec = _decimation(self.fs)
+        self._dec = decimation(self.fs)
         fsd = self.fs / self._dec
         self._raw = History(round(self.history_s * self.fs) + 1)
         self._alpha = 1.0 - math.exp(-1.0 / (self.rms_tau_s * fsd))

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from services.acquisition.eda import History, signal_flags
+from services.acquisition.streaming import History, signal_flags
 
 __all__ = ["TemperatureFeatures", "TemperatureProcessor", "temperature_features"]
 

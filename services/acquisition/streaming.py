@@ -1,0 +1,142 @@
+"""What the streaming physio cores share: a sample history, a causal filter with state
+carried across chunks, signal-quality flags, and the detection rate.
+
+Pure numpy/scipy, used by eda.py, resp.py, temperature.py and features.py.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy import signal as sps
+
+__all__ = ["DETECTION_HZ", "CausalSOS", "History", "decimation", "signal_flags"]
+
+DETECTION_HZ = 20.0
+
+
+class History:
+    """Ring buffer of the last ``capacity`` samples of a stream, indexed absolutely."""
+
+    def __init__(self, capacity: int) -> None:
+        if capacity < 1:
+            raise ValueError(f"capacity must be >= 1, got {capacity}")
+        self._buf = np.full(int(capacity), np.nan)
+        self.n = 0  # samples appended so far
+
+    def extend(self, x: np.ndarray) -> None:
+        cap = self._buf.size
+        k = x.size
+        if k == 0:
+            return
+        if k > cap:
+            self.n += k - cap
+            x = x[-cap:]
+            k = cap
+        self._buf[(self.n + np.arange(k)) % cap] = x
+        self.n += k
+
+    def get(self, i0: int, i1: int) -> tuple[int, np.ndarray]:
+        """Samples with absolute indices in ``[i0, i1)`` still held, and the first index."""
+        i0 = max(int(i0), self.n - self._buf.size, 0)
+        i1 = min(int(i1), self.n)
+        if i1 <= i0:
+            return i0, np.empty(0)
+        return i0, self._buf[np.arange(i0, i1) % self._buf.size]
+
+
+class CausalSOS:
+    """Causal IIR filter with state; non-finite input is held at the last finite value.
+
+    Output is identical whatever the chunking. Samples before the first finite one
+    come out as NaN; the filter starts in steady state for the first finite value.
+    """
+
+    def __init__(self, sos: np.ndarray) -> None:
+        self.sos = sos
+        self._zi: np.ndarray | None = None
+        self._last = math.nan
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        out = np.full(x.shape, np.nan)
+        if x.size == 0:
+            return out
+        bad = ~np.isfinite(x)
+        if bad.any():
+            x = x.copy()
+            idx = np.where(bad, 0, np.arange(x.size))
+            np.maximum.accumulate(idx, out=idx)
+            filled = x[idx]
+            lead = bad & (idx == 0) & bad[0]  # before the first finite sample of this chunk
+            filled[lead] = self._last
+            x = filled
+        start = 0
+        if self._zi is None:
+            finite = np.flatnonzero(np.isfinite(x))
+            if finite.size == 0:
+                return out
+            start = int(finite[0])
+            self._zi = sps.sosfilt_zi(self.sos) * x[start]
+        y, self._zi = sps.sosfilt(self.sos, x[start:], zi=self._zi)
+        out[start:] = y
+        self._last = float(x[-1])
+        return out
+
+    def dc_delay(self, fs: float) -> float:
+        """Group delay near DC, in seconds."""
+        # summed over sections: the (b, a) form loses precision at high rates
+        gd = sum(
+            float(sps.group_delay((sec[:3], sec[3:]), w=[1e-4], fs=fs)[1][0]) for sec in self.sos
+        )
+        return gd / fs
+
+
+def _longest_run(mask: np.ndarray) -> int:
+    if not mask.any():
+        return 0
+    d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    return int((np.flatnonzero(d == -1) - np.flatnonzero(d == 1)).max())
+
+
+def signal_flags(
+    raw: np.ndarray,
+    fs: float,
+    *,
+    max_nonfinite: float = 0.0,
+    flat_std: float | None = None,
+    saturation_run_s: float | None = None,
+    rail_low: float | None = None,
+    rail_high: float | None = None,
+) -> list[str]:
+    """Quality flags of one window of raw samples: ``nan``, ``flat``, ``saturated``.
+
+    Parameters
+    ----------
+    raw : ndarray, shape (n,)
+        The raw samples of the window, non-finite ones included.
+    """
+    flags: list[str] = []
+    finite = np.isfinite(raw)
+    if raw.size == 0 or (1.0 - finite.mean()) > max_nonfinite:
+        flags.append("nan")
+    w = raw[finite]
+    if w.size == 0:
+        return flags
+    if flat_std is not None and (w.size < 2 or float(np.std(w)) < flat_std):
+        flags.append("flat")
+    sat = (rail_low is not None and bool((w <= rail_low).any())) or (
+        rail_high is not None and bool((w >= rail_high).any())
+    )
+    if not sat and saturation_run_s is not None:
+        run = max(_longest_run(raw == w.max()), _longest_run(raw == w.min()))
+        sat = run >= max(2, round(saturation_run_s * fs))
+    if sat:
+        flags.append("saturated")
+    return flags
+
+
+def decimation(fs: float) -> int:
+    """The factor that brings ``fs`` down to about DETECTION_HZ for event detection."""
+    return max(1, int(fs // DETECTION_HZ))
