@@ -154,7 +154,38 @@ def chunk_samples(chunk_s: float, rate: float) -> int:
     return max(1, round(chunk_s * rate))
 
 
-class ClockedDevice(ABC):
+class DeviceLifecycle:
+    """``with device:`` for any device with ``running``, ``start()`` and ``stop()``."""
+
+    running: bool
+
+    def start(self, start_ns: int | None = None) -> Self:
+        raise NotImplementedError
+
+    def stop(self) -> None:
+        raise NotImplementedError
+
+    def __enter__(self) -> Self:
+        return self if self.running else self.start()
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.stop()
+
+
+def start_time_ns(clock: Callable[[], int], start_ns: int | None) -> int:
+    """When sample 0 is due: ``start_ns``, or now by ``clock``; never negative."""
+    t0 = int(clock() if start_ns is None else start_ns)
+    if t0 < 0:
+        raise ValueError(f"start_ns must be >= 0, got {t0}")
+    return t0
+
+
+class ClockedDevice(DeviceLifecycle, ABC):
     """A device whose samples are produced on demand against the target clock.
 
     Subclasses set ``self._info`` and implement :meth:`_generate` (and
@@ -214,9 +245,7 @@ class ClockedDevice(ABC):
         """Start streaming with sample 0 due at ``start_ns`` (default now); returns self."""
         if self.running:
             raise RuntimeError(f"device {self._info.name!r} is already running")
-        t0 = int(self._clock() if start_ns is None else start_ns)
-        if t0 < 0:
-            raise ValueError(f"start_ns must be >= 0, got {t0}")
+        t0 = start_time_ns(self._clock, start_ns)
         self._reset()
         self._next_sample = 0
         self._ended = False
@@ -226,17 +255,6 @@ class ClockedDevice(ABC):
     def stop(self) -> None:
         """Stop streaming (idempotent)."""
         self._start_ns = None
-
-    def __enter__(self) -> Self:
-        return self if self.running else self.start()
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.stop()
 
     def sample_time_ns(self, k: int) -> int:
         """When sample ``k`` is due (the device must have been started)."""
@@ -307,7 +325,7 @@ class ClockedDevice(ABC):
         """How many of the ``n`` samples from ``first_sample`` exist (a file may end)."""
         return n
 
-    def _reset(self) -> None:  # noqa: B027 -- optional hook, stateless devices keep it empty
+    def _reset(self) -> None:
         """Return to the state before sample 0 (called by ``start``)."""
 
 

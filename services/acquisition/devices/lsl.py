@@ -36,7 +36,6 @@ import logging
 import math
 import time
 from collections.abc import Mapping
-from types import TracebackType
 from typing import Any, Self
 
 import numpy as np
@@ -45,6 +44,7 @@ from services.acquisition.devices.base import (
     DEFAULT_CHUNK_S,
     DeviceChunk,
     DeviceInfo,
+    DeviceLifecycle,
     chunk_samples,
     default_units,
 )
@@ -92,7 +92,7 @@ def _quote(text: str) -> str:
     return f"'{text}'"
 
 
-class LslInletDevice:
+class LslInletDevice(DeviceLifecycle):
     """Streams an LSL outlet's samples as device chunks (``info.source == "lsl"``).
 
     Parameters
@@ -291,17 +291,6 @@ class LslInletDevice:
         inlet, self._inlet = self._inlet, None
         if inlet is not None:
             inlet.close_stream()
-
-    def __enter__(self) -> Self:
-        return self if self.running else self.start()
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.stop()
 
     def _update_correction(self, now: float, *, force: bool = False) -> None:
         if not force and now - self._correction_at < self._correction_every_s:

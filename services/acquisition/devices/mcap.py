@@ -43,7 +43,6 @@ import struct
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from types import TracebackType
 from typing import Self
 
 import numpy as np
@@ -52,7 +51,14 @@ from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
 
 from common.messages import MessageRejected, SampleChunk, decode
-from services.acquisition.devices.base import DeviceChunk, DeviceInfo, chunk_samples, default_units
+from services.acquisition.devices.base import (
+    DeviceChunk,
+    DeviceInfo,
+    DeviceLifecycle,
+    chunk_samples,
+    default_units,
+    start_time_ns,
+)
 
 __all__ = ["McapReplayDevice", "RawSegment", "read_raw_chunks"]
 
@@ -122,7 +128,7 @@ def read_raw_chunks(
     return topic, chunks, report
 
 
-class McapReplayDevice:
+class McapReplayDevice(DeviceLifecycle):
     """Replays the raw chunks of one device from an MCAP recording (``source == "replay"``).
 
     Parameters
@@ -312,10 +318,7 @@ class McapReplayDevice:
         """Start replaying with recorded sample 0 due at ``start_ns`` (default now)."""
         if self.running:
             raise RuntimeError(f"device {self._info.name!r} is already running")
-        t0 = int(self._clock() if start_ns is None else start_ns)
-        if t0 < 0:
-            raise ValueError(f"start_ns must be >= 0, got {t0}")
-        self._start_ns = t0
+        self._start_ns = start_time_ns(self._clock, start_ns)
         self._next = 0
         self._ended = False
         return self
@@ -323,17 +326,6 @@ class McapReplayDevice:
     def stop(self) -> None:
         """Stop replaying (idempotent)."""
         self._start_ns = None
-
-    def __enter__(self) -> Self:
-        return self if self.running else self.start()
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.stop()
 
     def read(
         self, now_ns: int | None = None, *, max_chunks: int | None = None
