@@ -1,0 +1,1 @@
+"""Haptics service: the rehabilitation robot, haptic parameters and variables, assistance."""

@@ -1,0 +1,1 @@
+"""Robot devices: one protocol (``base.HapticDevice``), simulated and replayed robots."""
