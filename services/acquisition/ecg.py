@@ -11,7 +11,8 @@ Algorithm (Pan & Tompkins 1985, with a search-back bounded in time)
    never poisons the filter states.
 2. Band-pass 5–15 Hz (Butterworth, order 2 per edge, causal ``lfilter`` with carried
    state) removes baseline wander, T waves and mains/EMG noise; five-point derivative;
-   squaring; moving-window integration over 150 ms (MWI).
+   squaring; moving-window integration over 150 ms (MWI, as a difference of
+   running sums).
 3. Candidates are the local maxima of the MWI. A candidate ``c`` is only *considered*
    if it dominates the MWI on ``[c - D, c + D]`` (``D`` = ``dominance`` = 0.2 s), so
    the decision for ``c`` is taken as soon as sample ``c + D`` has arrived.
@@ -42,8 +43,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
 from scipy import signal as sps
-from scipy.ndimage import maximum_filter1d
 
 __all__ = ["RPeakDetector", "RPeakSettings", "detect_r_peaks"]
 
@@ -84,11 +85,12 @@ class _Core:
         self.b_hp, self.a_hp = sps.butter(2, s.highpass, btype="high", fs=rate)
         self.b_der = np.array([2.0, 1.0, 0.0, -1.0, -2.0]) * (rate / 8.0)
         self.n_int = max(1, round(s.integration * rate))
-        self.b_int = np.full(self.n_int, 1.0 / self.n_int)
         self.z_bp = np.zeros(len(self.a_bp) - 1)
         self.z_hp = np.zeros(len(self.a_hp) - 1)
         self.z_der = np.zeros(len(self.b_der) - 1)
-        self.z_int = np.zeros(self.n_int - 1)
+        # cumulative sum of the squared derivative at the last n_int samples (0 before
+        # the stream), so that the MWI is a difference of two sums (see _integrate)
+        self.csum_tail = np.zeros(self.n_int)
         self.last_finite = 0.0
         self.first_sample = True
 
@@ -141,6 +143,23 @@ class _Core:
             self.last_finite = float(out[-1])
         return out
 
+    def _integrate(self, sq: np.ndarray) -> np.ndarray:
+        """Moving mean over ``n_int`` samples as ``(S[i] − S[i − n_int]) / n_int``.
+
+        ``S`` is the running sum of ``sq``. ``np.cumsum`` adds sequentially, so
+        continuing it from the carried last value performs exactly the additions of
+        one cumsum over the whole stream: chunked and offline results stay
+        bit-identical, at a fifth of the cost of a 54-tap ``lfilter`` (360 Hz). ``S``
+        never decreases (``sq >= 0``), so the MWI is never negative and a flat line
+        gives exactly 0; its absolute rounding grows with ``S``, about 1e-10 of the
+        MWI after a day at 2 kHz.
+        """
+        n = self.n_int
+        s = np.cumsum(np.concatenate((self.csum_tail[-1:], sq)))[1:]
+        full = np.concatenate((self.csum_tail, s))
+        self.csum_tail = full[-n:].copy()
+        return (full[n:] - full[:-n]) * (1.0 / n)
+
     def feed(self, x: np.ndarray) -> list[int]:
         x = self._clean(np.asarray(x, dtype=np.float64).reshape(-1))
         if len(x) == 0:
@@ -149,7 +168,7 @@ class _Core:
         bp, self.z_bp = sps.lfilter(self.b_bp, self.a_bp, x, zi=self.z_bp)
         der, self.z_der = sps.lfilter(self.b_der, [1.0], bp, zi=self.z_der)
         sq = der * der
-        mwi, self.z_int = sps.lfilter(self.b_int, [1.0], sq, zi=self.z_int)
+        mwi = self._integrate(sq)
         if not self.initialised and self.n < self.learn_n:
             self.learn_mwi.append(mwi[: self.learn_n - self.n])
         self.hp = np.concatenate((self.hp, hp))
@@ -202,20 +221,22 @@ class _Core:
         cand = pending[:k]
         self.pending = pending[k:]
         beats: list[int] = []
-        for c, p, slope in self._dominant(cand):
-            r = self._classify(c, p, slope)
+        for c, p, slope, r_full in self._dominant(cand):
+            r = self._classify(c, p, slope, r_full)
             if r is not None:
                 beats.append(r)
         return beats
 
-    def _dominant(self, cand: np.ndarray) -> list[tuple[int, float, float]]:
-        """The candidates that dominate the MWI on ``[c - D, c + D]``: (c, level, slope).
+    def _dominant(self, cand: np.ndarray) -> list[tuple[int, float, float, int]]:
+        """The candidates that dominate the MWI on ``[c - D, c + D]``: (c, level, slope, r).
 
         The window is clipped to the buffered samples, and candidates at the
         floating-point noise level of a flat line are dropped. The test does not depend
         on the detection state, so it is screened for the whole batch at once; so is the
         slope, the maximum of the squared derivative over the integration window
-        ``[c - n_int, c]``.
+        ``[c - n_int, c]``, and ``r``, the refined R index over the full refinement
+        window ``[c - refine_n, c]`` (``-1`` where that window is clipped by the
+        buffer; :meth:`_classify` also redoes it when the previous beat clips it).
         """
         o, n, d, m = self.start, self.n, self.D, self.mwi
         lo = max(int(cand[0]) - d, o)
@@ -223,25 +244,48 @@ class _Core:
         seg = m[lo - o : hi - o]
         p = m[cand - o]
         if np.isfinite(seg).all():
-            # centred running maximum over 2D + 1 samples; "nearest" padding = clipping
-            peak = maximum_filter1d(seg, 2 * d + 1, mode="nearest")[cand - lo]
+            # each candidate's window max, clipping = "nearest" padding; only at the
+            # candidates, which costs far less than a running maximum over every sample
+            padded = np.pad(seg, d, mode="edge")
+            peak = sliding_window_view(padded, 2 * d + 1)[cand - lo].max(axis=1)
             keep = np.flatnonzero((p > _FLOOR) & (p >= peak))
             c_ok = cand[keep]
             # clipping the window to the buffer start repeats a sample already in it
             win = np.maximum(c_ok[:, None] + np.arange(-self.n_int, 1), o) - o
             slope = self.sq[win].max(axis=1)
-            return list(zip(c_ok.tolist(), p[keep].tolist(), slope.tolist(), strict=True))
-        out: list[tuple[int, float, float]] = []  # non-finite MWI: ndarray.max semantics
+            r = self._refine_batch(c_ok)
+            return list(
+                zip(c_ok.tolist(), p[keep].tolist(), slope.tolist(), r.tolist(), strict=True)
+            )
+        out: list[tuple[int, float, float, int]] = []  # non-finite MWI: ndarray.max semantics
         for c, pc in zip(cand.tolist(), p.tolist(), strict=True):
             if pc <= _FLOOR:
                 continue  # rounding noise of a flat line, not a signal
             if pc < m[max(c - d, o) - o : min(c + d + 1, n) - o].max():
                 continue  # not dominant: neither beat nor noise peak
             slope = float(self.sq[max(c - self.n_int, o) - o : c + 1 - o].max())
-            out.append((c, pc, slope))
+            out.append((c, pc, slope, -1))
         return out
 
-    def _classify(self, c: int, p: float, slope: float) -> int | None:
+    def _refine_batch(self, c: np.ndarray) -> np.ndarray:
+        """R index for each candidate over ``[c - refine_n, c]``, -1 where clipped."""
+        o, k = self.start, self.refine_n
+        r = np.full(len(c), -1, dtype=np.int64)
+        full = c - k >= o
+        if not full.any():
+            return r
+        cf = c[full]
+        win = self.hp[(cf - k - o)[:, None] + np.arange(k + 1)]
+        if self.polarity == "negative":
+            at = win.argmin(axis=1)
+        elif self.polarity == "absolute":
+            at = np.abs(win).argmax(axis=1)
+        else:
+            at = win.argmax(axis=1)
+        r[full] = cf - k + at
+        return r
+
+    def _classify(self, c: int, p: float, slope: float, r_full: int) -> int | None:
         o = self.start
         elapsed = c - self.last_c
         thr1 = self.npki + 0.25 * (self.spki - self.npki)
@@ -261,13 +305,16 @@ class _Core:
             return None
         self.spki = 0.125 * min(p, 2.0 * self.spki if self.spki > 0 else p) + 0.875 * self.spki
         lo_r = max(c - self.refine_n, self.last_r + self.refractory // 2 + 1, o)
-        seg = self.hp[lo_r - o : c + 1 - o]
-        if self.polarity == "negative":
-            r = lo_r + int(np.argmin(seg))
-        elif self.polarity == "absolute":
-            r = lo_r + int(np.argmax(np.abs(seg)))
+        if r_full >= 0 and lo_r == c - self.refine_n:
+            r = r_full  # the batch refinement saw exactly this window
         else:
-            r = lo_r + int(np.argmax(seg))
+            seg = self.hp[lo_r - o : c + 1 - o]
+            if self.polarity == "negative":
+                r = lo_r + int(seg.argmin())
+            elif self.polarity == "absolute":
+                r = lo_r + int(np.abs(seg).argmax())
+            else:
+                r = lo_r + int(seg.argmax())
         if self.last_r >= 0:
             self.rr.append(r - self.last_r)
             del self.rr[:-8]

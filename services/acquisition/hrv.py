@@ -70,7 +70,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import interpolate, signal
+from scipy import fft, interpolate, signal
 
 __all__ = [
     "HRV_NAMES",
@@ -79,6 +79,7 @@ __all__ = [
     "NNIntervals",
     "hrv_features",
     "nn_intervals",
+    "welch_density",
 ]
 
 HRV_NAMES: tuple[str, ...] = (
@@ -233,6 +234,29 @@ def nn_intervals(
     )
 
 
+def welch_density(x: np.ndarray, fs: float, nperseg: int) -> tuple[np.ndarray, np.ndarray]:
+    """Welch PSD (ms²/Hz): Hann, 50 % overlap, ``nfft = 2 nperseg``, no detrend, mean.
+
+    Equal to ``scipy.signal.welch(x, fs, "hann", nperseg, nperseg // 2, 2 * nperseg,
+    detrend=False, scaling="density")`` to rounding, in about half its time on a
+    30-minute record: scipy's general path spends the other half on copies and
+    detrend bookkeeping this fixed case does not need.
+    """
+    if nperseg < 2 or len(x) < nperseg:
+        raise ValueError(f"need 2 <= nperseg <= len(x), got {nperseg} for {len(x)} samples")
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    step = nperseg - nperseg // 2
+    nseg = (len(x) - nperseg // 2) // step
+    segs = np.lib.stride_tricks.as_strided(
+        x, shape=(nseg, nperseg), strides=(x.strides[0] * step, x.strides[0]), writeable=False
+    )
+    win = signal.get_window("hann", nperseg)
+    spec = fft.rfft(segs * win, n=2 * nperseg, axis=-1)
+    pxx = (spec.real**2 + spec.imag**2).mean(axis=0) / (fs * float(win @ win))
+    pxx[1:-1] *= 2.0  # one-sided; nfft is even, so the last bin is Nyquist and stays single
+    return fft.rfftfreq(2 * nperseg, 1.0 / fs), pxx
+
+
 def _band_powers(nn: NNIntervals, s: HrvSettings) -> tuple[float, float]:
     fs = s.fs_interp
     grid = np.arange(nn.t[0], nn.t[-1] + 0.5 / fs, 1.0 / fs)
@@ -241,10 +265,7 @@ def _band_powers(nn: NNIntervals, s: HrvSettings) -> tuple[float, float]:
     series = interpolate.CubicSpline(nn.t, nn.nn)(grid)
     series = series - series.mean()
     nperseg = (len(series) // 2) & ~1  # even, so that 50 % overlap always gives 3 segments
-    f, pxx = signal.welch(
-        series, fs=fs, window="hann", nperseg=nperseg, noverlap=nperseg // 2,
-        nfft=2 * nperseg, detrend=False, scaling="density", average="mean",
-    )  # fmt: skip
+    f, pxx = welch_density(series, fs, nperseg)
 
     def band(lo: float, hi: float) -> float:
         m = (f >= lo) & (f < hi)

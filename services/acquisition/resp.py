@@ -128,8 +128,9 @@ class RespProcessor:
         centre = math.sqrt(lo * hi)
         # the cascade's delay is the sum of its sections' (the (b, a) form of a narrow
         # band-pass loses precision at high rates: 0.69 s instead of 0.75 s at 1 kHz)
-        gd = sum(float(sps.group_delay((sec[:3], sec[3:]), w=[centre], fs=self.fs)[1][0])
-                 for sec in sos)
+        gd = sum(
+            float(sps.group_delay((sec[:3], sec[3:]), w=[centre], fs=self.fs)[1][0]) for sec in sos
+        )
         self._delay = gd / self.fs
         self._dec = decimation(self.fs)
         fsd = self.fs / self._dec

@@ -34,7 +34,11 @@ class History:
             self.n += k - cap
             x = x[-cap:]
             k = cap
-        self._buf[(self.n + np.arange(k)) % cap] = x
+        # at most two slices: contiguous copies, not a gather through index arrays
+        at = self.n % cap
+        first = min(k, cap - at)
+        self._buf[at : at + first] = x[:first]
+        self._buf[: k - first] = x[first:]
         self.n += k
 
     def get(self, i0: int, i1: int) -> tuple[int, np.ndarray]:
@@ -43,7 +47,11 @@ class History:
         i1 = min(int(i1), self.n)
         if i1 <= i0:
             return i0, np.empty(0)
-        return i0, self._buf[np.arange(i0, i1) % self._buf.size]
+        cap = self._buf.size
+        a, b = i0 % cap, (i1 - 1) % cap + 1
+        if a < b:
+            return i0, self._buf[a:b].copy()
+        return i0, np.concatenate((self._buf[a:], self._buf[:b]))
 
 
 class CausalSOS:
@@ -130,8 +138,12 @@ def signal_flags(
         rail_high is not None and bool((w >= rail_high).any())
     )
     if not sat and saturation_run_s is not None:
-        run = max(_longest_run(raw == w.max()), _longest_run(raw == w.min()))
-        sat = run >= max(2, round(saturation_run_s * fs))
+        need = max(2, round(saturation_run_s * fs))
+        at_max, at_min = raw == w.max(), raw == w.min()
+        # a run needs at least ``need`` samples at the extreme: most windows stop here
+        sat = any(
+            int(mask.sum()) >= need and _longest_run(mask) >= need for mask in (at_max, at_min)
+        )
     if sat:
         flags.append("saturated")
     return flags

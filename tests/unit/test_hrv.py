@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from services.acquisition.ecg import RPeakDetector, detect_r_peaks
-from services.acquisition.hrv import HRV_NAMES, hrv_features, nn_intervals
+from services.acquisition.hrv import HRV_NAMES, hrv_features, nn_intervals, welch_density
 
 ACQ = Path(__file__).resolve().parents[2] / "services" / "acquisition"
 
@@ -193,3 +193,21 @@ def test_bad_rate_and_shape_raise_value_error():
         RPeakDetector(rate=0.0)(np.zeros(10))
     with pytest.raises(ValueError):
         RPeakDetector(rate=100.0)(np.zeros((10, 2)))
+
+
+@pytest.mark.parametrize("n", [40, 12345, 30001, 180000])
+def test_welch_density_equals_scipy_welch(n):
+    """The fixed-case Welch (Hann, 50 %, nfft = 2·nperseg) equals scipy's to rounding."""
+    from scipy import signal
+
+    x = np.random.default_rng(n).standard_normal(n)
+    nperseg = (n // 2) & ~1
+    f_ref, p_ref = signal.welch(
+        x, fs=100.0, window="hann", nperseg=nperseg, noverlap=nperseg // 2,
+        nfft=2 * nperseg, detrend=False, scaling="density", average="mean",
+    )  # fmt: skip
+    f, p = welch_density(x, 100.0, nperseg)
+    np.testing.assert_array_equal(f, f_ref)
+    np.testing.assert_allclose(p, p_ref, rtol=1e-10, atol=1e-14 * p_ref.max())
+    with pytest.raises(ValueError, match="nperseg"):
+        welch_density(x[:3], 100.0, 4)
