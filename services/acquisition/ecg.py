@@ -9,9 +9,9 @@ Algorithm (Pan & Tompkins 1985, with a search-back bounded in time)
 --------------------------------------------------------------------
 1. Non-finite samples are replaced by the last finite sample (a hold), so a NaN
    never poisons the filter states.
-2. Band-pass 5–15 Hz (Butterworth, order 2 per edge, causal ``lfilter`` with carried
-   state) removes baseline wander, T waves and mains/EMG noise; five-point derivative;
-   squaring; moving-window integration over 150 ms (MWI, as a difference of
+2. Band-pass 5–15 Hz (Butterworth, order 2 per edge, causal second-order sections
+   with carried state) removes baseline wander, T waves and mains/EMG noise;
+   five-point derivative; squaring; moving-window integration over 150 ms (MWI, as a difference of
    running sums).
 3. Candidates are the local maxima of the MWI. A candidate ``c`` is only *considered*
    if it dominates the MWI on ``[c - D, c + D]`` (``D`` = ``dominance`` = 0.2 s), so
@@ -45,6 +45,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 from scipy import signal as sps
+
+from services.acquisition.streaming import sosfilt_1d
 
 __all__ = ["RPeakDetector", "RPeakSettings", "detect_r_peaks"]
 
@@ -81,13 +83,13 @@ class _Core:
         hi = min(hi, 0.45 * rate)
         if not 0 < lo < hi < nyq:
             raise ValueError(f"band {s.band} Hz does not fit rate {rate} Hz")
-        self.b_bp, self.a_bp = sps.butter(2, [lo, hi], btype="band", fs=rate)
-        self.b_hp, self.a_hp = sps.butter(2, s.highpass, btype="high", fs=rate)
+        self.sos_bp = sps.butter(2, [lo, hi], btype="band", fs=rate, output="sos")
+        self.sos_hp = sps.butter(2, s.highpass, btype="high", fs=rate, output="sos")
         self.b_der = np.array([2.0, 1.0, 0.0, -1.0, -2.0]) * (rate / 8.0)
         self.n_int = max(1, round(s.integration * rate))
-        self.z_bp = np.zeros(len(self.a_bp) - 1)
-        self.z_hp = np.zeros(len(self.a_hp) - 1)
-        self.z_der = np.zeros(len(self.b_der) - 1)
+        self.z_bp = np.zeros((len(self.sos_bp), 2))
+        self.z_hp = np.zeros((len(self.sos_hp), 2))
+        self.der_tail = np.zeros(len(self.b_der) - 1)  # last inputs of the FIR derivative
         # cumulative sum of the squared derivative at the last n_int samples (0 before
         # the stream), so that the MWI is a difference of two sums (see _integrate)
         self.csum_tail = np.zeros(self.n_int)
@@ -136,8 +138,8 @@ class _Core:
         if len(out) and self.first_sample:
             # start the filters at rest on the first value to avoid a start-up step
             first = out[0]
-            self.z_hp = sps.lfilter_zi(self.b_hp, self.a_hp) * first
-            self.z_bp = sps.lfilter_zi(self.b_bp, self.a_bp) * first
+            self.z_hp = sps.sosfilt_zi(self.sos_hp) * first
+            self.z_bp = sps.sosfilt_zi(self.sos_bp) * first
             self.first_sample = False
         if len(out):
             self.last_finite = float(out[-1])
@@ -164,9 +166,12 @@ class _Core:
         x = self._clean(np.asarray(x, dtype=np.float64).reshape(-1))
         if len(x) == 0:
             return []
-        hp, self.z_hp = sps.lfilter(self.b_hp, self.a_hp, x, zi=self.z_hp)
-        bp, self.z_bp = sps.lfilter(self.b_bp, self.a_bp, x, zi=self.z_bp)
-        der, self.z_der = sps.lfilter(self.b_der, [1.0], bp, zi=self.z_der)
+        hp, self.z_hp = sosfilt_1d(self.sos_hp, x, self.z_hp)
+        bp, self.z_bp = sosfilt_1d(self.sos_bp, x, self.z_bp)
+        # FIR on the carried inputs: each output sums the same products whatever the chunking
+        ext = np.concatenate((self.der_tail, bp))
+        der = np.convolve(ext, self.b_der, mode="valid")
+        self.der_tail = ext[len(ext) - len(self.der_tail) :]
         sq = der * der
         mwi = self._integrate(sq)
         if not self.initialised and self.n < self.learn_n:

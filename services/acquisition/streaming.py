@@ -11,7 +11,12 @@ import math
 import numpy as np
 from scipy import signal as sps
 
-__all__ = ["DETECTION_HZ", "CausalSOS", "History", "decimation", "signal_flags"]
+try:  # the C kernel behind scipy.signal.sosfilt (private; the public path is the fallback)
+    from scipy.signal._sosfilt import _sosfilt as _sosfilt_inplace
+except ImportError:  # pragma: no cover - a scipy that moved it
+    _sosfilt_inplace = None
+
+__all__ = ["DETECTION_HZ", "CausalSOS", "History", "decimation", "signal_flags", "sosfilt_1d"]
 
 DETECTION_HZ = 20.0
 
@@ -54,6 +59,21 @@ class History:
         return i0, np.concatenate((self._buf[a:], self._buf[:b]))
 
 
+def sosfilt_1d(sos: np.ndarray, x: np.ndarray, zi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``scipy.signal.sosfilt(sos, x, zi=zi)`` for one float64 channel; returns (y, zf).
+
+    Same kernel, same numbers. ``sosfilt`` itself spends ~200 µs per call on axis
+    bookkeeping and validation, which for a 20-sample chunk is 50× the filtering:
+    with four filtered channels at 50 chunks/s that alone is several % of a core.
+    """
+    if _sosfilt_inplace is None:  # pragma: no cover
+        return sps.sosfilt(sos, x, zi=zi)
+    y = np.array(x, dtype=np.float64, order="C", ndmin=2)  # a copy: filtered in place
+    z = np.array(zi, dtype=np.float64, order="C").reshape(1, -1, 2)
+    _sosfilt_inplace(np.ascontiguousarray(sos, dtype=np.float64), y, z)
+    return y[0], z[0]
+
+
 class CausalSOS:
     """Causal IIR filter with state; non-finite input is held at the last finite value.
 
@@ -87,7 +107,7 @@ class CausalSOS:
                 return out
             start = int(finite[0])
             self._zi = sps.sosfilt_zi(self.sos) * x[start]
-        y, self._zi = sps.sosfilt(self.sos, x[start:], zi=self._zi)
+        y, self._zi = sosfilt_1d(self.sos, x[start:], self._zi)
         out[start:] = y
         self._last = float(x[-1])
         return out
