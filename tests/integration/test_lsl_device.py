@@ -98,7 +98,8 @@ def test_inlet_resolves_by_name_and_returns_the_ramp_in_order(
 
 
 def test_timestamp_jump_and_step_back_are_counted_and_end_a_chunk() -> None:
-    """A 0.5 s jump in the stamps is a gap, a step back is out of order; both end a chunk."""
+    """A 0.5 s step is a gap (indices skip 124 samples), a step back is out of order;
+    both end a chunk."""
     name = f"mimics-test-{uuid.uuid4().hex[:8]}"
     outlet = _outlet(name)
     dev = LslInletDevice(name=name, type="Biosig", timeout_s=5.0, chunk_s=0.04)
@@ -116,8 +117,9 @@ def test_timestamp_jump_and_step_back_are_counted_and_end_a_chunk() -> None:
             time.sleep(0.005)
     assert dev.info.channels == ("ECG", "EDA", "RSP", "TEMP")  # LSL labels by default
     assert (dev.gaps, dev.backwards) == (1, 1)
+    assert dev.samples_missing == round(0.5 * RATE) - 1 == 124
     sizes = [(c.first_sample, c.n_samples) for c in chunks]
-    assert sizes == [(0, 10), (10, 2), (12, 10), (22, 2), (24, 10)]
+    assert sizes == [(0, 10), (10, 2), (136, 10), (146, 2), (148, 10)]
     np.testing.assert_array_equal(
         np.concatenate([c.data for c in chunks])[:, 0], np.arange(34, dtype=np.float32)
     )

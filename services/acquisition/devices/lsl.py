@@ -24,7 +24,12 @@ A *gap* is a step between consecutive timestamps larger than ``gap_s`` (default
 ``max(0.1 s, 5 / rate)``, more than any amplifier block); a step back is
 *out of order*. Both are counted (:attr:`LslInletDevice.gaps`,
 :attr:`~LslInletDevice.backwards`) and logged, and a chunk ends at them so the
-next chunk's ``t0_ns`` shows the jump; the samples are kept.
+next chunk's ``t0_ns`` shows the jump; the samples are kept. Across a gap the
+sample index jumps too: a step of ``s`` seconds skips ``round(s * rate) - 1``
+indices (:attr:`~LslInletDevice.samples_missing`), so sample indices keep
+measuring time. The feature cores see the skipped indices as missing samples
+(NaN-filled up to their horizon, a restart beyond it) and flag the windows over
+them; nothing is ever allocated for the hole itself.
 
 Pure: pylsl (imported when first needed), numpy and the standard library; no zenoh,
 no asyncio.
@@ -164,6 +169,8 @@ class LslInletDevice(DeviceLifecycle):
         self._correction_at = -math.inf
         self._offset_ns = 0
         self.gaps = 0
+        self.samples_missing = 0
+        self._pending_fill = 0  # indices to skip before the pending block's first sample
         self.backwards = 0
 
     # -- resolving ----------------------------------------------------------------
@@ -321,11 +328,12 @@ class LslInletDevice(DeviceLifecycle):
         data = np.concatenate(blocks) if len(blocks) > 1 else blocks[0]
         ts = np.concatenate(stamps) if len(stamps) > 1 else stamps[0]
         new_from = self._pending_ts.shape[0]
-        breaks = self._breaks(ts, new_from)
+        breaks, fills = self._breaks(ts, new_from)
         n = chunk_samples(self._chunk_s, self.info.rate)
         out: list[DeviceChunk] = []
         i = 0
         while data.shape[0] - i >= 1:
+            skip = fills.get(i, 0)
             stop = i + n
             at = int(np.searchsorted(breaks, i, side="right"))
             nxt = int(breaks[at]) if at < breaks.size else None
@@ -333,6 +341,8 @@ class LslInletDevice(DeviceLifecycle):
                 stop = nxt  # end at the gap; a short chunk
             elif stop > data.shape[0]:
                 break  # not a whole chunk yet
+            self._next_sample += skip
+            self.samples_missing += skip
             out.append(
                 DeviceChunk(
                     t0_ns=round((ts[i] + self._correction) * 1e9) + self._offset_ns,
@@ -343,12 +353,15 @@ class LslInletDevice(DeviceLifecycle):
             self._next_sample += stop - i
             i = stop
         self._pending, self._pending_ts = data[i:], ts[i:]
+        self._pending_fill = fills.get(i, 0) if i < data.shape[0] else 0
         return out
 
-    def _breaks(self, ts: np.ndarray, new_from: int) -> np.ndarray:
-        """Indices where a chunk must start (after a gap or a step back); counts new ones."""
+    def _breaks(self, ts: np.ndarray, new_from: int) -> tuple[np.ndarray, dict[int, int]]:
+        """Indices > 0 where a chunk must start (after a gap or a step back), and the
+        sample indices to skip before each gap (index 0 included); counts new ones."""
+        fills: dict[int, int] = {0: self._pending_fill} if new_from and self._pending_fill else {}
         if ts.size == 0:
-            return np.empty(0, dtype=np.intp)
+            return np.empty(0, dtype=np.intp), fills
         gap_s = self._gap_s if self._gap_s is not None else max(0.1, 5.0 / self.info.rate)
         prev = np.concatenate([[self._last_ts if self._last_ts is not None else ts[0]], ts[:-1]])
         if new_from:
@@ -363,6 +376,7 @@ class LslInletDevice(DeviceLifecycle):
             else:
                 self.gaps += 1
                 kind, count = "jumped", self.gaps
+                fills[int(j)] = max(0, round(float(step[j]) * self.info.rate) - 1)
             if count <= _MAX_LOGS:
                 log.warning(
                     "LSL %s: timestamp %s by %.1f ms at sample %d",
@@ -372,4 +386,4 @@ class LslInletDevice(DeviceLifecycle):
                     self._next_sample + int(j),
                 )
         self._last_ts = float(ts[-1])
-        return bad[bad > 0]
+        return bad[bad > 0], fills
