@@ -149,6 +149,7 @@ def cmd_features(args: argparse.Namespace) -> int:
             step_s=args.step,
             as_json=args.json,
             peaks_out=args.peaks,
+            rr_artefacts=args.rr_artefacts,
         )
     except ValueError as exc:
         raise ConfigError(f"features: {exc}") from None
@@ -345,6 +346,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--step", type=float, metavar="S", help="step between windows (default: S)")
     p.add_argument("--json", action="store_true", help="JSON lines instead of a table")
     p.add_argument("--peaks", metavar="OUT.csv", help="write R-peak times and sample indices")
+    p.add_argument(
+        "--rr-artefacts",
+        choices=("reject", "correct"),
+        default="reject",
+        help="drop ectopic/artefactual RR intervals (default) or first correct the beats "
+        "(Lipponen & Tarvainen 2019, as Kubios)",
+    )
 
     p = add("schema", cmd_schema, "print the JSON Schema of every message (or of some)")
     p.add_argument("type", nargs="*", help="message names (default: all)")

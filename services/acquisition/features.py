@@ -85,6 +85,7 @@ from services.acquisition.ecg import RPeakDetector
 from services.acquisition.eda import EDAProcessor
 from services.acquisition.hrv import HRV_NAMES, hrv_features
 from services.acquisition.resp import RespProcessor
+from services.acquisition.rr_artefacts import correct_rr_artefacts
 from services.acquisition.streaming import History, signal_flags
 from services.acquisition.temperature import TemperatureProcessor
 
@@ -92,6 +93,7 @@ __all__ = [
     "PHYSIO_NAMES",
     "PHYSIO_UNITS",
     "ROLES",
+    "RR_ARTEFACT_MODES",
     "OfflineResult",
     "PhysioFeatureExtractor",
     "PhysioWindow",
@@ -124,6 +126,9 @@ _EDA_NAMES = (
 )
 _RSP_NAMES = ("resp_rate_mean_bpm", "resp_rate_sd_bpm")
 _TEMP_NAMES = ("temp_mean_c", "temp_end_c")
+
+#: how beats are cleaned before HRV (see PhysioFeatureExtractor)
+RR_ARTEFACT_MODES: tuple[str, ...] = ("reject", "correct")
 
 PHYSIO_NAMES: tuple[str, ...] = _ECG_NAMES + _EDA_NAMES + _RSP_NAMES + _TEMP_NAMES
 
@@ -223,6 +228,13 @@ class PhysioFeatureExtractor:
         Raw-ECG checks per window (``flat``: SD below ``ecg_flat_std`` in the ECG's
         unit; ``saturated``: identical extreme values for that long; ``nan``:
         non-finite fraction above ``ecg_max_nonfinite``).
+    rr_artefacts : {"reject", "correct"}
+        ``reject`` (default): the NN rules of :mod:`~services.acquisition.hrv` drop
+        ectopic and artefactual intervals. ``correct``: the window's beats first go
+        through the Lipponen & Tarvainen correction
+        (:func:`~services.acquisition.rr_artefacts.correct_rr_artefacts`, as Kubios
+        and NeuroKit2's ``correct_artifacts``), then the same rules drop what is
+        still out of range.
 
     Attributes
     ----------
@@ -243,8 +255,14 @@ class PhysioFeatureExtractor:
         ecg_flat_std: float = 1e-6,
         ecg_saturation_run_s: float = 1.0,
         ecg_max_nonfinite: float = 0.0,
+        rr_artefacts: str = "reject",
     ) -> None:
         self.rate = _check_rate(rate)
+        if rr_artefacts not in RR_ARTEFACT_MODES:
+            raise ValueError(
+                f"rr_artefacts must be one of {', '.join(RR_ARTEFACT_MODES)}, got {rr_artefacts!r}"
+            )
+        self.rr_artefacts = rr_artefacts
         self.channels = _check_channels(channels)
         if not (math.isfinite(horizon_s) and horizon_s > 0):
             raise ValueError(f"horizon_s must be > 0, got {horizon_s!r}")
@@ -458,6 +476,8 @@ class PhysioFeatureExtractor:
         peaks = np.asarray(self._peaks, dtype=np.int64)
         lo, hi = np.searchsorted(peaks, [i0, i1])
         sel = peaks[lo:hi]
+        if self.rr_artefacts == "correct":
+            sel = correct_rr_artefacts(sel, fs).peaks
         duration = max(0.0, (i1 - i0) / fs)
         res = hrv_features(sel / fs, duration_s=duration)
         for core_name, v, fl in zip(res.names, res.values, res.flags, strict=True):
@@ -503,6 +523,7 @@ def physio_offline(
     step_s: float | None = None,
     chunk_s: float | None = None,
     horizon_s: float | None = None,
+    rr_artefacts: str = "reject",
 ) -> OfflineResult:
     """Run :class:`PhysioFeatureExtractor` over a whole recording, as a live service would.
 
@@ -522,6 +543,8 @@ def physio_offline(
         Feed in chunks of this length (default: one chunk per window end).
     horizon_s : float, optional
         History kept; default the whole recording (plus one window).
+    rr_artefacts : {"reject", "correct"}
+        How beats are cleaned before HRV (see :class:`PhysioFeatureExtractor`).
 
     Returns
     -------
@@ -538,7 +561,9 @@ def physio_offline(
     bounds = _window_bounds(n, rate, window_s, step_s)
     if horizon_s is None:
         horizon_s = n / rate + (window_s or 0.0) + 1.0
-    ext = PhysioFeatureExtractor(rate=rate, channels=channels, horizon_s=horizon_s)
+    ext = PhysioFeatureExtractor(
+        rate=rate, channels=channels, horizon_s=horizon_s, rr_artefacts=rr_artefacts
+    )
     peaks: list[np.ndarray] = []
     step_n = max(1, round(chunk_s * rate)) if chunk_s else None
 

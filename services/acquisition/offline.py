@@ -172,6 +172,7 @@ def main(
     step_s: float | None = None,
     as_json: bool = False,
     peaks_out: str | Path | None = None,
+    rr_artefacts: str = "reject",
     out: TextIO | None = None,
 ) -> int:
     """Features of a recording, printed to ``out`` (default stdout); returns 0.
@@ -190,7 +191,9 @@ def main(
         step_s = _positive("--step", step_s)
     tic = time.perf_counter()
     data, fs, channels = load_recording(path, rate=rate, columns=cols)
-    res = physio_offline(data, fs, channels, window_s=window_s, step_s=step_s)
+    res = physio_offline(
+        data, fs, channels, window_s=window_s, step_s=step_s, rr_artefacts=rr_artefacts
+    )
     elapsed = time.perf_counter() - tic
     duration = len(data) / fs
     if not res.windows:

@@ -57,6 +57,7 @@ class AcquisitionSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=Tru
     features: bool = True
     sliding_window_s: Annotated[float, msgspec.Meta(gt=0)] = 60.0
     sliding_step_s: Annotated[float, msgspec.Meta(gt=0)] = 5.0
+    rr_artefacts: Literal["reject", "correct"] = "reject"
 
     def __post_init__(self) -> None:
         if self.source == "csv" and not self.csv_path:
@@ -88,7 +89,9 @@ class Acquisition(Service):
         self.stream_info = to_stream_info(info)
         roles = {c: i for i, c in enumerate(info.channels) if c in ROLES}
         self.extractor = (
-            PhysioFeatureExtractor(rate=info.rate, channels=roles) if s.features else None
+            PhysioFeatureExtractor(rate=info.rate, channels=roles, rr_artefacts=s.rr_artefacts)
+            if s.features
+            else None
         )
         self.bus.serve(self.keys.info(s.device), self._serve_info)
         self.period_start_s: float | None = None

@@ -107,15 +107,30 @@ def test_resting_sdnn_and_hf_match_neurokit(resting):
 
 @pytest.mark.xfail(
     strict=True,
-    reason="known gap: RMSSD 40.08 ms (+3.2 %) and LF 975 ms² (+18 %) vs 38.84 / 825.4; "
-    "NeuroKit's figures come from ecg_peaks(correct_artifacts=True), which moves peaks in "
-    "the noisy stretches (~210-235 s, ~295 s) where we drop intervals instead",
+    reason="known gap: RMSSD 40.08 ms (+3.2 %) and LF 975 ms² (+18 %) vs 38.84 / 825.4. "
+    "Not the cleaning: with NeuroKit's own correction (test below) it stays 40.1 / 964. "
+    "Our peaks differ from NeuroKit's: 15 are > 30 ms away in the noisy stretches "
+    "(~210-235 s, ~295 s), and one extra beat 1.2 s before the end",
 )
 def test_resting_rmssd_and_lf_match_neurokit(resting):
     """bio_resting_5min, our peaks + NN rejection: RMSSD within 3 %, LF within 15 % of NeuroKit."""
     res = hrv_features(detect_r_peaks(resting, 100.0) / 100.0)
     assert res["rmssd_ms"] == pytest.approx(38.84, rel=0.03)
     assert res["lf_power_ms2"] == pytest.approx(825.4, rel=0.15)
+
+
+def test_resting_with_kubios_correction_does_not_close_the_gap(resting):
+    """Correcting our beats as NeuroKit2 does (same corrected peaks, see test_rr_artefacts)
+    leaves RMSSD and LF where rejection put them: the gap lies in the peaks themselves."""
+    from services.acquisition.features import physio_offline
+
+    data = resting[:, None]
+    rej = physio_offline(data, 100.0, {"ECG": 0}).windows[0]
+    cor = physio_offline(data, 100.0, {"ECG": 0}, rr_artefacts="correct").windows[0]
+    assert cor["rmssd_ms"] == pytest.approx(40.12, abs=0.05)
+    assert cor["lf_ms2"] == pytest.approx(963.9, rel=0.005)
+    assert cor["rmssd_ms"] == pytest.approx(rej["rmssd_ms"], rel=0.01)
+    assert cor["sdnn_ms"] == pytest.approx(49.04, rel=0.03)  # within tolerance, as rejection
 
 
 def test_ecg_1000hz_plausible_rhythm():
