@@ -1,0 +1,340 @@
+"""The ball-catching task: table geometry and a seeded scripted trial sequence.
+
+Pure and seeded (the standard library and numpy's Generator only). It is the task
+the simulated robot plays when no game runs, and the game's geometry when one does.
+
+Geometry (robot frame of :mod:`services.haptics.channels`, metres, table top ``z = 0``)
+=====================  ===========================================================
+origin                 the near edge of the table, centred on the patient
+home                   ``(0, 0.05, 0.05)``: the hand rests near the patient, 5 cm up
+far edge               ``y_far = 0.60``: balls spawn here, centre at ``z = r_ball``
+table centre           ``y_centre = 0.35``: the line the ball crosses half-way
+catch line             ``y_catch = 0.20``: where the hand meets the ball
+catch                  the hand within ``catch_radius = 0.04`` of the ball centre
+                       while it rolls; ``miss`` once the ball is past
+                       ``y_catch - catch_radius`` uncaught
+baskets                ``(∓0.25, 0.10, 0.15)``: left and right of the patient, 15 cm
+                       above the table (the transport is a lift); one drawn per trial
+placed                 released within ``basket_radius = 0.06`` of the basket centre
+=====================  ===========================================================
+
+Trial: ``spawn`` (ball at ``(x, y_far)``, ``x`` uniform in ``±half_range``) → the
+ball rolls toward the patient at ``speed`` (``centre`` when it crosses the table
+centre, at the exact analytic time) → ``catch`` (or ``miss``) → ``grasp`` when the
+grasp force first reaches ``grasp_threshold_n`` (within ``grasp_timeout_s`` of the
+catch, else a ``miss`` "not grasped") → the hand carries the ball → ``release`` when
+the grasp force falls below ``release_threshold_n`` (or after ``carry_timeout_s``)
+and at once ``place`` with ``success`` and the 3-D ``error_m`` from the basket
+centre → the next ``spawn`` ``iti_s`` later, the target being home meanwhile.
+
+Difficulty (levels 1..10, clipped; a new level applies from the next spawn)
+``speed = 0.15 + 0.05 (level - 1)`` m/s (0.15 .. 0.60: the 0.40 m roll to the catch
+line takes 2.7 .. 0.67 s, bracketing a healthy reach of ~0.5-0.7 s with reaction
+time) and ``half_range = 0.05 + 0.15 (level - 1) / 9`` m (0.05 .. 0.20: the lateral
+reach to the catch point grows with the level).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+__all__ = [
+    "BallTask",
+    "EventKind",
+    "Phase",
+    "TaskEvent",
+    "TaskGeometry",
+    "TrialPlan",
+    "ball_speed",
+    "lateral_half_range",
+]
+
+Vec3 = tuple[float, float, float]
+EventKind = Literal["spawn", "centre", "catch", "miss", "grasp", "release", "place"]
+Phase = Literal["wait", "rolling", "caught", "carrying"]
+
+LEVEL_MIN = 1.0
+LEVEL_MAX = 10.0
+
+
+def _vec3(v: Sequence[float], name: str) -> Vec3:
+    if len(v) != 3 or not all(math.isfinite(float(c)) for c in v):
+        raise ValueError(f"{name} must be 3 finite numbers, got {v!r}")
+    return (float(v[0]), float(v[1]), float(v[2]))
+
+
+def _positive(value: float, name: str) -> None:
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"{name} must be a positive number, got {value!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class TaskGeometry:
+    """The table, in metres (see the module docstring), and the task's thresholds."""
+
+    home: Vec3 = (0.0, 0.05, 0.05)
+    y_far: float = 0.60
+    y_centre: float = 0.35
+    y_catch: float = 0.20
+    ball_radius: float = 0.03
+    ball_mass_kg: float = 0.2  # a tennis-ball-sized soft ball: a load the impaired can lift
+    catch_radius: float = 0.04
+    baskets: tuple[Vec3, ...] = ((-0.25, 0.10, 0.15), (0.25, 0.10, 0.15))
+    basket_radius: float = 0.06
+    grasp_threshold_n: float = 2.0  # below a weak impaired grip (~4 N), above the noise
+    release_threshold_n: float = 1.0  # hysteresis against grip noise
+    grasp_timeout_s: float = 1.5
+    carry_timeout_s: float = 8.0
+    iti_s: float = 1.0
+    first_spawn_s: float = 1.0  # the hand settles at home first
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "home", _vec3(self.home, "home"))
+        if not self.baskets:
+            raise ValueError("at least one basket is needed")
+        object.__setattr__(
+            self, "baskets", tuple(_vec3(b, f"baskets[{i}]") for i, b in enumerate(self.baskets))
+        )
+        for name in (
+            "ball_radius", "ball_mass_kg", "catch_radius", "basket_radius",
+            "grasp_threshold_n", "release_threshold_n", "grasp_timeout_s",
+            "carry_timeout_s", "iti_s",
+        ):  # fmt: skip
+            _positive(float(getattr(self, name)), name)
+        if not (self.y_far > self.y_centre > self.y_catch):
+            raise ValueError(
+                f"need y_far > y_centre > y_catch, got {self.y_far}, {self.y_centre}, "
+                f"{self.y_catch}"
+            )
+        if self.release_threshold_n >= self.grasp_threshold_n:
+            raise ValueError("release_threshold_n must be below grasp_threshold_n")
+        if not (math.isfinite(self.first_spawn_s) and self.first_spawn_s >= 0):
+            raise ValueError(f"first_spawn_s must be >= 0, got {self.first_spawn_s}")
+
+
+def ball_speed(level: float) -> float:
+    """Rolling speed at a difficulty level, m/s (levels clipped to 1..10)."""
+    return 0.15 + 0.05 * (_clip_level(level) - 1.0)
+
+
+def lateral_half_range(level: float) -> float:
+    """Half-width of the lateral spawn range at a difficulty level, m."""
+    return 0.05 + 0.15 * (_clip_level(level) - 1.0) / 9.0
+
+
+def _clip_level(level: float) -> float:
+    if not math.isfinite(level):
+        raise ValueError(f"level must be a finite number, got {level!r}")
+    return min(max(float(level), LEVEL_MIN), LEVEL_MAX)
+
+
+@dataclass(frozen=True, slots=True)
+class TrialPlan:
+    """One trial: the ball rolls from ``(x, y_far)`` at ``speed`` from ``t_spawn``."""
+
+    index: int
+    t_spawn: float
+    x: float
+    speed: float
+    basket: Vec3
+    level: float
+
+    def ball_y(self, t: float, geometry: TaskGeometry) -> float:
+        return geometry.y_far - self.speed * max(t - self.t_spawn, 0.0)
+
+    def time_at(self, y: float, geometry: TaskGeometry) -> float:
+        """When the rolling ball's centre reaches the line ``y``."""
+        return self.t_spawn + (geometry.y_far - y) / self.speed
+
+    def catch_point(self, geometry: TaskGeometry) -> Vec3:
+        return (self.x, geometry.y_catch, geometry.ball_radius)
+
+
+@dataclass(frozen=True, slots=True)
+class TaskEvent:
+    """Something that happened, at ``t`` (s since the task's start)."""
+
+    kind: EventKind
+    t: float
+    trial: int
+    position: Vec3  # the ball's (spawn, centre, miss) or the hand's position
+    success: bool | None = None  # place only
+    error_m: float | None = None  # place only: distance from the basket centre
+    detail: str = ""  # why a miss or a failed place happened
+
+
+class BallTask:
+    """The scripted trial sequence; :meth:`step` it with the hand's state.
+
+    Parameters
+    ----------
+    geometry : TaskGeometry
+    level : float
+        Difficulty, 1..10 (clipped); see :func:`ball_speed`, :func:`lateral_half_range`.
+    seed : int
+        Seeds the lateral spawn positions and the basket choices.
+    """
+
+    def __init__(
+        self, geometry: TaskGeometry | None = None, *, level: float = 5.0, seed: int = 0
+    ) -> None:
+        self.geometry = geometry if geometry is not None else TaskGeometry()
+        self._level = _clip_level(level)
+        self.reset(seed=seed)
+
+    # -- control --------------------------------------------------------------
+
+    def reset(self, seed: int | None = None) -> None:
+        """Back to before the first trial (``seed``: a new seed, else the same again)."""
+        if seed is not None:
+            self._seed = int(seed)
+        self._rng = np.random.default_rng(self._seed)
+        self._phase: Phase = "wait"
+        self._trial: TrialPlan | None = None
+        self._n_trials = 0
+        self._next_spawn = self.geometry.first_spawn_s
+        self._t_phase = 0.0  # when the current phase began
+        self._centre_done = False
+        self._catch_pos: Vec3 | None = None
+
+    def abort(self, t: float) -> None:
+        """Drop the current trial without events; the next spawn is ``iti_s`` after ``t``
+        (after the task was paused, e.g. while a game drove the robot)."""
+        self._enter("wait", t)
+        self._next_spawn = t + self.geometry.iti_s
+
+    @property
+    def level(self) -> float:
+        return self._level
+
+    def set_level(self, level: float) -> None:
+        """The difficulty of the trials spawned from now on."""
+        self._level = _clip_level(level)
+
+    # -- state ----------------------------------------------------------------
+
+    @property
+    def phase(self) -> Phase:
+        return self._phase
+
+    @property
+    def trial(self) -> TrialPlan | None:
+        """The current (or last) trial."""
+        return self._trial
+
+    @property
+    def n_trials(self) -> int:
+        return self._n_trials
+
+    @property
+    def target(self) -> Vec3:
+        """Where the hand should go: the catch point while the ball rolls or waits to be
+        grasped, the basket while carrying, home otherwise."""
+        g = self.geometry
+        tr = self._trial
+        if tr is None or self._phase == "wait":
+            return g.home
+        if self._phase == "carrying":
+            return tr.basket
+        return tr.catch_point(g)
+
+    @property
+    def reference_line(self) -> tuple[Vec3, Vec3] | None:
+        """The transport's straight reference, catch point → basket (None unless carrying)."""
+        if self._phase != "carrying" or self._trial is None:
+            return None
+        return self._trial.catch_point(self.geometry), self._trial.basket
+
+    def ball_position(self, t: float, hand_pos: Sequence[float] | None = None) -> Vec3 | None:
+        """Where the ball is: rolling on the table, in the hand once caught, None between
+        trials."""
+        tr = self._trial
+        if tr is None or self._phase == "wait":
+            return None
+        if self._phase == "rolling":
+            return (tr.x, tr.ball_y(t, self.geometry), self.geometry.ball_radius)
+        if hand_pos is None:
+            return self._catch_pos
+        return (float(hand_pos[0]), float(hand_pos[1]), float(hand_pos[2]))
+
+    # -- stepping -------------------------------------------------------------
+
+    def step(self, t: float, hand_pos: Sequence[float], grasp_force: float) -> list[TaskEvent]:
+        """Advance to time ``t`` (s, non-decreasing) given the hand; the events that happened.
+
+        Cheap enough for every 1 kHz tick: scalar math, an empty list most of the time.
+        """
+        g = self.geometry
+        hx, hy, hz = float(hand_pos[0]), float(hand_pos[1]), float(hand_pos[2])
+        hand: Vec3 = (hx, hy, hz)
+        events: list[TaskEvent] = []
+        phase = self._phase
+        if phase == "wait":
+            if t >= self._next_spawn:
+                self._spawn(self._next_spawn, events)
+            return events
+        tr = self._trial
+        assert tr is not None
+        if phase == "rolling":
+            if not self._centre_done and t >= tr.time_at(g.y_centre, g):
+                self._centre_done = True
+                events.append(
+                    TaskEvent("centre", tr.time_at(g.y_centre, g), tr.index,
+                              (tr.x, g.y_centre, g.ball_radius))
+                )  # fmt: skip
+            by = tr.ball_y(t, g)
+            d2 = (hx - tr.x) ** 2 + (hy - by) ** 2 + (hz - g.ball_radius) ** 2
+            if d2 <= g.catch_radius**2:
+                self._enter("caught", t)
+                self._catch_pos = hand
+                events.append(TaskEvent("catch", t, tr.index, hand))
+            elif by < g.y_catch - g.catch_radius:
+                y_miss = g.y_catch - g.catch_radius
+                events.append(
+                    TaskEvent("miss", tr.time_at(y_miss, g), tr.index,
+                              (tr.x, y_miss, g.ball_radius), detail="not caught")
+                )  # fmt: skip
+                self._end_trial(t)
+        elif phase == "caught":
+            if grasp_force >= g.grasp_threshold_n:
+                self._enter("carrying", t)
+                events.append(TaskEvent("grasp", t, tr.index, hand))
+            elif t - self._t_phase > g.grasp_timeout_s:
+                events.append(TaskEvent("miss", t, tr.index, hand, detail="not grasped"))
+                self._end_trial(t)
+        elif phase == "carrying":
+            timeout = t - self._t_phase > g.carry_timeout_s
+            if grasp_force < g.release_threshold_n or timeout:
+                bx, by_, bz = tr.basket
+                err = math.sqrt((hx - bx) ** 2 + (hy - by_) ** 2 + (hz - bz) ** 2)
+                ok = err <= g.basket_radius and not timeout
+                why = "carry timeout" if timeout else ("" if ok else "outside the basket")
+                events.append(TaskEvent("release", t, tr.index, hand))
+                events.append(TaskEvent("place", t, tr.index, hand, ok, err, why))
+                self._end_trial(t)
+        return events
+
+    def _spawn(self, t: float, events: list[TaskEvent]) -> None:
+        g = self.geometry
+        half = lateral_half_range(self._level)
+        x = float(self._rng.uniform(-half, half))
+        basket = g.baskets[int(self._rng.integers(len(g.baskets)))]
+        self._trial = TrialPlan(self._n_trials, t, x, ball_speed(self._level), basket, self._level)
+        self._n_trials += 1
+        self._centre_done = False
+        self._catch_pos = None
+        self._enter("rolling", t)
+        events.append(TaskEvent("spawn", t, self._trial.index, (x, g.y_far, g.ball_radius)))
+
+    def _end_trial(self, t: float) -> None:
+        self._enter("wait", t)
+        self._next_spawn = t + self.geometry.iti_s
+
+    def _enter(self, phase: Phase, t: float) -> None:
+        self._phase = phase
+        self._t_phase = t
