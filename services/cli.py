@@ -26,6 +26,7 @@ from common.service import Service, add_common_flags, config_from_args, run_serv
 SERVICES: dict[str, str] = {
     "subject": "services.subject.service:SubjectService",
     "acquisition": "services.acquisition.service:Acquisition",
+    "haptics": "services.haptics.service:Haptics",
     "recorder": "services.recorder.service:Recorder",
     "monitor": "services.monitor.service:Monitor",
 }

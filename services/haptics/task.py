@@ -36,6 +36,7 @@ reach to the catch point grows with the level).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -184,6 +185,7 @@ class BallTask:
         self, geometry: TaskGeometry | None = None, *, level: float = 5.0, seed: int = 0
     ) -> None:
         self.geometry = geometry if geometry is not None else TaskGeometry()
+        self._geometry0 = self.geometry
         self._level = _clip_level(level)
         self.reset(seed=seed)
 
@@ -211,6 +213,29 @@ class BallTask:
     @property
     def level(self) -> float:
         return self._level
+
+    def set_grasp_threshold(self, threshold_n: float | None) -> None:
+        """The grasp force that takes hold of the ball (None: the geometry's default).
+
+        0 is the *sticky* ball: it is held as soon as the gripper closes at all (a
+        quarter of the default release level, above the sensor noise) and until the
+        hand opens at the basket. Otherwise the release level is half the grasp level
+        (hysteresis against grip noise).
+        """
+        g0 = self._geometry0
+        if threshold_n is None:
+            self.geometry = g0
+            return
+        t = float(threshold_n)
+        if not (math.isfinite(t) and t >= 0):
+            raise ValueError(f"grasp threshold must be a number >= 0 N, got {threshold_n!r}")
+        if t == 0:
+            grasp, release = 0.25 * g0.release_threshold_n, 0.125 * g0.release_threshold_n
+        else:
+            grasp, release = t, 0.5 * t
+        self.geometry = dataclasses.replace(
+            g0, grasp_threshold_n=grasp, release_threshold_n=release
+        )
 
     def set_level(self, level: float) -> None:
         """The difficulty of the trials spawned from now on."""

@@ -1,0 +1,319 @@
+"""The assistance controller: which modes are on, one force per control tick, safety last.
+
+Pure (numpy only). The control loop calls :meth:`AssistanceController.step` once per
+robot tick with the robot's state row (channels of :mod:`services.haptics.channels`)
+and a :class:`TaskContext` (where the target is, where the ball is, the transport's
+reference line); it returns the force to command, already through the
+:class:`~services.haptics.safety.ForceLimiter`.
+
+Modes (switched by ``command/assistance``; any combination may be on):
+
+``adaptive``
+    :class:`~services.haptics.assistance.AdaptiveAssistance` toward the current target.
+    A new target (the catch point when a ball is thrown, the basket once it is
+    grasped, home after a placement) arms a *movement*; it starts at the hand's
+    movement onset (speed above ``onset_speed``) or ``onset_timeout_s`` after the
+    target appeared, whichever comes first, and succeeds when the hand comes within
+    ``reach_radius_m`` of the target; a target that changes or disappears first ends
+    it as unsuccessful. Successful movement times set the completion time, as the
+    duration of the minimum-jerk course that would have crossed ``reach_radius_m`` at
+    the same moment (the hand is declared arrived 2 cm early; taking that time as
+    the course's end would make the reference run ~20 % ahead of every subject, and
+    the stiffness would grow for all of them). Starting
+    the minimum-jerk reference at onset rather than when the target appears keeps the
+    reaction time (~0.2 s) out of the lag, so a subject who moves well but reacts
+    like anyone else gets no support; a subject who does not start at all still gets
+    it after the timeout.
+``catching``
+    :class:`~services.haptics.modes.CatchingAssist` toward the catch point while the
+    ball rolls, growing as it approaches.
+``tunnel``
+    :class:`~services.haptics.modes.Tunnel` around the transport's reference line
+    while the ball is carried.
+``grasping``
+    not a force: it changes what counts as holding the ball (a grasp-force threshold,
+    or the ball sticking to the gripper). The controller only records it; the shell
+    applies it to the task (simulated) or tells the game.
+
+The forces of the active modes add up; the sum is clamped, rate limited and faded out
+on a stale or invalid robot stream by the limiter. A *frozen* stream (a row exactly
+equal to the previous one: real sensors always carry noise) does not count as a new
+sample, so it goes stale after the limiter's ``stale_timeout``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from services.haptics.assistance import AdaptiveAssistance, AssistanceSettings
+from services.haptics.channels import POS, VEL
+from services.haptics.modes import CatchingAssist, Tunnel
+from services.haptics.safety import ForceLimiter, LimiterSettings
+
+__all__ = ["MODES", "AssistanceController", "ControllerSettings", "ControllerState", "TaskContext"]
+
+MODES: tuple[str, ...] = ("adaptive", "catching", "tunnel", "grasping")
+#: kinds of movement, each with its own stiffness and completion time
+MOVEMENTS: tuple[str, ...] = ("reach", "transport", "return")
+
+
+@dataclass(frozen=True, slots=True)
+class TaskContext:
+    """What the task says now: the target, the ball, the phase, the transport line."""
+
+    target: tuple[float, float, float] | None = None
+    ball: tuple[float, float, float] | None = None
+    phase: str = "wait"  # "wait" | "rolling" | "caught" | "carrying"
+    line: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerSettings:
+    """Parameters of the controller and of the pieces it drives."""
+
+    modes: tuple[str, ...] = ("adaptive",)
+    reach_radius_m: float = 0.02
+    onset_speed: float = 0.03  # m/s
+    onset_timeout_s: float = 0.4
+    target_moved_m: float = 0.002  # a target displaced further than this is a new one
+    # never braking: a patient who outruns the reference needs no help, and resisting
+    # them would be a force against the very movement being trained
+    adaptive: AssistanceSettings = field(
+        default_factory=lambda: AssistanceSettings(allow_braking=False)
+    )
+    limiter: LimiterSettings = field(default_factory=LimiterSettings)
+    catching_stiffness: float = 300.0
+    catching_damping: float = 10.0
+    tunnel_radius_m: float = 0.02
+    tunnel_stiffness: float = 500.0
+    tunnel_damping: float = 20.0
+
+    def __post_init__(self) -> None:
+        unknown = [m for m in self.modes if m not in MODES]
+        if unknown:
+            raise ValueError(f"unknown assistance modes {unknown}; expected some of {MODES}")
+        for name in ("reach_radius_m", "target_moved_m", "tunnel_radius_m"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a positive number, got {v!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerState:
+    """A snapshot for ``haptics/assistance`` and the logs."""
+
+    stiffness: float
+    completion_time: float
+    force: float
+    force_max: float
+    modes: tuple[str, ...]
+    stale: bool
+    fault: str
+    movements: int
+    successes: int
+
+
+class AssistanceController:
+    """Modes + limiter, one :meth:`step` per robot tick (see the module docstring).
+
+    Parameters
+    ----------
+    settings : ControllerSettings, optional
+
+    Attributes
+    ----------
+    modes_ : set of str
+        The modes on now.
+    params_ : dict of str to dict
+        The last parameters given to each mode by :meth:`set_mode`.
+    movements_, successes_ : int
+        Movements started, and reached within the radius.
+    """
+
+    def __init__(self, settings: ControllerSettings | None = None) -> None:
+        self.settings = settings
+        s = self._s = settings or ControllerSettings()
+        # one adaptive controller per kind of movement: a reach to the catch point, the
+        # transport to the basket and the return home differ in length and in how hard
+        # they are, and one completion time averaged over all three would fit none
+        self.adaptives_ = {kind: AdaptiveAssistance(s.adaptive) for kind in MOVEMENTS}
+        self.adaptive = self.adaptives_["reach"]
+        self.limiter = ForceLimiter(s.limiter)
+        self.catching = CatchingAssist(s.catching_stiffness, s.catching_damping)
+        self.modes_: set[str] = set(s.modes)
+        self.params_: dict[str, dict[str, float]] = {}
+        self.movements_ = 0
+        self.successes_ = 0
+        self._target: tuple[float, float, float] | None = None
+        self._moving = False
+        self._armed_at: float | None = None  # a target waiting for the movement onset
+        self.adaptive_t0_ = -math.inf  # when the current adaptive movement started
+        self._x0 = math.inf  # its initial distance, m
+        self._ball_phase = "wait"
+        self._tunnel: Tunnel | None = None
+        self._tunnel_line: object = None
+        self._last_row: np.ndarray | None = None
+        self._sample_t = -math.inf
+        self._want = np.zeros(3)
+        self._part = np.zeros(3)
+        self._out = np.zeros(3)
+
+    # -- commands ---------------------------------------------------------------
+
+    def set_mode(self, mode: str, enabled: bool, params: dict[str, float] | None = None) -> None:
+        """Switch ``mode`` on or off; ``params`` adjust it (kept for the shell to read).
+
+        Raises ValueError for an unknown mode or a non-finite parameter.
+        """
+        if mode not in MODES:
+            raise ValueError(f"unknown assistance mode {mode!r}; expected one of {MODES}")
+        p = dict(params or {})
+        bad = {k: v for k, v in p.items() if not math.isfinite(float(v))}
+        if bad:
+            raise ValueError(f"assistance parameters must be finite, got {bad}")
+        if enabled:
+            self.modes_.add(mode)
+        else:
+            self.modes_.discard(mode)
+        if p:
+            self.params_[mode] = p
+        if mode == "adaptive" and not enabled and self._moving:
+            self._moving = False  # the movement goes on unassisted; it adapts nothing
+
+    # -- the tick ---------------------------------------------------------------
+
+    def step(self, t: float, row: np.ndarray, ctx: TaskContext) -> np.ndarray:
+        """The force (N, robot frame, ``(3,)``) to command after the state ``row`` at ``t``.
+
+        The returned array is reused by the next call: copy it to keep it.
+        """
+        pos, vel = row[POS], row[VEL]
+        if self._last_row is None or not np.array_equal(row, self._last_row, equal_nan=True):
+            self._sample_t = t
+            if self._last_row is None:
+                self._last_row = row.copy()
+            else:
+                self._last_row[:] = row
+        want = self._want
+        want[:] = 0.0
+        finite = bool(np.isfinite(pos).all() and np.isfinite(vel).all())
+        self._track_movement(t, pos, vel, ctx, finite)
+        if finite:
+            if "adaptive" in self.modes_ and self._moving:
+                want += self.adaptive.step(t, pos, vel, out=self._part)
+            if "catching" in self.modes_:
+                want += self._catching(pos, vel, ctx)
+            if "tunnel" in self.modes_:
+                want += self._tunnel_force(pos, vel, ctx)
+        return self.limiter.step(t, want, pos, vel, sample_time=self._sample_t, out=self._out)
+
+    def _track_movement(self, t: float, pos: np.ndarray, vel: np.ndarray, ctx: TaskContext,
+                        finite: bool) -> None:  # fmt: skip
+        s = self._s
+        target = ctx.target
+        if target != self._target and not _near(target, self._target, s.target_moved_m):
+            if self._moving:
+                self._moving = False
+                self.adaptive.end_trial(False, t)
+            self._target = target
+            self._armed_at = t if target is not None else None
+        elif target is not None and target != self._target:
+            if self._moving:
+                self.adaptive.update_target(np.asarray(target, dtype=float))  # drifted a little
+            self._target = target
+        if self._armed_at is not None and target is not None and finite:
+            onset = math.hypot(*vel.tolist()) > s.onset_speed
+            if math.dist(pos.tolist(), target) < s.reach_radius_m:
+                self._armed_at = None  # already there: no movement to make
+            elif onset or t - self._armed_at >= s.onset_timeout_s:
+                self._armed_at = None
+                self.movements_ += 1
+                if "adaptive" in self.modes_:
+                    self.adaptive = self.adaptives_[_movement_kind(ctx.phase)]
+                    self.adaptive.start_trial(t, pos, np.asarray(target, dtype=float))
+                    self.adaptive_t0_ = t
+                    self._x0 = math.dist(pos.tolist(), target)
+                    self._moving = True
+        if self._moving and target is not None and finite:
+            d = math.dist(pos.tolist(), target)
+            if d < s.reach_radius_m and t > self.adaptive_t0_:
+                self._moving = False
+                self.successes_ += 1
+                tau = _time_at_fraction(s.reach_radius_m / self._x0)
+                self.adaptive.end_trial(True, self.adaptive_t0_ + (t - self.adaptive_t0_) / tau)
+
+    def _catching(self, pos: np.ndarray, vel: np.ndarray, ctx: TaskContext) -> np.ndarray:
+        self._part[:] = 0.0
+        rolling = ctx.phase == "rolling" and ctx.ball is not None and ctx.target is not None
+        if rolling and self._ball_phase != "rolling":
+            try:
+                self.catching.start(ctx.target, ctx.ball)  # type: ignore[arg-type]
+            except ValueError:
+                rolling = False  # a ball thrown from the catch point: nothing to pull toward
+        self._ball_phase = ctx.phase if rolling or ctx.phase != "rolling" else "wait"
+        if rolling:
+            return self.catching.force(pos, vel, ctx.ball)  # type: ignore[arg-type]
+        return self._part
+
+    def _tunnel_force(self, pos: np.ndarray, vel: np.ndarray, ctx: TaskContext) -> np.ndarray:
+        self._part[:] = 0.0
+        if ctx.phase != "carrying" or ctx.line is None:
+            self._tunnel, self._tunnel_line = None, None
+            return self._part
+        if ctx.line != self._tunnel_line:
+            s = self._s
+            radius = float(self.params_.get("tunnel", {}).get("radius_m", s.tunnel_radius_m))
+            self._tunnel = Tunnel(
+                np.asarray(ctx.line, dtype=float), radius, s.tunnel_stiffness, s.tunnel_damping
+            )
+            self._tunnel_line = ctx.line
+        assert self._tunnel is not None
+        return self._tunnel.force(pos, vel)
+
+    # -- reporting --------------------------------------------------------------
+
+    def state(self) -> ControllerState:
+        lim = self.limiter
+        return ControllerState(
+            stiffness=float(self.adaptive.stiffness_),
+            completion_time=float(self.adaptive.completion_time_),
+            force=float(np.linalg.norm(lim.output_)),
+            force_max=float(self._s.limiter.max_force),
+            modes=tuple(m for m in MODES if m in self.modes_),
+            stale=bool(lim.stale_),
+            fault=str(lim.reason_),
+            movements=self.movements_,
+            successes=self.successes_,
+        )
+
+
+def _near(
+    a: tuple[float, float, float] | None, b: tuple[float, float, float] | None, tol: float
+) -> bool:
+    if a is None or b is None:
+        return False
+    return math.dist(a, b) <= tol
+
+
+def _movement_kind(phase: str) -> str:
+    if phase == "carrying":
+        return "transport"
+    return "return" if phase == "wait" else "reach"
+
+
+def _time_at_fraction(q: float) -> float:
+    """τ in (0, 1] where the minimum-jerk course has ``q`` of its distance left:
+    1 − 6τ⁵ + 15τ⁴ − 10τ³ = q (monotone, so bisection is exact to 2⁻⁴⁰)."""
+    if not q > 0:
+        return 1.0
+    if q >= 1:
+        return 1e-6
+    lo, hi = 0.0, 1.0
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        left = 1.0 - mid**3 * (10.0 - 15.0 * mid + 6.0 * mid * mid)
+        lo, hi = (mid, hi) if left > q else (lo, mid)
+    return 0.5 * (lo + hi)

@@ -1,0 +1,352 @@
+"""The haptics shell: the robot onto ``raw/haptic``, trials, haptic variables, assistance.
+
+It owns no algorithm. A :class:`~services.haptics.loop.ControlLoop` thread ticks the
+robot and the :class:`~services.haptics.controller.AssistanceController` at the
+device rate; this shell drains its blocks every ``chunk_s`` and publishes:
+
+- ``raw/<device>``: the robot rows (channels of :mod:`services.haptics.channels`);
+- ``haptics/assistance``: stiffness, completion time, force, modes, stale, per block;
+- ``haptics/trial``: the parameters of each ball (``trial`` >= 0) and, at each
+  ``PeriodEnd``, the period's aggregate (``trial = -1``: catching and placing
+  efficiency and the means of the trial parameters);
+- ``features/haptic``: the haptic variables over the rest and task periods
+  (boundaries from ``game/events``) and over a sliding window.
+
+Inputs: ``sim/subject`` (the simulated arm expresses the virtual subject),
+``game/events`` (periods; ``DifficultyApplied`` sets the simulated task's level) and
+``command/assistance`` (modes on and off). Everything that touches the device or the
+controller runs in the loop thread (``ControlLoop.call``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+from typing import Annotated, Literal
+
+import msgspec
+import numpy as np
+
+from common import messages as m
+from common.bus import IncomingQuery
+from common.config import ConfigError
+from common.service import Input, Output, Service
+from services.acquisition.devices.base import DeviceChunk, to_sample_chunk, to_stream_info
+from services.haptics.arm import SubjectState
+from services.haptics.controller import (
+    MODES,
+    AssistanceController,
+    ControllerSettings,
+    ControllerState,
+)
+from services.haptics.devices.base import HapticDevice
+from services.haptics.devices.replay import ReplayRobot
+from services.haptics.devices.simulated import SimulatedRobot
+from services.haptics.loop import ControlLoop, LoopBlock
+from services.haptics.parameters import PERIOD_NAMES, period_parameters, to_trial_parameters
+from services.haptics.safety import LimiterSettings
+from services.haptics.trials import RowHistory, Trial, TrialAssembler
+from services.haptics.variables import haptic_features, to_feature_vector
+
+log = logging.getLogger("mimics.haptics")
+
+
+class HapticsSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
+    """``[service.haptics]``: which robot, the assistance, and how features are windowed."""
+
+    source: Literal["sim", "replay"] = "sim"
+    device: str = "haptic"
+    rate: Annotated[float, msgspec.Meta(gt=0, le=10_000)] = 1000.0
+    seed: int = 0
+    chunk_s: Annotated[float, msgspec.Meta(gt=0, le=1)] = 0.02
+    impairment: Annotated[float, msgspec.Meta(ge=0, le=1)] = 0.0  # until sim/subject speaks
+    level: Annotated[float, msgspec.Meta(ge=1, le=10)] = 5.0
+    replay_path: str = ""
+    modes: tuple[str, ...] = ("adaptive",)
+    force_max_n: Annotated[float, msgspec.Meta(gt=0, le=100)] = 40.0
+    force_rate_n_s: Annotated[float, msgspec.Meta(gt=0)] = 2000.0
+    fade_s: Annotated[float, msgspec.Meta(gt=0, le=0.05)] = 0.05
+    features: bool = True
+    sliding_window_s: Annotated[float, msgspec.Meta(gt=0)] = 60.0
+    sliding_step_s: Annotated[float, msgspec.Meta(gt=0)] = 5.0
+    horizon_s: Annotated[float, msgspec.Meta(gt=0)] = 120.0
+
+    def __post_init__(self) -> None:
+        unknown = [x for x in self.modes if x not in MODES]
+        if unknown:
+            raise ValueError(f"modes {unknown} are not among {MODES}")
+        if self.source == "replay" and not self.replay_path:
+            raise ValueError("replay_path is required when source = 'replay'")
+        if self.sliding_window_s > self.horizon_s:
+            raise ValueError("sliding_window_s must not exceed horizon_s")
+
+
+class Haptics(Service):
+    """Rehabilitation robot (simulated or replayed) → raw rows, trials, variables, assistance."""
+
+    name = "haptics"
+    Settings = HapticsSettings
+
+    subject = Input("sim/subject", m.SubjectLatent, delivery="latest", maxlen=1)
+    events = Input("game/events", m.GameEvent, delivery="fifo")
+    commands = Input("command/assistance", m.AssistanceCommand, delivery="fifo")
+    raw = Output("raw/{device}", m.SampleChunk)
+    trials = Output("haptics/trial", m.TrialParameters)
+    assistance = Output("haptics/assistance", m.AssistanceState)
+    features = Output("features/haptic", m.FeatureVector)
+
+    async def start(self) -> None:
+        s: HapticsSettings = self.settings
+        self.device: HapticDevice = self._make_device(s)
+        info = self.device.info
+        self.stream_info = to_stream_info(info)
+        self.controller = AssistanceController(
+            ControllerSettings(
+                modes=tuple(s.modes),
+                limiter=LimiterSettings(
+                    max_force=s.force_max_n,
+                    max_rate=s.force_rate_n_s,
+                    fade_time=s.fade_s,
+                    period=1.0 / info.rate,
+                ),
+            )
+        )
+        self.assembler = TrialAssembler(info.rate, horizon_s=s.horizon_s)
+        self.history = RowHistory(max(1, round(s.horizon_s * info.rate)))
+        self.loop = ControlLoop(
+            self.device, self.controller, chunk_n=max(1, round(s.chunk_s * info.rate))
+        )
+        self.bus.serve(self.keys.info(s.device), self._serve_info)
+        self.period: m.PeriodStart | None = None
+        self.period_start_s = 0.0
+        self.period_trials: list[Trial] = []
+        self.next_sliding_s = s.sliding_window_s
+        self.last_t0_ns: int | None = None
+        self.last_first_sample = 0
+        self.trials_published = 0
+        self.windows_published = 0
+        self.trial_errors = 0
+        self.fault = ""
+        self.loop.start()
+        log.info(
+            "haptics: %s %s at %g Hz, modes %s, force clamp %g N",
+            info.source,
+            s.device,
+            info.rate,
+            ",".join(s.modes) or "none",
+            s.force_max_n,
+        )
+
+    def _make_device(self, s: HapticsSettings) -> HapticDevice:
+        if s.source == "sim":
+            return SimulatedRobot(
+                rate=s.rate,
+                seed=s.seed,
+                subject=SubjectState(impairment=s.impairment),
+                level=s.level,
+                name=s.device,
+            )
+        try:
+            return ReplayRobot.from_mcap(s.replay_path, device=s.device)
+        except (ValueError, LookupError, OSError) as exc:
+            raise ConfigError(f"service.haptics: {exc}") from None
+
+    async def _serve_info(self, _q: IncomingQuery) -> m.Message:
+        return self.stream_info
+
+    # -- inputs -----------------------------------------------------------------
+
+    async def on_subject(self, latent: m.SubjectLatent) -> None:
+        dev = self.device
+        if isinstance(dev, SimulatedRobot):
+            try:
+                SubjectState.from_latent(latent)  # refuse here, not in the loop thread
+            except ValueError as exc:
+                self.bus.count_rejected(self.keys.sim_subject(), str(exc))
+                return
+            self.loop.call(lambda: dev.set_latent(latent))
+
+    async def on_commands(self, cmd: m.AssistanceCommand) -> None:
+        params = dict(cmd.params)
+        if cmd.mode not in MODES or not all(math.isfinite(v) for v in params.values()):
+            self.bus.count_rejected(
+                self.keys.command_assistance(),
+                f"assistance command refused: mode {cmd.mode!r}, params {params}",
+            )
+            return
+        log.info(
+            "haptics: %s %s by %s %s",
+            cmd.mode,
+            "on" if cmd.enabled else "off",
+            cmd.source,
+            params or "",
+        )
+        self.loop.call(lambda: self._apply_command(cmd.mode, cmd.enabled, params))
+
+    def _apply_command(self, mode: str, enabled: bool, params: dict[str, float]) -> None:
+        """In the loop thread."""
+        self.controller.set_mode(mode, enabled, params)
+        dev = self.device
+        if mode == "grasping" and isinstance(dev, SimulatedRobot):
+            if not enabled:
+                dev.task.set_grasp_threshold(None)
+            elif params.get("sticky", 0.0) > 0:
+                dev.task.set_grasp_threshold(0.0)
+            else:
+                dev.task.set_grasp_threshold(params.get("threshold_n"))
+
+    async def on_events(self, event: m.GameEvent) -> None:
+        if isinstance(event, m.DifficultyApplied) and isinstance(self.device, SimulatedRobot):
+            dev, level = self.device, float(min(10, max(1, event.level)))
+            self.loop.call(lambda: dev.set_level(level))
+        elif isinstance(event, m.PeriodStart):
+            self.period, self.period_start_s = event, self._stream_s(event.t_ns)
+            self.assembler.new_period(event.period)
+            self.period_trials = []
+        elif isinstance(event, m.PeriodEnd) and self.period is not None:
+            start, kind, period = self.period_start_s, self.period.kind, self.period.period
+            end = self._stream_s(event.t_ns)
+            self._publish_period(period)
+            self._publish_window(start, end, "rest" if kind == "rest" else "period", period)
+            self.period = None
+
+    # -- the shell loop ------------------------------------------------------------
+
+    async def run(self) -> None:
+        s: HapticsSettings = self.settings
+        while True:
+            for block in self.loop.drain():
+                self._handle(block)
+            if s.features:
+                rate = self.device.info.rate
+                while self.history.n / rate >= self.next_sliding_s:
+                    end = self.next_sliding_s
+                    self._publish_window(end - s.sliding_window_s, end, "sliding", -1)
+                    self.next_sliding_s += s.sliding_step_s
+            if self.loop.ended and self.loop.out.empty():
+                log.info("haptics: the recording has ended")
+                return
+            await asyncio.sleep(s.chunk_s)
+
+    def _handle(self, block: LoopBlock) -> None:
+        info = self.device.info
+        chunk = DeviceChunk(block.t0_ns, block.first_sample, block.data)
+        self.raw.put(to_sample_chunk(chunk, info))
+        self.last_t0_ns, self.last_first_sample = block.t0_ns, block.first_sample
+        rows = block.data.astype(np.float64)
+        self.history.extend(rows)
+        line = block.context.line if block.context is not None else None
+        self.assembler.feed(rows, block.events, line)  # type: ignore[arg-type]
+        for tr in self.assembler.completed():
+            self._publish_trial(tr)
+        self._publish_state(block.state)
+
+    def _publish_state(self, st: ControllerState) -> None:
+        if st.fault != self.fault:
+            if st.fault:
+                log.warning("haptics: assistance fading out: robot stream %s", st.fault)
+            else:
+                log.info("haptics: robot stream valid again, assistance back")
+            self.fault = st.fault
+        self.assistance.put(
+            m.AssistanceState(
+                stiffness=st.stiffness,
+                completion_time=st.completion_time,
+                force=st.force,
+                force_max=st.force_max,
+                mode=",".join(st.modes),
+                stale=st.stale or bool(st.fault),
+            )
+        )
+
+    def _publish_trial(self, tr: Trial) -> None:
+        if tr.result is None:
+            self.trial_errors += 1
+            log.warning("haptics: trial %d not evaluated: %s", tr.index, tr.error)
+            return
+        self.period_trials.append(tr)
+        self.trials.put(
+            to_trial_parameters(
+                tr.result,
+                trial=tr.index,
+                period=tr.period,
+                t_start_ns=self._wall_ns(tr.t_spawn),
+                t_end_ns=self._wall_ns(tr.t_end),
+            )
+        )
+        self.trials_published += 1
+
+    def _publish_period(self, period: int) -> None:
+        a = self.assembler
+        results = [tr.result for tr in self.period_trials if tr.result is not None]
+        pr = period_parameters(results, n_balls=a.balls, n_caught=a.caught, n_placed=a.placed)
+        assert tuple(pr.names) == PERIOD_NAMES
+        self.trials.put(
+            m.TrialParameters(
+                trial=-1,
+                period=period,
+                t_start_ns=self._wall_ns(self.period_start_s),
+                t_end_ns=self._wall_ns(self.history.n / self.device.info.rate),
+                success=a.balls > 0 and a.placed == a.balls,
+                names=list(pr.names),
+                values=[v if ok else math.nan for v, ok in zip(pr.values, pr.valid, strict=True)],
+            )
+        )
+
+    def _publish_window(self, t0: float, t1: float, window: str, period: int) -> None:
+        if not self.settings.features:
+            return
+        rate = self.device.info.rate
+        i0, i1 = math.ceil(t0 * rate - 1e-9), math.ceil(t1 * rate - 1e-9)
+        _, data = self.history.get(max(0, i0), i1)
+        if len(data) == 0:
+            return
+        try:
+            res = haptic_features(data, rate)
+        except ValueError as exc:
+            log.warning("haptics: window %.1f-%.1f s not computed: %s", t0, t1, exc)
+            return
+        self.features.put(
+            to_feature_vector(
+                res,
+                window=window,  # type: ignore[arg-type]
+                t_start_ns=self._wall_ns(t0),
+                t_end_ns=self._wall_ns(t1),
+                period=period,
+            )
+        )
+        self.windows_published += 1
+
+    # -- time ---------------------------------------------------------------------
+
+    def _stream_s(self, t_ns: int) -> float:
+        """A wall-clock time as seconds of the robot stream (sample index / rate)."""
+        if self.last_t0_ns is None:
+            return 0.0
+        rate = self.device.info.rate
+        return max(0.0, self.last_first_sample / rate + (t_ns - self.last_t0_ns) / 1e9)
+
+    def _wall_ns(self, t_s: float) -> int:
+        if self.last_t0_ns is None:
+            return 0
+        rate = self.device.info.rate
+        return max(0, self.last_t0_ns + round((t_s - self.last_first_sample / rate) * 1e9))
+
+    async def stop(self) -> None:
+        self.loop.stop()
+        self.device.stop()
+
+    def control_get(self) -> dict[str, str]:
+        timing = self.loop.timing()
+        st = self.controller.state()
+        return {
+            "source": self.settings.source,
+            "ticks": str(self.loop.ticks),
+            "tick_late_p99_us": f"{timing['p99_us']:.0f}",
+            "loop_errors": str(self.loop.errors),
+            "modes": ",".join(st.modes),
+            "stiffness": f"{st.stiffness:.1f}",
+            "trials": str(self.trials_published),
+            "windows": str(self.windows_published),
+        }
