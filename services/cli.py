@@ -156,6 +156,27 @@ def cmd_features(args: argparse.Namespace) -> int:
         raise ConfigError(f"features: {exc}") from None
 
 
+def cmd_haptics_stats(args: argparse.Namespace) -> int:
+    from services.haptics.group_stats import group_summary, render_table
+    from services.haptics.parameters import PARAMETER_NAMES
+    from services.haptics.sessions import EFFICIENCIES, session_rows
+
+    try:
+        rows = session_rows(args.sessions)
+        by = tuple(f.strip() for f in args.group_by.split(",") if f.strip())
+        missing = sorted({f for f in by for r in rows if f not in r})
+        if missing:
+            known = ", ".join(sorted(k for k in rows[0] if k not in PARAMETER_NAMES))
+            raise ValueError(f"no field {', '.join(missing)} in the sessions; fields: {known}")
+        groups = [g.strip() for g in args.groups.split(",")] if args.groups else None
+        table = group_summary(rows, (*EFFICIENCIES, *PARAMETER_NAMES), by=by, groups=groups)
+    except ValueError as exc:
+        raise ConfigError(f"haptics-stats: {exc}") from None
+    title = f"Haptic parameters by {' × '.join(by)} ({len(rows)} sessions)"
+    print(render_table(table, digits=args.digits, title=title))
+    return 0
+
+
 def cmd_schema(args: argparse.Namespace) -> int:
     if args.type:
         unknown = [t for t in args.type if t not in m.BY_TAG]
@@ -354,6 +375,17 @@ def build_parser() -> argparse.ArgumentParser:
         help="drop ectopic/artefactual RR intervals (default) or first correct the beats "
         "(Lipponen & Tarvainen 2019, as Kubios)",
     )
+
+    p = add("haptics-stats", cmd_haptics_stats, "haptic parameters of recorded sessions by group")
+    p.add_argument("sessions", nargs="+", metavar="SESSION.mcap", help="recordings")
+    p.add_argument(
+        "--group-by",
+        required=True,
+        metavar="FIELD[,FIELD]",
+        help="population, subject, assistance (on/off), session, station, …",
+    )
+    p.add_argument("--groups", metavar="G1,G2[,G3]", help="which groups, in column order")
+    p.add_argument("--digits", type=int, default=2, help="decimals in the table")
 
     p = add("schema", cmd_schema, "print the JSON Schema of every message (or of some)")
     p.add_argument("type", nargs="*", help="message names (default: all)")
