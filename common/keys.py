@@ -38,7 +38,7 @@ KEY_TABLE: tuple[KeyPattern, ...] = (
     KeyPattern("raw/{device}", m.SampleChunk, "stream", "chunks of ~10–50 ms; seq per publisher"),
     KeyPattern("info/{device}", m.StreamInfo, "query", "channel names, units, rate (queryable)"),
     KeyPattern("features/{family}", m.FeatureVector, "event", "window: rest, period or sliding"),
-    KeyPattern("haptics/trial", m.TrialParameters, "event", "per pick-and-place trial"),
+    KeyPattern("haptics/trial", m.TrialParameters, "event", "per trial; -1: period aggregate"),
     KeyPattern("haptics/assistance", m.AssistanceState, "stream", "stiffness, completion time"),
     KeyPattern("state/compact", m.CompactState, "event", "the numbers the RL agent needs"),
     KeyPattern("state/{estimator}", m.UserState, "event", "lda, kalda, fusion, fuzzy, …"),

@@ -242,7 +242,11 @@ class FeatureVector(Message, kw_only=True):
 
 
 class TrialParameters(Message, kw_only=True):
-    """Haptic parameters of one pick-and-place trial (``names``/``values``, NaN if invalid)."""
+    """Haptic parameters of one pick-and-place trial (``names``/``values``, NaN if invalid).
+
+    ``trial = -1`` is a period's aggregate (catching and placing efficiency, the means
+    of the trial parameters), published at its ``PeriodEnd``.
+    """
 
     trial: int
     period: int
@@ -260,11 +264,11 @@ class AssistanceState(Message, kw_only=True):
     """The adaptive haptic assistance: current stiffness, completion time, force."""
 
     stiffness: float  # N/m
-    completion_time: float  # s, of the last trial (NaN before the first)
+    completion_time: float  # s, the reference's duration for the current kind of movement
     force: float  # N, magnitude of the assistance force now
     force_max: float  # N, the configured clamp
     mode: str = "adaptive"
-    stale: bool = False  # robot stream stale: force faded to zero
+    stale: bool = False  # robot stream stale or invalid: force fading or faded to zero
 
 
 class UserState(Message, kw_only=True):

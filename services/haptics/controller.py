@@ -44,6 +44,7 @@ sample, so it goes stale after the limiter's ``stale_timeout``.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -53,7 +54,15 @@ from services.haptics.channels import POS, VEL
 from services.haptics.modes import CatchingAssist, Tunnel
 from services.haptics.safety import ForceLimiter, LimiterSettings
 
-__all__ = ["MODES", "AssistanceController", "ControllerSettings", "ControllerState", "TaskContext"]
+__all__ = [
+    "MODES",
+    "MOVEMENTS",
+    "AssistanceController",
+    "ControllerSettings",
+    "ControllerState",
+    "Movement",
+    "TaskContext",
+]
 
 MODES: tuple[str, ...] = ("adaptive", "catching", "tunnel", "grasping")
 #: kinds of movement, each with its own stiffness and completion time
@@ -102,6 +111,18 @@ class ControllerSettings:
 
 
 @dataclass(frozen=True, slots=True)
+class Movement:
+    """One movement toward a target: how long it took and whether it got there."""
+
+    kind: str  # "reach" | "transport" | "return"
+    t_start: float  # s, movement onset
+    duration: float  # s, to arrival within the radius, or to the target's change
+    success: bool
+    completion_time: float  # s, the completion time it was given (its reference's)
+    assisted: bool
+
+
+@dataclass(frozen=True, slots=True)
 class ControllerState:
     """A snapshot for ``haptics/assistance`` and the logs."""
 
@@ -131,6 +152,8 @@ class AssistanceController:
         The last parameters given to each mode by :meth:`set_mode`.
     movements_, successes_ : int
         Movements started, and reached within the radius.
+    movement_log_ : deque of Movement
+        The last 1000 movements, assisted or not.
     """
 
     def __init__(self, settings: ControllerSettings | None = None) -> None:
@@ -148,10 +171,14 @@ class AssistanceController:
         self.movements_ = 0
         self.successes_ = 0
         self._target: tuple[float, float, float] | None = None
-        self._moving = False
+        self._moving = False  # a movement is under way (assisted or not)
+        self._assisting = False  # ... and the adaptive assistance follows it
         self._armed_at: float | None = None  # a target waiting for the movement onset
-        self.adaptive_t0_ = -math.inf  # when the current adaptive movement started
+        self._t0 = math.inf  # when the current movement started, s
         self._x0 = math.inf  # its initial distance, m
+        self._tf0 = math.nan  # the completion time it was given
+        self._kind = "reach"
+        self.movement_log_: deque[Movement] = deque(maxlen=1000)
         self._ball_phase = "wait"
         self._tunnel: Tunnel | None = None
         self._tunnel_line: object = None
@@ -180,8 +207,8 @@ class AssistanceController:
             self.modes_.discard(mode)
         if p:
             self.params_[mode] = p
-        if mode == "adaptive" and not enabled and self._moving:
-            self._moving = False  # the movement goes on unassisted; it adapts nothing
+        if mode == "adaptive" and not enabled and self._assisting:
+            self._assisting = False  # the movement goes on unassisted; it adapts nothing
 
     # -- the tick ---------------------------------------------------------------
 
@@ -202,7 +229,7 @@ class AssistanceController:
         finite = bool(np.isfinite(pos).all() and np.isfinite(vel).all())
         self._track_movement(t, pos, vel, ctx, finite)
         if finite:
-            if "adaptive" in self.modes_ and self._moving:
+            if self._assisting:
                 want += self.adaptive.step(t, pos, vel, out=self._part)
             if "catching" in self.modes_:
                 want += self._catching(pos, vel, ctx)
@@ -210,18 +237,18 @@ class AssistanceController:
                 want += self._tunnel_force(pos, vel, ctx)
         return self.limiter.step(t, want, pos, vel, sample_time=self._sample_t, out=self._out)
 
-    def _track_movement(self, t: float, pos: np.ndarray, vel: np.ndarray, ctx: TaskContext,
-                        finite: bool) -> None:  # fmt: skip
+    def _track_movement(
+        self, t: float, pos: np.ndarray, vel: np.ndarray, ctx: TaskContext, finite: bool
+    ) -> None:
         s = self._s
         target = ctx.target
         if target != self._target and not _near(target, self._target, s.target_moved_m):
             if self._moving:
-                self._moving = False
-                self.adaptive.end_trial(False, t)
+                self._end_movement(t, success=False)
             self._target = target
             self._armed_at = t if target is not None else None
         elif target is not None and target != self._target:
-            if self._moving:
+            if self._assisting:
                 self.adaptive.update_target(np.asarray(target, dtype=float))  # drifted a little
             self._target = target
         if self._armed_at is not None and target is not None and finite:
@@ -230,20 +257,43 @@ class AssistanceController:
                 self._armed_at = None  # already there: no movement to make
             elif onset or t - self._armed_at >= s.onset_timeout_s:
                 self._armed_at = None
-                self.movements_ += 1
-                if "adaptive" in self.modes_:
-                    self.adaptive = self.adaptives_[_movement_kind(ctx.phase)]
-                    self.adaptive.start_trial(t, pos, np.asarray(target, dtype=float))
-                    self.adaptive_t0_ = t
-                    self._x0 = math.dist(pos.tolist(), target)
-                    self._moving = True
-        if self._moving and target is not None and finite:
-            d = math.dist(pos.tolist(), target)
-            if d < s.reach_radius_m and t > self.adaptive_t0_:
-                self._moving = False
-                self.successes_ += 1
-                tau = _time_at_fraction(s.reach_radius_m / self._x0)
-                self.adaptive.end_trial(True, self.adaptive_t0_ + (t - self.adaptive_t0_) / tau)
+                self._start_movement(t, pos, target, _movement_kind(ctx.phase))
+        arrived = (
+            self._moving
+            and target is not None
+            and finite
+            and t > self._t0
+            and math.dist(pos.tolist(), target) < s.reach_radius_m
+        )
+        if arrived:
+            self._end_movement(t, success=True)
+
+    def _start_movement(
+        self, t: float, pos: np.ndarray, target: tuple[float, float, float], kind: str
+    ) -> None:
+        self.movements_ += 1
+        self._moving, self._t0, self._kind = True, t, kind
+        self._x0 = math.dist(pos.tolist(), target)
+        self.adaptive = self.adaptives_[kind]
+        self._tf0 = float(self.adaptive.completion_time_)
+        self._assisting = "adaptive" in self.modes_
+        if self._assisting:
+            self.adaptive.start_trial(t, pos, np.asarray(target, dtype=float))
+
+    def _end_movement(self, t: float, *, success: bool) -> None:
+        self._moving = False
+        self.successes_ += success
+        self.movement_log_.append(
+            Movement(self._kind, self._t0, t - self._t0, success, self._tf0, self._assisting)
+        )
+        if not self._assisting:
+            return
+        self._assisting = False
+        if success:
+            tau = _time_at_fraction(self._s.reach_radius_m / self._x0)
+            self.adaptive.end_trial(True, self._t0 + (t - self._t0) / tau)
+        else:
+            self.adaptive.end_trial(False, t)
 
     def _catching(self, pos: np.ndarray, vel: np.ndarray, ctx: TaskContext) -> np.ndarray:
         self._part[:] = 0.0

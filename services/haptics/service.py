@@ -210,6 +210,7 @@ class Haptics(Service):
             self._publish_period(period)
             self._publish_window(start, end, "rest" if kind == "rest" else "period", period)
             self.period = None
+            self.assembler.new_period(-1)  # balls between periods belong to none
 
     # -- the shell loop ------------------------------------------------------------
 
