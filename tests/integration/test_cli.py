@@ -239,8 +239,8 @@ def test_up_records_and_monitors_the_demo_station(prefix: str, endpoint: str, tm
         capture_output=True, text=True, timeout=90, env=python_env(), cwd=REPO,
     )
     assert out.returncode == 0, out.stderr
-    assert ('exit codes {"recorder": 0, "monitor": 0, "subject": 0, "acquisition": 0}'
-            in out.stderr)
+    assert ('exit codes {"recorder": 0, "monitor": 0, "subject": 0, "acquisition": 0, '
+            '"haptics": 0}' in out.stderr)
     records, report = read_records(mcap)
     assert report.complete
     subject = [r for r in records if r.key == f"{prefix}/s1/sim/subject"]
@@ -255,6 +255,9 @@ def test_up_records_and_monitors_the_demo_station(prefix: str, endpoint: str, tm
     hr = entities.get("sim/subject/heart_rate_bpm", [])
     assert len(hr) >= len(subject) - 2
     assert "raw/physio/ECG" in entities  # channel names from the info/physio queryable
+    robot = [m.decode(r.payload) for r in records if r.key == f"{prefix}/s1/raw/haptic"]
+    assert len(robot) >= 100 and robot[0].n_samples == 20  # the 1 kHz robot, 20 ms blocks
+    assert [c.first_sample for c in robot] == [20 * i for i in range(len(robot))]
 
 
 async def test_record_never_overwrites_a_recording(router: Bus, endpoint: str, prefix: str,
