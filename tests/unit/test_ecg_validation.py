@@ -119,6 +119,24 @@ def test_resting_rmssd_and_lf_match_neurokit(resting):
     assert res["lf_power_ms2"] == pytest.approx(825.4, rel=0.15)
 
 
+def test_resting_hrv_of_neurokit_peaks_equals_neurokit(resting):
+    """Given NeuroKit2's own (corrected) peaks, our HRV definitions give its figures: the
+    RMSSD/LF gap above lies in where the peaks are, not in how HRV is computed."""
+    import warnings
+
+    import neurokit2 as nk
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        clean = nk.ecg_clean(resting, sampling_rate=100)
+        _, info = nk.ecg_peaks(clean, sampling_rate=100, correct_artifacts=True)
+    res = hrv_features(np.asarray(info["ECG_R_Peaks"]) / 100.0, reject=False)
+    assert res["sdnn_ms"] == pytest.approx(49.04, rel=0.002)
+    assert res["rmssd_ms"] == pytest.approx(38.84, rel=0.002)
+    assert res["lf_power_ms2"] == pytest.approx(825.4, rel=0.01)  # ours: cubic spline
+    assert res["hf_power_ms2"] == pytest.approx(801.6, rel=0.01)  # NK: quadratic, N/2 odd
+
+
 def test_resting_with_kubios_correction_does_not_close_the_gap(resting):
     """Correcting our beats as NeuroKit2 does (same corrected peaks, see test_rr_artefacts)
     leaves RMSSD and LF where rejection put them: the gap lies in the peaks themselves."""
