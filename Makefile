@@ -29,6 +29,7 @@ lint: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python tests/bench/bus.py --out bench-results/bus.json
 	$(BIN)/python tests/bench/acquisition.py --out bench-results/acquisition.json
+	$(BIN)/python tests/bench/haptics.py --out bench-results/haptics.json
 
 schema: $(STAMP)
 	$(BIN)/mimics schema

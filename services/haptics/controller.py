@@ -182,7 +182,7 @@ class AssistanceController:
         self._ball_phase = "wait"
         self._tunnel: Tunnel | None = None
         self._tunnel_line: object = None
-        self._last_row: np.ndarray | None = None
+        self._last_raw = b""
         self._sample_t = -math.inf
         self._want = np.zeros(3)
         self._part = np.zeros(3)
@@ -218,15 +218,16 @@ class AssistanceController:
         The returned array is reused by the next call: copy it to keep it.
         """
         pos, vel = row[POS], row[VEL]
-        if self._last_row is None or not np.array_equal(row, self._last_row, equal_nan=True):
+        # the raw bytes: a frozen stream repeats them exactly (NaN included), and comparing
+        # 80 bytes costs a fraction of np.array_equal at 1 kHz
+        raw = row.tobytes()
+        if raw != self._last_raw:
             self._sample_t = t
-            if self._last_row is None:
-                self._last_row = row.copy()
-            else:
-                self._last_row[:] = row
+            self._last_raw = raw
         want = self._want
         want[:] = 0.0
-        finite = bool(np.isfinite(pos).all() and np.isfinite(vel).all())
+        # a NaN or inf anywhere makes the sum non-finite (a finite overflow only errs safe)
+        finite = math.isfinite(math.fsum(row[0:6].tolist()))
         self._track_movement(t, pos, vel, ctx, finite)
         if finite:
             if self._assisting:
