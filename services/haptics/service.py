@@ -197,9 +197,14 @@ class Haptics(Service):
                 dev.task.set_grasp_threshold(params.get("threshold_n"))
 
     async def on_events(self, event: m.GameEvent) -> None:
-        if isinstance(event, m.DifficultyApplied) and isinstance(self.device, SimulatedRobot):
-            dev, level = self.device, float(min(10, max(1, event.level)))
+        dev = self.device
+        if isinstance(event, m.DifficultyApplied) and isinstance(dev, SimulatedRobot):
+            level = float(min(10, max(1, event.level)))
             self.loop.call(lambda: dev.set_level(level))
+        elif isinstance(event, m.Spawn) and isinstance(dev, SimulatedRobot):
+            # the game's ball: the simulated arm goes for it instead of scripted ones
+            ball, x, speed = event.ball, event.x, event.speed
+            self.loop.call(lambda: dev.throw(ball=ball, x=x, speed=speed))
         elif isinstance(event, m.PeriodStart):
             self.period, self.period_start_s = event, self._stream_s(event.t_ns)
             self.assembler.new_period(event.period)

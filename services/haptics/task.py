@@ -203,6 +203,29 @@ class BallTask:
         self._t_phase = 0.0  # when the current phase began
         self._centre_done = False
         self._catch_pos: Vec3 | None = None
+        self._game = False
+        self._pending_throw: tuple[float, float, float, int | None] | None = None
+
+    @property
+    def follows_game(self) -> bool:
+        """Balls come from a game's ``throw`` calls only (no scripted spawns)."""
+        return self._game
+
+    def throw(self, t: float, *, ball: int | None = None, x: float = math.nan,
+              speed: float = math.nan) -> None:  # fmt: skip
+        """A game threw a ball at ``t``: lateral ``x`` (m, clipped to the table; NaN: drawn
+        as the task would) at ``speed`` (m/s; NaN: the level's). From the first call on
+        the task stops spawning balls of its own. A trial still under way is dropped
+        without events (the game moved on). ``ball`` numbers the trial (default: next).
+        """
+        self._game = True
+        half = lateral_half_range(self._level)
+        if self._phase != "wait":
+            self._enter("wait", t)
+        xx = float(self._rng.uniform(-half, half)) if not math.isfinite(x) else float(x)
+        sp = ball_speed(self._level) if not (math.isfinite(speed) and speed > 0) else speed
+        limit = lateral_half_range(10.0)  # the widest the task itself ever throws
+        self._pending_throw = (t, max(-limit, min(limit, xx)), float(sp), ball)
 
     def abort(self, t: float) -> None:
         """Drop the current trial without events; the next spawn is ``iti_s`` after ``t``
@@ -300,7 +323,11 @@ class BallTask:
         events: list[TaskEvent] = []
         phase = self._phase
         if phase == "wait":
-            if t >= self._next_spawn:
+            throw = self._pending_throw
+            if throw is not None:
+                self._pending_throw = None
+                self._spawn(throw[0], events, x=throw[1], speed=throw[2], index=throw[3])
+            elif not self._game and t >= self._next_spawn:
                 self._spawn(self._next_spawn, events)
             return events
         tr = self._trial
@@ -344,12 +371,23 @@ class BallTask:
                 self._end_trial(t)
         return events
 
-    def _spawn(self, t: float, events: list[TaskEvent]) -> None:
+    def _spawn(
+        self,
+        t: float,
+        events: list[TaskEvent],
+        *,
+        x: float | None = None,
+        speed: float | None = None,
+        index: int | None = None,
+    ) -> None:
         g = self.geometry
         half = lateral_half_range(self._level)
-        x = float(self._rng.uniform(-half, half))
+        if x is None:
+            x = float(self._rng.uniform(-half, half))
         basket = g.baskets[int(self._rng.integers(len(g.baskets)))]
-        self._trial = TrialPlan(self._n_trials, t, x, ball_speed(self._level), basket, self._level)
+        sp = ball_speed(self._level) if speed is None else speed
+        i = self._n_trials if index is None else int(index)
+        self._trial = TrialPlan(i, t, x, sp, basket, self._level)
         self._n_trials += 1
         self._centre_done = False
         self._catch_pos = None

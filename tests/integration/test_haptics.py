@@ -69,6 +69,12 @@ async def test_haptics_streams_trials_windows_and_obeys_commands(
         assert period.names == list(HAPTIC_NAMES) and period.period == 1
         assert period.valid[period.names.index("force_mean_n")]
 
+        # a game's ball: the simulated arm goes for it, and its trial carries the game's number
+        events.put(m.Spawn(ball=77, period=2, difficulty=5, speed=0.3, x=0.05))
+        async with asyncio.timeout(15):
+            while not any(t.trial == 77 for t in got):
+                got.append(await trials.next(15))
+
         st = await state.next(5)
         assert st.mode == "adaptive" and st.force_max == 40.0 and not st.stale
         cmds = bus.publisher(k.command_assistance(), m.AssistanceCommand, congestion="block")

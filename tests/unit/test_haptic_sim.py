@@ -394,3 +394,23 @@ def test_a_game_can_drive_the_hand_and_hand_back_to_the_scripted_task() -> None:
     assert events[0].kind == "spawn"
     assert events[0].t == pytest.approx(3.001 + TaskGeometry().iti_s, abs=2 * DT)
     assert "catch" in [e.kind for e in events]
+
+
+def test_a_game_throws_the_balls_once_it_speaks():
+    """BallTask.throw: the game's ball (its number, x, speed) replaces scripted spawns."""
+    from services.haptics.task import BallTask
+
+    task = BallTask(seed=0)
+    hand = (0.0, 0.05, 0.05)
+    assert [e.kind for e in task.step(1.0, hand, 0.0)] == ["spawn"]  # scripted, at 1 s
+    task.throw(1.5, ball=41, x=0.1, speed=0.3)
+    ev = task.step(1.501, hand, 0.0)  # the scripted trial is dropped, the game's begins
+    assert [(e.kind, e.trial, e.position[0]) for e in ev] == [("spawn", 41, 0.1)]
+    assert task.trial is not None and task.trial.speed == 0.3 and task.follows_game
+    t, kinds = 1.501, []
+    while t < 20.0:  # misses its ball (the hand stays home), then no scripted spawn comes
+        t += 0.01
+        kinds += [e.kind for e in task.step(t, hand, 0.0)]
+    assert kinds.count("spawn") == 0 and kinds.count("miss") == 1
+    task.throw(20.0, x=5.0)  # off the table: clipped to the widest scripted range
+    assert abs(task.step(20.01, hand, 0.0)[0].position[0]) <= 0.2 + 1e-12

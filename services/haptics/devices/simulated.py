@@ -245,6 +245,12 @@ class SimulatedRobot(DeviceLifecycle):
         self._external = (float(a[0]), float(a[1]), float(a[2]))
         self._external_holding = bool(holding)
 
+    def throw(
+        self, *, ball: int | None = None, x: float = math.nan, speed: float = math.nan
+    ) -> None:
+        """A game threw a ball now (see :meth:`BallTask.throw`): the task follows the game."""
+        self.task.throw(self.t, ball=ball, x=x, speed=speed)
+
     def set_level(self, level: float) -> None:
         """The scripted task's difficulty from its next spawn on."""
         self.task.set_level(level)
