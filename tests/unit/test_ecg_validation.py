@@ -174,3 +174,16 @@ def test_streaming_equals_offline_on_mitdb(mitdb):
     got.append(det.flush())
     np.testing.assert_array_equal(np.concatenate(got), offline)
     np.testing.assert_array_equal(np.asarray(det.peaks_), offline)
+
+
+@pytest.mark.parametrize("which", ["mitdb", "resting"])
+def test_spectrum_at_20_hz_equals_100_hz(which, mitdb, resting):  # type: ignore[no-untyped-def]
+    """The default 20 Hz resampling gives the band powers of 100 Hz (NeuroKit2's) to 0.1 %."""
+    from services.acquisition.hrv import HrvSettings
+
+    x, rate = (mitdb[0], 360.0) if which == "mitdb" else (resting, 100.0)
+    peaks = detect_r_peaks(x, rate) / rate
+    ref = hrv_features(peaks, settings=HrvSettings(fs_interp=100.0))
+    ours = hrv_features(peaks)
+    for name in ("lf_power_ms2", "hf_power_ms2", "lf_hf_ratio"):
+        assert ours[name] == pytest.approx(ref[name], rel=1e-3)
