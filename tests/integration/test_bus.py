@@ -187,8 +187,21 @@ async def test_health_tokens_appear_and_disappear(bus: Bus, station: StationConf
     try:
         other.token(k.health("acquisition"))
         assert await watch.next(5) == (k.health("acquisition"), True)
-        assert await bus.alive(k.health_all()) == [k.health("acquisition")]
+        # the router's token table and its liveliness notifications are not updated in one
+        # step: a query right after the notification may still miss the token (seen once
+        # on a loaded 2-core CI run), so the query is asked until it agrees, briefly
+        assert await _alive_soon(bus, k.health_all(), [k.health("acquisition")])
     finally:
         await other.close()
     assert await watch.next(5) == (k.health("acquisition"), False)
-    assert await bus.alive(k.health_all()) == []
+    assert await _alive_soon(bus, k.health_all(), [])
+
+
+async def _alive_soon(bus: Bus, key_expr: str, expected: list[str], within_s: float = 3.0) -> bool:
+    deadline = asyncio.get_running_loop().time() + within_s
+    while True:
+        if await bus.alive(key_expr) == expected:
+            return True
+        if asyncio.get_running_loop().time() > deadline:
+            return False
+        await asyncio.sleep(0.05)
