@@ -277,7 +277,10 @@ class UserState(Message, kw_only=True):
     ``label`` is one of ``classes``; ``probabilities`` align with ``classes`` (empty
     for estimators without probabilities). ``difficulty_delta`` is the change the
     estimator recommends (levels, within ±2). Effort/arousal/valence are NaN when
-    the estimator does not produce them.
+    the estimator does not produce them. ``decision`` is the classifier's decision
+    value (its sign picks the class), ``votes`` the weighted votes ``kᵢCᵢ`` of a
+    weighted-vote fusion, one per name in ``vote_names``; ``reason`` says why a
+    state is ``unknown`` (missing families, invalid features).
     """
 
     estimator: str
@@ -290,8 +293,14 @@ class UserState(Message, kw_only=True):
     effort: float = math.nan
     arousal: float = math.nan
     valence: float = math.nan
+    decision: float = math.nan
+    votes: list[float] = []
+    vote_names: list[str] = []
+    reason: str = ""
 
     def __post_init__(self) -> None:
+        if len(self.votes) != len(self.vote_names):
+            raise ValueError("UserState: votes and vote_names must align")
         if self.label not in self.classes:
             raise ValueError(f"UserState: label {self.label!r} not in classes {self.classes}")
         if self.probabilities and len(self.probabilities) != len(self.classes):

@@ -1,0 +1,352 @@
+"""The state estimator shell: per period, the three feature families → a verdict.
+
+It owns no algorithm. For each task period (``PeriodStart`` … ``PeriodEnd`` on
+``game/events``) it collects the physiological features of the period and of the
+last rest (``features/physio``), the haptic variables of the period
+(``features/haptic``) and the period aggregate of ``haptics/trial`` (``trial = -1``:
+catching and placing efficiency), builds the 33 variables
+(:func:`~services.state_estimator.variables.period_variables`), and classifies the
+model's variables with the loaded model:
+
+- ``state/<name>``: a ``UserState``: ``too_easy`` (the model says the subject would
+  answer "harder") or ``too_hard`` ("easier"), with the decision value, the weighted
+  votes of a vote model, and ``difficulty_delta`` ±1; ``unknown`` with the reason when
+  it cannot classify;
+- ``state/compact``: the few numbers the RL agent observes;
+- ``command/difficulty`` (when ``controller = "ada"``): one level harder or easier,
+  never from an ``unknown`` state.
+
+It classifies as soon as every family the model needs has arrived, or at the deadline
+(``deadline_s`` after ``PeriodEnd``) with what is there: a weighted-vote model votes
+with the variables that are valid; a multivariate model needs all of its variables.
+When the subject's answer for the period arrives (``PreferenceAnswer``), an adaptive
+model (KALDA, ADIM, or a vote of them) learns from it (``partial_fit``) — never from a
+period it could not classify.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import msgspec
+import numpy as np
+
+from common import messages as m
+from common.config import ConfigError
+from common.service import Input, Output, Service
+from services.state_estimator.variables import (
+    HAPTIC_NAMES,
+    PERFORMANCE_NAMES,
+    PHYSIO_REL_NAMES,
+    Performance,
+    PeriodRow,
+    period_variables,
+)
+
+log = logging.getLogger("mimics.state_estimator")
+
+DEFAULT_MODEL = Path(__file__).resolve().parent / "models" / "default.npz"
+CLASSES = ["too_hard", "too_easy"]
+#: what the subject's answer means for the task: "harder" = it is too easy
+ANSWER_TO_STATE = {"harder": "too_easy", "easier": "too_hard"}
+COMPACT_NAMES = [
+    "decision", "state", "difficulty", "caught_pct", "caught_placed_pct",
+    "d_mean_hr_bpm", "d_scl_mean_us",
+]  # fmt: skip
+
+
+FAMILIES = ("physio", "rest", "haptic", "performance")
+
+
+def _families_of(names: list[str]) -> set[str]:
+    """Which inputs a model of these variables waits for."""
+    need: set[str] = set()
+    if any(n in PHYSIO_REL_NAMES for n in names):
+        need |= {"physio", "rest"}
+    if any(n in HAPTIC_NAMES for n in names):
+        need.add("haptic")
+    if any(n in PERFORMANCE_NAMES[2:] for n in names):  # difficulty, period: PeriodStart
+        need.add("performance")
+    return need
+
+
+class EstimatorSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
+    """``[service.state_estimator]``: which model, how long to wait, who commands."""
+
+    model_path: str = ""  # a model from `mimics train`; "" = the packaged default
+    estimator: str = "kalda"  # the <estimator> of state/<estimator> (the default model's)
+    adapt: bool = True  # adaptive models learn from the subject's answers
+    deadline_s: Annotated[float, msgspec.Meta(gt=0, le=120)] = 10.0
+    controller: Literal["ada", "none"] = "ada"
+    levels: tuple[int, int] = (1, 10)
+
+    def __post_init__(self) -> None:
+        lo, hi = self.levels
+        if not lo < hi:
+            raise ValueError(f"levels must be (low, high) with low < high, got {self.levels}")
+
+
+@dataclass(slots=True)
+class _Period:
+    """What has arrived for one period."""
+
+    period: int
+    difficulty: int
+    ended_at: float | None = None  # monotonic time of PeriodEnd
+    physio: m.FeatureVector | None = None
+    haptic: m.FeatureVector | None = None
+    aggregate: m.TrialParameters | None = None
+    done: bool = False
+    x: np.ndarray | None = field(default=None, repr=False)  # the classified row, for learning
+    answer: str | None = None  # an answer that came before the verdict
+
+
+class StateEstimator(Service):
+    """Features of a period → too easy / too hard, and the ada controller's command."""
+
+    name = "state_estimator"
+    Settings = EstimatorSettings
+
+    physio = Input("features/physio", m.FeatureVector, delivery="fifo")
+    haptic = Input("features/haptic", m.FeatureVector, delivery="fifo")
+    trials = Input("haptics/trial", m.TrialParameters, delivery="fifo")
+    events = Input("game/events", m.GameEvent, delivery="fifo")
+    state = Output("state/{estimator}", m.UserState)
+    compact = Output("state/compact", m.CompactState)
+    command = Output("command/difficulty", m.DifficultyCommand)
+
+    async def start(self) -> None:
+        from services.state_estimator.methods import load_model
+
+        s: EstimatorSettings = self.settings
+        path = Path(s.model_path) if s.model_path else DEFAULT_MODEL
+        try:
+            loaded = load_model(path)
+        except (OSError, ValueError, KeyError) as exc:
+            raise ConfigError(f"service.state_estimator: model {path}: {exc}") from None
+        if not loaded.variables:
+            raise ConfigError(f"service.state_estimator: model {path} names no variables")
+        self.model = loaded.estimator
+        self.meta: dict[str, Any] = dict(loaded.meta)
+        self.names: list[str] = list(loaded.variables)
+        self.method = str(self.meta.get("method", type(self.model).__name__.lower()))
+        self.vote = hasattr(self.model, "votes") and hasattr(self.model, "weights_")
+        self.estimator_name = s.estimator
+        self.state_key = self.keys.state(s.estimator)
+        self.adaptive = hasattr(self.model, "partial_fit")
+        self.needs = _families_of(self.names)
+        self.periods: dict[int, _Period] = {}
+        self.rest: m.FeatureVector | None = None
+        self.classified = self.unknown = self.learned = 0
+        log.info(
+            "state estimator: %s (%s, %d variables%s) from %s, publishing %s",
+            self.method,
+            "weighted vote" if self.vote else "multivariate",
+            len(self.names),
+            ", adaptive" if self.adaptive and s.adapt else "",
+            path,
+            self.state_key,
+        )
+
+    # -- inputs -----------------------------------------------------------------
+
+    async def on_events(self, event: m.GameEvent) -> None:
+        if isinstance(event, m.PeriodStart):
+            if event.kind == "task":
+                self.periods[event.period] = _Period(event.period, event.difficulty)
+                for old in [p for p in self.periods if p < event.period - 10]:
+                    del self.periods[old]  # bounded: answers come within a period or two
+        elif isinstance(event, m.PeriodEnd):
+            p = self.periods.get(event.period)
+            if p is not None and p.ended_at is None:
+                p.ended_at = time.monotonic()
+                self._try(p)
+        elif isinstance(event, m.PreferenceAnswer):
+            self._learn(event.period, event.answer)
+
+    async def on_physio(self, fv: m.FeatureVector) -> None:
+        if fv.window == "rest":
+            self.rest = fv
+        elif fv.window == "period" and (p := self.periods.get(fv.period)) is not None:
+            p.physio = fv
+            self._try(p)
+
+    async def on_haptic(self, fv: m.FeatureVector) -> None:
+        if fv.window == "period" and (p := self.periods.get(fv.period)) is not None:
+            p.haptic = fv
+            self._try(p)
+
+    async def on_trials(self, tp: m.TrialParameters) -> None:
+        if tp.trial == -1 and (p := self.periods.get(tp.period)) is not None:
+            p.aggregate = tp
+            self._try(p)
+
+    async def run(self) -> None:
+        while True:  # deadlines
+            now = time.monotonic()
+            for p in list(self.periods.values()):
+                due = p.ended_at is not None and now - p.ended_at >= self.settings.deadline_s
+                if not p.done and due:
+                    self._classify(p, at_deadline=True)
+            await asyncio.sleep(0.2)
+
+    # -- the verdict ----------------------------------------------------------------
+
+    def _try(self, p: _Period) -> None:
+        if p.done or p.ended_at is None:
+            return
+        if not self._missing(p):
+            self._classify(p, at_deadline=False)
+
+    def _missing(self, p: _Period) -> list[str]:
+        """The families the model needs that have not arrived for ``p``."""
+        have = {
+            "physio": p.physio, "rest": self.rest, "haptic": p.haptic,
+            "performance": p.aggregate,
+        }  # fmt: skip
+        return [f for f in FAMILIES if f in self.needs and have[f] is None]
+
+    def _row(self, p: _Period) -> PeriodRow:
+        perf = None
+        if p.aggregate is not None:
+            agg = dict(zip(p.aggregate.names, p.aggregate.values, strict=True))
+            perf = Performance.from_efficiencies(
+                difficulty=p.difficulty,
+                period=p.period,
+                catching_efficiency=agg.get("catching_efficiency", math.nan),
+                placing_efficiency=agg.get("placing_efficiency", math.nan),
+            )
+        return period_variables(p.physio, self.rest, p.haptic, perf)
+
+    def _classify(self, p: _Period, *, at_deadline: bool) -> None:
+        p.done = True
+        row = self._row(p)
+        idx = [row.names.index(n) for n in self.names]
+        x = row.values[idx]
+        ok = row.valid[idx] & np.isfinite(x)
+        missing = self._missing(p)
+        decision, votes = math.nan, np.zeros(0)
+        reason = ""
+        try:
+            if ok.all():
+                decision, votes = self._decide(x, None)
+            elif self.vote and ok.any():
+                decision, votes = self._decide(x, ok)  # vote with the valid variables
+            else:
+                bad = [n for n, good in zip(self.names, ok, strict=True) if not good]
+                reason = "invalid: " + ",".join(bad[:8]) + ("…" if len(bad) > 8 else "")
+        except ValueError as exc:  # the model refused the row: say so, never guess
+            reason = f"model refused the row: {exc}"
+        if missing:
+            reason = ("missing " + ",".join(missing) + "; " + reason).rstrip("; ")
+        if not math.isfinite(decision) or decision == 0.0:
+            reason = reason or "undecided (no variable voted)"
+            self._publish_unknown(p, reason)
+            return
+        if at_deadline and missing:
+            log.info(
+                "state estimator: period %d classified at the deadline without %s",
+                p.period,
+                ",".join(missing),
+            )
+        label = CLASSES[1] if decision > 0 else CLASSES[0]
+        delta = 1 if label == "too_easy" else -1
+        names = self.names if self.vote else []
+        vote_values = [float(v) for v in votes] if self.vote else []
+        self.state.put(
+            m.UserState(
+                estimator=self.estimator_name,
+                period=p.period,
+                label=label,
+                classes=list(CLASSES),
+                difficulty_delta=delta,
+                confidence=min(1.0, abs(decision)) if self.vote else math.nan,
+                decision=float(decision),
+                votes=vote_values,
+                vote_names=list(names) if vote_values else [],
+                reason=reason,
+            )
+        )
+        self.classified += 1
+        p.x = np.where(ok, x, np.nan)
+        self._publish_compact(p, row, decision, delta)
+        if self.settings.controller == "ada":
+            lo, hi = self.settings.levels
+            level = int(min(hi, max(lo, p.difficulty + delta)))
+            self.command.put(
+                m.DifficultyCommand(
+                    source="ada",
+                    level=level,
+                    period=p.period,
+                    reason=f"{self.estimator_name}: {label.replace('_', ' ')} ({decision:+.3g})",
+                )
+            )
+        if p.answer is not None:  # it came before the verdict
+            self._learn(p.period, p.answer)
+
+    def _decide(self, x: np.ndarray, ok: np.ndarray | None) -> tuple[float, np.ndarray]:
+        """Decision value and the weighted votes kᵢCᵢ (empty for a multivariate model)."""
+        if not self.vote:
+            return float(np.ravel(self.model.decision_function(x[None, :]))[0]), np.zeros(0)
+        filled = x if ok is None else np.where(ok, x, 0.0)
+        votes = np.asarray(self.model.votes(filled[None, :])[0], dtype=float)
+        votes = votes * np.asarray(self.model.weights_, dtype=float)
+        if ok is not None:
+            votes = np.where(ok, votes, 0.0)  # an invalid variable does not vote
+        return float(votes.sum()), votes
+
+    def _publish_unknown(self, p: _Period, reason: str) -> None:
+        self.unknown += 1
+        log.warning("state estimator: period %d unknown: %s", p.period, reason)
+        self.state.put(
+            m.UserState(
+                estimator=self.estimator_name,
+                period=p.period,
+                label="unknown",
+                classes=[*CLASSES, "unknown"],
+                reason=reason,
+            )
+        )
+
+    def _publish_compact(self, p: _Period, row: PeriodRow, decision: float, delta: int) -> None:
+        values = [
+            float(decision), float(delta), float(p.difficulty),
+            row["caught_pct"], row["caught_placed_pct"],
+            row["d_mean_hr_bpm"], row["d_scl_mean_us"],
+        ]  # fmt: skip
+        self.compact.put(m.CompactState(period=p.period, names=list(COMPACT_NAMES), values=values))
+
+    def _learn(self, period: int, answer: str) -> None:
+        p = self.periods.get(period)
+        if p is None or answer not in ANSWER_TO_STATE:
+            return
+        if not p.done:
+            p.answer = answer  # learn once the period is classified
+            return
+        p.answer = None
+        if not (self.adaptive and self.settings.adapt) or p.x is None:
+            return
+        if not np.isfinite(p.x).all():
+            return  # an incomplete row teaches nothing
+        try:
+            self.model.partial_fit(p.x[None, :], np.array([answer]))
+        except ValueError as exc:
+            log.warning("state estimator: period %d answer not learnt: %s", period, exc)
+            return
+        self.learned += 1
+        log.info("state estimator: learnt period %d (%s)", period, answer)
+
+    def control_get(self) -> dict[str, str]:
+        return {
+            "model": self.method + ("-vote" if self.vote else ""),
+            "variables": str(len(self.names)),
+            "classified": str(self.classified),
+            "unknown": str(self.unknown),
+            "learned": str(self.learned),
+        }

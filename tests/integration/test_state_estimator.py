@@ -1,0 +1,152 @@
+"""The state estimator over zenoh: a period's three families → UserState, compact, command."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+
+import msgspec
+import numpy as np
+
+from common import messages as m
+from common.bus import Bus
+from common.config import StationConfig
+from common.service import run_service
+from services.acquisition.features import PHYSIO_NAMES
+from services.haptics.parameters import PERIOD_NAMES
+from services.haptics.variables import HAPTIC_NAMES
+from services.state_estimator.methods import make, save_model
+from services.state_estimator.service import StateEstimator
+from services.state_estimator.variables import ALL_NAMES, GROUPS
+
+T0 = 1_700_000_000 * 10**9
+
+
+def _fv(family: str, names: tuple[str, ...], values: list[float], window: str, period: int):  # type: ignore[no-untyped-def]
+    return m.FeatureVector(
+        family=family, window=window, t_start_ns=T0, t_end_ns=T0 + 60 * 10**9,
+        names=list(names), values=values, valid=[math.isfinite(v) for v in values],
+        period=period,
+    )  # fmt: skip
+
+
+def _model(tmp_path, method: str, vote: bool):  # type: ignore[no-untyped-def]
+    """A model of the performance+haptics group: "harder" when the subject caught a lot."""
+    names = GROUPS["performance+haptics"]
+    rng = np.random.default_rng(0)
+    # rows like the ones sent below (difficulty 5, periods 1-3, haptics 0.5, all caught
+    # balls placed), with noise, and the catching rate deciding the answer
+    base = np.array([5.0, 2.0, 0.0, 100.0, 0.0] + [0.5] * len(HAPTIC_NAMES))
+    X = base + rng.normal(scale=0.1, size=(200, len(names)))
+    caught = names.index("caught_pct")
+    X[:, caught] = rng.uniform(0, 100, 200)
+    X[:, names.index("caught_placed_pct")] = X[:, caught]
+    y = np.where(X[:, caught] > 50, "harder", "easier")
+    est = make(method, vote=vote).fit(X, y)
+    path = tmp_path / f"{method}{'-vote' if vote else ''}.npz"
+    save_model(path, est, {"method": method, "group": "performance+haptics"}, variables=names)
+    return path
+
+
+async def _period(events, physio, haptic, trials, *, period: int, ce: float,  # type: ignore[no-untyped-def]
+                  with_haptic: bool = True) -> None:  # fmt: skip
+    events.put(m.PeriodStart(period=period, kind="task", difficulty=5, duration_s=60.0))
+    physio.put(_fv("physio", PHYSIO_NAMES, [1.0] * 20, "period", period))
+    if with_haptic:
+        haptic.put(_fv("haptic", HAPTIC_NAMES, [0.5] * 8, "period", period))
+    agg = [math.nan] * len(PERIOD_NAMES)
+    agg[0], agg[1] = ce, 1.0
+    trials.put(m.TrialParameters(trial=-1, period=period, t_start_ns=T0, t_end_ns=T0 + 1,
+                                 success=False, names=list(PERIOD_NAMES), values=agg))  # fmt: skip
+    events.put(m.PeriodEnd(period=period, kind="task", difficulty=5))
+
+
+async def test_estimator_classifies_commands_learns_and_says_unknown(
+    bus: Bus, station: StationConfig, tmp_path
+) -> None:  # type: ignore[no-untyped-def]
+    path = _model(tmp_path, "kalda", vote=False)
+    config = msgspec.structs.replace(station, service={"state_estimator": {
+        "model_path": str(path), "deadline_s": 1.0}})  # fmt: skip
+    k = config.keys()
+    states = bus.subscribe(k.state("kalda"), m.UserState)
+    compact = bus.subscribe(k.state_compact(), m.CompactState)
+    commands = bus.subscribe(k.command_difficulty(), m.DifficultyCommand)
+    watch = bus.watch_alive(k.health("state_estimator"))
+    stop = asyncio.Event()
+    runner = asyncio.create_task(
+        run_service(StateEstimator, config, stop=stop, install_signals=False)
+    )
+    try:
+        assert (await watch.next(15))[1] is True
+        events = bus.publisher(k.game_events(), m.GameEvent, congestion="block")
+        physio = bus.publisher(k.features("physio"), m.FeatureVector, congestion="block")
+        haptic = bus.publisher(k.features("haptic"), m.FeatureVector, congestion="block")
+        trials = bus.publisher(k.haptics_trial(), m.TrialParameters, congestion="block")
+        for pub in (events, physio, haptic, trials):
+            assert await pub.wait_matched(5)
+        physio.put(_fv("physio", PHYSIO_NAMES, [0.0] * 20, "rest", 0))
+
+        await _period(events, physio, haptic, trials, period=1, ce=0.95)  # caught a lot
+        st = await states.next(5)
+        assert (st.period, st.label, st.difficulty_delta) == (1, "too_easy", 1)
+        assert st.decision > 0 and st.classes == ["too_hard", "too_easy"]
+        cmd = await commands.next(5)
+        assert (cmd.source, cmd.level, cmd.period) == ("ada", 6, 1)
+        cs = await compact.next(5)
+        assert cs.period == 1 and cs.values[cs.names.index("caught_pct")] == 95.0
+
+        await _period(events, physio, haptic, trials, period=2, ce=0.05)  # caught little
+        st = await states.next(5)
+        assert (st.label, st.difficulty_delta) == ("too_hard", -1)
+        assert (await commands.next(5)).level == 4
+        events.put(m.PreferenceAnswer(period=2, answer="easier"))
+
+        # no haptic family: a multivariate model cannot classify → unknown, no command
+        await _period(events, physio, haptic, trials, period=3, ce=0.9, with_haptic=False)
+        st = await states.next(5)  # after the 1 s deadline
+        assert st.label == "unknown" and "missing haptic" in st.reason
+        await asyncio.sleep(0.5)
+        assert commands.take_pending() == []
+        reply = await bus.query(k.control("state_estimator"), m.ControlReply, timeout=3)
+        settings = reply[0].message.settings
+        assert settings["classified"] == "2" and settings["unknown"] == "1"
+        assert settings["learned"] == "1"  # the answer of period 2
+    finally:
+        stop.set()
+        assert await asyncio.wait_for(runner, 10) == 0
+
+
+async def test_vote_model_classifies_with_what_is_valid(
+    bus: Bus, station: StationConfig, tmp_path
+) -> None:  # type: ignore[no-untyped-def]
+    """A weighted-vote model votes with the valid variables when a family is missing."""
+    path = _model(tmp_path, "lda", vote=True)
+    config = msgspec.structs.replace(station, service={"state_estimator": {
+        "model_path": str(path), "deadline_s": 1.0, "estimator": "fusion"}})  # fmt: skip
+    k = config.keys()
+    states = bus.subscribe(k.state("fusion"), m.UserState)
+    watch = bus.watch_alive(k.health("state_estimator"))
+    stop = asyncio.Event()
+    runner = asyncio.create_task(
+        run_service(StateEstimator, config, stop=stop, install_signals=False)
+    )
+    try:
+        assert (await watch.next(15))[1] is True
+        events = bus.publisher(k.game_events(), m.GameEvent, congestion="block")
+        physio = bus.publisher(k.features("physio"), m.FeatureVector, congestion="block")
+        haptic = bus.publisher(k.features("haptic"), m.FeatureVector, congestion="block")
+        trials = bus.publisher(k.haptics_trial(), m.TrialParameters, congestion="block")
+        for pub in (events, physio, haptic, trials):
+            assert await pub.wait_matched(5)
+        await _period(events, physio, haptic, trials, period=1, ce=0.95, with_haptic=False)
+        st = await states.next(5)
+        assert st.label == "too_easy" and "missing haptic" in st.reason
+        assert st.vote_names == list(GROUPS["performance+haptics"])
+        votes = dict(zip(st.vote_names, st.votes, strict=True))
+        assert all(votes[n] == 0.0 for n in HAPTIC_NAMES)  # missing: no vote
+        assert votes["caught_pct"] > 0  # the informative variable votes "harder"
+        assert math.isclose(sum(st.votes), st.decision)
+        assert set(ALL_NAMES) >= set(st.vote_names)
+    finally:
+        stop.set()
+        assert await asyncio.wait_for(runner, 10) == 0
