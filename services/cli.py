@@ -177,6 +177,33 @@ def cmd_haptics_stats(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_train(args: argparse.Namespace) -> int:
+    from services.state_estimator.evaluate import train_main
+
+    try:
+        return train_main(args)
+    except ValueError as exc:
+        raise ConfigError(f"train: {exc}") from None
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from services.state_estimator.evaluate import evaluate_main
+
+    try:
+        return evaluate_main(args)
+    except ValueError as exc:
+        raise ConfigError(f"evaluate: {exc}") from None
+
+
+def cmd_simulate_dataset(args: argparse.Namespace) -> int:
+    from services.state_estimator.dataset import simulate_main
+
+    try:
+        return simulate_main(args)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+
+
 def cmd_schema(args: argparse.Namespace) -> int:
     if args.type:
         unknown = [t for t in args.type if t not in m.BY_TAG]
@@ -375,6 +402,20 @@ def build_parser() -> argparse.ArgumentParser:
         help="drop ectopic/artefactual RR intervals (default) or first correct the beats "
         "(Lipponen & Tarvainen 2019, as Kubios)",
     )
+
+    from services.state_estimator.dataset import add_simulate_arguments
+    from services.state_estimator.evaluate import add_arguments as estimator_arguments
+
+    p = add(
+        "simulate-dataset",
+        cmd_simulate_dataset,
+        "virtual subjects through the data-collection protocol, with the real feature cores",
+    )
+    add_simulate_arguments(p)
+
+    p_train = add("train", cmd_train, "fit a state-estimator model on a dataset, save it (npz)")
+    p_eval = add("evaluate", cmd_evaluate, "leave-one-subject-out accuracy of the estimators")
+    estimator_arguments(p_train, p_eval)
 
     p = add("haptics-stats", cmd_haptics_stats, "haptic parameters of recorded sessions by group")
     p.add_argument("sessions", nargs="+", metavar="SESSION.mcap", help="recordings")

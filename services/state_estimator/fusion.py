@@ -1,0 +1,86 @@
+"""Weighted vote of univariate classifiers, one per variable. Pure numpy.
+
+Definitions
+-----------
+Voters
+    For each column ``i`` of ``X`` one binary classifier ``Cᵢ`` (from
+    ``factory()``, the chosen method) is fitted on that column alone. Its vote
+    is ``+1`` when it predicts ``classes_[1]`` (its decision > 0), else ``−1``.
+Weights
+    ``kᵢ = max(0, 2·accᵢ − 1)`` with ``accᵢ`` the training accuracy of ``Cᵢ``
+    (re-substitution on the training set): 100 % → 1, 75 % → 0.5, ≤ 50 % → 0
+    (a variable no better than chance does not vote).
+Decision
+    ``D = Σ kᵢ Cᵢ``; ``D > 0`` predicts ``classes_[1]``. ``D = 0`` (all weights
+    0, or the votes cancel exactly) is *undecided*: ``decision_function``
+    returns 0 and ``predict`` gives ``classes_[0]``, as every classifier here
+    does for a zero decision.
+``partial_fit``
+    Present only when the base classifier has it; it forwards each sample's
+    column ``i`` to ``Cᵢ``. The weights stay those of training: re-estimating an
+    accuracy online would need the very labels whose scarcity is the reason to
+    adapt, and a weight moving with the latest samples would amplify their noise.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from services.state_estimator.multiclass import available_if_base_partial_fit
+from services.state_estimator.shrinkage import check_binary_classes, check_X, encode_binary
+
+__all__ = ["WeightedVote"]
+
+
+class WeightedVote:
+    """One univariate classifier per variable, votes weighted by ``max(0, 2·acc − 1)``;
+    fitted ``classes_``, ``estimators_`` (one per column), ``accuracies_``, ``weights_``."""
+
+    def __init__(self, factory: Callable[[], Any]) -> None:
+        self.factory = factory
+
+    def _base_factory(self) -> Any:
+        return self.factory()
+
+    def fit(self, X: np.ndarray, y: np.ndarray) -> WeightedVote:
+        X = check_X(X)
+        classes = check_binary_classes(y, len(X))
+        y = np.asarray(y)
+        estimators, acc = [], []
+        for i in range(X.shape[1]):
+            col = X[:, i : i + 1]
+            est = self.factory().fit(col, y)
+            estimators.append(est)
+            acc.append(float(np.mean(est.predict(col) == y)))
+        self.classes_ = classes
+        self.estimators_ = estimators
+        self.accuracies_ = np.array(acc)
+        self.weights_ = np.maximum(0.0, 2.0 * self.accuracies_ - 1.0)
+        self.n_features_in_ = X.shape[1]
+        return self
+
+    @available_if_base_partial_fit
+    def partial_fit(self, X: np.ndarray, y: np.ndarray) -> WeightedVote:
+        """Forward column i of each sample to classifier i; the weights do not change."""
+        X = check_X(X, self.n_features_in_)
+        encode_binary(y, self.classes_, len(X))  # rejects unknown labels before any update
+        for i, est in enumerate(self.estimators_):
+            est.partial_fit(X[:, i : i + 1], y)
+        return self
+
+    def votes(self, X: np.ndarray) -> np.ndarray:
+        """Per-variable votes ``Cᵢ ∈ {−1, +1}``, shape (n, p) (the service publishes them)."""
+        X = check_X(X, self.n_features_in_)
+        out = np.empty(X.shape)
+        for i, est in enumerate(self.estimators_):
+            out[:, i] = np.where(est.decision_function(X[:, i : i + 1]) > 0, 1.0, -1.0)
+        return out
+
+    def decision_function(self, X: np.ndarray) -> np.ndarray:
+        return self.votes(X) @ self.weights_
+
+    def predict(self, X: np.ndarray) -> np.ndarray:
+        return self.classes_[(self.decision_function(X) > 0).astype(np.intp)]

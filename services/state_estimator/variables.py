@@ -1,0 +1,265 @@
+"""The 33 variables of one period and the five input groups of the classifiers.
+
+Pure (numpy only). A period row is built from the three feature families the
+services publish for it, and from the game's counts:
+
+=====================  ====  ==================================================
+group                  size  variables (in this order)
+=====================  ====  ==================================================
+performance              5   :data:`PERFORMANCE_NAMES`: the difficulty level
+                             played, the period number, % of the balls caught,
+                             % of the caught balls placed, % of the balls caught
+                             *and* placed
+psychophysiology        20   :data:`PHYSIO_REL_NAMES`: each of
+                             :data:`~services.acquisition.features.PHYSIO_NAMES`
+                             relative to the rest baseline, ``d_<name> = period
+                             value - rest value`` (the same unit as the variable)
+haptics                  8   :data:`HAPTIC_NAMES` of
+                             :mod:`services.haptics.variables`, over the period
+=====================  ====  ==================================================
+
+:data:`ALL_NAMES` is performance + psychophysiology + haptics (33);
+:data:`GROUPS` holds the five input sets of the study: ``performance``,
+``haptics``, ``psychophysiology``, ``performance+haptics`` and ``all``.
+
+Validity: nothing is fabricated. A variable is invalid (NaN, ``valid`` False,
+with a flag saying why) when any input it needs is missing, not finite or
+flagged invalid: a relative physiological variable needs both the period and the
+rest value; a percentage needs a non-zero denominator.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from common.messages import FeatureVector
+from services.acquisition.features import PHYSIO_NAMES
+from services.haptics.variables import HAPTIC_NAMES
+
+__all__ = [
+    "ALL_NAMES",
+    "GROUPS",
+    "HAPTIC_NAMES",
+    "PERFORMANCE_NAMES",
+    "PHYSIO_REL_NAMES",
+    "Performance",
+    "PeriodRow",
+    "group_names",
+    "period_variables",
+]
+
+PERFORMANCE_NAMES: tuple[str, ...] = (
+    "difficulty",
+    "period",
+    "caught_pct",
+    "placed_of_caught_pct",
+    "caught_placed_pct",
+)
+PHYSIO_REL_NAMES: tuple[str, ...] = tuple(f"d_{n}" for n in PHYSIO_NAMES)
+ALL_NAMES: tuple[str, ...] = PERFORMANCE_NAMES + PHYSIO_REL_NAMES + HAPTIC_NAMES
+
+GROUPS: Mapping[str, tuple[str, ...]] = {
+    "performance": PERFORMANCE_NAMES,
+    "haptics": HAPTIC_NAMES,
+    "psychophysiology": PHYSIO_REL_NAMES,
+    "performance+haptics": PERFORMANCE_NAMES + HAPTIC_NAMES,
+    "all": ALL_NAMES,
+}
+
+
+def group_names(group: str) -> tuple[str, ...]:
+    """The variables of ``group`` (one of :data:`GROUPS`); ValueError otherwise."""
+    try:
+        return GROUPS[group]
+    except (KeyError, TypeError):
+        raise ValueError(f"unknown group {group!r}; known: {', '.join(GROUPS)}") from None
+
+
+def _finite(x: object) -> bool:
+    try:
+        return math.isfinite(float(x))  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        return False
+
+
+@dataclass(frozen=True, slots=True)
+class Performance:
+    """The performance numbers of one period (percentages NaN when undefined).
+
+    Build it from the game's counts with :meth:`from_counts` or from the period
+    aggregate of ``haptics/trial`` with :meth:`from_efficiencies`.
+    """
+
+    difficulty: float
+    period: float
+    caught_pct: float = math.nan
+    placed_of_caught_pct: float = math.nan
+    caught_placed_pct: float = math.nan
+
+    @classmethod
+    def from_counts(
+        cls, *, difficulty: float, period: int, balls: int, caught: int, placed: int
+    ) -> Performance:
+        """From the counts of balls spawned, caught and placed (ValueError if inconsistent)."""
+        for name, v in (("balls", balls), ("caught", caught), ("placed", placed)):
+            if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < 0:
+                raise ValueError(f"{name} must be a non-negative integer, got {v!r}")
+        if not placed <= caught <= balls:
+            raise ValueError(f"need placed <= caught <= balls, got {placed}, {caught}, {balls}")
+        return cls(
+            difficulty=float(difficulty),
+            period=float(period),
+            caught_pct=100.0 * caught / balls if balls else math.nan,
+            placed_of_caught_pct=100.0 * placed / caught if caught else math.nan,
+            caught_placed_pct=100.0 * placed / balls if balls else math.nan,
+        )
+
+    @classmethod
+    def from_efficiencies(
+        cls,
+        *,
+        difficulty: float,
+        period: int,
+        catching_efficiency: float,
+        placing_efficiency: float,
+    ) -> Performance:
+        """From ``CE = caught / balls`` and ``PE = placed / caught`` (fractions, NaN if undefined).
+
+        ``caught_placed_pct = 100 CE PE``, except that a period with balls but
+        nothing caught (``CE = 0``, PE undefined) placed 0 %.
+        """
+        ce = float(catching_efficiency) if _finite(catching_efficiency) else math.nan
+        pe = float(placing_efficiency) if _finite(placing_efficiency) else math.nan
+        both = ce * pe if math.isfinite(pe) else (0.0 if ce == 0.0 else math.nan)
+        return cls(
+            difficulty=float(difficulty),
+            period=float(period),
+            caught_pct=100.0 * ce,
+            placed_of_caught_pct=100.0 * pe,
+            caught_placed_pct=100.0 * both,
+        )
+
+    def values(self) -> tuple[float, ...]:
+        """In the order of :data:`PERFORMANCE_NAMES`."""
+        return (
+            float(self.difficulty),
+            float(self.period),
+            float(self.caught_pct),
+            float(self.placed_of_caught_pct),
+            float(self.caught_placed_pct),
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class PeriodRow:
+    """The 33 variables of a period: ``values`` (NaN where invalid), ``valid``, ``flags``.
+
+    ``flags[i]`` is ``""`` for a valid variable, otherwise why it is not
+    (comma-separated: ``missing``, ``rest:<flags>``, ``period:<flags>``, …).
+    """
+
+    names: tuple[str, ...]
+    values: np.ndarray  # float64 (33,)
+    valid: np.ndarray  # bool (33,)
+    flags: tuple[str, ...]
+
+    def __getitem__(self, name: str) -> float:
+        return float(self.values[self.names.index(name)])
+
+    def as_dict(self, *, valid_only: bool = False) -> dict[str, float]:
+        return {
+            n: float(v)
+            for n, v, ok in zip(self.names, self.values, self.valid, strict=True)
+            if ok or not valid_only
+        }
+
+
+def _lookup(fv: FeatureVector | None, family: str) -> dict[str, tuple[float, str]]:
+    """name -> (value or NaN, flag): flag "" when the value is valid."""
+    if fv is None:
+        return {}
+    if fv.family != family:
+        raise ValueError(f"expected a {family!r} FeatureVector, got family {fv.family!r}")
+    flags = fv.flags if fv.flags else [""] * len(fv.names)
+    out: dict[str, tuple[float, str]] = {}
+    for n, v, ok, fl in zip(fv.names, fv.values, fv.valid, flags, strict=True):
+        if ok and _finite(v):
+            out[n] = (float(v), "")
+        else:
+            out[n] = (math.nan, fl or ("invalid" if not ok else "not_finite"))
+    return out
+
+
+def period_variables(
+    physio_period: FeatureVector | None,
+    physio_rest: FeatureVector | None,
+    haptic_period: FeatureVector | None,
+    performance: Performance | None,
+) -> PeriodRow:
+    """The 33 variables of one period (pure; see the module docstring).
+
+    Parameters
+    ----------
+    physio_period, physio_rest : FeatureVector or None
+        ``physio`` features of the period and of the rest baseline (None: missing).
+    haptic_period : FeatureVector or None
+        ``haptic`` features of the period.
+    performance : Performance or None
+        The period's performance numbers.
+
+    Returns
+    -------
+    PeriodRow
+
+    Raises
+    ------
+    ValueError
+        A FeatureVector of the wrong family.
+    """
+    values = np.full(len(ALL_NAMES), np.nan)
+    flags: list[str] = []
+
+    perf = performance.values() if performance is not None else (math.nan,) * 5
+    for i, v in enumerate(perf):
+        if performance is None:
+            flags.append("missing")
+        elif _finite(v):
+            values[i] = v
+            flags.append("")
+        else:
+            flags.append("undefined")
+
+    per = _lookup(physio_period, "physio")
+    rest = _lookup(physio_rest, "physio")
+    off = len(PERFORMANCE_NAMES)
+    for j, name in enumerate(PHYSIO_NAMES):
+        why: list[str] = []
+        vp, fp = per.get(name, (math.nan, "missing"))
+        vr, fr = rest.get(name, (math.nan, "missing"))
+        if fp:
+            why.append(f"period:{fp}")
+        if fr:
+            why.append(f"rest:{fr}")
+        if not why:
+            values[off + j] = vp - vr
+        flags.append(",".join(why))
+
+    hap = _lookup(haptic_period, "haptic")
+    off += len(PHYSIO_NAMES)
+    for j, name in enumerate(HAPTIC_NAMES):
+        v, fl = hap.get(name, (math.nan, "missing"))
+        if not fl:
+            values[off + j] = v
+        flags.append(fl)
+
+    valid = np.isfinite(values)
+    # a flagless NaN cannot happen, but never let one pass as valid
+    flags = [
+        f if not ok and f else ("" if ok else "not_finite")
+        for f, ok in zip(flags, valid, strict=True)
+    ]
+    return PeriodRow(names=ALL_NAMES, values=values, valid=valid, flags=tuple(flags))
