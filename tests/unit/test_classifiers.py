@@ -245,13 +245,20 @@ def _lstsq(X: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.linalg.lstsq(H, 2.0 * y - 1.0, rcond=None)[0]
 
 
+def _raw(m: KALDA) -> np.ndarray:
+    """[b, w] in the original units (the filter works on standardised inputs)."""
+    return np.r_[m.intercept_, m.coef_]
+
+
 def test_kalda_fit_is_batch_least_squares():
     X, y = _stationary(300)
     m = KALDA().fit(X, y)
-    np.testing.assert_allclose(m.weights_, _lstsq(X, y), rtol=1e-10, atol=1e-12)
-    H = np.hstack([np.ones((300, 1)), X])
+    np.testing.assert_allclose(_raw(m), _lstsq(X, y), rtol=1e-10, atol=1e-12)
+    Z = (X - X.mean(axis=0)) / X.std(axis=0)
+    H = np.hstack([np.ones((300, 1)), Z])
     np.testing.assert_allclose(m.A_, (1 - m.uc) * np.linalg.inv(H.T @ H), rtol=1e-9)
     np.testing.assert_allclose(m.decision_function(X), H @ m.weights_)
+    np.testing.assert_allclose(m.decision_function(X), X @ m.coef_ + m.intercept_)
 
 
 def test_kalda_uc0_is_recursive_least_squares():
@@ -259,7 +266,7 @@ def test_kalda_uc0_is_recursive_least_squares():
     (Adaptive v weighs each sample by its own v, so it is a weighted LS: not tested here.)"""
     X, y = _stationary(1000)
     m = KALDA(uc=0.0).fit(X[:50], y[:50]).partial_fit(X[50:], y[50:])
-    np.testing.assert_allclose(m.weights_, _lstsq(X, y), rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(_raw(m), _lstsq(X, y), rtol=1e-8, atol=1e-10)
 
 
 @pytest.mark.parametrize("v", ["fixed", "adaptive"])
@@ -269,7 +276,7 @@ def test_kalda_small_uc_converges_to_batch_least_squares(v):
     errs = []
     for uc in (1e-3, 1e-4, 1e-5):
         m = KALDA(uc=uc, v=v).fit(X[:100], y[:100]).partial_fit(X[100:], y[100:])
-        errs.append(np.linalg.norm(m.weights_ - ls) / np.linalg.norm(ls))
+        errs.append(np.linalg.norm(_raw(m) - ls) / np.linalg.norm(ls))
     assert errs[0] > errs[1] > errs[2] and errs[2] < 2e-3, errs
 
 
