@@ -708,7 +708,9 @@ def to_json(result: EvaluationResult, *, indent: int | None = 2) -> str:
 
 
 def load_dataset(paths: Sequence[str | Path]) -> Any:
-    """A ``dataset.npz`` file, a directory holding one, or one or more ``.mcap`` sessions."""
+    """Datasets (``.npz`` files or directories holding a ``dataset.npz``; several are
+    concatenated, e.g. one per population for ``--train-on``/``--test-on``), or one or
+    more ``.mcap`` sessions."""
     ps = [Path(p) for p in paths]
     if not ps:
         raise ValueError("no dataset given: a dataset.npz, a directory holding one, or .mcap files")
@@ -723,23 +725,26 @@ def load_dataset(paths: Sequence[str | Path]) -> Any:
         from services.state_estimator.dataset import dataset_from_mcap
 
         return dataset_from_mcap([str(p) for p in mcaps])
-    if len(ps) != 1:
-        raise ValueError("give one dataset (.npz or a directory) or one or more .mcap sessions")
-    p = ps[0]
+    from services.state_estimator.dataset import Dataset
+
+    parts = [Dataset.load(_dataset_file(p)) for p in ps]
+    return parts[0] if len(parts) == 1 else Dataset.concat(parts)
+
+
+def _dataset_file(p: Path) -> Path:
+    """The dataset file behind ``p``: itself, or the ``dataset.npz`` of a directory."""
     if p.is_dir():
         candidate = p / "dataset.npz"
         if not candidate.is_file():
             found = sorted(p.glob("*.npz"))
             hint = f"; it holds {', '.join(f.name for f in found[:5])}" if found else ""
             raise ValueError(f"{p}: no dataset.npz in this directory{hint}")
-        p = candidate
-    elif not p.is_file():
+        return candidate
+    if not p.is_file():
         raise ValueError(f"file not found: {p}")
-    elif p.suffix.lower() != ".npz":
+    if p.suffix.lower() != ".npz":
         raise ValueError(f"{p}: expected a dataset .npz, a directory or .mcap sessions")
-    from services.state_estimator.dataset import Dataset
-
-    return Dataset.load(p)
+    return p
 
 
 def _subset(dataset: Any, mask: np.ndarray) -> Any:
@@ -782,7 +787,7 @@ def add_arguments(
     parser_train: argparse.ArgumentParser, parser_evaluate: argparse.ArgumentParser
 ) -> None:
     """The arguments of ``mimics train`` and ``mimics evaluate``."""
-    dataset_help = "a dataset.npz, a directory holding one, or one or more .mcap sessions"
+    dataset_help = "dataset.npz files or directories holding one (concatenated), or .mcap sessions"
     p = parser_train
     p.add_argument("dataset", nargs="+", metavar="DATASET", help=dataset_help)
     p.add_argument(
