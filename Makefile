@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 DURATION ?= 60
 
-.PHONY: run test lint bench clean schema
+.PHONY: run test lint bench clean schema model
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -30,9 +30,21 @@ bench: $(STAMP)
 	$(BIN)/python tests/bench/bus.py --out bench-results/bus.json
 	$(BIN)/python tests/bench/acquisition.py --out bench-results/acquisition.json
 	$(BIN)/python tests/bench/haptics.py --out bench-results/haptics.json
+	$(BIN)/python tests/bench/estimator.py --out bench-results/estimator.json
+
+## model: rebuild the state estimator's packaged default model from simulated subjects
+## (8 healthy, 8 subacute, 12 chronic; seeded, ~4 min on 2 cores)
+MODEL_DATA := build/model-data
+model: $(STAMP)
+	$(BIN)/mimics simulate-dataset --subjects 8 --population healthy --seed 2 --workers 2 --out $(MODEL_DATA)/healthy
+	$(BIN)/mimics simulate-dataset --subjects 8 --population subacute --seed 2 --workers 2 --out $(MODEL_DATA)/subacute
+	$(BIN)/mimics simulate-dataset --subjects 12 --population chronic --seed 1 --workers 2 --out $(MODEL_DATA)/chronic
+	$(BIN)/mimics evaluate $(MODEL_DATA)/healthy $(MODEL_DATA)/subacute $(MODEL_DATA)/chronic --workers 2
+	$(BIN)/mimics train $(MODEL_DATA)/healthy $(MODEL_DATA)/subacute $(MODEL_DATA)/chronic \
+		--method kalda --vote --group all --out services/state_estimator/models/default.npz
 
 schema: $(STAMP)
 	$(BIN)/mimics schema
 
 clean:
-	rm -rf $(VENV) .pytest_cache .ruff_cache bench-results
+	rm -rf $(VENV) .pytest_cache .ruff_cache bench-results build

@@ -58,7 +58,7 @@ class UpSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_onl
     pattern, empty for none.
     """
 
-    services: tuple[str, ...] = ("subject", "acquisition", "haptics")
+    services: tuple[str, ...] = ("subject", "acquisition", "haptics", "state_estimator")
     router: str = DEFAULT_ROUTER
     record: str = "recordings/{station}-{time}.mcap"
     monitor: str = "recordings/{station}-{time}.rrd"

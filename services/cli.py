@@ -27,6 +27,7 @@ SERVICES: dict[str, str] = {
     "subject": "services.subject.service:SubjectService",
     "acquisition": "services.acquisition.service:Acquisition",
     "haptics": "services.haptics.service:Haptics",
+    "state_estimator": "services.state_estimator.service:StateEstimator",
     "recorder": "services.recorder.service:Recorder",
     "monitor": "services.monitor.service:Monitor",
 }

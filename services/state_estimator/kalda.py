@@ -16,8 +16,9 @@ Standardised inputs
     57–74 %, beside LDA's 60–76 %.
 Weights and target
     ``ŵ = [b, wᵀ]ᵀ`` (``p`` = number of weights = features + 1), ``D(x) = Hŵ``
-    with ``H = [1, zᵀ]``, ``z`` the standardised ``x``; the target is ``y = −1`` for ``classes_[0]`` and ``+1``
-    for ``classes_[1]``; ``D > 0`` predicts ``classes_[1]``.
+    with ``H = [1, zᵀ]``, ``z`` the standardised ``x``; the target is ``y = −1``
+    for ``classes_[0]`` and ``+1`` for ``classes_[1]``; ``D > 0`` predicts
+    ``classes_[1]``.
 Initial state (``fit``)
     ``ŵ₀`` is the batch least-squares solution of ``y`` on ``[1, x]`` over the
     training set, ``(HᵀH)⁻¹Hᵀy``, and ``A₀ = σ₀²(HᵀH)⁻¹`` its covariance, with

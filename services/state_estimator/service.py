@@ -80,7 +80,8 @@ class EstimatorSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True,
     """``[service.state_estimator]``: which model, how long to wait, who commands."""
 
     model_path: str = ""  # a model from `mimics train`; "" = the packaged default
-    estimator: str = "kalda"  # the <estimator> of state/<estimator> (the default model's)
+    estimator: str = "fusion"  # the <estimator> of state/<estimator>; the default model is
+    # a weighted vote of KALDAs over all 33 variables (`make model`)
     adapt: bool = True  # adaptive models learn from the subject's answers
     deadline_s: Annotated[float, msgspec.Meta(gt=0, le=120)] = 10.0
     controller: Literal["ada", "none"] = "ada"

@@ -66,7 +66,7 @@ async def test_estimator_classifies_commands_learns_and_says_unknown(
 ) -> None:  # type: ignore[no-untyped-def]
     path = _model(tmp_path, "kalda", vote=False)
     config = msgspec.structs.replace(station, service={"state_estimator": {
-        "model_path": str(path), "deadline_s": 1.0}})  # fmt: skip
+        "model_path": str(path), "deadline_s": 1.0, "estimator": "kalda"}})  # fmt: skip
     k = config.keys()
     states = bus.subscribe(k.state("kalda"), m.UserState)
     compact = bus.subscribe(k.state_compact(), m.CompactState)
