@@ -205,6 +205,15 @@ def cmd_simulate_dataset(args: argparse.Namespace) -> int:
         raise ConfigError(str(exc)) from None
 
 
+def cmd_rl_bench(args: argparse.Namespace) -> int:
+    from services.rl_agent.mountain_car import rl_bench_main
+
+    try:
+        return rl_bench_main(args)
+    except ValueError as exc:
+        raise ConfigError(f"rl-bench: {exc}") from None
+
+
 def cmd_schema(args: argparse.Namespace) -> int:
     if args.type:
         unknown = [t for t in args.type if t not in m.BY_TAG]
@@ -417,6 +426,11 @@ def build_parser() -> argparse.ArgumentParser:
     p_train = add("train", cmd_train, "fit a state-estimator model on a dataset, save it (npz)")
     p_eval = add("evaluate", cmd_evaluate, "leave-one-subject-out accuracy of the estimators")
     estimator_arguments(p_train, p_eval)
+
+    from services.rl_agent.mountain_car import add_rl_bench_arguments
+
+    p = add("rl-bench", cmd_rl_bench, "the RL agent against the book's result (Mountain Car)")
+    add_rl_bench_arguments(p)
 
     p = add("haptics-stats", cmd_haptics_stats, "haptic parameters of recorded sessions by group")
     p.add_argument("sessions", nargs="+", metavar="SESSION.mcap", help="recordings")
