@@ -58,7 +58,9 @@ class UpSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_onl
     pattern, empty for none.
     """
 
-    services: tuple[str, ...] = ("subject", "acquisition", "haptics", "state_estimator")
+    services: tuple[str, ...] = (
+        "subject", "acquisition", "haptics", "state_estimator", "rl_agent",
+    )  # fmt: skip
     router: str = DEFAULT_ROUTER
     record: str = "recordings/{station}-{time}.mcap"
     monitor: str = "recordings/{station}-{time}.rrd"

@@ -28,6 +28,7 @@ SERVICES: dict[str, str] = {
     "acquisition": "services.acquisition.service:Acquisition",
     "haptics": "services.haptics.service:Haptics",
     "state_estimator": "services.state_estimator.service:StateEstimator",
+    "rl_agent": "services.rl_agent.service:RlAgent",
     "recorder": "services.recorder.service:Recorder",
     "monitor": "services.monitor.service:Monitor",
 }

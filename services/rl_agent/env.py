@@ -1,0 +1,451 @@
+"""The virtual subject playing the ball game, as a difficulty environment for the RL agent.
+
+Gymnasium's API without gymnasium at runtime (the spaces are
+:class:`common.sim.env.Box` and :class:`~common.sim.env.Discrete`).
+
+One step is one *decision interval* (``EnvSettings.interval_s``, 40 s by default):
+the difficulty moves by the action (clipped to the levels), the subject plays the
+balls of the interval at that level — one ball every ``ball_period_s(level)`` s
+(roll from the far edge to the catch line at the level's speed, handling and the
+inter-trial interval; the phase carries over between intervals), each caught with
+the latent ``p_catch`` and, if caught, placed with ``p_place`` — while its latent
+state evolves (:meth:`VirtualSubject.advance`), and the observation is the
+compact state of the interval.
+
+Actions (``Discrete(3)``): 0 one level easier, 1 same, 2 one level harder.
+
+Observation (``Box`` of shape ``(4,)``, float32), :data:`OBSERVATION_NAMES`:
+
+=====  ==============  =============================  ===================================
+index  name            bounds                         from ``state/compact``
+=====  ==============  =============================  ===================================
+0      perf            [0, 1]                         ``caught_placed_pct / 100`` (balls
+                                                      caught *and* placed / balls played)
+1      scl_err_us      [-scl_clip_us, scl_clip_us]    ``d_scl_mean_us - reference(t)``:
+                                                      mean SCL of the interval minus the
+                                                      rest baseline, minus the reference
+                                                      in force now; clipped
+2      difficulty      [0, 1]                         ``(difficulty - lo) / (hi - lo)``,
+                                                      the level just played
+3      time            [0, 1]                         the service's own session clock,
+                                                      ``t_session_s / session_s``, clipped
+=====  ==============  =============================  ===================================
+
+The online service builds the same vector from a ``CompactState`` with
+:func:`observation_from_compact` (which the environment uses too): it reads
+``caught_placed_pct``, ``d_scl_mean_us`` and ``difficulty`` by name and ignores
+the others (``decision``, ``state``, ``caught_pct``, ``d_mean_hr_bpm``). In the
+environment the rest baseline is the SCL at reset (the rested subject) plus
+measurement noise, and every interval mean carries ``scl_noise_us`` of noise
+(what an amplifier and feature extractor leave on a period mean).
+
+After :meth:`reset` nothing has been played: ``perf`` is the target, ``scl_err``
+is ``-reference(0)`` (the subject is at rest), the difficulty the start level.
+
+Reward (:func:`reward_from`), for the interval just played, bounded in
+``[-(perf_weight + scl_weight) * clip, 0]``::
+
+    r = -perf_weight * min(|perf - target| / band, clip)
+        -  scl_weight * min(|scl_rel - ref| / scl_scale_us, clip)
+
+with ``perf`` the measured caught-and-placed fraction of the interval, ``scl_rel``
+the measured mean SCL minus the rest baseline (µS) and ``ref`` the reference in
+force during the interval (its value at the interval's start). Both terms are
+computable online from ``state/compact``.
+
+The reference (``EnvSettings.reference``) is a constant (µS), a schedule of
+``(time_s, value)`` steps (the value of the last step with ``time_s <= t``; the
+first value before the first step) or a function of the session time.
+
+An episode is one session of ``n_decisions`` intervals; ``terminated`` is always
+False and ``truncated`` becomes True after the last one. ``info`` carries the
+latent truth (``perf_expected``, the mean of ``p_catch * p_place`` over the
+interval's balls; ``in_band`` for it; ``scl_rel_true``; the challenge; the latent
+message) for evaluation.
+
+Defaults, and why
+    ``interval_s`` 40 s: 7–11 balls an interval (a ball every 3.7 s at level 10,
+    5.7 s at level 1); at 20 s only 3–5, and the measured performance's sd
+    (~0.22) was wider than the band, which even a hand-written threshold rule
+    could not hold. ``target`` 0.65 ± ``band`` 0.2: an unimpaired subject at zero
+    challenge catches-and-places about 0.64, and with integer levels some level
+    lies within half a level of any capability (0.45–0.77 for the unimpaired).
+    ``n_decisions`` 20 (a 13-min session), start at the middle level.
+    SCL: the difficulty moves a typical subject's SCL (rest 6 µS, reactivity 1)
+    from about -0.5 µS above rest (bored) to +4.6 µS (overloaded), 1–1.3 µS per
+    level around its band; references inside that range are reachable, to within
+    about half a level's step.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from common.sim.env import Box, Discrete
+from common.sim.subject import AROUSAL_REST, SubjectParams, VirtualSubject, check_levels
+from services.haptics.task import TaskGeometry, ball_speed
+
+__all__ = [
+    "OBSERVATION_NAMES",
+    "DifficultyEnv",
+    "EnvSettings",
+    "ball_period_s",
+    "observation_from_compact",
+    "reference_at",
+    "reward_from",
+]
+
+#: The observation vector's entries, in order (see the module docstring).
+OBSERVATION_NAMES: tuple[str, ...] = ("perf", "scl_err_us", "difficulty", "time")
+
+_GEOMETRY = TaskGeometry()
+
+Reference = float | tuple[tuple[float, float], ...] | Callable[[float], float]
+
+
+def ball_period_s(
+    level: float, handling_s: float = 2.0, geometry: TaskGeometry = _GEOMETRY
+) -> float:
+    """Seconds from one ball's spawn to the next at ``level``.
+
+    The roll from the far edge to the catch line at :func:`ball_speed`, the
+    reach, grasp and carry (``handling_s``) and the inter-trial interval.
+    """
+    roll = (geometry.y_far - geometry.y_catch) / ball_speed(level)
+    return roll + handling_s + geometry.iti_s
+
+
+@dataclass(frozen=True)
+class EnvSettings:
+    """How a session is played and rewarded (see the module docstring).
+
+    Parameters
+    ----------
+    levels : (int, int)
+        The game's lowest and highest level.
+    interval_s : float
+        Play per decision, simulated s (at least one ball period).
+    n_decisions : int
+        Decisions per session (episode).
+    dt : float
+        Integration step of the subject, s.
+    start_level : int, optional
+        Level of the first interval; default the middle one, ``(lo + hi) // 2``.
+    handling_s : float
+        Reach, grasp and carry time per ball, s (see :func:`ball_period_s`).
+    target, band : float
+        Target caught-and-placed fraction and the half-width of the band around it.
+    reference : float, sequence of (time_s, value), or callable
+        The SCL reference relative to rest, µS (a schedule is stored as a tuple).
+    scl_scale_us : float
+        SCL error that costs as much as one band of performance error.
+    perf_weight, scl_weight : float
+        Weights of the two reward terms (>= 0).
+    clip : float
+        Each normalised error is clipped at this many bands / scales.
+    scl_noise_us : float
+        Measurement noise on the rest baseline and on every interval mean, µS.
+    scl_clip_us : float
+        The observed SCL error is clipped to ``±scl_clip_us``.
+    noise : float
+        The subject's fluctuation scale (:class:`VirtualSubject`).
+    """
+
+    levels: tuple[int, int] = (1, 10)
+    interval_s: float = 40.0
+    n_decisions: int = 20
+    dt: float = 0.5
+    start_level: int | None = None
+    handling_s: float = 2.0
+    target: float = 0.65
+    band: float = 0.2
+    reference: Reference = 0.0
+    scl_scale_us: float = 1.0
+    perf_weight: float = 1.0
+    scl_weight: float = 0.0
+    clip: float = 5.0
+    scl_noise_us: float = 0.1
+    scl_clip_us: float = 4.0
+    noise: float = 1.0
+
+    def __post_init__(self) -> None:
+        lo, hi = check_levels(self.levels)
+        object.__setattr__(self, "levels", (lo, hi))
+        if not callable(self.reference) and not isinstance(self.reference, int | float):
+            steps = tuple((float(t), float(v)) for t, v in self.reference)
+            if not steps or any(not (math.isfinite(t) and math.isfinite(v)) for t, v in steps):
+                raise ValueError(
+                    "reference schedule must be non-empty finite (time_s, value) pairs"
+                )
+            object.__setattr__(self, "reference", tuple(sorted(steps)))
+        for name in ("interval_s", "dt", "band", "scl_scale_us", "clip", "scl_clip_us"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a positive number, got {v!r}")
+        for name in ("perf_weight", "scl_weight", "scl_noise_us", "noise", "handling_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be a number >= 0, got {v!r}")
+        if not 0.0 <= self.target <= 1.0:
+            raise ValueError(f"target must lie in [0, 1], got {self.target}")
+        n = self.n_decisions
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            raise ValueError(f"n_decisions must be a positive integer, got {n!r}")
+        if self.interval_s < ball_period_s(lo, self.handling_s):
+            raise ValueError(f"interval_s {self.interval_s} is shorter than one ball period")
+        if round(self.interval_s / self.dt) < 1:
+            raise ValueError("interval_s is shorter than one dt")
+        if self.start_level is not None and not (
+            isinstance(self.start_level, int) and lo <= self.start_level <= hi
+        ):
+            raise ValueError(f"start_level must be an integer in [{lo}, {hi}]")
+
+    @property
+    def session_s(self) -> float:
+        """Length of a session, s."""
+        return self.n_decisions * self.interval_s
+
+    @property
+    def reward_range(self) -> tuple[float, float]:
+        return (-(self.perf_weight + self.scl_weight) * self.clip, 0.0)
+
+    def observation_space(self) -> Box:
+        c = self.scl_clip_us
+        return Box(
+            low=np.array([0.0, -c, 0.0, 0.0], dtype=np.float32),
+            high=np.array([1.0, c, 1.0, 1.0], dtype=np.float32),
+        )
+
+
+def reference_at(reference: Reference, t_s: float) -> float:
+    """The SCL reference (µS relative to rest) in force at session time ``t_s``."""
+    if callable(reference):
+        return float(reference(t_s))
+    if isinstance(reference, int | float):
+        return float(reference)
+    value = reference[0][1]
+    for t, v in reference:
+        if t <= t_s:
+            value = v
+        else:
+            break
+    return float(value)
+
+
+def reward_from(
+    perf: float, scl_rel_us: float, reference_us: float, settings: EnvSettings
+) -> float:
+    """The reward of an interval (see the module docstring); bounded, <= 0."""
+    s = settings
+    e_perf = min(abs(perf - s.target) / s.band, s.clip)
+    e_scl = min(abs(scl_rel_us - reference_us) / s.scl_scale_us, s.clip)
+    return -(s.perf_weight * e_perf + s.scl_weight * e_scl)
+
+
+def observation_from_compact(
+    names: Sequence[str],
+    values: Sequence[float],
+    *,
+    reference: float,
+    t_session_s: float,
+    settings: EnvSettings,
+) -> np.ndarray | None:
+    """The agent's observation from a ``state/compact`` message (names and values aligned).
+
+    Reads ``caught_placed_pct`` (%), ``d_scl_mean_us`` (µS above rest) and
+    ``difficulty`` (the level played) by name; ``reference`` is the SCL reference
+    in force now (µS above rest) and ``t_session_s`` the session clock.
+
+    Returns
+    -------
+    numpy.ndarray of shape (4,), float32, or None
+        None when a name is missing, a value is not finite, the performance is
+        outside [0, 100] % or the difficulty outside the levels. The SCL error is
+        clipped to ``±scl_clip_us`` and the time to [0, 1].
+    """
+    try:
+        row = dict(zip(names, values, strict=True))
+        perf_pct = float(row["caught_placed_pct"])
+        d_scl = float(row["d_scl_mean_us"])
+        level = float(row["difficulty"])
+        ref = float(reference)
+        t = float(t_session_s)
+    except (KeyError, TypeError, ValueError):
+        return None
+    if not all(math.isfinite(v) for v in (perf_pct, d_scl, level, ref, t)):
+        return None
+    lo, hi = settings.levels
+    if not (0.0 <= perf_pct <= 100.0 and lo <= level <= hi and t >= 0.0):
+        return None
+    c = settings.scl_clip_us
+    return np.array(
+        [
+            perf_pct / 100.0,
+            min(c, max(-c, d_scl - ref)),
+            (level - lo) / (hi - lo),
+            min(1.0, t / settings.session_s),
+        ],
+        dtype=np.float32,
+    )
+
+
+#: Names of the compact values the environment fills (a subset of ``COMPACT_NAMES``).
+_ENV_COMPACT = ("difficulty", "caught_placed_pct", "d_scl_mean_us")
+
+
+class DifficultyEnv:
+    """Choose the next interval's difficulty for one virtual subject (see the module docstring).
+
+    Parameters
+    ----------
+    params : SubjectParams
+        The individual (the same person every session; each reset rests it).
+    settings : EnvSettings, optional
+        How sessions are played and rewarded.
+    """
+
+    metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012 - gymnasium's convention
+
+    def __init__(self, params: SubjectParams, settings: EnvSettings | None = None) -> None:
+        if not isinstance(params, SubjectParams):
+            raise TypeError(f"params must be SubjectParams, got {type(params).__name__}")
+        self.params = params
+        self.settings = s = settings if settings is not None else EnvSettings()
+        self.levels = s.levels
+        self.action_space = Discrete(3)
+        self.observation_space = s.observation_space()
+        self.observation_names = OBSERVATION_NAMES
+        self.reward_range = s.reward_range
+        self.steps_per_interval = round(s.interval_s / s.dt)
+        self.np_random = np.random.default_rng()
+        self.subject: VirtualSubject | None = None
+        self.decision = 0
+        self.level = s.levels[0]
+        self.baseline_us = 0.0
+        self._next_ball_s = 0.0
+
+    def reference(self, t_s: float) -> float:
+        """The SCL reference in force at session time ``t_s``."""
+        return reference_at(self.settings.reference, t_s)
+
+    @property
+    def t_session_s(self) -> float:
+        return self.decision * self.settings.interval_s
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Start a session with the rested subject.
+
+        ``seed`` reseeds the environment (balls, measurement noise) and the
+        subject's fluctuations; None continues the current generator.
+        ``options``: ``"start_level"``.
+        """
+        if seed is not None:
+            self.np_random = np.random.default_rng(seed)
+        options = dict(options or {})
+        unknown = set(options) - {"start_level"}
+        if unknown:
+            raise ValueError(f"unknown reset options {sorted(unknown)}")
+        s = self.settings
+        lo, hi = s.levels
+        start = options.get("start_level", s.start_level)
+        start = (lo + hi) // 2 if start is None else int(start)
+        if not lo <= start <= hi:
+            raise ValueError(f"start_level must lie in [{lo}, {hi}], got {start}")
+        rng = self.np_random
+        self.subject = VirtualSubject(self.params, levels=s.levels, dt=s.dt, noise=s.noise)
+        latent = self.subject.reset(seed=int(rng.integers(0, 2**63 - 1)), difficulty=start)
+        self.baseline_us = latent.scl_us + s.scl_noise_us * float(rng.standard_normal())
+        self.decision = 0
+        self.level = start
+        self._next_ball_s = float(rng.uniform(0.0, ball_period_s(start, s.handling_s)))
+        obs = observation_from_compact(
+            _ENV_COMPACT,
+            (start, 100.0 * s.target, 0.0),
+            reference=self.reference(0.0),
+            t_session_s=0.0,
+            settings=s,
+        )
+        assert obs is not None
+        return np.clip(obs, self.observation_space.low, self.observation_space.high), {
+            "latent": latent,
+            "baseline_us": self.baseline_us,
+        }
+
+    def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """Apply ``action`` (0 easier, 1 same, 2 harder), play one interval, observe."""
+        if not self.action_space.contains(action):
+            raise ValueError(f"action must be 0 (easier), 1 (same) or 2 (harder), got {action!r}")
+        subject = self.subject
+        if subject is None:
+            raise RuntimeError("call reset() before step()")
+        s = self.settings
+        if self.decision >= s.n_decisions:
+            raise RuntimeError("the session is over; call reset()")
+        lo, hi = s.levels
+        t0 = self.t_session_s
+        level = min(hi, max(lo, self.level + int(action) - 1))
+        self.level = level
+        subject.set_difficulty(level)
+        subject.set_resting(False)
+
+        rng = self.np_random
+        period = ball_period_s(level, s.handling_s)
+        balls = caught = placed = 0
+        p_sum = scl_sum = challenge_sum = 0.0
+        t = 0.0
+        for _ in range(self.steps_per_interval):
+            t_end = t + s.dt
+            while self._next_ball_s < t_end:
+                pc, pp = subject.p_catch, subject.p_place
+                balls += 1
+                p_sum += pc * pp
+                if rng.random() < pc:
+                    caught += 1
+                    placed += int(rng.random() < pp)
+                self._next_ball_s += period
+            subject.advance()
+            st = subject.state
+            scl_sum += self.params.rest_scl_us * math.exp(0.9 * (st.arousal - AROUSAL_REST))
+            challenge_sum += subject.challenge
+            t = t_end
+        self._next_ball_s -= t
+        n = self.steps_per_interval
+        scl_rel_true = scl_sum / n - self.baseline_us
+        scl_rel = scl_rel_true + s.scl_noise_us * float(rng.standard_normal())
+        perf = placed / balls if balls else math.nan
+        perf_expected = p_sum / balls if balls else math.nan
+        ref_played = self.reference(t0)
+        reward = reward_from(perf, scl_rel, ref_played, s)
+        self.decision += 1
+        t1 = self.t_session_s
+        obs = observation_from_compact(
+            _ENV_COMPACT,
+            (level, 100.0 * perf, scl_rel),
+            reference=self.reference(t1),
+            t_session_s=t1,
+            settings=s,
+        )
+        assert obs is not None  # interval_s >= one ball period: balls >= 1
+        info = {
+            "decision": self.decision - 1,
+            "difficulty": level,
+            "balls": balls,
+            "caught": caught,
+            "placed": placed,
+            "perf": perf,
+            "perf_expected": perf_expected,
+            "in_band": abs(perf_expected - s.target) <= s.band,
+            "scl_rel": scl_rel,
+            "scl_rel_true": scl_rel_true,
+            "reference": ref_played,
+            "challenge": challenge_sum / n,
+            "latent": subject.latent(),
+        }
+        return obs, float(reward), False, self.decision >= s.n_decisions, info

@@ -1,0 +1,122 @@
+"""The recommended agents for :class:`~services.rl_agent.env.DifficultyEnv`.
+
+:func:`make_difficulty_agent` builds a Sarsa(λ) agent (replacing traces,
+ε-greedy) over a tile coding of the environment's observation
+(:data:`~services.rl_agent.env.OBSERVATION_NAMES`: ``perf``, ``scl_err_us``,
+``difficulty``, ``time``) on its box (:data:`TILE_LOW` .. :data:`TILE_HIGH`),
+8 tilings. What to tile finely depends on what the reward asks for, so there are
+two presets (``task``):
+
+``"performance"`` (reward on performance only, ``scl_weight = 0``)
+    tiles ``(3, 1, 9, 1)``: a third of the performance range, one level of a
+    1..10 game; SCL error and time are tiled coarsely (one tile: the 8 offset
+    tilings still split them in two, so they can matter a little without
+    splitting what is learnt). The difficulty is kept fine so that the agent
+    memorises *which levels* suit this subject, which averages out the noisy
+    per-interval performance (7–11 balls an interval). ``initial_q = -5``, about
+    the return of a mediocre level (r ≈ -1, γ = 0.8): with an optimistic 0 the
+    greedy policy kept walking into never-visited levels.
+``"scl"`` (reward on the SCL reference, ``perf_weight = 0``)
+    tiles ``(1, 8, 1, 1)``: 1 µS of SCL error; the rest coarse. A reference that
+    changes makes the level→value map change, so the agent learns a feedback law
+    on the error alone. ``initial_q = 0`` (optimistic): here the pessimistic value
+    left large errors, seldom visited, without a learnt response.
+
+Common settings (:data:`DEFAULTS`), tuned on the low/mid/high-skill subjects and
+the SCL-reference steps of ``tests/unit/test_rl_env.py``:
+
+- ``gamma`` 0.8: an action shows in the next interval's reward; a horizon of a
+  few decisions covers a climb of several levels (0.9 learnt slower, 0.6 was
+  less reliable);
+- ``lam`` 0.8, replacing traces: credit reaches the few decisions of a climb;
+- ``alpha`` 0.03 per active feature (about a quarter of the error per update
+  over the 8 tilings): the reward is noisy (a handful of balls an interval), and
+  0.1 let the last few intervals decide, so the greedy policy dithered between
+  neighbouring levels (the high-skill subject fell to 0.4-0.6 in the band on some
+  seeds; 0.03: at least 0.82 over 10 seeds);
+- ``epsilon`` 0.1.
+
+Budget that works (seeded tests): 600 decisions (30 sessions of 20) for the
+performance band, 900 (20 sessions of 45) for the SCL reference.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import numpy as np
+
+from services.rl_agent.agent import AgentSettings, LambdaAgent
+from services.rl_agent.tiles import TileCoder
+
+__all__ = [
+    "DEFAULTS",
+    "PRESETS",
+    "TILE_HIGH",
+    "TILE_LOW",
+    "make_difficulty_agent",
+]
+
+N_TILINGS = 8
+TABLE_SIZE = 8192
+#: The tile coder's box over (perf, scl_err_us, difficulty, time): the observation box
+#: of :class:`~services.rl_agent.env.EnvSettings` with its default ``scl_clip_us``.
+TILE_LOW = np.array([0.0, -4.0, 0.0, 0.0])
+TILE_HIGH = np.array([1.0, 4.0, 1.0, 1.0])
+
+#: The agent settings common to both presets.
+DEFAULTS: dict[str, Any] = {
+    "algorithm": "sarsa",
+    "trace": "replacing",
+    "lam": 0.8,
+    "alpha": 0.03,
+    "gamma": 0.8,
+    "policy": "egreedy",
+    "epsilon": 0.1,
+}
+
+#: Per task: tiles per dimension of (perf, scl_err_us, difficulty, time) and ``initial_q``.
+PRESETS: dict[str, dict[str, Any]] = {
+    "performance": {"tiles_per_dim": (3, 1, 9, 1), "initial_q": -5.0},
+    "scl": {"tiles_per_dim": (1, 8, 1, 1), "initial_q": 0.0},
+}
+
+
+def make_difficulty_agent(
+    seed: int = 0,
+    *,
+    task: Literal["performance", "scl"] = "performance",
+    tiles_per_dim: tuple[int, ...] | None = None,
+    **overrides: Any,
+) -> LambdaAgent:
+    """A fresh Sarsa(λ) agent for :class:`~services.rl_agent.env.DifficultyEnv`.
+
+    Parameters
+    ----------
+    seed : int
+        Seeds the agent's exploration (and the tile coder's hashing, unused here:
+        the tables are dense).
+    task : {"performance", "scl"}
+        The preset (see the module docstring): keep performance in the band, or
+        make the SCL follow a reference.
+    tiles_per_dim : tuple of int, optional
+        Replaces the preset's tiling.
+    **overrides
+        Any :class:`~services.rl_agent.agent.AgentSettings` field.
+
+    Returns
+    -------
+    LambdaAgent
+        Three actions (0 easier, 1 same, 2 harder).
+    """
+    try:
+        preset = dict(PRESETS[task])
+    except KeyError:
+        raise ValueError(f"task must be one of {sorted(PRESETS)}, got {task!r}") from None
+    preset_tiles = preset.pop("tiles_per_dim")
+    tiles = preset_tiles if tiles_per_dim is None else tiles_per_dim
+    coder = TileCoder(
+        TILE_LOW, TILE_HIGH, tiles, n_tilings=N_TILINGS, table_size=TABLE_SIZE, seed=seed
+    )
+    settings = AgentSettings(**{**DEFAULTS, **preset, **overrides})
+    return LambdaAgent(3, coder, settings, seed)

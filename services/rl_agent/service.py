@@ -1,0 +1,253 @@
+"""The RL agent shell: ``state/compact`` in, a ``DifficultyCommand`` (``source = rl``) out.
+
+It owns no algorithm. Each ``CompactState`` is one decision: the observation is built
+with :func:`~services.rl_agent.env.observation_from_compact` (the same function the
+training environment uses), the reward of the previous decision with
+:func:`~services.rl_agent.env.reward_from`, the :class:`~services.rl_agent.agent.LambdaAgent`
+learns from that transition and picks one level easier, the same, or one harder.
+
+Only a few numbers go in and out, so it runs anywhere the router is reachable:
+``mimics run rl_agent --connect tcp/HOST:7447``. Nothing arrives, nothing is sent:
+when the state stream stops, the agent is silent and the bridge holds the difficulty.
+A silence longer than ``max_gap_s`` ends the episode (no learning across it).
+A state that cannot be observed (NaN, out of range, a missing name) is counted and
+logged and gives neither learning nor a command. Only this station's
+``state/compact`` is subscribed (the key carries the station), so another station's
+states never reach it.
+
+``control/rl_agent`` (``mimics`` control queries) shows the statistics and a policy
+snapshot, and takes ``learning = on|off``, ``reset = weights|traces``,
+``save = PATH`` and ``load = PATH``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from typing import Annotated, Literal
+
+import msgspec
+import numpy as np
+
+from common import messages as m
+from common.config import ConfigError
+from common.service import Input, Output, Service
+from services.rl_agent.agent import LambdaAgent
+from services.rl_agent.env import EnvSettings, observation_from_compact, reference_at, reward_from
+from services.rl_agent.policies import make_difficulty_agent
+
+log = logging.getLogger("mimics.rl_agent")
+
+ACTIONS = ("easier", "same", "harder")
+_MAX_LOGS = 10
+
+
+class RlSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
+    """``[service.rl_agent]``: the task, its targets, learning and persistence."""
+
+    task: Literal["performance", "scl"] = "performance"
+    target: Annotated[float, msgspec.Meta(ge=0, le=1)] = 0.65  # caught-and-placed fraction
+    band: Annotated[float, msgspec.Meta(gt=0, le=1)] = 0.2
+    # the SCL reference above rest, µS: a constant, or [[t_s, value], …] steps in session time
+    reference_us: float = 0.0
+    reference_steps: list[tuple[float, float]] = []
+    scl_weight: Annotated[float, msgspec.Meta(ge=0)] = 0.0  # 0: performance only
+    scl_scale_us: Annotated[float, msgspec.Meta(gt=0)] = 1.0
+    levels: tuple[int, int] = (1, 10)
+    decision_s: Annotated[float, msgspec.Meta(gt=0)] = 120.0  # a period: for the time input
+    decisions: Annotated[int, msgspec.Meta(ge=1)] = 6  # per session: for the time input
+    learning: bool = True
+    seed: int = 0
+    model_path: str = ""  # an agent saved by `save`; loaded at start when given
+    save_path: str = ""  # saved here at stop when given
+    max_gap_s: Annotated[float, msgspec.Meta(gt=0)] = 900.0
+
+    def __post_init__(self) -> None:
+        if self.task == "scl" and self.scl_weight == 0:
+            raise ValueError('task = "scl" needs scl_weight > 0')
+
+    def env(self) -> EnvSettings:
+        reference: float | tuple[tuple[float, float], ...] = (
+            tuple(self.reference_steps) if self.reference_steps else self.reference_us
+        )
+        return EnvSettings(
+            levels=self.levels,
+            interval_s=self.decision_s,
+            n_decisions=self.decisions,
+            target=self.target,
+            band=self.band,
+            reference=reference,
+            scl_weight=self.scl_weight,
+            scl_scale_us=self.scl_scale_us,
+        )
+
+
+class RlAgent(Service):
+    """Sarsa(λ) on the compact state → difficulty commands (see the module docstring)."""
+
+    name = "rl_agent"
+    Settings = RlSettings
+
+    compact = Input("state/compact", m.CompactState, delivery="fifo")
+    command = Output("command/difficulty", m.DifficultyCommand)
+
+    async def start(self) -> None:
+        s: RlSettings = self.settings
+        try:
+            self.env_settings = s.env()
+        except ValueError as exc:
+            raise ConfigError(f"service.rl_agent: {exc}") from None
+        self.agent: LambdaAgent = make_difficulty_agent(s.seed, task=s.task)
+        if s.model_path:
+            self._load(s.model_path, at_start=True)
+        self.agent.learning = s.learning
+        self.t0: float | None = None  # monotonic time of the session's first state
+        self.last_at: float | None = None
+        self.prev_ref = 0.0
+        self.in_episode = False
+        self.decisions = self.rejected = self.episodes = 0
+        self.reward_sum = 0.0
+        self.rewards = 0
+        self.last_reward = math.nan
+        log.info(
+            "rl agent: Sarsa(λ) for %s, target %.2f ± %.2f%s, learning %s",
+            s.task,
+            s.target,
+            s.band,
+            f", SCL weight {s.scl_weight:g}" if s.scl_weight else "",
+            "on" if self.agent.learning else "off",
+        )
+
+    async def on_compact(self, cs: m.CompactState) -> None:
+        now = time.monotonic()
+        if self.t0 is None:
+            self.t0 = now
+        if self.last_at is not None and now - self.last_at > self.settings.max_gap_s:
+            self.in_episode = False  # a long silence: a new session, no learning across it
+            self.agent.reset_traces()
+        t_session = now - self.t0
+        ref = reference_at(self.env_settings.reference, t_session)
+        obs = observation_from_compact(
+            cs.names, cs.values, reference=ref, t_session_s=t_session, settings=self.env_settings
+        )
+        if obs is None:
+            self.rejected += 1
+            self.bus.count_rejected(self.keys.state_compact(), "not observable (NaN/range)")
+            if self.rejected <= _MAX_LOGS:
+                log.warning(
+                    "rl agent: period %d not observable, no decision: %s",
+                    cs.period,
+                    dict(zip(cs.names, cs.values, strict=True)),
+                )
+            return
+        self.last_at = now
+        row = dict(zip(cs.names, cs.values, strict=True))
+        if not self.in_episode:
+            action = self.agent.start(obs) if self.agent.learning else self.agent.act(obs)
+            self.in_episode, self.last_reward = True, math.nan
+            self.episodes += 1
+        else:
+            reward = reward_from(
+                float(obs[0]), row["d_scl_mean_us"], self.prev_ref, self.env_settings
+            )
+            self.last_reward = reward
+            self.reward_sum += reward
+            self.rewards += 1
+            if self.agent.learning:
+                action = self.agent.step(reward, obs)
+            else:
+                action = self.agent.act(obs, greedy=True)
+        self.prev_ref = ref
+        lo, hi = self.settings.levels
+        level = int(min(hi, max(lo, round(row["difficulty"]) + int(action) - 1)))
+        self.command.put(
+            m.DifficultyCommand(
+                source="rl",
+                level=level,
+                period=cs.period,
+                reason=f"rl: {ACTIONS[int(action)]}"
+                + ("" if math.isnan(self.last_reward) else f" (reward {self.last_reward:+.2f})"),
+            )
+        )
+        self.decisions += 1
+
+    # -- control --------------------------------------------------------------------
+
+    def control_get(self) -> dict[str, str]:
+        st = self.agent.stats()
+        mean_r = self.reward_sum / self.rewards if self.rewards else math.nan
+        return {
+            "learning": "on" if self.agent.learning else "off",
+            "decisions": str(self.decisions),
+            "rejected": str(self.rejected),
+            "episodes": str(self.episodes),
+            "updates": str(st.get("updates", 0)),
+            "mean_reward": f"{mean_r:.3f}",
+            "last_reward": f"{self.last_reward:.3f}",
+            "policy": self._policy_snapshot(),
+        }
+
+    def _policy_snapshot(self) -> str:
+        """The greedy choice at a few performances (SCL on reference, mid level, mid session)."""
+        out = []
+        for perf in (0.2, 0.4, self.settings.target, 0.85, 1.0):
+            action = self.agent.act(_obs(perf), greedy=True)
+            out.append(f"{perf:.2f}:{ACTIONS[int(action)]}")
+        return " ".join(out)
+
+    def control_set(self, name: str, value: str) -> None:
+        if name == "learning":
+            if value not in ("on", "off"):
+                raise ValueError("learning must be on or off")
+            self.agent.learning = value == "on"
+        elif name == "reset":
+            if value == "weights":
+                self.agent = make_difficulty_agent(self.settings.seed, task=self.settings.task)
+                self.in_episode = False
+            elif value == "traces":
+                self.agent.reset_traces()
+            else:
+                raise ValueError("reset must be weights or traces")
+        elif name == "save":
+            self._save(value)
+        elif name == "load":
+            self._load(value, at_start=False)
+            self.in_episode = False
+        else:
+            raise ValueError(f"rl_agent has no runtime setting {name!r}")
+
+    def _save(self, path: str) -> None:
+        try:
+            self.agent.save(path)
+        except OSError as exc:
+            raise ValueError(f"cannot save to {path}: {exc}") from None
+        log.info("rl agent: saved to %s", path)
+
+    def _load(self, path: str, *, at_start: bool) -> None:
+        learning = getattr(self, "agent", None) and self.agent.learning
+        try:
+            agent = LambdaAgent.load(path)
+        except (OSError, ValueError, KeyError) as exc:
+            if at_start:
+                raise ConfigError(f"service.rl_agent: model {path}: {exc}") from None
+            raise ValueError(f"cannot load {path}: {exc}") from None
+        if agent.features.n_features != self.agent.features.n_features:
+            msg = f"{path} is an agent of another shape"
+            if at_start:
+                raise ConfigError(f"service.rl_agent: {msg}")
+            raise ValueError(msg)
+        agent.learning = bool(learning) if not at_start else self.settings.learning
+        self.agent = agent
+        log.info("rl agent: loaded %s", path)
+
+    async def stop(self) -> None:
+        if self.settings.save_path:
+            try:
+                self._save(self.settings.save_path)
+            except ValueError as exc:
+                log.error("rl agent: %s", exc)
+
+
+def _obs(perf: float) -> np.ndarray:
+    return np.array([perf, 0.0, 0.5, 0.5], dtype=np.float32)

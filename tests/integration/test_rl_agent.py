@@ -1,0 +1,87 @@
+"""The RL agent over zenoh: compact states in, rl commands out, control, bad input."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+
+import msgspec
+
+from common import messages as m
+from common.bus import Bus
+from common.config import StationConfig
+from common.service import run_service
+from services.rl_agent.service import RlAgent
+from services.state_estimator.service import COMPACT_NAMES
+
+
+def _compact(period: int, *, perf: float, level: int, scl: float = 0.0) -> m.CompactState:
+    row = {
+        "decision": 0.5, "state": 1.0, "difficulty": float(level), "caught_pct": perf,
+        "caught_placed_pct": perf, "d_mean_hr_bpm": 2.0, "d_scl_mean_us": scl,
+    }  # fmt: skip
+    return m.CompactState(period=period, names=list(COMPACT_NAMES),
+                          values=[row[n] for n in COMPACT_NAMES])  # fmt: skip
+
+
+async def test_rl_agent_decides_learns_and_obeys_control(
+    bus: Bus, station: StationConfig, tmp_path
+) -> None:  # type: ignore[no-untyped-def]
+    saved = tmp_path / "agent.npz"
+    config = msgspec.structs.replace(
+        station, service={"rl_agent": {"save_path": str(saved), "seed": 3}}
+    )
+    k = config.keys()
+    commands = bus.subscribe(k.command_difficulty(), m.DifficultyCommand)
+    watch = bus.watch_alive(k.health("rl_agent"))
+    stop = asyncio.Event()
+    runner = asyncio.create_task(run_service(RlAgent, config, stop=stop, install_signals=False))
+    try:
+        assert (await watch.next(15))[1] is True
+        states = bus.publisher(k.state_compact(), m.CompactState, congestion="block")
+        assert await states.wait_matched(5)
+        # another station's compact state must not reach it
+        k2 = msgspec.structs.replace(config, station="s2").keys()
+        foreign = bus.publisher(k2.state_compact(), m.CompactState, congestion="block")
+
+        level = 5
+        for period in range(1, 9):
+            states.put(_compact(period, perf=90.0, level=level))
+            cmd = await commands.next(5)
+            assert cmd.source == "rl" and cmd.period == period
+            assert abs(cmd.level - level) <= 1 and 1 <= cmd.level <= 10
+            level = cmd.level
+        # NaN, out of range, a name missing: no decision, counted
+        states.put(_compact(9, perf=math.nan, level=level))
+        states.put(_compact(10, perf=150.0, level=level))
+        states.put(m.CompactState(period=11, names=["decision"], values=[1.0]))
+        foreign.put(_compact(12, perf=50.0, level=level))
+        await asyncio.sleep(0.7)
+        assert commands.take_pending() == []  # (this ends that subscription)
+        commands = bus.subscribe(k.command_difficulty(), m.DifficultyCommand)
+
+        async def control(**sets: str) -> m.ControlReply:
+            replies = await bus.query(
+                k.control("rl_agent"), m.ControlReply, timeout=3,
+                payload=m.ControlRequest(set=dict(sets)),
+            )  # fmt: skip
+            return replies[0].message
+
+        got = (await control()).settings
+        assert got["decisions"] == "8" and got["rejected"] == "3" and got["learning"] == "on"
+        assert got["episodes"] == "1" and int(got["updates"]) >= 7
+        assert len(got["policy"].split()) == 5 and math.isfinite(float(got["mean_reward"]))
+        off = await control(learning="off")
+        assert off.ok and off.settings["learning"] == "off"
+        bad = await control(learning="maybe")
+        assert not bad.ok and "on or off" in bad.error
+        snap = tmp_path / "snap.npz"
+        assert (await control(save=str(snap))).ok and snap.exists()
+        assert (await control(load=str(snap))).ok
+        assert not (await control(load=str(tmp_path / "none.npz"))).ok
+        states.put(_compact(13, perf=20.0, level=level))
+        assert (await commands.next(5)).period == 13  # still deciding with learning off
+    finally:
+        stop.set()
+        assert await asyncio.wait_for(runner, 10) == 0
+    assert saved.exists()  # save_path: written at stop
