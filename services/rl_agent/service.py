@@ -15,7 +15,7 @@ logged and gives neither learning nor a command. Only this station's
 ``state/compact`` is subscribed (the key carries the station), so another station's
 states never reach it.
 
-``control/rl_agent`` (``mimics`` control queries) shows the statistics and a policy
+``control/rl_agent`` (a zenoh query carrying a ``ControlRequest``) shows the statistics and a policy
 snapshot, and takes ``learning = on|off``, ``reset = weights|traces``,
 ``save = PATH`` and ``load = PATH``.
 """
@@ -52,6 +52,7 @@ class RlSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_onl
     # the SCL reference above rest, µS: a constant, or [[t_s, value], …] steps in session time
     reference_us: float = 0.0
     reference_steps: list[tuple[float, float]] = []
+    perf_weight: Annotated[float, msgspec.Meta(ge=0)] = 1.0  # 0 with task = "scl": SCL only
     scl_weight: Annotated[float, msgspec.Meta(ge=0)] = 0.0  # 0: performance only
     scl_scale_us: Annotated[float, msgspec.Meta(gt=0)] = 1.0
     levels: tuple[int, int] = (1, 10)
@@ -78,6 +79,7 @@ class RlSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_onl
             target=self.target,
             band=self.band,
             reference=reference,
+            perf_weight=self.perf_weight,
             scl_weight=self.scl_weight,
             scl_scale_us=self.scl_scale_us,
         )
@@ -106,6 +108,7 @@ class RlAgent(Service):
         self.last_at: float | None = None
         self.prev_ref = 0.0
         self.in_episode = False
+        self.learning_episode = False  # the episode was started by agent.start (it can learn)
         self.decisions = self.rejected = self.episodes = 0
         self.reward_sum = 0.0
         self.rewards = 0
@@ -126,6 +129,7 @@ class RlAgent(Service):
         if self.last_at is not None and now - self.last_at > self.settings.max_gap_s:
             self.in_episode = False  # a long silence: a new session, no learning across it
             self.agent.reset_traces()
+            self.t0 = now  # and its clock (time input, reference schedule) starts again
         t_session = now - self.t0
         ref = reference_at(self.env_settings.reference, t_session)
         obs = observation_from_compact(
@@ -143,9 +147,14 @@ class RlAgent(Service):
             return
         self.last_at = now
         row = dict(zip(cs.names, cs.values, strict=True))
-        if not self.in_episode:
-            action = self.agent.start(obs) if self.agent.learning else self.agent.act(obs)
-            self.in_episode, self.last_reward = True, math.nan
+        if not self.in_episode or (self.agent.learning and not self.learning_episode):
+            # an episode begins (first state, after a gap, or learning just switched on)
+            if self.agent.learning:
+                action = self.agent.start(obs)
+            else:
+                action = self.agent.act(obs, greedy=True)
+            self.in_episode, self.learning_episode = True, self.agent.learning
+            self.last_reward = math.nan
             self.episodes += 1
         else:
             reward = reward_from(
@@ -158,6 +167,7 @@ class RlAgent(Service):
                 action = self.agent.step(reward, obs)
             else:
                 action = self.agent.act(obs, greedy=True)
+                self.learning_episode = False  # its trace history is stale now
         self.prev_ref = ref
         lo, hi = self.settings.levels
         level = int(min(hi, max(lo, round(row["difficulty"]) + int(action) - 1)))
@@ -203,7 +213,9 @@ class RlAgent(Service):
             self.agent.learning = value == "on"
         elif name == "reset":
             if value == "weights":
+                learning = self.agent.learning
                 self.agent = make_difficulty_agent(self.settings.seed, task=self.settings.task)
+                self.agent.learning = learning
                 self.in_episode = False
             elif value == "traces":
                 self.agent.reset_traces()

@@ -81,6 +81,12 @@ async def test_rl_agent_decides_learns_and_obeys_control(
         assert not (await control(load=str(tmp_path / "none.npz"))).ok
         states.put(_compact(13, perf=20.0, level=level))
         assert (await commands.next(5)).period == 13  # still deciding with learning off
+        assert (await control(learning="on")).ok  # mid-session: a new episode, learning again
+        for period in (14, 15):
+            states.put(_compact(period, perf=60.0, level=level))
+            assert (await commands.next(5)).period == period
+        got = (await control()).settings
+        assert got["episodes"] == "3" and got["learning"] == "on"
     finally:
         stop.set()
         assert await asyncio.wait_for(runner, 10) == 0
