@@ -31,6 +31,7 @@ bench: $(STAMP)
 	$(BIN)/python tests/bench/acquisition.py --out bench-results/acquisition.json
 	$(BIN)/python tests/bench/haptics.py --out bench-results/haptics.json
 	$(BIN)/python tests/bench/estimator.py --out bench-results/estimator.json
+	$(BIN)/python tests/bench/rl.py --out bench-results/rl.json
 
 ## model: rebuild the state estimator's packaged default model from simulated subjects
 ## (8 healthy, 8 subacute, 12 chronic; seeded, ~4 min on 2 cores)
