@@ -29,6 +29,7 @@ SERVICES: dict[str, str] = {
     "haptics": "services.haptics.service:Haptics",
     "state_estimator": "services.state_estimator.service:StateEstimator",
     "rl_agent": "services.rl_agent.service:RlAgent",
+    "scenario_bridge": "services.scenario_bridge.service:ScenarioBridge",
     "recorder": "services.recorder.service:Recorder",
     "monitor": "services.monitor.service:Monitor",
 }

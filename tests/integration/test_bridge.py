@@ -1,0 +1,145 @@
+"""The scenario bridge: a game on a WebSocket, the protocol, arbitration, events on zenoh."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+
+import msgspec
+from websockets.asyncio.client import connect
+
+from common import messages as m
+from common.bus import Bus
+from common.config import StationConfig
+from common.service import run_service
+from services.scenario_bridge import protocol as p
+from services.scenario_bridge.service import ScenarioBridge
+
+
+async def _recv(ws, kind: type, timeout: float = 5.0):  # type: ignore[no-untyped-def]
+    """The next frame of ``kind`` from the bridge (others are skipped)."""
+    async with asyncio.timeout(timeout):
+        while True:
+            frame = p.decode_bridge(await ws.recv())
+            if isinstance(frame, kind):
+                return frame
+
+
+async def _event(sub, kind: type, timeout: float = 5.0):  # type: ignore[no-untyped-def]
+    async with asyncio.timeout(timeout):
+        while True:
+            ev = await sub.next(timeout)
+            if isinstance(ev, kind):
+                return ev
+
+
+async def test_bridge_runs_the_protocol_and_arbitrates(bus: Bus, station: StationConfig) -> None:
+    config = msgspec.structs.replace(station, service={"scenario_bridge": {
+        "port": 0, "rest_s": 0.5, "n_periods": 2, "period_s": 1.5, "answer_timeout_s": 2.0,
+        "deadline_s": 3.0, "seed": 7}})  # fmt: skip
+    k = config.keys()
+    events = bus.subscribe(k.game_events(), m.GameEvent)
+    perf = bus.subscribe(k.features("performance"), m.FeatureVector)
+    watch = bus.watch_alive(k.health("scenario_bridge"))
+    stop = asyncio.Event()
+    runner = asyncio.create_task(
+        run_service(ScenarioBridge, config, stop=stop, install_signals=False)
+    )
+    try:
+        assert (await watch.next(15))[1] is True
+
+        async def control(**sets: str) -> m.ControlReply:
+            r = await bus.query(k.control("scenario_bridge"), m.ControlReply, timeout=3,
+                                payload=m.ControlRequest(set=dict(sets)))  # fmt: skip
+            return r[0].message
+
+        port = int((await control()).settings["port"])
+        url = f"ws://127.0.0.1:{port}"
+        async with connect(url) as ws:
+            await ws.send(p.encode(p.Hello(game="test", protocol=1, levels=(1, 7))))
+            welcome = await _recv(ws, p.Welcome)
+            assert welcome.level == 4 and not welcome.resumed and welcome.session
+            # a malformed frame: an error back, the connection stays open
+            await ws.send("{not json")
+            err = await _recv(ws, p.Error)
+            assert err.code == "malformed"
+            await ws.send(json.dumps({"type": "teleport"}))
+            assert (await _recv(ws, p.Error)).code == "unknown_type"
+
+            rest = await _event(events, m.PeriodStart)
+            assert (rest.period, rest.kind) == (0, "rest")
+            start = await _recv(ws, p.StartPeriod)
+            assert start.kind == "rest"
+            task = await _recv(ws, p.StartPeriod)
+            assert (task.period, task.kind, task.level) == (1, "task", 4)
+            for frame in (
+                p.BallSpawned(ball=1, t=1.0, x=0.1, speed=0.3, level=4),
+                p.BallCaught(ball=1, t=2.0, reaction_time_s=0.4),
+                p.BallPlaced(ball=1, t=3.0, success=True, error_m=0.01),
+                p.BallSpawned(ball=2, t=4.0, x=-0.1, speed=0.3, level=4),
+                p.BallMissed(ball=2, t=5.0),
+            ):
+                await ws.send(p.encode(frame))
+            ask = await _recv(ws, p.AskPreference)
+            assert ask.period == 1
+            fv = await perf.next(5)
+            vals = dict(zip(fv.names, fv.values, strict=True))
+            assert fv.period == 1 and vals["balls"] == 2 and vals["caught_pct"] == 50.0
+            assert vals["placed_of_caught_pct"] == 100.0 and vals["caught_placed_pct"] == 50.0
+
+            # a command from a source that is not active is ignored
+            cmds = bus.publisher(k.command_difficulty(), m.DifficultyCommand, congestion="block")
+            assert await cmds.wait_matched(5)
+            cmds.put(m.DifficultyCommand(source="ada", level=1, period=1, reason="test"))
+            await ws.send(p.encode(p.Answer(period=1, answer="harder")))
+            applied = await _event(events, m.DifficultyApplied)
+            assert applied.source == "protocol" and applied.period == 1
+            assert applied.level - applied.previous in (1, 2)  # harder by 1 or 2, never stay
+            setd = await _recv(ws, p.SetDifficulty)
+            assert setd.level == applied.level and setd.source == "protocol"
+            assert "ada:1" in (await control()).settings["ignored"]
+
+        # the game drops; it reconnects with its session id and the session resumes
+        async with connect(url) as ws:
+            await ws.send(p.encode(p.Hello(game="test", protocol=1, levels=(1, 7),
+                                           session=welcome.session)))  # fmt: skip
+            again = await _recv(ws, p.Welcome)
+            assert again.resumed and again.session == welcome.session
+            assert again.level == applied.level
+            # run-time switch to ada: its command for period 2 is the one applied
+            assert (await control(controller="ada")).ok
+            await _recv(ws, p.AskPreference, timeout=8)  # period 2 has ended
+            cmds.put(m.DifficultyCommand(source="ada", level=applied.level - 1, period=2,
+                                         reason="estimator: too hard"))  # fmt: skip
+            ev = await _event(events, m.DifficultyApplied)
+            assert (ev.source, ev.level, ev.period) == ("ada", applied.level - 1, 2)
+            assert (await _recv(ws, p.EndSession, timeout=8)).reason
+        settings = (await control()).settings
+        assert settings["frames_refused"] == "2" and settings["controller"] == "ada"
+    finally:
+        stop.set()
+        assert await asyncio.wait_for(runner, 10) == 0
+
+
+async def test_second_game_and_other_version_are_refused(bus: Bus, station: StationConfig) -> None:
+    config = msgspec.structs.replace(station, service={"scenario_bridge": {"port": 0}})
+    k = config.keys()
+    watch = bus.watch_alive(k.health("scenario_bridge"))
+    stop = asyncio.Event()
+    runner = asyncio.create_task(
+        run_service(ScenarioBridge, config, stop=stop, install_signals=False)
+    )
+    try:
+        assert (await watch.next(15))[1] is True
+        reply = await bus.query(k.control("scenario_bridge"), m.ControlReply, timeout=3)
+        url = f"ws://127.0.0.1:{reply[0].message.settings['port']}"
+        async with connect(url) as ws:
+            await ws.send(p.encode(p.Hello(game="old", protocol=99, levels=(1, 7))))
+            assert (await _recv(ws, p.Error)).code == "version"
+        async with connect(url) as first, connect(url) as second:
+            await first.send(p.encode(p.Hello(game="a", protocol=1, levels=(1, 7))))
+            await _recv(first, p.Welcome)
+            assert (await _recv(second, p.Error)).code == "state"
+    finally:
+        stop.set()
+        assert await asyncio.wait_for(runner, 10) == 0
