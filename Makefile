@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml
 
 ## run: a realistic all-simulated demo station for DURATION seconds (default 60), recorded
 run: $(STAMP)
-	$(BIN)/mimics up --duration $(DURATION)
+	$(BIN)/mimics up --duration $(DURATION) --short-protocol
 
 ## test: lint, then unit, conformance and integration tests
 test: $(STAMP)

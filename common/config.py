@@ -58,8 +58,10 @@ class UpSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_onl
     pattern, empty for none.
     """
 
+    # the whole loop, all simulated: the bridge and its simulated game (whose player is the
+    # virtual subject on sim/subject), the amplifier, the robot, the estimator, the agent
     services: tuple[str, ...] = (
-        "subject", "acquisition", "haptics", "state_estimator", "rl_agent",
+        "scenario_bridge", "sim_game", "acquisition", "haptics", "state_estimator", "rl_agent",
     )  # fmt: skip
     router: str = DEFAULT_ROUTER
     record: str = "recordings/{station}-{time}.mcap"

@@ -30,6 +30,7 @@ SERVICES: dict[str, str] = {
     "state_estimator": "services.state_estimator.service:StateEstimator",
     "rl_agent": "services.rl_agent.service:RlAgent",
     "scenario_bridge": "services.scenario_bridge.service:ScenarioBridge",
+    "sim_game": "services.sim_game.client:SimGameService",
     "recorder": "services.recorder.service:Recorder",
     "monitor": "services.monitor.service:Monitor",
 }
@@ -330,6 +331,12 @@ def _as_json(station: str, service: str, s: m.ServiceStats | None) -> dict[str, 
 def cmd_up(args: argparse.Namespace) -> int:
     from services.up import up
 
+    if args.controller:
+        args.overrides.append(f'service.scenario_bridge.controller="{args.controller}"')
+    if args.short_protocol:
+        for key, value in (("rest_s", 20), ("period_s", 20), ("answer_timeout_s", 6),
+                           ("deadline_s", 8)):  # fmt: skip
+            args.overrides.append(f"service.scenario_bridge.{key}={value}")
     config = config_from_args(args)
     for name in config.up.services:
         cls = service_class(name)
@@ -357,6 +364,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = add("up", cmd_up, "start the station's services (+ recorder, monitor) and watch them")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    p.add_argument(
+        "--controller",
+        choices=("protocol", "ada", "rl", "manual", "fixed"),
+        help="the bridge's active difficulty controller (default: the config's, protocol)",
+    )
+    p.add_argument(
+        "--short-protocol",
+        action="store_true",
+        help="20 s rest and 20 s task periods (demos and tests; HRV spectra need longer)",
+    )
 
     p = add("run", cmd_run, "run one service in the foreground")
     p.add_argument("service", help=f"one of: {', '.join(sorted(SERVICES))}")

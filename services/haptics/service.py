@@ -212,7 +212,10 @@ class Haptics(Service):
         elif isinstance(event, m.PeriodEnd) and self.period is not None:
             start, kind, period = self.period_start_s, self.period.kind, self.period.period
             end = self._stream_s(event.t_ns)
-            self._publish_period(period)
+            try:
+                self._publish_period(period)
+            except ValueError as exc:  # counts the cores refuse: said, and the window still goes
+                log.warning("haptics: period %d aggregate not computed: %s", period, exc)
             self._publish_window(start, end, "rest" if kind == "rest" else "period", period)
             self.period = None
             self.assembler.new_period(-1)  # balls between periods belong to none

@@ -144,14 +144,16 @@ class TrialAssembler:
         elif kind == "catch":
             tr.t_catch, tr.caught = t, True
             tr.ball_x = float(ev.position[0])
-            self.caught += 1
+            # a ball counts in the period it was thrown in: one thrown before a period
+            # began is no ball of this period, so neither is its catch or placement
+            self.caught += int(tr.period == self.period)
         elif kind == "grasp":
             tr.t_grasp = t
         elif kind == "release":
             tr.t_release = t
         elif kind == "place":
             tr.t_place, tr.placed = t, bool(ev.success)
-            self.placed += int(tr.placed)
+            self.placed += int(tr.placed and tr.caught and tr.period == self.period)
             self._close(tr, t)
         elif kind == "miss":
             self._close(tr, t)

@@ -3,8 +3,9 @@
 It owns no algorithm. For each task period (``PeriodStart`` … ``PeriodEnd`` on
 ``game/events``) it collects the physiological features of the period and of the
 last rest (``features/physio``), the haptic variables of the period
-(``features/haptic``) and the period aggregate of ``haptics/trial`` (``trial = -1``:
-catching and placing efficiency), builds the 33 variables
+(``features/haptic``) and the performance of the period — the game's, from the bridge
+(``features/performance``), or else the robot's period aggregate of ``haptics/trial``
+(``trial = -1``: catching and placing efficiency) — builds the 33 variables
 (:func:`~services.state_estimator.variables.period_variables`), and classifies the
 model's variables with the loaded model:
 
@@ -102,7 +103,8 @@ class _Period:
     ended_at: float | None = None  # monotonic time of PeriodEnd
     physio: m.FeatureVector | None = None
     haptic: m.FeatureVector | None = None
-    aggregate: m.TrialParameters | None = None
+    aggregate: m.TrialParameters | None = None  # the robot's period aggregate
+    game: m.FeatureVector | None = None  # the game's performance (the bridge), preferred
     done: bool = False
     x: np.ndarray | None = field(default=None, repr=False)  # the classified row, for learning
     answer: str | None = None  # an answer that came before the verdict
@@ -117,6 +119,7 @@ class StateEstimator(Service):
     physio = Input("features/physio", m.FeatureVector, delivery="fifo")
     haptic = Input("features/haptic", m.FeatureVector, delivery="fifo")
     trials = Input("haptics/trial", m.TrialParameters, delivery="fifo")
+    performance = Input("features/performance", m.FeatureVector, delivery="fifo")
     events = Input("game/events", m.GameEvent, delivery="fifo")
     state = Output("state/{estimator}", m.UserState)
     compact = Output("state/compact", m.CompactState)
@@ -183,6 +186,11 @@ class StateEstimator(Service):
             p.haptic = fv
             self._try(p)
 
+    async def on_performance(self, fv: m.FeatureVector) -> None:
+        if fv.window == "period" and (p := self.periods.get(fv.period)) is not None:
+            p.game = fv
+            self._try(p)
+
     async def on_trials(self, tp: m.TrialParameters) -> None:
         if tp.trial == -1 and (p := self.periods.get(tp.period)) is not None:
             p.aggregate = tp
@@ -209,13 +217,23 @@ class StateEstimator(Service):
         """The families the model needs that have not arrived for ``p``."""
         have = {
             "physio": p.physio, "rest": self.rest, "haptic": p.haptic,
-            "performance": p.aggregate,
+            "performance": p.game or p.aggregate,
         }  # fmt: skip
         return [f for f in FAMILIES if f in self.needs and have[f] is None]
 
     def _row(self, p: _Period) -> PeriodRow:
         perf = None
-        if p.aggregate is not None:
+        if p.game is not None:
+            g = {n: v for n, v, ok in zip(p.game.names, p.game.values, p.game.valid, strict=True)
+                 if ok}  # fmt: skip
+            perf = Performance(
+                difficulty=p.difficulty,
+                period=p.period,
+                caught_pct=g.get("caught_pct", math.nan),
+                placed_of_caught_pct=g.get("placed_of_caught_pct", math.nan),
+                caught_placed_pct=g.get("caught_placed_pct", math.nan),
+            )
+        elif p.aggregate is not None:
             agg = dict(zip(p.aggregate.names, p.aggregate.values, strict=True))
             perf = Performance.from_efficiencies(
                 difficulty=p.difficulty,

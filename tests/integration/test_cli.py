@@ -235,12 +235,12 @@ def test_up_records_and_monitors_the_demo_station(prefix: str, endpoint: str, tm
          "--set", f"up.router={json.dumps(endpoint)}",
          "--set", f"up.record={json.dumps(str(mcap))}",
          "--set", f"up.monitor={json.dumps(str(rrd))}",
-         "--set", "service.subject.rate_hz=20"],
+         "--set", "service.sim_game.rate_hz=20"],
         capture_output=True, text=True, timeout=90, env=python_env(), cwd=REPO,
     )
     assert out.returncode == 0, out.stderr
-    assert ('exit codes {"recorder": 0, "monitor": 0, "subject": 0, "acquisition": 0, '
-            '"haptics": 0, "state_estimator": 0, "rl_agent": 0}' in out.stderr)
+    assert ('exit codes {"recorder": 0, "monitor": 0, "scenario_bridge": 0, "sim_game": 0, '
+            '"acquisition": 0, "haptics": 0, "state_estimator": 0, "rl_agent": 0}' in out.stderr)
     records, report = read_records(mcap)
     assert report.complete
     subject = [r for r in records if r.key == f"{prefix}/s1/sim/subject"]

@@ -1,0 +1,4 @@
+from common.service import main_for
+from services.sim_game.client import SimGameService
+
+raise SystemExit(main_for(SimGameService))

@@ -1,0 +1,306 @@
+"""The simulated game as a real WebSocket client of the scenario bridge.
+
+:class:`SimGameClient` connects to the bridge, says :class:`Hello`, plays a
+:class:`~services.sim_game.game.SimGame` on a real clock (``speed`` times real
+time: game seconds per wall second), sends its frames and hands the bridge's
+frames to the game. A dropped connection (or a refused one) is retried with
+exponential backoff, the ``Hello`` then carrying the session id from the last
+``Welcome`` so the bridge can resume the session; the game plays on meanwhile
+and what it produced while offline is sent on reconnection (bounded buffer).
+``EndSession`` ends the client; so does an ``Error`` of code ``version``.
+Malformed or unknown frames from the bridge are logged and skipped.
+
+:class:`SimGameService` runs the client inside a mimics service and publishes the
+player's latent state on ``sim/subject`` (so the simulated amplifier and robot
+express the same person); it ends (exit 0) when the bridge ends the session.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import time
+from collections import deque
+from collections.abc import Callable
+from typing import Annotated, Any, Literal
+
+import msgspec
+from websockets.asyncio.client import ClientConnection, connect
+from websockets.exceptions import ConnectionClosed, InvalidHandshake
+
+from common import messages as m
+from common.service import Output, Service
+from services.scenario_bridge.protocol import (
+    PROTOCOL_VERSION,
+    EndSession,
+    Error,
+    Hello,
+    ProtocolError,
+    Welcome,
+    decode_bridge,
+    encode,
+)
+from services.sim_game.game import GAME_NAME, SimGame
+
+__all__ = ["SimGameClient", "SimGameService", "SimGameSettings"]
+
+log = logging.getLogger("mimics.sim_game")
+
+
+class FatalBridgeError(RuntimeError):
+    """The bridge refused the game for good (another protocol version)."""
+
+
+class SimGameClient:
+    """Play ``game`` against the bridge at ``url`` until it ends the session.
+
+    Parameters
+    ----------
+    url : str
+        The bridge's WebSocket URL, e.g. ``ws://127.0.0.1:8765``.
+    game : SimGame
+    speed : float
+        Game seconds per wall-clock second (> 0); 1 is real time.
+    tick_s : float
+        Wall-clock period of the game loop.
+    backoff_s : (float, float)
+        First and longest wait between connection attempts (doubling).
+    welcome_timeout_s : float
+        How long to wait for ``Welcome`` after ``Hello`` before reconnecting.
+    max_outbox : int
+        Frames kept while disconnected (the oldest are dropped beyond).
+    clock : callable
+        Wall clock in seconds (monotonic).
+    """
+
+    def __init__(
+        self,
+        url: str,
+        game: SimGame,
+        *,
+        speed: float = 1.0,
+        tick_s: float = 0.02,
+        backoff_s: tuple[float, float] = (0.2, 5.0),
+        welcome_timeout_s: float = 5.0,
+        max_outbox: int = 10_000,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        if not speed > 0:
+            raise ValueError(f"speed must be positive, got {speed!r}")
+        self.url = url
+        self.game = game
+        self.speed = float(speed)
+        self.tick_s = float(tick_s)
+        self.backoff_s = (float(backoff_s[0]), float(backoff_s[1]))
+        self.welcome_timeout_s = float(welcome_timeout_s)
+        self.clock = clock
+        self.session = ""
+        self.connections = 0  # successful handshakes (Welcome received)
+        self.attempts = 0
+        self.sent = 0
+        self.bad_frames = 0  # malformed/unknown frames from the bridge
+        self.outbox: deque[Any] = deque(maxlen=max_outbox)
+        self.connected = False
+        self._t0: float | None = None
+        self._wake = asyncio.Event()
+
+    # -- clock ----------------------------------------------------------------
+
+    def now(self) -> float:
+        """Game time, s: ``speed`` times the wall time since :meth:`run` started."""
+        if self._t0 is None:
+            return 0.0
+        return max(0.0, (self.clock() - self._t0) * self.speed)
+
+    # -- main loop --------------------------------------------------------------
+
+    async def run(self) -> str:
+        """Connect, play, reconnect, until ``EndSession``; returns its reason."""
+        if self._t0 is None:
+            self._t0 = self.clock()
+        backoff = self.backoff_s[0]
+        offline = asyncio.get_running_loop().create_task(self._offline_play())
+        try:
+            while not self.game.ended:
+                self.attempts += 1
+                try:
+                    async with connect(
+                        self.url, open_timeout=self.welcome_timeout_s, max_queue=64
+                    ) as ws:
+                        if await self._handshake(ws):
+                            backoff = self.backoff_s[0]
+                            await self._play(ws)
+                except FatalBridgeError:
+                    raise
+                except (OSError, TimeoutError, ConnectionClosed, InvalidHandshake) as exc:
+                    log.warning("bridge %s: %s", self.url, exc or type(exc).__name__)
+                finally:
+                    self.connected = False
+                if self.game.ended:
+                    break
+                log.info("reconnecting to %s in %.1f s", self.url, backoff)
+                await asyncio.sleep(backoff)
+                backoff = min(2.0 * backoff, self.backoff_s[1])
+        finally:
+            offline.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await offline
+        log.info("session %s ended: %s", self.session, self.game.end_reason or "(no reason)")
+        return self.game.end_reason
+
+    async def _handshake(self, ws: ClientConnection) -> bool:
+        """Hello → Welcome; False to reconnect, FatalBridgeError to give up."""
+        hello = Hello(
+            game=GAME_NAME,
+            protocol=PROTOCOL_VERSION,
+            levels=self.game.levels,
+            session=self.session,
+        )
+        await ws.send(encode(hello))
+        deadline = self.clock() + self.welcome_timeout_s
+        while True:
+            left = deadline - self.clock()
+            if left <= 0:
+                log.warning("no welcome from %s within %.1f s", self.url, self.welcome_timeout_s)
+                return False
+            raw = await asyncio.wait_for(ws.recv(), left)
+            frame = self._decode(raw)
+            if frame is None:
+                continue
+            if isinstance(frame, Welcome):
+                break
+            if isinstance(frame, Error):
+                if frame.code == "version":
+                    raise FatalBridgeError(f"bridge refused the game: {frame.message}")
+                log.warning("bridge error before welcome %s: %s", frame.code, frame.message)
+                continue
+            log.warning("expected welcome, got %s: ignored", type(frame).__name__)
+        if self.session and not frame.resumed:
+            log.warning("bridge did not resume session %s: new session %s",
+                        self.session, frame.session)  # fmt: skip
+        self.session = frame.session
+        self.connections += 1
+        self.connected = True
+        log.info(
+            "%s session %s (protocol %d)",
+            "resumed" if frame.resumed else "joined", frame.session, frame.protocol,
+        )  # fmt: skip
+        self._take(frame)
+        return True
+
+    async def _play(self, ws: ClientConnection) -> None:
+        """Run the game on this connection until it closes or the session ends."""
+        receiver = asyncio.get_running_loop().create_task(self._receive(ws))
+        try:
+            while True:
+                self.outbox.extend(self.game.step(self.now()))
+                while self.outbox:
+                    await ws.send(encode(self.outbox[0]))
+                    self.outbox.popleft()
+                    self.sent += 1
+                if self.game.ended:
+                    await ws.close(1000, "session ended")
+                    return
+                if receiver.done():
+                    receiver.result()  # raises ConnectionClosed & co.
+                    return
+                self._wake.clear()
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(self._wake.wait(), self.tick_s)
+        finally:
+            receiver.cancel()
+            with contextlib.suppress(asyncio.CancelledError, ConnectionClosed):
+                await receiver
+
+    async def _receive(self, ws: ClientConnection) -> None:
+        async for raw in ws:
+            frame = self._decode(raw)
+            if frame is None:
+                continue
+            if isinstance(frame, Error) and frame.code == "version":
+                raise FatalBridgeError(frame.message)
+            self._take(frame)
+            self._wake.set()
+            if isinstance(frame, EndSession):
+                return
+
+    async def _offline_play(self) -> None:
+        """Keep the game's clock and player going while there is no connection."""
+        while True:
+            await asyncio.sleep(self.tick_s)
+            if not self.connected and not self.game.ended:
+                self.outbox.extend(self.game.step(self.now()))
+
+    def _decode(self, raw: str | bytes) -> Any:
+        try:
+            return decode_bridge(raw)
+        except ProtocolError as exc:
+            self.bad_frames += 1
+            text = raw if isinstance(raw, str) else raw[:200].decode("utf-8", "replace")
+            log.warning("bad frame from bridge (%s): %s: %.200s", exc.code, exc, text)
+            return None
+
+    def _take(self, frame: Any) -> None:
+        try:
+            self.outbox.extend(self.game.on_frame(frame, self.now()))
+        except Exception:  # a frame the game cannot take must not end the session
+            log.exception("game failed on %s", type(frame).__name__)
+
+
+# -- the service ---------------------------------------------------------------------
+
+
+class SimGameSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
+    """``[service.sim_game]``: where the bridge is and who plays."""
+
+    url: str = "ws://127.0.0.1:8765"
+    seed: int = 0
+    population: Literal["healthy", "subacute_stroke", "chronic_stroke"] = "healthy"
+    speed: Annotated[float, msgspec.Meta(gt=0, le=1000)] = 1.0
+    rate_hz: Annotated[float, msgspec.Meta(gt=0, le=1000)] = 10.0
+
+
+class SimGameService(Service):
+    """The simulated ball-catching game: plays against the scenario bridge over WebSocket."""
+
+    name = "sim_game"
+    Settings = SimGameSettings
+
+    subject = Output("sim/subject", m.SubjectLatent)
+
+    async def start(self) -> None:
+        s: SimGameSettings = self.settings
+        self.game = SimGame(seed=s.seed, population=s.population)
+        self.client = SimGameClient(s.url, self.game, speed=s.speed)
+        log.info("%s: player %s (%s), bridge %s, speed %g",
+                 self.instance, self.game.params.subject, s.population, s.url, s.speed)  # fmt: skip
+
+    async def run(self) -> None:
+        client = asyncio.get_running_loop().create_task(self.client.run(), name="client")
+        period_s = 1.0 / self.settings.rate_hz
+        next_t = time.monotonic()
+        try:
+            while not client.done():
+                self.client.outbox.extend(self.game.step(self.client.now()))
+                self.subject.put(self.game.latent())
+                next_t += period_s
+                await asyncio.wait({client}, timeout=max(0.0, next_t - time.monotonic()))
+            client.result()
+        finally:
+            client.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await client
+
+    def control_get(self) -> dict[str, str]:
+        g = self.game
+        return {
+            "session": self.client.session,
+            "connected": str(self.client.connected).lower(),
+            "level": str(g.level),
+            "period": str(g.period),
+            "in_task": str(g.in_task).lower(),
+            "balls": str(g.balls),
+            "caught": str(g.counts["caught"]),
+            "bad_frames": str(self.client.bad_frames),
+        }
