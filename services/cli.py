@@ -30,7 +30,7 @@ SERVICES: dict[str, str] = {
     "state_estimator": "services.state_estimator.service:StateEstimator",
     "rl_agent": "services.rl_agent.service:RlAgent",
     "scenario_bridge": "services.scenario_bridge.service:ScenarioBridge",
-    "sim_game": "services.sim_game.client:SimGameService",
+    "sim_game": "services.sim_game.service:SimGameService",
     "recorder": "services.recorder.service:Recorder",
     "monitor": "services.monitor.service:Monitor",
 }

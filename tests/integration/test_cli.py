@@ -192,10 +192,10 @@ async def test_up_exits_nonzero_when_a_service_crashes(prefix: str, endpoint: st
 
 def test_invalid_service_setting_is_exit_2_before_anything_starts(prefix: str) -> None:
     """A setting outside its range (a population that does not exist) is exit 2, one line."""
-    out = mimics("up", "--prefix", prefix, "--set", 'service.subject.population="martian"')
+    out = mimics("up", "--prefix", prefix, "--set", 'service.sim_game.population="martian"')
     assert out.returncode == 2
     assert out.stderr.strip() == (
-        "mimics: <defaults>: service.subject.population: invalid enum value 'martian'"
+        "mimics: <defaults>: service.sim_game.population: invalid enum value 'martian'"
     )
 
 

@@ -28,8 +28,8 @@ from services.scenario_bridge.protocol import (
     decode_game,
     encode,
 )
-from services.sim_game.client import FatalBridgeError, SimGameClient, SimGameService
 from services.sim_game.game import SimGame
+from services.sim_game.service import FatalBridgeError, SimGameClient, SimGameService
 
 Handler = Callable[[ServerConnection], Awaitable[None]]
 SPEED = 50.0  # game seconds per wall second
