@@ -58,10 +58,11 @@ class UpSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_onl
     pattern, empty for none.
     """
 
-    # the whole loop, all simulated: the bridge and its simulated game (whose player is the
-    # virtual subject on sim/subject), the amplifier, the robot, the estimator, the agent
+    # the whole loop, all simulated: the bridge, the amplifier, the robot, the estimator, the
+    # agent, and last the simulated game (its player is the virtual subject on sim/subject):
+    # the session starts when the game connects, so everything else must be listening by then
     services: tuple[str, ...] = (
-        "scenario_bridge", "sim_game", "acquisition", "haptics", "state_estimator", "rl_agent",
+        "scenario_bridge", "acquisition", "haptics", "state_estimator", "rl_agent", "sim_game",
     )  # fmt: skip
     router: str = DEFAULT_ROUTER
     record: str = "recordings/{station}-{time}.mcap"

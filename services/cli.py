@@ -217,6 +217,15 @@ def cmd_rl_bench(args: argparse.Namespace) -> int:
         raise ConfigError(f"rl-bench: {exc}") from None
 
 
+def cmd_evaluate_loop(args: argparse.Namespace) -> int:
+    from services.scenario_bridge.evaluate_loop import evaluate_loop_main
+
+    try:
+        return evaluate_loop_main(args)
+    except ValueError as exc:
+        raise ConfigError(f"evaluate-loop: {exc}") from None
+
+
 def cmd_schema(args: argparse.Namespace) -> int:
     if args.type:
         unknown = [t for t in args.type if t not in m.BY_TAG]
@@ -447,6 +456,14 @@ def build_parser() -> argparse.ArgumentParser:
     estimator_arguments(p_train, p_eval)
 
     from services.rl_agent.mountain_car import add_rl_bench_arguments
+    from services.scenario_bridge.evaluate_loop import add_evaluate_loop_arguments
+
+    p = add(
+        "evaluate-loop",
+        cmd_evaluate_loop,
+        "closed-loop outcome offline: share of periods in the optimal band per controller",
+    )
+    add_evaluate_loop_arguments(p)
 
     p = add("rl-bench", cmd_rl_bench, "the RL agent against the book's result (Mountain Car)")
     add_rl_bench_arguments(p)

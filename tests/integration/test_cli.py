@@ -239,8 +239,8 @@ def test_up_records_and_monitors_the_demo_station(prefix: str, endpoint: str, tm
         capture_output=True, text=True, timeout=90, env=python_env(), cwd=REPO,
     )
     assert out.returncode == 0, out.stderr
-    assert ('exit codes {"recorder": 0, "monitor": 0, "scenario_bridge": 0, "sim_game": 0, '
-            '"acquisition": 0, "haptics": 0, "state_estimator": 0, "rl_agent": 0}' in out.stderr)
+    assert ('exit codes {"recorder": 0, "monitor": 0, "scenario_bridge": 0, "acquisition": 0, '
+            '"haptics": 0, "state_estimator": 0, "rl_agent": 0, "sim_game": 0}' in out.stderr)
     records, report = read_records(mcap)
     assert report.complete
     subject = [r for r in records if r.key == f"{prefix}/s1/sim/subject"]

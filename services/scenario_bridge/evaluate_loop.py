@@ -1,0 +1,944 @@
+"""``mimics evaluate-loop``: the closed-loop outcome of each controller, offline.
+
+For every seeded virtual subject and every controller (``fixed``, ``protocol``,
+``ada``, ``rl``) one session is run in simulated time, faster than real time and
+without the network:
+
+1. a rest baseline of ``rest_s``;
+2. ``n_periods`` task periods of ``period_s`` on the game's levels 1..7
+   (:data:`services.sim_game.game.LEVELS`), starting at level 4;
+3. after each period the subject is asked "harder or easier?"
+   (:meth:`~common.sim.subject.VirtualSubject.answer`, "same" allowed, as the
+   bridge asks it), the active controller proposes the next level, and the level
+   is applied through the bridge's own rules: the timeline is an
+   :class:`~services.scenario_bridge.session.ExperimentSession` and every proposal
+   goes through an :class:`~services.scenario_bridge.arbitration.Arbiter`
+   (``max_step`` 2, levels 1..7; a silent controller is *held* at its deadline).
+
+Controllers
+-----------
+``fixed``
+    the arbiter's ``fixed`` mode at level 4: it never moves.
+``protocol``
+    the session's own proposal (``ExperimentSession.proposed_level_``): 1 or 2
+    levels (equally likely) in the answered direction, a random direction on
+    "same"; no proposal (held) when there is no answer.
+``ada``
+    the packaged estimator model (``services/state_estimator/models/default.npz``,
+    a weighted vote of KALDAs over the 33 variables), a fresh copy per session,
+    on the period's 33 variables computed by the real cores. As the online
+    service (``StateEstimator._classify``/``_decide``/``_learn``): it votes with
+    the valid variables only; ``decision > 0`` ⇒ too easy ⇒ one level harder,
+    else one easier; no verdict (NaN or 0) ⇒ no command (held); after the answer
+    ("harder"/"easier" only) it learns with ``partial_fit`` from a complete row.
+``rl``
+    ``make_difficulty_agent(task="performance")``, observing
+    ``observation_from_compact`` of the period's ``difficulty``,
+    ``caught_placed_pct`` and ``d_scl_mean_us`` (the service's settings with
+    ``levels = (1, 7)``, ``decision_s = period_s``, ``decisions = n_periods``),
+    learning online within the session exactly as ``RlAgent.on_compact`` does
+    (``start`` on the first state, ``reward_from`` + ``step`` after). By default
+    the agent is **pre-trained** on :class:`~services.rl_agent.env.DifficultyEnv`
+    (``rl_pretrain`` sessions, default 100 of ``n_periods`` decisions, same
+    interval and levels, start level 4) on *other* subjects drawn from the same
+    population (20 of them, seeds disjoint from the evaluated ones): a
+    population prior, never the evaluated person. ``rl_pretrain = 0`` evaluates
+    the agent from scratch (it cannot learn much in 6 decisions).
+
+The player is a :class:`~services.sim_game.game.SimGame` (levels 1..7) driven with
+the bridge's frames (``StartPeriod``/``EndPeriod``/``AskPreference``/``SetDifficulty``;
+answers without delay): its virtual subject is the person, its balls give the
+performance (balls spawned, caught, placed successfully: counted from its frames as
+the bridge counts them for ``features/performance``, which the estimator prefers to
+the robot's aggregate), and its answers are the subject's.
+
+Measurements (a copy of the loop of
+:func:`services.state_estimator.dataset.simulate_subject`, which is not
+reusable with a controller in the loop; same devices, same cores, same rates):
+every ``step_s`` (0.125 s) the game is stepped and its subject's latent state drives the
+:class:`~services.acquisition.devices.simulated.SimulatedAmplifier` (256 Hz) into a
+:class:`~services.acquisition.features.PhysioFeatureExtractor` and, in task
+periods, the :class:`~services.haptics.devices.simulated.SimulatedRobot`
+(200 Hz, playing at the robot task level of the game level,
+``level_spec(level).task_level``) with an
+:class:`~services.haptics.controller.AssistanceController` (not adaptive), a
+:class:`~services.haptics.trials.TrialAssembler` and
+:func:`~services.haptics.variables.haptic_features` (the 8 haptic variables).
+
+Speed: the in-band truth does not depend on the devices, and neither do the
+``fixed`` and ``protocol`` decisions, so those sessions run the subject alone
+(milliseconds). ``ada`` and ``rl`` sessions run the full measurement chain,
+haptic variables included (the robot is the expensive part).
+
+Outcome
+-------
+A period is *in band* when the subject's latent challenge averaged over the period
+is inside the optimal-challenge band of :mod:`common.sim.subject`:
+``|challenge / unit| <= BAND`` (``unit = (hi - lo) / 9`` levels, i.e. within
+±0.67 of a game level). The result gives, per controller and population (and over
+all), the share of in-band periods overall and from the third period on, plus the
+mean share of time in band. Goal: ``ada`` and ``rl`` each in band in at least 80 %
+of the periods from the third on, and at least 10 percentage points above
+``fixed`` (that is what "clearly above" means here).
+
+Simplifications: the answer is immediate (no break between periods: the subject
+goes straight into the next period); a ball still rolling at a period's end is not
+counted; the estimator and RL shells are replicated in a few lines (no bus).
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import math
+import multiprocessing as mp
+import os
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "CONTROLLERS",
+    "GOAL_MARGIN",
+    "GOAL_SHARE",
+    "LoopConfig",
+    "LoopResult",
+    "add_evaluate_loop_arguments",
+    "evaluate_loop",
+    "evaluate_loop_main",
+    "run_session",
+]
+
+CONTROLLERS: tuple[str, ...] = ("fixed", "protocol", "ada", "rl")
+POPULATIONS: tuple[str, ...] = ("healthy", "subacute_stroke", "chronic_stroke")
+_ALIASES = {
+    "healthy": "healthy",
+    "subacute": "subacute_stroke",
+    "chronic": "chronic_stroke",
+    "subacute_stroke": "subacute_stroke",
+    "chronic_stroke": "chronic_stroke",
+}
+_SHORT = {"healthy": "healthy", "subacute_stroke": "subacute", "chronic_stroke": "chronic"}
+_ROW_LABELS = {"fixed": "fixed (level 4)"}
+LEVELS = (1, 7)
+START_LEVEL = 4
+MAX_STEP = 2
+GOAL_SHARE = 0.80
+GOAL_MARGIN = 0.10  # "clearly above fixed": at least 10 percentage points
+FROM_PERIOD = 3
+_DEADLINE_S = 20.0
+_PRETRAIN_SUBJECTS = 20
+
+Progress = Callable[[int, int, str, float], None]
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """One evaluation's settings (see :func:`evaluate_loop`)."""
+
+    populations: tuple[str, ...] = POPULATIONS
+    n_subjects: int = 4
+    controllers: tuple[str, ...] = CONTROLLERS
+    n_periods: int = 6
+    rest_s: float = 120.0
+    period_s: float = 120.0
+    seed: int = 0
+    rl_pretrain: int = 100
+    robot_rate: float = 200.0
+    amp_rate: float = 256.0
+    step_s: float = 0.125
+
+    def __post_init__(self) -> None:
+        pops = []
+        for p in self.populations:
+            if p not in _ALIASES:
+                raise ValueError(f"unknown population {p!r}; use healthy, subacute or chronic")
+            pops.append(_ALIASES[p])
+        if not pops:
+            raise ValueError("at least one population is needed")
+        object.__setattr__(self, "populations", tuple(dict.fromkeys(pops)))
+        ctl = tuple(dict.fromkeys(self.controllers))
+        bad = [c for c in ctl if c not in CONTROLLERS]
+        if bad or not ctl:
+            raise ValueError(f"controllers must be among {CONTROLLERS}, got {self.controllers}")
+        object.__setattr__(self, "controllers", ctl)
+        for name in ("n_subjects", "n_periods", "seed", "rl_pretrain"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise ValueError(f"{name} must be an integer, got {v!r}")
+        if self.n_subjects < 1 or self.n_periods < 1:
+            raise ValueError("n_subjects and n_periods must be >= 1")
+        if self.seed < 0 or self.rl_pretrain < 0:
+            raise ValueError("seed and rl_pretrain must be >= 0")
+        for name in ("rest_s", "period_s"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                raise ValueError(f"{name} must be a number, got {v!r}")
+        if self.rest_s < 10 or self.period_s < 10:
+            raise ValueError("rest_s and period_s must be at least 10 s")
+        for name, rate in (("robot_rate", self.robot_rate), ("amp_rate", self.amp_rate)):
+            n = rate * self.step_s
+            if abs(n - round(n)) > 1e-9:
+                raise ValueError(f"{name} x step_s must be a whole number of samples")
+
+
+# ---------------------------------------------------------------------- seeds, subject
+
+
+def _seeds(seed: int, population: str, index: int) -> list[np.random.SeedSequence]:
+    pop_id = POPULATIONS.index(population)
+    return np.random.SeedSequence(int(seed), spawn_key=(pop_id, int(index))).spawn(5)
+
+
+def _subject_params(population: str, seed: int, index: int) -> Any:
+    from common.sim.subject import SubjectParams
+
+    ss = _seeds(seed, population, index)[0]
+    name = f"{_SHORT[population]}-{seed}-{index:03d}"
+    return SubjectParams.sample(
+        population, seed=int(ss.generate_state(1)[0]), levels=LEVELS, subject=name
+    )
+
+
+# ---------------------------------------------------------------------- measurements
+
+
+class _Rig:
+    """The simulated amplifier + robot + real feature cores (the loop of simulate_subject)."""
+
+    def __init__(self, game: Any, cfg: LoopConfig, ss_amp: Any, ss_robot: Any) -> None:
+        from services.acquisition.devices.simulated import SimulatedAmplifier
+        from services.acquisition.features import PhysioFeatureExtractor
+        from services.haptics.controller import AssistanceController, ControllerSettings
+        from services.haptics.devices.simulated import SimulatedRobot
+        from services.haptics.safety import LimiterSettings
+        from services.haptics.trials import TrialAssembler
+        from services.sim_game.game import level_spec
+
+        self.game, self.subject, self.cfg = game, game.subject, cfg
+        self.frames: list[Any] = []
+        self.level_spec = level_spec
+        self.dt = cfg.step_s
+        total_s = cfg.rest_s + cfg.n_periods * cfg.period_s
+        self.amp = SimulatedAmplifier(
+            rate=cfg.amp_rate, seed=int(ss_amp.generate_state(1)[0]), chunk_s=self.dt
+        )
+        self.amp.start(start_ns=0)
+        self.ext = PhysioFeatureExtractor(
+            rate=cfg.amp_rate,
+            channels={"ECG": 0, "EDA": 1, "RSP": 2, "TEMP": 3},
+            horizon_s=total_s + 10,
+        )
+        rate = cfg.robot_rate
+        self.rate = rate
+        self.robot = SimulatedRobot(
+            rate=rate,
+            seed=int(ss_robot.generate_state(1)[0]),
+            level=level_spec(START_LEVEL, LEVELS).task_level,
+            max_dt_s=1.0 / rate,
+        )
+        self.robot.start(start_ns=0)
+        self.ctl = AssistanceController(
+            ControllerSettings(
+                modes=(),
+                limiter=LimiterSettings(period=1.0 / rate, stale_timeout=max(0.01, 2.5 / rate)),
+            )
+        )
+        self.asm = TrialAssembler(rate, horizon_s=max(60.0, 2 * cfg.period_s))
+        self.ticks_per_step = round(rate * self.dt)
+        self.k = 0
+        self.step_no = 0
+        self.rest_fv: Any = None
+
+    def _advance(self, with_robot: bool) -> float:
+        lat = self.subject.latent()
+        self.amp.set_latent(lat)
+        if with_robot:
+            self.robot.set_latent(lat)
+        self.step_no += 1
+        now = self.step_no * self.dt
+        self.frames.extend(self.game.step(now))
+        for ch in self.amp.read(now_ns=round(now * 1e9)):
+            self.ext(ch.data, ch.first_sample)
+        return now
+
+    def rest(self, n_steps: int) -> None:
+        from services.acquisition.features import to_feature_vector
+
+        t = 0.0
+        for _ in range(n_steps):
+            t = self._advance(False)
+        self.rest_fv = to_feature_vector(self.ext.window(0.0, t), window="rest", t0_ns=0, period=0)
+
+    def period(self, p: int, level: int, n_steps: int, on_step: Callable[[], None]) -> Any:
+        """Play period ``p`` at ``level``; its haptic and physio FeatureVectors."""
+        from services.acquisition.features import to_feature_vector
+        from services.haptics.loop import context_of
+        from services.haptics.variables import haptic_features
+        from services.haptics.variables import to_feature_vector as haptic_vector
+
+        robot, ctl, asm, rate = self.robot, self.ctl, self.asm, self.rate
+        robot.set_level(float(self.level_spec(level, LEVELS).task_level))
+        asm.new_period(p)
+        t0 = self.step_no * self.dt
+        t = t0
+        self.frames = []
+        blocks: list[np.ndarray] = []
+        for _ in range(n_steps):
+            t = self._advance(True)
+            block = np.empty((self.ticks_per_step, robot.info.n_channels))
+            events: list[Any] = []
+            ctx = None
+            for i in range(self.ticks_per_step):
+                self.k += 1
+                row = robot.tick(self.k)
+                ctx = context_of(robot)
+                robot.command(ctl.step(self.k / rate, row, ctx))
+                block[i] = row
+                ev = robot.drain_events()
+                if ev:
+                    events.extend(ev)
+            asm.feed(block, events, ctx.line if ctx is not None else None)
+            asm.completed()
+            blocks.append(block)
+            on_step()
+        physio_fv = to_feature_vector(self.ext.window(t0, t), window="period", t0_ns=0, period=p)
+        hres = haptic_features(np.concatenate(blocks), rate)
+        haptic_fv = haptic_vector(
+            hres, window="period", t_start_ns=round(t0 * 1e9), t_end_ns=round(t * 1e9), period=p
+        )
+        return physio_fv, haptic_fv
+
+
+# ---------------------------------------------------------------------- controllers
+
+
+class _Ada:
+    """The online estimator's verdict and learning (StateEstimator._classify/_decide/_learn)."""
+
+    def __init__(self) -> None:
+        from services.state_estimator.service import DEFAULT_MODEL
+
+        loaded = _packaged_model(str(DEFAULT_MODEL))
+        self.model = copy.deepcopy(loaded.estimator)
+        self.names = list(loaded.variables or ())
+        self.vote = hasattr(self.model, "votes") and hasattr(self.model, "weights_")
+        self.x: np.ndarray | None = None
+        self.learned = 0
+
+    def decide(self, row: Any, level: int) -> tuple[int | None, float]:
+        idx = [row.names.index(n) for n in self.names]
+        x = row.values[idx]
+        ok = row.valid[idx] & np.isfinite(x)
+        self.x = None
+        decision = math.nan
+        try:
+            if ok.all() or (self.vote and ok.any()):
+                decision = self._decide(x, None if ok.all() else ok)
+        except ValueError:
+            decision = math.nan
+        if not math.isfinite(decision) or decision == 0.0:
+            return None, decision
+        self.x = np.where(ok, x, np.nan)
+        delta = 1 if decision > 0 else -1
+        return int(min(LEVELS[1], max(LEVELS[0], level + delta))), decision
+
+    def _decide(self, x: np.ndarray, ok: np.ndarray | None) -> float:
+        if not self.vote:
+            return float(np.ravel(self.model.decision_function(x[None, :]))[0])
+        filled = x if ok is None else np.where(ok, x, 0.0)
+        votes = np.asarray(self.model.votes(filled[None, :])[0], dtype=float)
+        votes = votes * np.asarray(self.model.weights_, dtype=float)
+        if ok is not None:
+            votes = np.where(ok, votes, 0.0)
+        return float(votes.sum())
+
+    def learn(self, answer: str | None) -> None:
+        if answer not in ("harder", "easier") or self.x is None:
+            return
+        if not hasattr(self.model, "partial_fit") or not np.isfinite(self.x).all():
+            return
+        try:
+            self.model.partial_fit(self.x[None, :], np.array([answer]))
+            self.learned += 1
+        except ValueError:
+            pass
+
+
+@lru_cache(maxsize=2)
+def _packaged_model(path: str) -> Any:
+    from services.state_estimator.methods import load_model
+
+    return load_model(path)
+
+
+def _rl_env_settings(cfg: LoopConfig) -> Any:
+    from services.rl_agent.service import RlSettings
+
+    return RlSettings(levels=LEVELS, decision_s=float(cfg.period_s), decisions=cfg.n_periods).env()
+
+
+@lru_cache(maxsize=8)
+def _pretrained_agent(
+    population: str, seed: int, n_sessions: int, period_s: float, n_periods: int
+) -> Any:
+    """An agent pre-trained on DifficultyEnv with other subjects of ``population``."""
+    from common.sim.subject import SubjectParams
+    from services.rl_agent.env import DifficultyEnv, EnvSettings
+    from services.rl_agent.policies import make_difficulty_agent
+
+    agent = make_difficulty_agent(seed, task="performance")
+    if n_sessions == 0:
+        return agent
+    base = _rl_env_settings(
+        LoopConfig(populations=(population,), period_s=period_s, n_periods=n_periods)
+    )
+    settings = EnvSettings(
+        levels=LEVELS,
+        interval_s=float(period_s),
+        n_decisions=n_periods,
+        start_level=START_LEVEL,
+        target=base.target,
+        band=base.band,
+    )
+    root = np.random.SeedSequence(int(seed), spawn_key=(POPULATIONS.index(population), 10**6))
+    subs = root.spawn(_PRETRAIN_SUBJECTS)
+    envs = [
+        DifficultyEnv(
+            SubjectParams.sample(population, seed=int(s.generate_state(1)[0]), levels=LEVELS),
+            settings,
+        )
+        for s in subs
+    ]
+    for k in range(n_sessions):
+        env = envs[k % len(envs)]
+        obs, _ = env.reset(seed=int(root.generate_state(1)[0]) + k)
+        action = agent.start(obs)
+        done = False
+        while not done:
+            obs, reward, _, done, _ = env.step(int(action))
+            action = agent.step(reward, obs, done=done)
+    return agent
+
+
+class _Rl:
+    """RlAgent.on_compact without the bus."""
+
+    def __init__(self, cfg: LoopConfig, population: str, seed: int) -> None:
+        self.env = _rl_env_settings(cfg)
+        self.agent = copy.deepcopy(
+            _pretrained_agent(population, seed, cfg.rl_pretrain, float(cfg.period_s), cfg.n_periods)
+        )
+        self.agent.learning = True
+        self.in_episode = False
+        self.prev_ref = 0.0
+        self.rewards: list[float] = []
+
+    def decide(self, row: Any, level: int, t_session_s: float) -> int | None:
+        from services.rl_agent.env import observation_from_compact, reference_at, reward_from
+
+        ref = reference_at(self.env.reference, t_session_s)
+        names = ("difficulty", "caught_placed_pct", "d_scl_mean_us")
+        values = (float(level), row["caught_placed_pct"], row["d_scl_mean_us"])
+        obs = observation_from_compact(
+            names, values, reference=ref, t_session_s=t_session_s, settings=self.env
+        )
+        if obs is None:
+            return None
+        if not self.in_episode:
+            action = self.agent.start(obs)
+            self.in_episode = True
+        else:
+            reward = reward_from(float(obs[0]), values[2], self.prev_ref, self.env)
+            self.rewards.append(reward)
+            action = self.agent.step(reward, obs)
+        self.prev_ref = ref
+        lo, hi = self.env.levels
+        return int(min(hi, max(lo, level + int(action) - 1)))
+
+
+# ---------------------------------------------------------------------- one session
+
+
+def run_session(population: str, index: int, controller: str, cfg: LoopConfig) -> dict[str, Any]:
+    """One subject, one controller: the session's levels, decisions and in-band truth."""
+    from common.sim.subject import BAND
+    from services.scenario_bridge import protocol as fr
+    from services.scenario_bridge.arbitration import Arbiter, ArbitrationSettings
+    from services.scenario_bridge.session import (
+        AskAction,
+        EndSessionAction,
+        ExperimentSession,
+        SessionSettings,
+        StartPeriodAction,
+    )
+    from services.sim_game.game import SimGame
+    from services.state_estimator.variables import Performance, period_variables
+
+    t_wall = time.perf_counter()
+    population = _ALIASES[population]
+    params = _subject_params(population, cfg.seed, index)
+    _, ss_amp, ss_robot, ss_proto, ss_table = _seeds(cfg.seed, population, index)
+    # the player: the simulated game's own virtual subject (its balls, its answers)
+    game = SimGame(
+        LEVELS, seed=int(ss_table.generate_state(1)[0] >> 1), params=params, answer_delay_s=0.0
+    )
+    subject = game.subject
+    game.on_frame(fr.SetDifficulty(level=START_LEVEL), 0.0)
+    capability_start = float(subject.capability)
+    measured = controller in ("ada", "rl")
+    rig = _Rig(game, cfg, ss_amp, ss_robot) if measured else None
+    ada = _Ada() if controller == "ada" else None
+    rl = _Rl(cfg, population, cfg.seed) if controller == "rl" else None
+
+    session = ExperimentSession(
+        SessionSettings(
+            rest_s=float(cfg.rest_s),
+            n_periods=cfg.n_periods,
+            period_s=float(cfg.period_s),
+            levels=LEVELS,
+            start_level=START_LEVEL,
+            seed=int(ss_proto.generate_state(1)[0] >> 1),
+        )
+    )
+    arbiter = Arbiter(
+        ArbitrationSettings(
+            active=controller,  # type: ignore[arg-type]
+            levels=LEVELS,
+            max_step=MAX_STEP,
+            deadline_s=_DEADLINE_S,
+            fixed_level=START_LEVEL,
+            start_level=START_LEVEL,
+        )
+    )
+    dt = cfg.step_s
+    n_rest = round(cfg.rest_s / dt)
+    n_task = round(cfg.period_s / dt)
+    unit = subject.unit
+    periods: list[dict[str, Any]] = []
+    t = 0.0
+    step_no = 0
+    actions = session.step(0.0)
+    first_task_t: float | None = None
+    while True:
+        start = next((a for a in actions if isinstance(a, StartPeriodAction)), None)
+        if any(isinstance(a, EndSessionAction) for a in actions) or start is None:
+            break
+        game.on_frame(
+            fr.StartPeriod(
+                period=start.period, kind=start.kind, duration_s=start.duration_s, level=start.level
+            ),
+            t,
+        )
+        if start.kind == "rest":
+            if rig is not None:
+                rig.rest(n_rest)
+            else:
+                for _ in range(n_rest):
+                    step_no += 1
+                    game.step(step_no * dt)
+            step_no += 0 if rig is None else n_rest
+            t = step_no * dt
+            game.on_frame(fr.EndPeriod(period=start.period), t)
+            actions = session.step(t)
+            continue
+        p, level = start.period, start.level
+        if first_task_t is None:
+            first_task_t = t
+        acc = {"ch": 0.0, "inb": 0, "n": 0}
+
+        def on_step(acc: dict[str, Any] = acc) -> None:
+            c = subject.challenge
+            acc["ch"] += c
+            acc["inb"] += abs(c / unit) <= BAND
+            acc["n"] += 1
+
+        physio_fv = haptic_fv = None
+        if rig is not None:
+            physio_fv, haptic_fv = rig.period(p, level, n_task, on_step)
+            frames = rig.frames
+            step_no += n_task
+        else:
+            frames = []
+            for _ in range(n_task):
+                step_no += 1
+                frames.extend(game.step(step_no * dt))
+                on_step()
+        t = step_no * dt
+        # the game's performance, counted from its frames as the bridge does
+        balls = sum(isinstance(f, fr.BallSpawned) for f in frames)
+        caught = sum(isinstance(f, fr.BallCaught) for f in frames)
+        placed = sum(isinstance(f, fr.BallPlaced) and f.success for f in frames)
+        caught, placed = min(caught, balls), min(placed, min(caught, balls))
+        game.on_frame(fr.EndPeriod(period=p), t)
+        actions = session.step(t)
+        assert any(isinstance(a, AskAction) for a in actions)
+        replies = game.on_frame(fr.AskPreference(period=p), t)
+        answer = next((f.answer for f in replies if isinstance(f, fr.Answer)), None)
+        if answer is not None:
+            session.on_answer(p, answer, t)
+        decision = arbiter.period_ended(p, t)
+        proposed: int | None = None
+        extra: dict[str, Any] = {}
+        row = None
+        if rig is not None:
+            perf = Performance.from_counts(
+                difficulty=level, period=p, balls=balls, caught=caught, placed=placed
+            )
+            row = period_variables(physio_fv, rig.rest_fv, haptic_fv, perf)
+        if controller == "protocol":
+            proposed = session.proposed_level_
+        elif controller == "ada" and ada is not None and row is not None:
+            proposed, extra["decision"] = ada.decide(row, level)
+            ada.learn(answer)
+        elif controller == "rl" and rl is not None and row is not None:
+            proposed = rl.decide(row, level, t - cfg.period_s - (first_task_t or 0.0))
+        if decision is None and proposed is not None:
+            decision = arbiter.offer(controller, int(proposed), p, t, controller)
+        if decision is None:
+            decision = arbiter.tick(t + _DEADLINE_S + 1.0)
+        assert decision is not None
+        session.set_level(decision.level)
+        game.on_frame(fr.SetDifficulty(level=decision.level, source=controller), t)
+        mean_ch = acc["ch"] / max(acc["n"], 1)
+        rec: dict[str, Any] = {
+            "period": p,
+            "level": level,
+            "next_level": decision.level,
+            "held": bool(decision.held),
+            "proposed": proposed,
+            "answer": answer,
+            "challenge": mean_ch,
+            "in_band": bool(abs(mean_ch / unit) <= BAND),
+            "time_in_band": acc["inb"] / max(acc["n"], 1),
+            "balls": balls,
+            "caught_placed_pct": 100.0 * placed / balls if balls else None,
+        }
+        if row is not None:
+            rec["d_scl_mean_us"] = row["d_scl_mean_us"]
+            rec["valid_variables"] = int(row.valid.sum())
+        rec.update(extra)
+        periods.append(rec)
+        actions = session.step(t)
+    out: dict[str, Any] = {
+        "population": population,
+        "subject": params.subject,
+        "index": index,
+        "controller": controller,
+        "capability_start": capability_start,
+        "periods": periods,
+        "clipped": arbiter.clipped_,
+        "elapsed_s": time.perf_counter() - t_wall,
+    }
+    if ada is not None:
+        out["learned"] = ada.learned
+    if rl is not None:
+        out["rewards"] = rl.rewards
+    return out
+
+
+def _worker(task: tuple[str, int, str, LoopConfig]) -> dict[str, Any]:
+    return run_session(*task)
+
+
+# ---------------------------------------------------------------------- the result
+
+
+def _share(values: list[bool]) -> float | None:
+    return float(np.mean(values)) if values else None
+
+
+@dataclass
+class LoopResult:
+    """Sessions and their summary; :meth:`table` and :meth:`to_json` present them."""
+
+    config: LoopConfig
+    sessions: list[dict[str, Any]]
+    wall_s: float = 0.0
+    workers: int = 1
+    summary: dict[str, dict[str, dict[str, Any]]] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not self.summary:
+            self.summary = self._summarise()
+
+    def _summarise(self) -> dict[str, dict[str, dict[str, Any]]]:
+        out: dict[str, dict[str, dict[str, Any]]] = {}
+        cols = [*self.config.populations, "all"]
+        for c in self.config.controllers:
+            out[c] = {}
+            for col in cols:
+                ss = [
+                    s
+                    for s in self.sessions
+                    if s["controller"] == c and (col == "all" or s["population"] == col)
+                ]
+                per = [r for s in ss for r in s["periods"]]
+                late = [r for r in per if r["period"] >= FROM_PERIOD]
+                out[c][col] = {
+                    "sessions": len(ss),
+                    "periods": len(per),
+                    "in_band": _share([r["in_band"] for r in per]),
+                    "in_band_from_3": _share([r["in_band"] for r in late]),
+                    "time_in_band": _share([r["time_in_band"] for r in per]),
+                    "mean_abs_move": _share(
+                        [abs(r["next_level"] - r["level"]) for r in per]  # type: ignore[misc]
+                    ),
+                }
+        return out
+
+    def goal(self) -> dict[str, Any]:
+        """PASS/MISS per adaptive controller: >= 80 % from period 3 on and >= fixed + 10 pp."""
+        fixed = self.summary.get("fixed", {}).get("all", {}).get("in_band_from_3")
+        res: dict[str, Any] = {"share": GOAL_SHARE, "margin_over_fixed": GOAL_MARGIN}
+        for c in ("ada", "rl"):
+            if c not in self.summary:
+                continue
+            v = self.summary[c]["all"]["in_band_from_3"]
+            ok = v is not None and v >= GOAL_SHARE
+            if fixed is not None:
+                ok = ok and v is not None and v >= fixed + GOAL_MARGIN
+            res[c] = {"in_band_from_3": v, "verdict": "PASS" if ok else "MISS"}
+        verdicts = [res[c]["verdict"] for c in ("ada", "rl") if c in res]
+        res["verdict"] = "PASS" if verdicts and all(v == "PASS" for v in verdicts) else "MISS"
+        return res
+
+    def table(self) -> str:
+        cols = [*self.config.populations, "all"]
+        heads = [_SHORT.get(c, c) for c in cols]
+        lines = [
+            "Share of task periods in the optimal-challenge band "
+            f"(|mean challenge| <= BAND unit), overall / from period {FROM_PERIOD} on",
+            f"{'controller':<17}" + "".join(f"{h:>18}" for h in heads),
+        ]
+
+        def pct(v: float | None) -> str:
+            return "  -" if v is None else f"{100 * v:3.0f}"
+
+        for c in self.config.controllers:
+            cells = []
+            for col in cols:
+                s = self.summary[c][col]
+                cells.append(f"{pct(s['in_band']):>5} % / {pct(s['in_band_from_3']):>3} %")
+            lines.append(f"{_ROW_LABELS.get(c, c):<17}" + "".join(f"{x:>18}" for x in cells))
+        n = self.summary[self.config.controllers[0]]["all"]["sessions"]
+        lines.append(
+            f"({n} subjects per controller, {self.config.n_periods} periods of "
+            f"{self.config.period_s:g} s after {self.config.rest_s:g} s rest, seed "
+            f"{self.config.seed}; rl pre-trained on {self.config.rl_pretrain} DifficultyEnv "
+            f"sessions; {self.wall_s:.0f} s wall, {self.workers} workers)"
+        )
+        g = self.goal()
+        for c in ("ada", "rl"):
+            if c in g:
+                v = g[c]["in_band_from_3"]
+                lines.append(
+                    f"goal {c}: >= {100 * GOAL_SHARE:.0f} % of periods from period "
+                    f"{FROM_PERIOD} on and >= fixed + {100 * GOAL_MARGIN:.0f} pp: "
+                    f"{pct(v).strip()} % -> {g[c]['verdict']}"
+                )
+        return "\n".join(lines)
+
+    def to_dict(self) -> dict[str, Any]:
+        cfg = asdict(self.config)
+        return _clean(
+            {
+                "config": cfg,
+                "wall_s": self.wall_s,
+                "workers": self.workers,
+                "summary": self.summary,
+                "goal": self.goal(),
+                "sessions": self.sessions,
+            }
+        )
+
+    def to_json(self, **kw: Any) -> str:
+        return json.dumps(self.to_dict(), allow_nan=False, **kw)
+
+
+def _clean(x: Any) -> Any:
+    """Plain JSON values: NaN/inf -> None, numpy scalars -> Python, tuples -> lists."""
+    if isinstance(x, dict):
+        return {str(k): _clean(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_clean(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return [_clean(v) for v in x.tolist()]
+    if isinstance(x, np.generic):
+        x = x.item()
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+# ---------------------------------------------------------------------- the evaluation
+
+
+def evaluate_loop(
+    populations: Sequence[str] = POPULATIONS,
+    n_subjects: int = 4,
+    controllers: Sequence[str] = CONTROLLERS,
+    *,
+    n_periods: int = 6,
+    rest_s: float = 120.0,
+    period_s: float = 120.0,
+    seed: int = 0,
+    workers: int | None = None,
+    progress: Progress | None = None,
+    rl_pretrain: int = 100,
+) -> LoopResult:
+    """Every seeded subject of every population under every controller (module docstring).
+
+    ``workers`` processes (spawn; default ``os.cpu_count()``; 1 = this process);
+    ``progress(done, total, label, elapsed_s)`` after each session. The result does
+    not depend on ``workers``.
+    """
+    cfg = LoopConfig(
+        populations=tuple(populations),
+        n_subjects=n_subjects,
+        controllers=tuple(controllers),
+        n_periods=n_periods,
+        rest_s=float(rest_s),
+        period_s=float(period_s),
+        seed=seed,
+        rl_pretrain=rl_pretrain,
+    )
+    if workers is None:
+        workers = os.cpu_count() or 1
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    # the expensive (measured) sessions first, so that the pool stays busy
+    tasks = [
+        (pop, i, c, cfg)
+        for c in sorted(cfg.controllers, key=lambda c: c not in ("ada", "rl"))
+        for pop in cfg.populations
+        for i in range(cfg.n_subjects)
+    ]
+    workers = min(workers, len(tasks))
+    t0 = time.perf_counter()
+    results: list[dict[str, Any]] = []
+
+    def done(res: dict[str, Any]) -> None:
+        results.append(res)
+        if progress is not None:
+            label = f"{res['controller']} {res['subject']}"
+            progress(len(results), len(tasks), label, float(res["elapsed_s"]))
+
+    if workers == 1:
+        for task in tasks:
+            done(_worker(task))
+    else:
+        with mp.get_context("spawn").Pool(workers) as pool:
+            for res in pool.imap_unordered(_worker, tasks):
+                done(res)
+    rank = {c: k for k, c in enumerate(cfg.controllers)}
+    pops = {p: k for k, p in enumerate(cfg.populations)}
+    results.sort(key=lambda r: (rank[r["controller"]], pops[r["population"]], r["index"]))
+    return LoopResult(cfg, results, wall_s=time.perf_counter() - t0, workers=workers)
+
+
+# ---------------------------------------------------------------------- command line
+
+
+class _ArgError(ValueError):
+    pass
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # type: ignore[override]
+        raise _ArgError(f"evaluate-loop: {message}")
+
+
+def _csv(choices: Sequence[str]) -> Callable[[str], tuple[str, ...]]:
+    def parse(text: str) -> tuple[str, ...]:
+        items = tuple(x.strip() for x in text.split(",") if x.strip())
+        bad = [x for x in items if x not in choices]
+        if bad or not items:
+            raise argparse.ArgumentTypeError(
+                f"expected a comma-separated list of {', '.join(choices)}, got {text!r}"
+            )
+        return items
+
+    return parse
+
+
+def add_evaluate_loop_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add the ``evaluate-loop`` options to ``parser`` (for ``services.cli``)."""
+    parser.add_argument("--subjects", type=int, default=4, help="subjects per population (4)")
+    parser.add_argument(
+        "--populations",
+        type=_csv(tuple(_ALIASES)),
+        default=POPULATIONS,
+        help="comma-separated: healthy,subacute,chronic (default all three)",
+    )
+    parser.add_argument(
+        "--controllers",
+        type=_csv(CONTROLLERS),
+        default=CONTROLLERS,
+        help="comma-separated: fixed,protocol,ada,rl (default all)",
+    )
+    parser.add_argument("--periods", type=int, default=6, help="task periods (6)")
+    parser.add_argument("--period-s", type=float, default=120.0, help="period length, s (120)")
+    parser.add_argument("--rest-s", type=float, default=120.0, help="rest baseline, s (120)")
+    parser.add_argument("--seed", type=int, default=0, help="seed (0)")
+    parser.add_argument("--workers", type=int, default=None, help="processes (all CPUs)")
+    parser.add_argument(
+        "--rl-pretrain",
+        type=int,
+        default=100,
+        help="DifficultyEnv sessions to pre-train rl on (other subjects; 0 = none; 100)",
+    )
+    parser.add_argument("--json", action="store_true", help="print the result as JSON")
+    return parser
+
+
+def evaluate_loop_main(args: Sequence[str] | argparse.Namespace | None = None) -> int:
+    """``mimics evaluate-loop``: the table (or ``--json``) on stdout, progress on stderr.
+
+    Returns 0 (the goal verdict is printed, not the exit code); bad arguments raise
+    ValueError with a one-line message.
+    """
+    if isinstance(args, argparse.Namespace):
+        ns = args
+    else:
+        parser = add_evaluate_loop_arguments(_Parser(prog="mimics evaluate-loop"))
+        ns = parser.parse_args(list(sys.argv[1:] if args is None else args))
+    if ns.workers is not None and ns.workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {ns.workers}")
+    t0 = time.perf_counter()
+
+    def progress(done: int, total: int, label: str, elapsed: float) -> None:
+        print(
+            f"evaluate-loop: {done}/{total} {label} {elapsed:.1f} s "
+            f"(total {time.perf_counter() - t0:.1f} s)",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    res = evaluate_loop(
+        ns.populations,
+        ns.subjects,
+        ns.controllers,
+        n_periods=ns.periods,
+        rest_s=ns.rest_s,
+        period_s=ns.period_s,
+        seed=ns.seed,
+        workers=ns.workers,
+        progress=progress,
+        rl_pretrain=getattr(ns, "rl_pretrain", 100),
+    )
+    if getattr(ns, "json", False):
+        print(res.to_json(indent=2))
+    else:
+        print(res.table())
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(evaluate_loop_main())

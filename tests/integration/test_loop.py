@@ -1,0 +1,93 @@
+"""The whole loop, end to end: `mimics up` with the bridge, the simulated game and every
+service, one short session per controller, checked from the recording."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from collections import defaultdict
+
+import pytest
+
+from common import messages as m
+from tests.support import REPO, python_env
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+SESSION = {  # a short protocol: 12 s rest, two 12 s task periods (EDA needs >= 10 s)
+    "rest_s": 12, "period_s": 12, "n_periods": 2, "answer_timeout_s": 4, "deadline_s": 5,
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("controller", ["protocol", "ada", "rl"])
+def test_the_loop_closes(controller: str, prefix: str, endpoint: str, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """Events flow; each task period has its three feature families; the estimator
+    classifies; the active controller's commands are applied within the rules; the
+    recording holds every key without seq gaps."""
+    from services.recorder.mcap_reader import read_records
+
+    mcap = tmp_path / "loop.mcap"
+    sets = [f"service.scenario_bridge.{k}={v}" for k, v in SESSION.items()]
+    port = _free_port()
+    sets += [f"service.scenario_bridge.port={port}",
+             f'service.sim_game.url="ws://127.0.0.1:{port}"']  # fmt: skip
+    args = [sys.executable, "-m", "services.cli", "up", "--duration", "90", "--prefix", prefix,
+            "--controller", controller, "--set", f"up.router={json.dumps(endpoint)}",
+            "--set", f"up.record={json.dumps(str(mcap))}", "--set", 'up.monitor=""']  # fmt: skip
+    for s in sets:
+        args += ["--set", s]
+    out = subprocess.run(args, capture_output=True, text=True, timeout=150, env=python_env(),
+                         cwd=REPO)  # fmt: skip
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "session" in out.stderr and "ended" in out.stderr  # the game ended the session
+
+    records, report = read_records(mcap)
+    assert report.complete
+    root = f"{prefix}/s1/"
+    by_key: dict[str, list[m.Message]] = defaultdict(list)
+    for r in records:
+        by_key[r.key.removeprefix(root)].append(m.decode(r.payload))
+    for key in ("game/events", "sim/subject", "raw/physio", "raw/haptic", "features/physio",
+                "features/haptic", "features/performance", "haptics/trial", "state/fusion",
+                "state/compact", "command/difficulty"):  # fmt: skip
+        assert by_key.get(key), f"nothing recorded on {key}"
+
+    # no seq gaps: per key, and per source on command/difficulty (one publisher each)
+    for key, msgs in by_key.items():
+        groups: dict[str, list[int]] = defaultdict(list)
+        for msg in msgs:
+            src = msg.source if isinstance(msg, m.DifficultyCommand) else ""
+            groups[src].append(msg.seq)
+        for src, seqs in groups.items():
+            assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), (key, src, seqs[:20])
+            assert seqs[0] == 0, (key, src)  # from the first message on
+
+    events = by_key["game/events"]
+    starts = [e for e in events if isinstance(e, m.PeriodStart)]
+    assert [(e.period, e.kind) for e in starts] == [(0, "rest"), (1, "task"), (2, "task")]
+    assert any(isinstance(e, m.Spawn) for e in events)
+    assert [e.period for e in events if isinstance(e, m.PreferenceAnswer)] == [1, 2]
+
+    for family in ("physio", "haptic", "performance"):
+        periods = {f.period for f in by_key[f"features/{family}"] if f.window == "period"}
+        assert {1, 2} <= periods, (family, periods)
+    verdicts = [s for s in by_key["state/fusion"] if s.period in (1, 2)]
+    assert len(verdicts) == 2 and all(v.label in ("too_easy", "too_hard") for v in verdicts)
+
+    applied = [e for e in events if isinstance(e, m.DifficultyApplied)]
+    assert [a.period for a in applied] == [1, 2]
+    for a in applied:
+        assert a.source == controller, applied
+        assert 1 <= a.level <= 7 and abs(a.level - a.previous) <= 2
+        assert not a.held, a  # the active controller decided in time
+    if controller == "ada":
+        asked = {v.period: v.difficulty_delta for v in verdicts}
+        assert all(a.level - a.previous in (asked[a.period], 0) for a in applied)

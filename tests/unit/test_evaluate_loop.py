@@ -1,0 +1,105 @@
+"""mimics evaluate-loop: a tiny closed-loop run is well-formed and obeys the bridge's rules."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+
+import pytest
+
+from services.scenario_bridge.evaluate_loop import (
+    CONTROLLERS,
+    LoopConfig,
+    evaluate_loop,
+    evaluate_loop_main,
+)
+
+POPS = ("healthy", "subacute_stroke", "chronic_stroke")
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    return evaluate_loop(
+        POPS,
+        1,
+        CONTROLLERS,
+        n_periods=3,
+        rest_s=20.0,
+        period_s=20.0,
+        seed=1,
+        workers=1,
+        rl_pretrain=5,
+    )
+
+
+def test_well_formed(tiny):
+    assert len(tiny.sessions) == len(POPS) * len(CONTROLLERS)
+    for s in tiny.sessions:
+        assert s["controller"] in CONTROLLERS and s["population"] in POPS
+        assert [r["period"] for r in s["periods"]] == [1, 2, 3]
+        assert s["periods"][0]["level"] == 4
+        for r in s["periods"]:
+            assert isinstance(r["in_band"], bool)
+            assert 0.0 <= r["time_in_band"] <= 1.0
+            assert math.isfinite(r["challenge"])
+            assert r["answer"] in ("harder", "easier", "same")
+    for c in CONTROLLERS:
+        for col in (*POPS, "all"):
+            cell = tiny.summary[c][col]
+            assert 0.0 <= cell["in_band"] <= 1.0
+            assert 0.0 <= cell["in_band_from_3"] <= 1.0
+    # the same subject for every controller
+    for pop in POPS:
+        caps = {s["capability_start"] for s in tiny.sessions if s["population"] == pop}
+        assert len(caps) == 1
+
+
+def test_moves_follow_the_rules(tiny):
+    for s in tiny.sessions:
+        levels = [r["level"] for r in s["periods"]] + [s["periods"][-1]["next_level"]]
+        for a, b in itertools.pairwise(levels):
+            assert 1 <= b <= 7
+            assert abs(b - a) <= 2
+        for r, nxt in zip(s["periods"], s["periods"][1:], strict=False):
+            assert nxt["level"] == r["next_level"]
+        if s["controller"] == "fixed":
+            assert set(levels) == {4}
+        if s["controller"] in ("ada", "rl"):
+            assert all(abs(r["next_level"] - r["level"]) <= 1 for r in s["periods"])
+            assert all(r["valid_variables"] > 0 for r in s["periods"])
+
+
+def test_table_and_json(tiny, capsys):
+    table = tiny.table()
+    for label in ("fixed (level 4)", "protocol", "ada", "rl"):
+        assert label in table
+    for col in ("healthy", "subacute", "chronic", "all"):
+        assert col in table.splitlines()[1]
+    assert "PASS" in table or "MISS" in table
+    text = tiny.to_json()
+    data = json.loads(text, parse_constant=lambda c: pytest.fail(f"non-strict JSON {c}"))
+    assert set(data["summary"]) == set(CONTROLLERS)
+    assert data["goal"]["verdict"] in ("PASS", "MISS")
+
+
+def test_cli_json(capsys):
+    rc = evaluate_loop_main(
+        [
+            "--subjects", "1", "--populations", "healthy", "--controllers", "fixed,protocol",
+            "--periods", "3", "--period-s", "20", "--rest-s", "20", "--workers", "1", "--json",
+        ]
+    )  # fmt: skip
+    assert rc == 0
+    data = json.loads(capsys.readouterr().out)
+    assert set(data["summary"]) == {"fixed", "protocol"}
+    assert list(data["summary"]["fixed"]) == ["healthy", "all"]
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError):
+        LoopConfig(populations=("martian",))
+    with pytest.raises(ValueError):
+        LoopConfig(controllers=("oracle",))
+    with pytest.raises(ValueError):
+        evaluate_loop_main(["--controllers", "oracle"])
