@@ -14,7 +14,6 @@ open.
 
 from __future__ import annotations
 
-import math
 from typing import Annotated, Any, Literal
 
 import msgspec
@@ -83,14 +82,14 @@ class BallSpawned(_Frame, tag="ball_spawned"):
 class BallCaught(_Frame, tag="ball_caught"):
     ball: int
     t: Seconds
-    reaction_time_s: float = math.nan
+    reaction_time_s: float | None = None  # s; null or absent: not measured
 
 
 class BallPlaced(_Frame, tag="ball_placed"):
     ball: int
     t: Seconds
     success: bool
-    error_m: float = math.nan
+    error_m: float | None = None  # m from the basket centre; null or absent: not measured
 
 
 class BallMissed(_Frame, tag="ball_missed"):

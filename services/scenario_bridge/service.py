@@ -149,13 +149,16 @@ class ScenarioBridge(Service):
         elif isinstance(frame, p.BallCaught):
             self._counts["caught"] += 1
             self.events.put(
-                m.Catch(ball=frame.ball, period=period, reaction_time_s=frame.reaction_time_s)
+                m.Catch(ball=frame.ball, period=period, reaction_time_s=_nan(frame.reaction_time_s))
             )
         elif isinstance(frame, p.BallPlaced):
             self._counts["placed"] += int(frame.success)
             self.events.put(
                 m.Place(
-                    ball=frame.ball, period=period, success=frame.success, error_m=frame.error_m
+                    ball=frame.ball,
+                    period=period,
+                    success=frame.success,
+                    error_m=_nan(frame.error_m),
                 )
             )
         elif isinstance(frame, p.BallMissed):
@@ -356,8 +359,8 @@ class ScenarioBridge(Service):
     # -- decisions ----------------------------------------------------------------------
 
     def _apply(self, decision: Decision | None) -> None:
-        if decision is None or self.session is None:
-            return
+        if decision is None or self.session is None or self.done:
+            return  # nothing to decide, or the session is over: the game is told nothing more
         self.decisions += 1
         self.session.set_level(decision.level)
         self.events.put(
@@ -441,3 +444,7 @@ class ScenarioBridge(Service):
         self.server.close()
         with contextlib.suppress(asyncio.TimeoutError):
             await asyncio.wait_for(self.server.wait_closed(), 1.0)
+
+
+def _nan(x: float | None) -> float:
+    return math.nan if x is None else float(x)
