@@ -32,6 +32,7 @@ bench: $(STAMP)
 	$(BIN)/python tests/bench/haptics.py --out bench-results/haptics.json
 	$(BIN)/python tests/bench/estimator.py --out bench-results/estimator.json
 	$(BIN)/python tests/bench/rl.py --out bench-results/rl.json
+	$(BIN)/python tests/bench/loop.py --out bench-results/loop.json
 
 ## model: rebuild the state estimator's packaged default model from simulated subjects
 ## (8 healthy, 8 subacute, 12 chronic; seeded, ~4 min on 2 cores)
