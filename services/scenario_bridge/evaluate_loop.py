@@ -319,6 +319,13 @@ class _Rig:
 # ---------------------------------------------------------------------- controllers
 
 
+def ada_delta(decision: float, total_weight: float) -> int:
+    """The estimator's step, as the online service takes it (``hold_fraction``)."""
+    from services.state_estimator.service import hold_or_step
+
+    return hold_or_step(decision, total_weight)
+
+
 class _Ada:
     """The online estimator's verdict and learning (StateEstimator._classify/_decide/_learn)."""
 
@@ -331,6 +338,9 @@ class _Ada:
         self.vote = hasattr(self.model, "votes") and hasattr(self.model, "weights_")
         self.x: np.ndarray | None = None
         self.learned = 0
+        self.total_weight = (
+            float(np.sum(np.abs(self.model.weights_))) if self.vote else math.nan
+        )
 
     def decide(self, row: Any, level: int) -> tuple[int | None, float]:
         idx = [row.names.index(n) for n in self.names]
@@ -346,7 +356,7 @@ class _Ada:
         if not math.isfinite(decision) or decision == 0.0:
             return None, decision
         self.x = np.where(ok, x, np.nan)
-        delta = 1 if decision > 0 else -1
+        delta = ada_delta(decision, self.total_weight)
         return int(min(LEVELS[1], max(LEVELS[0], level + delta))), decision
 
     def _decide(self, x: np.ndarray, ok: np.ndarray | None) -> float:

@@ -11,7 +11,8 @@ model's variables with the loaded model:
 
 - ``state/<name>``: a ``UserState``: ``too_easy`` (the model says the subject would
   answer "harder") or ``too_hard`` ("easier"), with the decision value, the weighted
-  votes of a vote model, and ``difficulty_delta`` ±1; ``unknown`` with the reason when
+  votes of a vote model, and ``difficulty_delta`` ±1 (0 when a vote is too close to
+  call: :func:`hold_or_step`); ``unknown`` with the reason when
   it cannot classify;
 - ``state/compact``: the few numbers the RL agent observes;
 - ``command/difficulty`` (when ``controller = "ada"``): one level harder or easier,
@@ -75,6 +76,24 @@ def _families_of(names: list[str]) -> set[str]:
     if any(n in PERFORMANCE_NAMES[2:] for n in names):  # difficulty, period: PeriodStart
         need.add("performance")
     return need
+
+
+#: a weighted vote whose |decision| is below this fraction of the summed weights is too close
+#: to call: the controller holds the level instead of stepping (see hold_or_step)
+HOLD_FRACTION = 0.25
+
+
+def hold_or_step(decision: float, total_weight: float, hold: float = HOLD_FRACTION) -> int:
+    """+1 (too easy), −1 (too hard) or 0: hold when a vote is nearly tied.
+
+    Always stepping makes the level bounce between the two neighbours of the subject's
+    best level (the optimal-challenge band is about one level wide); a near-tie of the
+    votes is the estimator saying it does not know. A multivariate model (no weights,
+    ``total_weight`` NaN) always steps.
+    """
+    if math.isfinite(total_weight) and abs(decision) < hold * total_weight:
+        return 0
+    return 1 if decision > 0 else -1
 
 
 class EstimatorSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
@@ -141,6 +160,7 @@ class StateEstimator(Service):
         self.names: list[str] = list(loaded.variables)
         self.method = str(self.meta.get("method", type(self.model).__name__.lower()))
         self.vote = hasattr(self.model, "votes") and hasattr(self.model, "weights_")
+        self.total_weight = float(np.sum(np.abs(self.model.weights_))) if self.vote else math.nan
         self.estimator_name = s.estimator
         self.state_key = self.keys.state(s.estimator)
         self.adaptive = hasattr(self.model, "partial_fit")
@@ -275,7 +295,7 @@ class StateEstimator(Service):
                 ",".join(missing),
             )
         label = CLASSES[1] if decision > 0 else CLASSES[0]
-        delta = 1 if label == "too_easy" else -1
+        delta = hold_or_step(decision, self.total_weight)
         names = self.names if self.vote else []
         vote_values = [float(v) for v in votes] if self.vote else []
         self.state.put(
@@ -303,7 +323,8 @@ class StateEstimator(Service):
                     source="ada",
                     level=level,
                     period=p.period,
-                    reason=f"{self.estimator_name}: {label.replace('_', ' ')} ({decision:+.3g})",
+                    reason=f"{self.estimator_name}: {label.replace('_', ' ')} ({decision:+.3g})"
+                    + ("" if delta else ", too close to call: hold"),
                 )
             )
         if p.answer is not None:  # it came before the verdict

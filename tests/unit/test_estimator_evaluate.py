@@ -503,3 +503,14 @@ def test_train_main_fits_the_whole_dataset_and_saves_a_model(tmp_path: Any) -> N
     )
     with pytest.raises(ValueError, match="directory not found"):
         ev.train_main(bad, out=out)
+
+
+def test_hold_or_step_holds_a_near_tie_of_the_votes():
+    """A vote within 25 % of the summed weights of a tie holds; a multivariate model steps."""
+    import math
+
+    from services.state_estimator.service import hold_or_step
+
+    assert hold_or_step(3.0, 10.0) == 1 and hold_or_step(-3.0, 10.0) == -1
+    assert hold_or_step(2.4, 10.0) == 0 and hold_or_step(-2.4, 10.0) == 0
+    assert hold_or_step(0.01, math.nan) == 1 and hold_or_step(-0.01, math.nan) == -1
