@@ -112,6 +112,11 @@ class Arbiter:
         self._deadline: float = math.inf
         self._decided: bool = True
 
+    @property
+    def awaiting(self) -> bool:
+        """A period's decision window is open and not yet decided."""
+        return self._window is not None and not self._decided
+
     def set_active(self, source: str) -> Decision | None:
         """Switch controller at run time; an open window passes to the new one.
 

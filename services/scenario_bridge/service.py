@@ -69,6 +69,9 @@ class BridgeSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw
     max_step: Annotated[int, msgspec.Meta(ge=1)] = 2
     deadline_s: Annotated[float, msgspec.Meta(gt=0)] = 20.0
     seed: int = 0
+    # after the welcome, before the session's first period: every service's subscription
+    # to game/events must have reached the router, or the rest baseline is cut short
+    start_delay_s: Annotated[float, msgspec.Meta(ge=0, le=60)] = 2.0
     end_when_done: bool = False  # stop the service (exit 0) when the session has ended
 
 
@@ -95,6 +98,7 @@ class ScenarioBridge(Service):
         self._counts = {"balls": 0, "caught": 0, "placed": 0}
         self._task_period: StartPeriodAction | None = None
         self._pending_active: str | None = None
+        self._ending: EndSessionAction | None = None  # held until the last decision is made
         self.server: Server = await serve(self._connection, s.host, s.port)
         sock = next(iter(self.server.sockets))
         self.port = int(sock.getsockname()[1])
@@ -242,7 +246,7 @@ class ScenarioBridge(Service):
         )
         self.session.set_level(self.arbiter.level_)
         self.session_id = secrets.token_hex(8)
-        self.t0 = time.monotonic()
+        self.t0 = time.monotonic() + s.start_delay_s  # the session clock starts after it
         self.done = False
         await self._send(
             p.Welcome(
@@ -286,9 +290,17 @@ class ScenarioBridge(Service):
                     return
                 continue
             t = self._now()
+            if t < 0:
+                continue  # the start delay
             for action in self.session.step(t):
+                if isinstance(action, EndSessionAction) and self.arbiter.awaiting:
+                    self._ending = action  # the last period's decision first
+                    continue
                 await self._act(action)
             self._apply(self.arbiter.tick(t))
+            if self._ending is not None and not self.arbiter.awaiting:
+                ending, self._ending = self._ending, None
+                await self._act(ending)
 
     async def _act(self, action: Any) -> None:
         assert self.session is not None and self.arbiter is not None
