@@ -77,3 +77,102 @@ def machine(packages: tuple[str, ...] = ("eclipse-zenoh", "msgspec", "numpy")) -
         versions=versions,
         loadavg_at_start=[round(x, 2) for x in os.getloadavg()],
     )
+
+
+# ---------------------------------------------------------------------------
+# Worker processes: every case runs in a spawned process, killed by pid on overrun
+# ---------------------------------------------------------------------------
+
+
+class CaseFailed(RuntimeError):
+    """A case that timed out, died or raised in its worker."""
+
+
+def worker_main(conn: Any, module: str, op: str, kwargs: dict[str, Any]) -> None:
+    """The worker's entry: ``module.op(conn, **kwargs)``; an exception goes back as text."""
+    import importlib
+    import traceback
+
+    try:
+        getattr(importlib.import_module(module), op)(conn, **kwargs)
+    except BaseException:
+        with contextlib.suppress(Exception):
+            conn.send({"error": traceback.format_exc()})
+    finally:
+        conn.close()
+
+
+class Worker:
+    """One spawned process running ``module.op``; killed by pid if it overruns.
+
+    ``daemon=False`` for cases that start processes of their own (a daemon may not).
+    """
+
+    def __init__(self, module: str, op: str, *, daemon: bool = True, **kwargs: Any) -> None:
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")
+        self.conn, child = ctx.Pipe()
+        self.proc = ctx.Process(
+            target=worker_main, args=(child, module, op, kwargs), name=f"bench-{op}",
+            daemon=daemon,
+        )  # fmt: skip
+        self.proc.start()
+        child.close()
+
+    def expect(self, what: str, timeout: float) -> Any:
+        import time
+
+        deadline = time.monotonic() + timeout
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0 or not self.conn.poll(left):
+                raise CaseFailed(f"timed out after {timeout:.0f} s waiting for {what!r}")
+            try:
+                msg = self.conn.recv()
+            except EOFError:
+                raise CaseFailed(f"worker died waiting for {what!r}") from None
+            if "error" in msg:
+                raise CaseFailed(msg["error"])
+            if what in msg:
+                return msg[what]
+
+    def send(self, **msg: Any) -> None:
+        with contextlib.suppress(OSError, ValueError):
+            self.conn.send(msg)
+
+    def kill(self) -> None:
+        """SIGKILL the worker (and its process group, when it leads one)."""
+        import signal
+
+        pid = self.proc.pid
+        if self.proc.is_alive() and pid is not None:
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                if os.getpgid(pid) == pid:
+                    os.killpg(pid, signal.SIGKILL)
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+        self.proc.join(5)
+
+    def stop(self, timeout: float = 10.0) -> None:
+        self.proc.join(timeout)
+        if self.proc.is_alive():
+            self.kill()
+        self.conn.close()
+
+
+def run_in_worker(
+    module: str, op: str, timeout: float, *, daemon: bool = True, **kwargs: Any
+) -> dict[str, Any] | None:
+    """Run ``module.op`` in a fresh process and return its ``result`` (None if it failed)."""
+    import sys
+
+    w = Worker(module, op, daemon=daemon, **kwargs)
+    try:
+        return w.expect("result", timeout)  # type: ignore[no-any-return]
+    except CaseFailed as exc:
+        print(f"  ! {op}: {str(exc).strip().splitlines()[-1]}", file=sys.stderr, flush=True)
+        w.kill()
+        return None
+    finally:
+        w.stop()

@@ -19,19 +19,17 @@ import contextlib
 import datetime as dt
 import json
 import math
-import multiprocessing as mp
 import os
-import signal
 import sys
 import threading
 import time
-import traceback
 import uuid
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from benchlib import finite, free_port, machine, median, table
+from benchlib import CaseFailed, finite, free_port, machine, median, run_in_worker, table
+from benchlib import Worker as _Worker
 
 MC_LAM, MC_ALPHA = 0.9, 1.0
 MC_CHECK = (165.0, 215.0)  # mean steps/episode over the first 50 episodes, λ = 0.9, α·8 = 1
@@ -43,75 +41,17 @@ RT_WARMUP = 10  # periods sent (and answered) before the timed ones
 # ---------------------------------------------------------------------------
 
 
-class CaseFailed(RuntimeError):
-    pass
+_MODULE = Path(__file__).stem  # what a spawned worker imports to find its op
 
 
-def worker_main(conn: Any, op: str, kwargs: dict[str, Any]) -> None:
-    try:
-        globals()[op](conn, **kwargs)
-    except BaseException:
-        with contextlib.suppress(Exception):
-            conn.send({"error": traceback.format_exc()})
-    finally:
-        conn.close()
-
-
-class Worker:
-    """One spawned process running ``op``; killed by pid if it overruns."""
-
-    def __init__(self, op: str, **kwargs: Any) -> None:
-        ctx = mp.get_context("spawn")
-        self.conn, child = ctx.Pipe()
-        self.proc = ctx.Process(
-            target=worker_main, args=(child, op, kwargs), name=f"bench-{op}", daemon=True
-        )
-        self.proc.start()
-        child.close()
-
-    def expect(self, what: str, timeout: float) -> Any:
-        deadline = time.monotonic() + timeout
-        while True:
-            left = deadline - time.monotonic()
-            if left <= 0 or not self.conn.poll(left):
-                raise CaseFailed(f"timed out after {timeout:.0f} s waiting for {what!r}")
-            try:
-                msg = self.conn.recv()
-            except EOFError:
-                raise CaseFailed(f"worker died waiting for {what!r}") from None
-            if "error" in msg:
-                raise CaseFailed(msg["error"])
-            if what in msg:
-                return msg[what]
-
-    def send(self, **msg: Any) -> None:
-        with contextlib.suppress(OSError, ValueError):
-            self.conn.send(msg)
-
-    def kill(self) -> None:
-        if self.proc.is_alive() and self.proc.pid is not None:
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(self.proc.pid, signal.SIGKILL)
-        self.proc.join(5)
-
-    def stop(self, timeout: float = 10.0) -> None:
-        self.proc.join(timeout)
-        if self.proc.is_alive():
-            self.kill()
-        self.conn.close()
+def Worker(op: str, **kwargs: Any) -> _Worker:
+    """A spawned process running this module's ``op`` (benchlib.Worker)."""
+    return _Worker(_MODULE, op, daemon=True, **kwargs)
 
 
 def in_worker(op: str, timeout: float, **kwargs: Any) -> dict[str, Any] | None:
-    """Run ``op`` in a fresh process and return its ``result`` (None if it failed)."""
-    w = Worker(op, **kwargs)
-    try:
-        return w.expect("result", timeout)  # type: ignore[no-any-return]
-    except CaseFailed as exc:
-        print(f"  ! {op}: {str(exc).strip().splitlines()[-1]}", file=sys.stderr, flush=True)
-        w.kill()
-        return None
-    finally:
-        w.stop()
+    """Run this module's ``op`` in a fresh process; its ``result`` (None if it failed)."""
+    return run_in_worker(_MODULE, op, timeout, daemon=True, **kwargs)
 
 
 # ---------------------------------------------------------------------------
