@@ -46,7 +46,7 @@ from services.haptics.devices.simulated import SimulatedRobot
 from services.haptics.loop import ControlLoop, LoopBlock
 from services.haptics.parameters import PERIOD_NAMES, period_parameters, to_trial_parameters
 from services.haptics.safety import LimiterSettings
-from services.haptics.trials import RowHistory, Trial, TrialAssembler
+from services.haptics.trials import Trial, TrialAssembler
 from services.haptics.variables import haptic_features, to_feature_vector
 
 log = logging.getLogger("mimics.haptics")
@@ -113,7 +113,6 @@ class Haptics(Service):
             )
         )
         self.assembler = TrialAssembler(info.rate, horizon_s=s.horizon_s)
-        self.history = RowHistory(max(1, round(s.horizon_s * info.rate)))
         self.loop = ControlLoop(
             self.device, self.controller, chunk_n=max(1, round(s.chunk_s * info.rate))
         )
@@ -229,7 +228,7 @@ class Haptics(Service):
                 self._handle(block)
             if s.features:
                 rate = self.device.info.rate
-                while self.history.n / rate >= self.next_sliding_s:
+                while self.assembler.rows.n / rate >= self.next_sliding_s:
                     end = self.next_sliding_s
                     self._publish_window(end - s.sliding_window_s, end, "sliding", -1)
                     self.next_sliding_s += s.sliding_step_s
@@ -244,7 +243,6 @@ class Haptics(Service):
         self.raw.put(to_sample_chunk(chunk, info))
         self.last_t0_ns, self.last_first_sample = block.t0_ns, block.first_sample
         rows = block.data.astype(np.float64)
-        self.history.extend(rows)
         line = block.context.line if block.context is not None else None
         self.assembler.feed(rows, block.events, line)  # type: ignore[arg-type]
         for tr in self.assembler.completed():
@@ -296,7 +294,7 @@ class Haptics(Service):
                 trial=-1,
                 period=period,
                 t_start_ns=self._wall_ns(self.period_start_s),
-                t_end_ns=self._wall_ns(self.history.n / self.device.info.rate),
+                t_end_ns=self._wall_ns(self.assembler.rows.n / self.device.info.rate),
                 success=a.balls > 0 and a.placed == a.balls,
                 names=list(pr.names),
                 values=[v if ok else math.nan for v, ok in zip(pr.values, pr.valid, strict=True)],
@@ -308,7 +306,7 @@ class Haptics(Service):
             return
         rate = self.device.info.rate
         i0, i1 = math.ceil(t0 * rate - 1e-9), math.ceil(t1 * rate - 1e-9)
-        _, data = self.history.get(max(0, i0), i1)
+        _, data = self.assembler.rows.get(max(0, i0), i1)
         if len(data) == 0:
             return
         try:

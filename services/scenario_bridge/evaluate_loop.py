@@ -338,9 +338,7 @@ class _Ada:
         self.vote = hasattr(self.model, "votes") and hasattr(self.model, "weights_")
         self.x: np.ndarray | None = None
         self.learned = 0
-        self.total_weight = (
-            float(np.sum(np.abs(self.model.weights_))) if self.vote else math.nan
-        )
+        self.total_weight = float(np.sum(np.abs(self.model.weights_))) if self.vote else math.nan
 
     def decide(self, row: Any, level: int) -> tuple[int | None, float]:
         idx = [row.names.index(n) for n in self.names]
@@ -362,12 +360,9 @@ class _Ada:
     def _decide(self, x: np.ndarray, ok: np.ndarray | None) -> float:
         if not self.vote:
             return float(np.ravel(self.model.decision_function(x[None, :]))[0])
-        filled = x if ok is None else np.where(ok, x, 0.0)
-        votes = np.asarray(self.model.votes(filled[None, :])[0], dtype=float)
-        votes = votes * np.asarray(self.model.weights_, dtype=float)
-        if ok is not None:
-            votes = np.where(ok, votes, 0.0)
-        return float(votes.sum())
+        from services.state_estimator.fusion import weighted_decision
+
+        return weighted_decision(self.model, x, ok)[0]
 
     def learn(self, answer: str | None) -> None:
         if answer not in ("harder", "easier") or self.x is None:

@@ -84,3 +84,16 @@ class WeightedVote:
 
     def predict(self, X: np.ndarray) -> np.ndarray:
         return self.classes_[(self.decision_function(X) > 0).astype(np.intp)]
+
+
+def weighted_decision(
+    model: WeightedVote, x: np.ndarray, valid: np.ndarray | None = None
+) -> tuple[float, np.ndarray]:
+    """``D = Σ kᵢCᵢ`` for one row and the weighted votes ``kᵢCᵢ``; an invalid variable
+    (``valid[i]`` False) does not vote, so a row with missing families can still be
+    classified with what it has."""
+    filled = x if valid is None else np.where(valid, x, 0.0)
+    votes = np.asarray(model.votes(filled[None, :])[0], dtype=float) * model.weights_
+    if valid is not None:
+        votes = np.where(valid, votes, 0.0)
+    return float(votes.sum()), votes

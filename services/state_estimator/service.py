@@ -42,6 +42,7 @@ import numpy as np
 from common import messages as m
 from common.config import ConfigError
 from common.service import Input, Output, Service
+from services.state_estimator.fusion import weighted_decision
 from services.state_estimator.variables import (
     HAPTIC_NAMES,
     PERFORMANCE_NAMES,
@@ -334,12 +335,7 @@ class StateEstimator(Service):
         """Decision value and the weighted votes kᵢCᵢ (empty for a multivariate model)."""
         if not self.vote:
             return float(np.ravel(self.model.decision_function(x[None, :]))[0]), np.zeros(0)
-        filled = x if ok is None else np.where(ok, x, 0.0)
-        votes = np.asarray(self.model.votes(filled[None, :])[0], dtype=float)
-        votes = votes * np.asarray(self.model.weights_, dtype=float)
-        if ok is not None:
-            votes = np.where(ok, votes, 0.0)  # an invalid variable does not vote
-        return float(votes.sum()), votes
+        return weighted_decision(self.model, x, ok)
 
     def _publish_unknown(self, p: _Period, reason: str) -> None:
         self.unknown += 1

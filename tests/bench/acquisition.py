@@ -16,7 +16,6 @@ import argparse
 import asyncio
 import contextlib
 import datetime as dt
-import json
 import math
 import sys
 import time
@@ -24,7 +23,15 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from benchlib import CaseFailed, finite, free_port, machine, median, run_in_worker, table
+from benchlib import (
+    CaseFailed,
+    free_port,
+    machine,
+    median,
+    run_in_worker,
+    table,
+    write_json,
+)
 from benchlib import Worker as _Worker
 
 DATA = Path(__file__).resolve().parents[3] / "shared" / "data"
@@ -630,8 +637,6 @@ def main(argv: list[str] | None = None) -> int:
     wall = time.monotonic() - started
     print(f"total {wall:.0f} s")
 
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
     doc = dict(
         benchmark="acquisition",
         date=dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
@@ -661,8 +666,7 @@ def main(argv: list[str] | None = None) -> int:
         goals=goals,
         failed_cases=failed,
     )
-    out.write_text(json.dumps(finite(doc), indent=2) + "\n", encoding="utf-8")
-    print(f"wrote {out}")
+    write_json(args.out, doc)
     return 0
 
 

@@ -56,6 +56,17 @@ def finite(obj: Any) -> Any:
     return obj
 
 
+def write_json(path: str | Path, doc: dict[str, Any]) -> Path:
+    """Strict JSON (NaN/inf → null) to ``path``, its directory made; says where."""
+    import json
+
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(finite(doc), indent=2) + "\n", encoding="utf-8")
+    print(f"wrote {out}")
+    return out
+
+
 def machine(packages: tuple[str, ...] = ("eclipse-zenoh", "msgspec", "numpy")) -> dict[str, Any]:
     """What the figures were measured on: CPU, Python, package versions, load."""
     cpu = ""

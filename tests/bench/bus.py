@@ -18,7 +18,6 @@ import contextlib
 import datetime as dt
 import importlib.metadata
 import importlib.util
-import json
 import multiprocessing as mp
 import os
 import re
@@ -35,7 +34,7 @@ from typing import Any
 
 import numpy as np
 import zenoh
-from benchlib import finite, free_port, machine, median, table
+from benchlib import free_port, machine, median, table, write_json
 
 from common import messages as m
 from common.bus import Bus, zenoh_config
@@ -1092,8 +1091,6 @@ def main(argv: list[str] | None = None) -> int:
     wall = time.monotonic() - started
     print(f"total {wall:.0f} s")
 
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
     doc = dict(
         benchmark="bus",
         date=dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
@@ -1116,8 +1113,7 @@ def main(argv: list[str] | None = None) -> int:
         goals=goals,
         failed_cases=failed,
     )
-    out.write_text(json.dumps(finite(doc), indent=2) + "\n", encoding="utf-8")
-    print(f"wrote {out}")
+    write_json(args.out, doc)
     return 0
 
 

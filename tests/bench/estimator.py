@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 from benchlib import Worker as _Worker
-from benchlib import finite, machine, median, run_in_worker, table
+from benchlib import finite, machine, median, run_in_worker, table, write_json
 
 N_VARS = 33  # variables.ALL_NAMES
 P_BASELINE = N_VARS + 1  # KALDA's weights [b, w]; ADIM's extended covariance is (p+1)²
@@ -564,8 +564,6 @@ def main(argv: list[str] | None = None) -> int:
         f"at end {load_end} ({info['nproc']} CPUs)"
     )
 
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
     doc = dict(
         benchmark="estimator",
         date=dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
@@ -601,8 +599,7 @@ def main(argv: list[str] | None = None) -> int:
         goals=goals,
         failed_cases=failed,
     )
-    out.write_text(json.dumps(finite(doc), indent=2) + "\n", encoding="utf-8")
-    print(f"wrote {out}")
+    write_json(args.out, doc)
     return 0
 
 

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
-import json
 import math
 import sys
 import threading
@@ -24,7 +23,7 @@ from typing import Any
 
 import numpy as np
 from benchlib import Worker as _Worker
-from benchlib import finite, machine, median, run_in_worker, table
+from benchlib import machine, median, run_in_worker, table, write_json
 
 RATE = 1000.0
 PERIOD_US = 1e6 / RATE
@@ -603,8 +602,6 @@ def main(argv: list[str] | None = None) -> int:
     wall = time.monotonic() - started
     print(f"total {wall:.0f} s")
 
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
     doc = dict(
         benchmark="haptics",
         date=dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
@@ -629,8 +626,7 @@ def main(argv: list[str] | None = None) -> int:
         goals=goals,
         failed_cases=failed,
     )
-    out.write_text(json.dumps(finite(doc), indent=2) + "\n", encoding="utf-8")
-    print(f"wrote {out}")
+    write_json(args.out, doc)
     return 0
 
 

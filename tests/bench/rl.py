@@ -17,7 +17,6 @@ import argparse
 import asyncio
 import contextlib
 import datetime as dt
-import json
 import math
 import os
 import sys
@@ -28,7 +27,15 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from benchlib import CaseFailed, finite, free_port, machine, median, run_in_worker, table
+from benchlib import (
+    CaseFailed,
+    free_port,
+    machine,
+    median,
+    run_in_worker,
+    table,
+    write_json,
+)
 from benchlib import Worker as _Worker
 
 MC_LAM, MC_ALPHA = 0.9, 1.0
@@ -686,8 +693,6 @@ def main(argv: list[str] | None = None) -> int:
     wall = time.monotonic() - started
     print(f"total {wall:.0f} s")
 
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
     doc = dict(
         benchmark="rl",
         date=dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
@@ -714,8 +719,7 @@ def main(argv: list[str] | None = None) -> int:
         goals=goals,
         failed_cases=failed,
     )
-    out.write_text(json.dumps(finite(doc), indent=2) + "\n", encoding="utf-8")
-    print(f"wrote {out}")
+    write_json(args.out, doc)
     return 0
 
 
