@@ -89,6 +89,7 @@ import numpy as np
 from common.sim.env import Box, Discrete
 from common.sim.subject import AROUSAL_REST, SubjectParams, VirtualSubject, check_levels
 from services.haptics.task import TaskGeometry, ball_speed
+from services.rl_agent.calibration import TargetCalibration
 
 __all__ = [
     "OBSERVATION_NAMES",
@@ -154,6 +155,11 @@ class EnvSettings:
         The observed SCL error is clipped to ``±scl_clip_us``.
     noise : float
         The subject's fluctuation scale (:class:`VirtualSubject`).
+    calibrate : bool
+        Ask the subject "harder or easier?" after every interval and learn their
+        own performance target from the answers
+        (:class:`~services.rl_agent.calibration.TargetCalibration`); the observed
+        and rewarded performance is then rescaled to it. Off: the raw performance.
     """
 
     levels: tuple[int, int] = (1, 10)
@@ -172,6 +178,7 @@ class EnvSettings:
     scl_noise_us: float = 0.1
     scl_clip_us: float = 4.0
     noise: float = 1.0
+    calibrate: bool = False
 
     def __post_init__(self) -> None:
         lo, hi = check_levels(self.levels)
@@ -328,6 +335,7 @@ class DifficultyEnv:
         self.level = s.levels[0]
         self.baseline_us = 0.0
         self._next_ball_s = 0.0
+        self.calibration = TargetCalibration(s.target) if s.calibrate else None
 
     def reference(self, t_s: float) -> float:
         """The SCL reference in force at session time ``t_s``."""
@@ -365,6 +373,8 @@ class DifficultyEnv:
         self.decision = 0
         self.level = start
         self._next_ball_s = float(rng.uniform(0.0, ball_period_s(start, s.handling_s)))
+        if self.calibration is not None:
+            self.calibration.reset()
         obs = observation_from_compact(
             _ENV_COMPACT,
             (start, 100.0 * s.target, 0.0),
@@ -422,12 +432,20 @@ class DifficultyEnv:
         perf = placed / balls if balls else math.nan
         perf_expected = p_sum / balls if balls else math.nan
         ref_played = self.reference(t0)
-        reward = reward_from(perf, scl_rel, ref_played, s)
+        seen, answer, target_subject = perf, None, s.target
+        if self.calibration is not None:
+            # rescaled with what the answers so far say; this interval's answer
+            # counts from the next one on, as online (the answer follows the state)
+            seen = self.calibration.normalise(perf)
+            target_subject = self.calibration.target_
+            answer = subject.answer(rng)
+            self.calibration.update(perf, answer)
+        reward = reward_from(seen, scl_rel, ref_played, s)
         self.decision += 1
         t1 = self.t_session_s
         obs = observation_from_compact(
             _ENV_COMPACT,
-            (level, 100.0 * perf, scl_rel),
+            (level, 100.0 * seen, scl_rel),
             reference=self.reference(t1),
             t_session_s=t1,
             settings=s,
@@ -440,6 +458,9 @@ class DifficultyEnv:
             "caught": caught,
             "placed": placed,
             "perf": perf,
+            "perf_seen": seen,  # the observed, rewarded performance (rescaled: calibrate)
+            "answer": answer,  # calibrate only
+            "target_subject": target_subject,  # the calibrated target it was rescaled with
             "perf_expected": perf_expected,
             "in_band": abs(perf_expected - s.target) <= s.band,
             "scl_rel": scl_rel,

@@ -15,9 +15,20 @@ logged and gives neither learning nor a command. Only this station's
 ``state/compact`` is subscribed (the key carries the station), so another station's
 states never reach it.
 
-``control/rl_agent`` (a zenoh query carrying a ``ControlRequest``) shows the statistics and a policy
-snapshot, and takes ``learning = on|off``, ``reset = weights|traces``,
-``save = PATH`` and ``load = PATH``.
+**The subject's own target** (``calibrate = true``, the default for the performance
+task): the subject's answers to the preference question (``PreferenceAnswer`` on
+``game/events``) calibrate their own performance target
+(:class:`~services.rl_agent.calibration.TargetCalibration`), and the observed and
+rewarded performance is rescaled to it, so that ``target`` means this person's optimal
+challenge, whatever their impairment. The state of period ``p`` is rescaled with the
+answers of the periods before ``p`` (the answer of ``p`` usually arrives after its
+state); an answer whose period's state has not come yet waits for it. With no answers
+the rescaling is the identity. A new session (``max_gap_s``) or ``reset = weights``
+forgets the subject.
+
+``control/rl_agent`` (a zenoh query carrying a ``ControlRequest``) shows the statistics, a
+policy snapshot and the calibrated ``target_subject``, and takes ``learning = on|off``,
+``reset = weights|traces``, ``save = PATH`` and ``load = PATH``.
 """
 
 from __future__ import annotations
@@ -34,6 +45,7 @@ from common import messages as m
 from common.config import ConfigError
 from common.service import Input, Output, Service
 from services.rl_agent.agent import LambdaAgent
+from services.rl_agent.calibration import TargetCalibration
 from services.rl_agent.env import EnvSettings, observation_from_compact, reference_at, reward_from
 from services.rl_agent.policies import make_difficulty_agent
 
@@ -55,7 +67,9 @@ class RlSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_onl
     perf_weight: Annotated[float, msgspec.Meta(ge=0)] = 1.0  # 0 with task = "scl": SCL only
     scl_weight: Annotated[float, msgspec.Meta(ge=0)] = 0.0  # 0: performance only
     scl_scale_us: Annotated[float, msgspec.Meta(gt=0)] = 1.0
-    levels: tuple[int, int] = (1, 10)
+    levels: tuple[int, int] = (1, 7)  # the simulated game's; set to the game's levels
+    # learn the subject's own performance target from their answers (game/events)
+    calibrate: bool = True
     decision_s: Annotated[float, msgspec.Meta(gt=0)] = 120.0  # a period: for the time input
     decisions: Annotated[int, msgspec.Meta(ge=1)] = 6  # per session: for the time input
     learning: bool = True
@@ -92,6 +106,7 @@ class RlAgent(Service):
     Settings = RlSettings
 
     compact = Input("state/compact", m.CompactState, delivery="fifo")
+    events = Input("game/events", m.GameEvent, delivery="fifo")
     command = Output("command/difficulty", m.DifficultyCommand)
 
     async def start(self) -> None:
@@ -113,6 +128,11 @@ class RlAgent(Service):
         self.reward_sum = 0.0
         self.rewards = 0
         self.last_reward = math.nan
+        self.calibration = (
+            TargetCalibration(s.target) if s.calibrate and s.task == "performance" else None
+        )
+        self._perf: dict[int, float] = {}  # raw caught-and-placed fraction by period
+        self._answers: dict[int, str] = {}  # answers waiting for their period's state
         log.info(
             "rl agent: Sarsa(λ) for %s, target %.2f ± %.2f%s, learning %s",
             s.task,
@@ -130,10 +150,18 @@ class RlAgent(Service):
             self.in_episode = False  # a long silence: a new session, no learning across it
             self.agent.reset_traces()
             self.t0 = now  # and its clock (time input, reference schedule) starts again
+            self._forget_subject()
         t_session = now - self.t0
         ref = reference_at(self.env_settings.reference, t_session)
+        names, values = list(cs.names), [float(v) for v in cs.values]
+        raw_perf = math.nan
+        if self.calibration is not None and "caught_placed_pct" in names:
+            i = names.index("caught_placed_pct")
+            raw_perf = values[i] / 100.0
+            if math.isfinite(raw_perf) and 0.0 <= raw_perf <= 1.0:
+                values[i] = 100.0 * self.calibration.normalise(raw_perf)
         obs = observation_from_compact(
-            cs.names, cs.values, reference=ref, t_session_s=t_session, settings=self.env_settings
+            names, values, reference=ref, t_session_s=t_session, settings=self.env_settings
         )
         if obs is None:
             self.rejected += 1
@@ -147,6 +175,9 @@ class RlAgent(Service):
             return
         self.last_at = now
         row = dict(zip(cs.names, cs.values, strict=True))
+        if self.calibration is not None:
+            self._perf[cs.period] = raw_perf
+            self._calibrate(cs.period)
         if not self.in_episode or (self.agent.learning and not self.learning_episode):
             # an episode begins (first state, after a gap, or learning just switched on)
             if self.agent.learning:
@@ -182,6 +213,36 @@ class RlAgent(Service):
         )
         self.decisions += 1
 
+    async def on_events(self, event: m.GameEvent) -> None:
+        if not isinstance(event, m.PreferenceAnswer) or self.calibration is None:
+            return
+        self._answers[event.period] = event.answer
+        self._calibrate(event.period)
+
+    def _calibrate(self, period: int) -> None:
+        """Learn from the answer of ``period`` once its state (its performance) is known."""
+        if self.calibration is None or period not in self._answers or period not in self._perf:
+            return
+        answer = self._answers.pop(period)
+        before = self.calibration.target_
+        self.calibration.update(self._perf.pop(period), answer)
+        log.info(
+            "rl agent: period %d answered %s: subject's target %.2f -> %.2f",
+            period,
+            answer,
+            before,
+            self.calibration.target_,
+        )
+        for store in (self._answers, self._perf):
+            for old in [k for k in store if k < period - 10]:
+                del store[old]  # an answer whose state never came, or the reverse
+
+    def _forget_subject(self) -> None:
+        if self.calibration is not None:
+            self.calibration.reset()
+        self._perf.clear()
+        self._answers.clear()
+
     # -- control --------------------------------------------------------------------
 
     def control_get(self) -> dict[str, str]:
@@ -196,6 +257,9 @@ class RlAgent(Service):
             "mean_reward": f"{mean_r:.3f}",
             "last_reward": f"{self.last_reward:.3f}",
             "policy": self._policy_snapshot(),
+            "target_subject": (
+                "off" if self.calibration is None else f"{self.calibration.target_:.3f}"
+            ),
         }
 
     def _policy_snapshot(self) -> str:
@@ -217,6 +281,7 @@ class RlAgent(Service):
                 self.agent = make_difficulty_agent(self.settings.seed, task=self.settings.task)
                 self.agent.learning = learning
                 self.in_episode = False
+                self._forget_subject()
             elif value == "traces":
                 self.agent.reset_traces()
             else:

@@ -150,6 +150,7 @@ class LoopConfig:
     period_s: float = 120.0
     seed: int = 0
     rl_pretrain: int = 100
+    rl_calibrate: bool = True
     robot_rate: float = 200.0
     amp_rate: float = 256.0
     step_s: float = 0.125
@@ -206,124 +207,14 @@ def _subject_params(population: str, seed: int, index: int) -> Any:
     )
 
 
-# ---------------------------------------------------------------------- measurements
-
-
-class _Rig:
-    """The simulated amplifier + robot + real feature cores (the loop of simulate_subject)."""
-
-    def __init__(self, game: Any, cfg: LoopConfig, ss_amp: Any, ss_robot: Any) -> None:
-        from services.acquisition.devices.simulated import SimulatedAmplifier
-        from services.acquisition.features import PhysioFeatureExtractor
-        from services.haptics.controller import AssistanceController, ControllerSettings
-        from services.haptics.devices.simulated import SimulatedRobot
-        from services.haptics.safety import LimiterSettings
-        from services.haptics.trials import TrialAssembler
-        from services.sim_game.game import level_spec
-
-        self.game, self.subject, self.cfg = game, game.subject, cfg
-        self.frames: list[Any] = []
-        self.level_spec = level_spec
-        self.dt = cfg.step_s
-        total_s = cfg.rest_s + cfg.n_periods * cfg.period_s
-        self.amp = SimulatedAmplifier(
-            rate=cfg.amp_rate, seed=int(ss_amp.generate_state(1)[0]), chunk_s=self.dt
-        )
-        self.amp.start(start_ns=0)
-        self.ext = PhysioFeatureExtractor(
-            rate=cfg.amp_rate,
-            channels={"ECG": 0, "EDA": 1, "RSP": 2, "TEMP": 3},
-            horizon_s=total_s + 10,
-        )
-        rate = cfg.robot_rate
-        self.rate = rate
-        self.robot = SimulatedRobot(
-            rate=rate,
-            seed=int(ss_robot.generate_state(1)[0]),
-            level=level_spec(START_LEVEL, LEVELS).task_level,
-            max_dt_s=1.0 / rate,
-        )
-        self.robot.start(start_ns=0)
-        self.ctl = AssistanceController(
-            ControllerSettings(
-                modes=(),
-                limiter=LimiterSettings(period=1.0 / rate, stale_timeout=max(0.01, 2.5 / rate)),
-            )
-        )
-        self.asm = TrialAssembler(rate, horizon_s=max(60.0, 2 * cfg.period_s))
-        self.ticks_per_step = round(rate * self.dt)
-        self.k = 0
-        self.step_no = 0
-        self.rest_fv: Any = None
-
-    def _advance(self, with_robot: bool) -> float:
-        lat = self.subject.latent()
-        self.amp.set_latent(lat)
-        if with_robot:
-            self.robot.set_latent(lat)
-        self.step_no += 1
-        now = self.step_no * self.dt
-        self.frames.extend(self.game.step(now))
-        for ch in self.amp.read(now_ns=round(now * 1e9)):
-            self.ext(ch.data, ch.first_sample)
-        return now
-
-    def rest(self, n_steps: int) -> None:
-        from services.acquisition.features import to_feature_vector
-
-        t = 0.0
-        for _ in range(n_steps):
-            t = self._advance(False)
-        self.rest_fv = to_feature_vector(self.ext.window(0.0, t), window="rest", t0_ns=0, period=0)
-
-    def period(self, p: int, level: int, n_steps: int, on_step: Callable[[], None]) -> Any:
-        """Play period ``p`` at ``level``; its haptic and physio FeatureVectors."""
-        from services.acquisition.features import to_feature_vector
-        from services.haptics.loop import context_of
-        from services.haptics.variables import haptic_features
-        from services.haptics.variables import to_feature_vector as haptic_vector
-
-        robot, ctl, asm, rate = self.robot, self.ctl, self.asm, self.rate
-        robot.set_level(float(self.level_spec(level, LEVELS).task_level))
-        asm.new_period(p)
-        t0 = self.step_no * self.dt
-        t = t0
-        self.frames = []
-        blocks: list[np.ndarray] = []
-        for _ in range(n_steps):
-            t = self._advance(True)
-            block = np.empty((self.ticks_per_step, robot.info.n_channels))
-            events: list[Any] = []
-            ctx = None
-            for i in range(self.ticks_per_step):
-                self.k += 1
-                row = robot.tick(self.k)
-                ctx = context_of(robot)
-                robot.command(ctl.step(self.k / rate, row, ctx))
-                block[i] = row
-                ev = robot.drain_events()
-                if ev:
-                    events.extend(ev)
-            asm.feed(block, events, ctx.line if ctx is not None else None)
-            asm.completed()
-            blocks.append(block)
-            on_step()
-        physio_fv = to_feature_vector(self.ext.window(t0, t), window="period", t0_ns=0, period=p)
-        hres = haptic_features(np.concatenate(blocks), rate)
-        haptic_fv = haptic_vector(
-            hres, window="period", t_start_ns=round(t0 * 1e9), t_end_ns=round(t * 1e9), period=p
-        )
-        return physio_fv, haptic_fv
-
-
 # ---------------------------------------------------------------------- controllers
 
 
-def ada_delta(decision: float, total_weight: float) -> int:
-    """The estimator's step, as the online service takes it (``hold_fraction``)."""
+def ada_delta(decision: float, total_weight: float, soft: float | None = None) -> int:
+    """The estimator's step, as the online service takes it (``hold_or_step``)."""
     from services.state_estimator.service import hold_or_step
 
-    return hold_or_step(decision, total_weight)
+    return hold_or_step(decision, total_weight, soft=soft)
 
 
 class _Ada:
@@ -337,6 +228,7 @@ class _Ada:
         self.names = list(loaded.variables or ())
         self.vote = hasattr(self.model, "votes") and hasattr(self.model, "weights_")
         self.x: np.ndarray | None = None
+        self.soft = math.nan
         self.learned = 0
         self.total_weight = float(np.sum(np.abs(self.model.weights_))) if self.vote else math.nan
 
@@ -346,23 +238,29 @@ class _Ada:
         ok = row.valid[idx] & np.isfinite(x)
         self.x = None
         decision = math.nan
+        soft: float | None = None
         try:
             if ok.all() or (self.vote and ok.any()):
-                decision = self._decide(x, None if ok.all() else ok)
+                decision, soft = self._decide(x, None if ok.all() else ok)
         except ValueError:
             decision = math.nan
+        self.soft = math.nan if soft is None else soft
         if not math.isfinite(decision) or decision == 0.0:
             return None, decision
         self.x = np.where(ok, x, np.nan)
-        delta = ada_delta(decision, self.total_weight)
+        delta = ada_delta(decision, self.total_weight, soft)
         return int(min(LEVELS[1], max(LEVELS[0], level + delta))), decision
 
-    def _decide(self, x: np.ndarray, ok: np.ndarray | None) -> float:
+    def _decide(self, x: np.ndarray, ok: np.ndarray | None) -> tuple[float, float | None]:
+        """The hard decision and (a vote) the soft one."""
         if not self.vote:
-            return float(np.ravel(self.model.decision_function(x[None, :]))[0])
+            return float(np.ravel(self.model.decision_function(x[None, :]))[0]), None
         from services.state_estimator.fusion import weighted_decision
 
-        return weighted_decision(self.model, x, ok)[0]
+        return (
+            weighted_decision(self.model, x, ok)[0],
+            weighted_decision(self.model, x, ok, soft=True)[0],
+        )
 
     def learn(self, answer: str | None) -> None:
         if answer not in ("harder", "easier") or self.x is None:
@@ -391,7 +289,12 @@ def _rl_env_settings(cfg: LoopConfig) -> Any:
 
 @lru_cache(maxsize=8)
 def _pretrained_agent(
-    population: str, seed: int, n_sessions: int, period_s: float, n_periods: int
+    population: str,
+    seed: int,
+    n_sessions: int,
+    period_s: float,
+    n_periods: int,
+    calibrate: bool = True,
 ) -> Any:
     """An agent pre-trained on DifficultyEnv with other subjects of ``population``."""
     from common.sim.subject import SubjectParams
@@ -411,6 +314,7 @@ def _pretrained_agent(
         start_level=START_LEVEL,
         target=base.target,
         band=base.band,
+        calibrate=calibrate,
     )
     root = np.random.SeedSequence(int(seed), spawn_key=(POPULATIONS.index(population), 10**6))
     subs = root.spawn(_PRETRAIN_SUBJECTS)
@@ -433,24 +337,39 @@ def _pretrained_agent(
 
 
 class _Rl:
-    """RlAgent.on_compact without the bus."""
+    """RlAgent.on_compact (and on_answer) without the bus."""
 
     def __init__(self, cfg: LoopConfig, population: str, seed: int) -> None:
+        from services.rl_agent.calibration import TargetCalibration
+
         self.env = _rl_env_settings(cfg)
         self.agent = copy.deepcopy(
-            _pretrained_agent(population, seed, cfg.rl_pretrain, float(cfg.period_s), cfg.n_periods)
+            _pretrained_agent(
+                population,
+                seed,
+                cfg.rl_pretrain,
+                float(cfg.period_s),
+                cfg.n_periods,
+                cfg.rl_calibrate,
+            )
         )
         self.agent.learning = True
         self.in_episode = False
         self.prev_ref = 0.0
         self.rewards: list[float] = []
+        self.calibration = TargetCalibration(self.env.target) if cfg.rl_calibrate else None
+        self.perf = math.nan
 
     def decide(self, row: Any, level: int, t_session_s: float) -> int | None:
         from services.rl_agent.env import observation_from_compact, reference_at, reward_from
 
         ref = reference_at(self.env.reference, t_session_s)
         names = ("difficulty", "caught_placed_pct", "d_scl_mean_us")
-        values = (float(level), row["caught_placed_pct"], row["d_scl_mean_us"])
+        perf_pct = float(row["caught_placed_pct"])
+        self.perf = perf_pct / 100.0
+        if self.calibration is not None:
+            perf_pct = 100.0 * self.calibration.normalise(self.perf)
+        values = (float(level), perf_pct, row["d_scl_mean_us"])
         obs = observation_from_compact(
             names, values, reference=ref, t_session_s=t_session_s, settings=self.env
         )
@@ -467,13 +386,21 @@ class _Rl:
         lo, hi = self.env.levels
         return int(min(hi, max(lo, level + int(action) - 1)))
 
+    def learn_answer(self, answer: str | None) -> None:
+        """The period's answer after the decision (as online: the answer follows the state)."""
+        if self.calibration is not None:
+            self.calibration.update(self.perf, answer)
+
+    @property
+    def target_subject(self) -> float:
+        return math.nan if self.calibration is None else self.calibration.target_
+
 
 # ---------------------------------------------------------------------- one session
 
 
 def run_session(population: str, index: int, controller: str, cfg: LoopConfig) -> dict[str, Any]:
     """One subject, one controller: the session's levels, decisions and in-band truth."""
-    from common.sim.subject import BAND
     from services.scenario_bridge import protocol as fr
     from services.scenario_bridge.arbitration import Arbiter, ArbitrationSettings
     from services.scenario_bridge.session import (
@@ -484,7 +411,8 @@ def run_session(population: str, index: int, controller: str, cfg: LoopConfig) -
         StartPeriodAction,
     )
     from services.sim_game.game import SimGame
-    from services.state_estimator.variables import Performance, period_variables
+    from services.sim_game.station import SimStation, StationSettings
+    from services.state_estimator.variables import period_variables
 
     t_wall = time.perf_counter()
     population = _ALIASES[population]
@@ -498,7 +426,15 @@ def run_session(population: str, index: int, controller: str, cfg: LoopConfig) -
     game.on_frame(fr.SetDifficulty(level=START_LEVEL), 0.0)
     capability_start = float(subject.capability)
     measured = controller in ("ada", "rl")
-    rig = _Rig(game, cfg, ss_amp, ss_robot) if measured else None
+    station = SimStation(
+        game,
+        horizon_s=cfg.rest_s + cfg.n_periods * cfg.period_s,
+        seeds=(int(ss_amp.generate_state(1)[0]), int(ss_robot.generate_state(1)[0])),
+        start_level=START_LEVEL,
+        settings=StationSettings(
+            robot_rate=cfg.robot_rate, amp_rate=cfg.amp_rate, step_s=cfg.step_s, measure=measured
+        ),
+    )
     ada = _Ada() if controller == "ada" else None
     rl = _Rl(cfg, population, cfg.seed) if controller == "rl" else None
 
@@ -522,69 +458,25 @@ def run_session(population: str, index: int, controller: str, cfg: LoopConfig) -
             start_level=START_LEVEL,
         )
     )
-    dt = cfg.step_s
-    n_rest = round(cfg.rest_s / dt)
-    n_task = round(cfg.period_s / dt)
-    unit = subject.unit
     periods: list[dict[str, Any]] = []
-    t = 0.0
-    step_no = 0
     actions = session.step(0.0)
     first_task_t: float | None = None
     while True:
         start = next((a for a in actions if isinstance(a, StartPeriodAction)), None)
         if any(isinstance(a, EndSessionAction) for a in actions) or start is None:
             break
-        game.on_frame(
-            fr.StartPeriod(
-                period=start.period, kind=start.kind, duration_s=start.duration_s, level=start.level
-            ),
-            t,
-        )
         if start.kind == "rest":
-            if rig is not None:
-                rig.rest(n_rest)
-            else:
-                for _ in range(n_rest):
-                    step_no += 1
-                    game.step(step_no * dt)
-            step_no += 0 if rig is None else n_rest
-            t = step_no * dt
-            game.on_frame(fr.EndPeriod(period=start.period), t)
-            actions = session.step(t)
+            station.rest(start.period, start.duration_s)
+            actions = session.step(station.t)
             continue
         p, level = start.period, start.level
         if first_task_t is None:
-            first_task_t = t
-        acc = {"ch": 0.0, "inb": 0, "n": 0}
-
-        def on_step(acc: dict[str, Any] = acc) -> None:
-            c = subject.challenge
-            acc["ch"] += c
-            acc["inb"] += abs(c / unit) <= BAND
-            acc["n"] += 1
-
-        physio_fv = haptic_fv = None
-        if rig is not None:
-            physio_fv, haptic_fv = rig.period(p, level, n_task, on_step)
-            frames = rig.frames
-            step_no += n_task
-        else:
-            frames = []
-            for _ in range(n_task):
-                step_no += 1
-                frames.extend(game.step(step_no * dt))
-                on_step()
-        t = step_no * dt
-        # the game's performance, counted from its frames as the bridge does
-        balls = sum(isinstance(f, fr.BallSpawned) for f in frames)
-        caught = sum(isinstance(f, fr.BallCaught) for f in frames)
-        placed = sum(isinstance(f, fr.BallPlaced) and f.success for f in frames)
-        caught, placed = min(caught, balls), min(placed, min(caught, balls))
-        game.on_frame(fr.EndPeriod(period=p), t)
+            first_task_t = station.t
+        m = station.task(p, level, start.duration_s)
+        t = station.t
         actions = session.step(t)
         assert any(isinstance(a, AskAction) for a in actions)
-        replies = game.on_frame(fr.AskPreference(period=p), t)
+        replies = station.send(fr.AskPreference(period=p))
         answer = next((f.answer for f in replies if isinstance(f, fr.Answer)), None)
         if answer is not None:
             session.on_answer(p, answer, t)
@@ -592,26 +484,25 @@ def run_session(population: str, index: int, controller: str, cfg: LoopConfig) -
         proposed: int | None = None
         extra: dict[str, Any] = {}
         row = None
-        if rig is not None:
-            perf = Performance.from_counts(
-                difficulty=level, period=p, balls=balls, caught=caught, placed=placed
-            )
-            row = period_variables(physio_fv, rig.rest_fv, haptic_fv, perf)
+        if measured:
+            row = period_variables(m.physio, station.rest_features, m.haptic, m.performance())
         if controller == "protocol":
             proposed = session.proposed_level_
         elif controller == "ada" and ada is not None and row is not None:
             proposed, extra["decision"] = ada.decide(row, level)
+            extra["soft_decision"] = ada.soft
             ada.learn(answer)
         elif controller == "rl" and rl is not None and row is not None:
-            proposed = rl.decide(row, level, t - cfg.period_s - (first_task_t or 0.0))
+            proposed = rl.decide(row, level, t - cfg.period_s - first_task_t)
+            extra["target_subject"] = rl.target_subject
+            rl.learn_answer(answer)
         if decision is None and proposed is not None:
             decision = arbiter.offer(controller, int(proposed), p, t, controller)
         if decision is None:
             decision = arbiter.tick(t + _DEADLINE_S + 1.0)
         assert decision is not None
         session.set_level(decision.level)
-        game.on_frame(fr.SetDifficulty(level=decision.level, source=controller), t)
-        mean_ch = acc["ch"] / max(acc["n"], 1)
+        station.send(fr.SetDifficulty(level=decision.level, source=controller))
         rec: dict[str, Any] = {
             "period": p,
             "level": level,
@@ -619,11 +510,11 @@ def run_session(population: str, index: int, controller: str, cfg: LoopConfig) -
             "held": bool(decision.held),
             "proposed": proposed,
             "answer": answer,
-            "challenge": mean_ch,
-            "in_band": bool(abs(mean_ch / unit) <= BAND),
-            "time_in_band": acc["inb"] / max(acc["n"], 1),
-            "balls": balls,
-            "caught_placed_pct": 100.0 * placed / balls if balls else None,
+            "challenge": m.challenge,
+            "in_band": m.in_band,
+            "time_in_band": m.time_in_band,
+            "balls": m.balls,
+            "caught_placed_pct": 100.0 * m.placed / m.balls if m.balls else None,
         }
         if row is not None:
             rec["d_scl_mean_us"] = row["d_scl_mean_us"]

@@ -10,11 +10,12 @@ unicode arrays, plus ``format`` (``"mimics-estimator-dataset"``) and ``version``
 
 Simulated data collection (:func:`simulate_dataset`)
 ----------------------------------------------------
-Each virtual subject (:mod:`common.sim.subject`) goes through the protocol of the
-data-collection sessions, in simulated time, faster than real time and without the
-network, through the simulated devices and the real feature cores:
+Each virtual subject (:mod:`common.sim.subject`) is the player of the simulated
+ball game (:class:`~services.sim_game.game.SimGame`, levels 1..7 as in ``mimics
+up``) and goes through the protocol of the data-collection sessions, in simulated
+time, faster than real time and without the network:
 
-1. a rest baseline of ``rest_s`` (2 min) at the starting level, resting;
+1. a rest baseline of ``rest_s`` (2 min), resting;
 2. ``n_periods`` (6) task periods of ``period_s`` (2 min). After each, the subject
    answers "harder or easier?". "Same" is not offered: the answer is drawn from the
    subject's answer probabilities conditioned on not "same" (exactly what
@@ -22,37 +23,21 @@ network, through the simulated devices and the real feature cores:
    "same" gives, without the loop);
 3. the difficulty then moves 1 or 2 levels (equally likely) in the answered
    direction, within a range of 7 consecutive levels around the starting level:
-   ``[start - 3, start + 3]``, shifted to fit inside the game's levels (1..10);
-   at an edge of the range it moves less, or stays.
+   ``[start - 3, start + 3]``, shifted to fit inside the game's levels (with the
+   game's 7 levels, all of them); at an edge of the range it moves less, or stays.
 
 The starting level (``start_level=None``) is the subject's capability at the
 start, rounded, plus -1, 0 or +1 at random: near the optimal-challenge band, so
 that both answers occur.
 
-Every ``step_s`` (0.125 s) of simulated time the subject is advanced and its
-latent state given to the :class:`~services.acquisition.devices.simulated.SimulatedAmplifier`
-(256 Hz, ECG/EDA/RSP/TEMP, read with an explicit clock ``read(now_ns)``, chunks of
-``step_s``) and to the :class:`~services.haptics.devices.simulated.SimulatedRobot`.
-The amplifier's chunks feed a :class:`~services.acquisition.features.PhysioFeatureExtractor`
-whose ``window`` gives the rest and period features as the live service does. The
-robot plays its own scripted ball task at the period's level (from the next ball
-on), ticked with an :class:`~services.haptics.controller.AssistanceController`
-(``adaptive=False`` by default: data collection measures the subject, not the
-assistance; ``True`` switches the adaptive mode on); its rows and task events go
-through a :class:`~services.haptics.trials.TrialAssembler` (balls/caught/placed per
-period, as the haptics service counts them at ``PeriodEnd``) and the period's rows
-through :func:`~services.haptics.variables.haptic_features`. The robot only runs
-during the task periods (nothing to play at rest).
-
-Robot rate: the robot is the bottleneck at 1 kHz (~45 µs a tick in Python), so
-datasets run it at ``robot_rate=200`` Hz with one integration step per tick
-(``max_dt_s = 1/rate``). Measured over 120 s of the scripted task (seed 3):
-healthy level 3: 34 balls, 34 caught, 33 placed at both 1 kHz and 200 Hz;
-healthy level 7: 42/41/41 at 1 kHz, 41/41/41 at 200 Hz; impairment 0.5 level 3:
-26/25/25 at both; impairment 0.5 level 7: 38/21/21 at 1 kHz, 37/22/21 at 200 Hz:
-the arm stays stable and catches comparably, ~5x faster. The haptic variables are
-computed at the rate they were sampled at, so frequencies and accelerations of a
-200 Hz dataset are not those of a 1 kHz recording to the last digit.
+The measurements are those of the running station, made by a
+:class:`~services.sim_game.station.SimStation`: the simulated amplifier and robot
+express the player, the real feature cores give the rest and period features as
+the live services do, and the performance variables are the game's balls (spawned,
+caught, placed successfully), which is what the online estimator uses
+(``features/performance`` from the bridge). A model trained on these rows is
+trained on what it will see in the loop. The robot's rate and its equivalence with
+1 kHz are described there.
 
 ``challenge`` is the subject's latent challenge (difficulty minus capability,
 levels) averaged over the period: ground truth for research, NaN for recordings.
@@ -78,6 +63,7 @@ from typing import Any
 
 import numpy as np
 
+from services.scenario_bridge.protocol import SetDifficulty
 from services.state_estimator.variables import (
     ALL_NAMES,
     Performance,
@@ -295,7 +281,7 @@ class SimConfig:
     robot_rate: float = 200.0
     amp_rate: float = 256.0
     step_s: float = 0.125
-    levels: tuple[int, int] = (1, 10)
+    levels: tuple[int, int] = (1, 7)  # the game's levels (services.sim_game.game.LEVELS)
 
     def __post_init__(self) -> None:
         pop = POPULATION_ALIASES.get(self.population)
@@ -346,20 +332,17 @@ def _subject_seeds(seed: int, index: int) -> list[np.random.SeedSequence]:
 def simulate_subject(index: int, config: SimConfig) -> dict[str, Any]:
     """One virtual subject through the protocol; the rows as plain arrays.
 
+    The subject is the player of a :class:`~services.sim_game.game.SimGame` on
+    ``config.levels`` and is measured by a :class:`~services.sim_game.station.SimStation`
+    (the amplifier, the robot and the real cores, as in ``mimics up``).
+
     Returns a dict with ``X`` (n_periods, 33), ``y``, ``subject``, ``population``,
     ``period``, ``difficulty``, ``challenge`` and ``elapsed_s`` (wall-clock).
     Deterministic for ``(config.seed, index)``.
     """
-    from common.sim.subject import SubjectParams, VirtualSubject
-    from services.acquisition.devices.simulated import SimulatedAmplifier
-    from services.acquisition.features import PhysioFeatureExtractor, to_feature_vector
-    from services.haptics.controller import AssistanceController, ControllerSettings
-    from services.haptics.devices.simulated import SimulatedRobot
-    from services.haptics.loop import context_of
-    from services.haptics.safety import LimiterSettings
-    from services.haptics.trials import TrialAssembler
-    from services.haptics.variables import haptic_features
-    from services.haptics.variables import to_feature_vector as haptic_vector
+    from common.sim.subject import SubjectParams
+    from services.sim_game.game import SimGame
+    from services.sim_game.station import SimStation, StationSettings
 
     t_wall = time.perf_counter()
     c = config
@@ -369,119 +352,39 @@ def simulate_subject(index: int, config: SimConfig) -> dict[str, Any]:
     params = SubjectParams.sample(
         c.population, seed=int(ss_params.generate_state(1)[0]), levels=c.levels, subject=name
     )
-    subject = VirtualSubject(params, levels=c.levels, dt=c.step_s)
+    game = SimGame(c.levels, seed=int(rng.integers(2**31)), params=params, answer_delay_s=0.0)
+    subject = game.subject
     lo, hi = subject.levels
     if c.start_level is None:
         start = int(min(hi, max(lo, round(subject.capability) + int(rng.integers(-1, 2)))))
     else:
         start = int(c.start_level)
     r_lo, r_hi = level_range(start, (lo, hi))
-    subject.reset(difficulty=start)
-    subject.set_resting(True)
-
-    dt = c.step_s
-    total_s = c.rest_s + c.n_periods * c.period_s
-    amp = SimulatedAmplifier(
-        rate=c.amp_rate, seed=int(ss_amp.generate_state(1)[0]), chunk_s=dt, name="sim-amp"
+    game.on_frame(SetDifficulty(level=start, source="protocol"), 0.0)
+    station = SimStation(
+        game,
+        horizon_s=c.rest_s + c.n_periods * c.period_s,
+        seeds=(int(ss_amp.generate_state(1)[0]), int(ss_robot.generate_state(1)[0])),
+        start_level=start,
+        settings=StationSettings(
+            robot_rate=c.robot_rate, amp_rate=c.amp_rate, step_s=c.step_s, adaptive=c.adaptive
+        ),
     )
-    amp.start(start_ns=0)
-    ext = PhysioFeatureExtractor(
-        rate=c.amp_rate, channels={"ECG": 0, "EDA": 1, "RSP": 2, "TEMP": 3}, horizon_s=total_s + 10
-    )
-    t = 0.0
-    step_no = 0
-
-    def advance(latent_to_robot: SimulatedRobot | None) -> float:
-        """One step of the subject and the amplifier; returns the new sim time."""
-        nonlocal step_no
-        lat = subject.latent()
-        amp.set_latent(lat)
-        if latent_to_robot is not None:
-            latent_to_robot.set_latent(lat)
-        subject.advance(dt)
-        step_no += 1
-        now = step_no * dt
-        for ch in amp.read(now_ns=round(now * 1e9)):
-            ext(ch.data, ch.first_sample)
-        return now
-
-    for _ in range(round(c.rest_s / dt)):
-        t = advance(None)
-    rest_end = t
-    rest_fv = (
-        to_feature_vector(ext.window(0.0, rest_end), window="rest", t0_ns=0, period=0)
-        if rest_end > 0
-        else None
-    )
-
-    rate = c.robot_rate
-    robot = SimulatedRobot(
-        rate=rate, seed=int(ss_robot.generate_state(1)[0]), level=float(start), max_dt_s=1.0 / rate
-    )
-    robot.start(start_ns=0)
-    ctl = AssistanceController(
-        ControllerSettings(
-            modes=("adaptive",) if c.adaptive else (),
-            limiter=LimiterSettings(period=1.0 / rate, stale_timeout=max(0.01, 2.5 / rate)),
-        )
-    )
-    asm = TrialAssembler(rate, horizon_s=max(60.0, 2 * c.period_s))
-    ticks_per_step = round(rate * dt)
-    k = 0
+    if c.rest_s > 0:
+        station.rest(0, c.rest_s)
     level = start
     X, y, periods, diffs, chall = [], [], [], [], []
     for p in range(1, c.n_periods + 1):
-        subject.set_resting(False)
-        subject.set_difficulty(level)
-        robot.set_level(float(level))
-        asm.new_period(p)
-        t0 = t
-        blocks: list[np.ndarray] = []
-        ch_sum, ch_n = 0.0, 0
-        for _ in range(round(c.period_s / dt)):
-            t = advance(robot)
-            block = np.empty((ticks_per_step, robot.info.n_channels))
-            events: list[Any] = []
-            ctx = None
-            for i in range(ticks_per_step):
-                k += 1
-                row = robot.tick(k)
-                ctx = context_of(robot)
-                robot.command(ctl.step(k / rate, row, ctx))
-                block[i] = row
-                ev = robot.drain_events()
-                if ev:
-                    events.extend(ev)
-            asm.feed(block, events, ctx.line if ctx is not None else None)
-            asm.completed()  # the trial parameters are not needed here
-            blocks.append(block)
-            ch_sum += subject.challenge
-            ch_n += 1
-        physio_fv = to_feature_vector(ext.window(t0, t), window="period", t0_ns=0, period=p)
-        rows = np.concatenate(blocks)
-        hres = haptic_features(rows, rate)
-        haptic_fv = haptic_vector(
-            hres,
-            window="period",
-            t_start_ns=round(t0 * 1e9),
-            t_end_ns=round(t * 1e9),
-            period=p,
-        )
-        balls = asm.balls
-        caught = min(asm.caught, balls)
-        placed = min(asm.placed, caught)
-        perf = Performance.from_counts(
-            difficulty=level, period=p, balls=balls, caught=caught, placed=placed
-        )
-        row_vars = period_variables(physio_fv, rest_fv, haptic_fv, perf)
+        m = station.task(p, level, c.period_s)
+        row_vars = period_variables(m.physio, station.rest_features, m.haptic, m.performance())
         probs = subject.answer_probabilities()
         p_h, p_e = probs["harder"], probs["easier"]
         answer = "harder" if float(rng.random()) * (p_h + p_e) < p_h else "easier"
         X.append(row_vars.values)
         y.append(answer)
         periods.append(p)
-        diffs.append(level)
-        chall.append(ch_sum / max(ch_n, 1))
+        diffs.append(m.level)
+        chall.append(m.challenge)
         move = int(rng.integers(1, 3)) * (1 if answer == "harder" else -1)
         level = int(min(r_hi, max(r_lo, level + move)))
     n = len(y)

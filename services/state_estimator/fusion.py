@@ -32,7 +32,7 @@ import numpy as np
 from services.state_estimator.multiclass import available_if_base_partial_fit
 from services.state_estimator.shrinkage import check_binary_classes, check_X, encode_binary
 
-__all__ = ["WeightedVote"]
+__all__ = ["WeightedVote", "weighted_decision"]
 
 
 class WeightedVote:
@@ -79,6 +79,21 @@ class WeightedVote:
             out[:, i] = np.where(est.decision_function(X[:, i : i + 1]) > 0, 1.0, -1.0)
         return out
 
+    def soft_votes(self, X: np.ndarray) -> np.ndarray:
+        """Per-variable soft votes ``clip(Dᵢ, −1, 1)``, shape (n, p).
+
+        A binary classifier's decision ``Dᵢ`` is how far the sample lies on its
+        side: for a KALDA (least squares onto ±1) it estimates ``P(c₂|x) − P(c₁|x)``.
+        Summed with the vote weights, it says how *clearly* the variables vote, which
+        the hard votes cannot: every one of them is ±1 as soon as the sample is on a
+        side (scikit-learn's ``VotingClassifier(voting="soft")`` is the same idea).
+        """
+        X = check_X(X, self.n_features_in_)
+        out = np.empty(X.shape)
+        for i, est in enumerate(self.estimators_):
+            out[:, i] = np.clip(est.decision_function(X[:, i : i + 1]), -1.0, 1.0)
+        return out
+
     def decision_function(self, X: np.ndarray) -> np.ndarray:
         return self.votes(X) @ self.weights_
 
@@ -87,13 +102,14 @@ class WeightedVote:
 
 
 def weighted_decision(
-    model: WeightedVote, x: np.ndarray, valid: np.ndarray | None = None
+    model: WeightedVote, x: np.ndarray, valid: np.ndarray | None = None, *, soft: bool = False
 ) -> tuple[float, np.ndarray]:
     """``D = Σ kᵢCᵢ`` for one row and the weighted votes ``kᵢCᵢ``; an invalid variable
     (``valid[i]`` False) does not vote, so a row with missing families can still be
-    classified with what it has."""
+    classified with what it has. ``soft``: the soft votes ``Cᵢ = clip(Dᵢ, −1, 1)``."""
     filled = x if valid is None else np.where(valid, x, 0.0)
-    votes = np.asarray(model.votes(filled[None, :])[0], dtype=float) * model.weights_
+    cast = model.soft_votes if soft else model.votes
+    votes = np.asarray(cast(filled[None, :])[0], dtype=float) * model.weights_
     if valid is not None:
         votes = np.where(valid, votes, 0.0)
     return float(votes.sum()), votes

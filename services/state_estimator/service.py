@@ -79,21 +79,29 @@ def _families_of(names: list[str]) -> set[str]:
     return need
 
 
-#: a weighted vote whose |decision| is below this fraction of the summed weights is too close
-#: to call: the controller holds the level instead of stepping (see hold_or_step)
-HOLD_FRACTION = 0.25
+#: a weighted vote whose *soft* vote (``weighted_decision(..., soft=True)``) is below this
+#: fraction of the summed weights is too close to call: the controller holds the level
+#: instead of stepping (see hold_or_step)
+HOLD_FRACTION = 0.2
 
 
-def hold_or_step(decision: float, total_weight: float, hold: float = HOLD_FRACTION) -> int:
-    """+1 (too easy), −1 (too hard) or 0: hold when a vote is nearly tied.
+def hold_or_step(
+    decision: float, total_weight: float, hold: float = HOLD_FRACTION, soft: float | None = None
+) -> int:
+    """+1 (too easy), −1 (too hard) or 0: hold when a vote is too close to call.
 
     Always stepping makes the level bounce between the two neighbours of the subject's
-    best level (the optimal-challenge band is about one level wide); a near-tie of the
-    votes is the estimator saying it does not know. A multivariate model (no weights,
-    ``total_weight`` NaN) always steps.
+    best level (the optimal-challenge band is about one level wide). Inside the band the
+    subject is nearly as likely to want harder as easier, so the votes are weak: the
+    soft vote ``soft`` (each variable's clipped decision, weighted) is small. A vote
+    model holds when ``|soft| < hold · total_weight`` (``|decision|`` when ``soft`` is
+    None), or when the soft and hard votes point different ways. A multivariate model
+    (no weights, ``total_weight`` NaN) always steps.
     """
-    if math.isfinite(total_weight) and abs(decision) < hold * total_weight:
-        return 0
+    if math.isfinite(total_weight):
+        strength = decision if soft is None else soft
+        if abs(strength) < hold * total_weight or (soft is not None and soft * decision <= 0):
+            return 0
     return 1 if decision > 0 else -1
 
 
@@ -296,7 +304,11 @@ class StateEstimator(Service):
                 ",".join(missing),
             )
         label = CLASSES[1] if decision > 0 else CLASSES[0]
-        delta = hold_or_step(decision, self.total_weight)
+        soft = math.nan
+        if self.vote:
+            soft = weighted_decision(self.model, x, None if ok.all() else ok, soft=True)[0]
+        delta = hold_or_step(decision, self.total_weight, soft=soft if self.vote else None)
+        strength = min(1.0, abs(soft) / max(self.total_weight, 1e-12)) if self.vote else math.nan
         names = self.names if self.vote else []
         vote_values = [float(v) for v in votes] if self.vote else []
         self.state.put(
@@ -306,7 +318,7 @@ class StateEstimator(Service):
                 label=label,
                 classes=list(CLASSES),
                 difficulty_delta=delta,
-                confidence=min(1.0, abs(decision)) if self.vote else math.nan,
+                confidence=strength,
                 decision=float(decision),
                 votes=vote_values,
                 vote_names=list(names) if vote_values else [],

@@ -91,3 +91,47 @@ async def test_rl_agent_decides_learns_and_obeys_control(
         stop.set()
         assert await asyncio.wait_for(runner, 10) == 0
     assert saved.exists()  # save_path: written at stop
+
+
+async def test_answers_calibrate_the_subjects_target(bus: Bus, station: StationConfig) -> None:
+    """PreferenceAnswers on game/events move the subject's own target, whichever of the
+    answer and the period's state comes first; the state of period p is rescaled with
+    the answers before p."""
+    config = msgspec.structs.replace(station, service={"rl_agent": {"seed": 1}})
+    k = config.keys()
+    commands = bus.subscribe(k.command_difficulty(), m.DifficultyCommand)
+    watch = bus.watch_alive(k.health("rl_agent"))
+    stop = asyncio.Event()
+    runner = asyncio.create_task(run_service(RlAgent, config, stop=stop, install_signals=False))
+    try:
+        assert (await watch.next(15))[1] is True
+        states = bus.publisher(k.state_compact(), m.CompactState, congestion="block")
+        events = bus.publisher(k.game_events(), m.GameEvent, congestion="block")
+        assert await states.wait_matched(5) and await events.wait_matched(5)
+
+        async def target() -> float:
+            replies = await bus.query(
+                k.control("rl_agent"), m.ControlReply, timeout=3, payload=m.ControlRequest()
+            )
+            return float(replies[0].message.settings["target_subject"])
+
+        assert await target() == 0.65
+        states.put(_compact(1, perf=40.0, level=4))  # the state first, then the answer
+        assert (await commands.next(5)).period == 1
+        events.put(m.PreferenceAnswer(period=1, answer="same"))
+        await asyncio.sleep(0.5)
+        assert await target() == 0.525  # halfway to 0.40
+        events.put(m.PreferenceAnswer(period=2, answer="easier"))  # the answer first
+        await asyncio.sleep(0.3)
+        assert await target() == 0.525  # waits for period 2's state
+        states.put(_compact(2, perf=50.0, level=4))
+        assert (await commands.next(5)).period == 2
+        await asyncio.sleep(0.3)
+        assert abs(await target() - 0.5625) < 1e-3  # towards 0.50 + 0.10
+        events.put(m.PreferenceAnswer(period=3, answer="harder"))
+        events.put(m.DifficultyApplied(period=3, level=4, previous=4, source="rl"))  # ignored
+        await asyncio.sleep(0.3)
+        assert abs(await target() - 0.5625) < 1e-3
+    finally:
+        stop.set()
+        assert await asyncio.wait_for(runner, 10) == 0

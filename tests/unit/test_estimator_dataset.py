@@ -189,8 +189,14 @@ def test_simulated_dataset_shape_labels_and_protocol(small: Dataset) -> None:
     assert len(ds.subjects()) == 2 and set(ds.population.tolist()) == {"chronic_stroke"}
     assert np.isfinite(ds.challenge).all()
     assert ds.valid.mean() > 0.85  # LF needs 2-min windows; a few SCR SDs are missing
-    # performance and haptic variables are there for every period
-    assert ds.select("performance+haptics").valid.all()
+    # performance and haptic variables are there for every period (the share placed of
+    # those caught only when something was caught)
+    assert ds.select("haptics").valid.all()
+    perf = ds.select("performance")
+    caught = perf.X[:, perf.names.index("caught_pct")]
+    for j, name in enumerate(perf.names):
+        ok = perf.valid[:, j]
+        assert ok.all() or (name == "placed_of_caught_pct" and (ok == (caught > 0)).all()), name
     for s, (lo, hi) in zip(ds.subjects(), ds.info["level_ranges"], strict=True):
         assert hi - lo == 6
         rows = ds.of_subject(s)

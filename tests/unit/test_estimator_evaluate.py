@@ -505,12 +505,19 @@ def test_train_main_fits_the_whole_dataset_and_saves_a_model(tmp_path: Any) -> N
         ev.train_main(bad, out=out)
 
 
-def test_hold_or_step_holds_a_near_tie_of_the_votes():
-    """A vote within 25 % of the summed weights of a tie holds; a multivariate model steps."""
+def test_hold_or_step_holds_a_weak_or_contradicted_vote():
+    """A soft vote under 20 % of the summed weights holds, as does a soft vote that points
+    the other way than the hard one; a multivariate model always steps."""
     import math
 
-    from services.state_estimator.service import hold_or_step
+    from services.state_estimator.service import HOLD_FRACTION, hold_or_step
 
+    assert HOLD_FRACTION == 0.2
     assert hold_or_step(3.0, 10.0) == 1 and hold_or_step(-3.0, 10.0) == -1
-    assert hold_or_step(2.4, 10.0) == 0 and hold_or_step(-2.4, 10.0) == 0
+    assert hold_or_step(1.9, 10.0) == 0 and hold_or_step(-1.9, 10.0) == 0
+    # the hard vote is clear, the soft one is weak: hold; soft clear: step the hard way
+    assert hold_or_step(8.0, 10.0, soft=1.9) == 0 and hold_or_step(-8.0, 10.0, soft=-1.9) == 0
+    assert hold_or_step(8.0, 10.0, soft=2.1) == 1 and hold_or_step(-8.0, 10.0, soft=-2.1) == -1
+    assert hold_or_step(1.0, 10.0, soft=2.1) == 1  # the hard vote's size does not matter
+    assert hold_or_step(8.0, 10.0, soft=-2.1) == 0  # contradicted
     assert hold_or_step(0.01, math.nan) == 1 and hold_or_step(-0.01, math.nan) == -1
