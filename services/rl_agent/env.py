@@ -14,7 +14,7 @@ compact state of the interval.
 
 Actions (``Discrete(3)``): 0 one level easier, 1 same, 2 one level harder.
 
-Observation (``Box`` of shape ``(4,)``, float32), :data:`OBSERVATION_NAMES`:
+Observation (``Box`` of shape ``(5,)``, float32), :data:`OBSERVATION_NAMES`:
 
 =====  ==============  =============================  ===================================
 index  name            bounds                         from ``state/compact``
@@ -29,6 +29,10 @@ index  name            bounds                         from ``state/compact``
                                                       the level just played
 3      time            [0, 1]                         the service's own session clock,
                                                       ``t_session_s / session_s``, clipped
+4      answer          {0, 0.5, 1}                    the subject's answer after the
+                                                      interval (``PreferenceAnswer`` on
+                                                      ``game/events``): 0 "easier", 0.5
+                                                      "same" or none, 1 "harder"
 =====  ==============  =============================  ===================================
 
 The online service builds the same vector from a ``CompactState`` with
@@ -43,10 +47,11 @@ After :meth:`reset` nothing has been played: ``perf`` is the target, ``scl_err``
 is ``-reference(0)`` (the subject is at rest), the difficulty the start level.
 
 Reward (:func:`reward_from`), for the interval just played, bounded in
-``[-(perf_weight + scl_weight) * clip, 0]``::
+``[-(perf_weight + scl_weight) * clip - answer_weight, 0]``::
 
     r = -perf_weight * min(|perf - target| / band, clip)
         -  scl_weight * min(|scl_rel - ref| / scl_scale_us, clip)
+        - answer_weight * [the answer is "harder" or "easier"]
 
 with ``perf`` the measured caught-and-placed fraction of the interval, ``scl_rel``
 the measured mean SCL minus the rest baseline (µS) and ``ref`` the reference in
@@ -56,6 +61,20 @@ computable online from ``state/compact``.
 The reference (``EnvSettings.reference``) is a constant (µS), a schedule of
 ``(time_s, value)`` steps (the value of the last step with ``time_s <= t``; the
 first value before the first step) or a function of the session time.
+
+The preference question (``answer_weight > 0`` or ``calibrate``): after every
+interval the subject answers "harder, easier or the same?"
+(:meth:`VirtualSubject.answer`, from how challenged it felt over the last minute,
+with its lapses). The answer is observed (index 4) and, with ``answer_weight``,
+rewarded: "same" is what an optimally challenged subject says, so it is the one
+signal of the band that does not depend on the person. With ``calibrate`` it also
+calibrates the subject's own performance target
+(:class:`~services.rl_agent.calibration.TargetCalibration`, updated with this
+interval's answer, then applied): ``perf`` is then the performance rescaled to it,
+in the observation and in the reward. Why: performance alone cannot tell an
+optimally challenged impaired subject from an under-challenged unimpaired one, and
+it saturates on the easy side (a ceiling near 0.9), so a performance-only reward
+costs being far too easy less than being a little too hard.
 
 An episode is one session of ``n_decisions`` intervals; ``terminated`` is always
 False and ``truncated`` becomes True after the last one. ``info`` carries the
@@ -92,6 +111,7 @@ from services.haptics.task import TaskGeometry, ball_speed
 from services.rl_agent.calibration import TargetCalibration
 
 __all__ = [
+    "ANSWER_CODES",
     "OBSERVATION_NAMES",
     "DifficultyEnv",
     "EnvSettings",
@@ -102,7 +122,10 @@ __all__ = [
 ]
 
 #: The observation vector's entries, in order (see the module docstring).
-OBSERVATION_NAMES: tuple[str, ...] = ("perf", "scl_err_us", "difficulty", "time")
+OBSERVATION_NAMES: tuple[str, ...] = ("perf", "scl_err_us", "difficulty", "time", "answer")
+
+#: The observation's encoding of an answer (none: as "same").
+ANSWER_CODES: dict[str | None, float] = {"easier": 0.0, "same": 0.5, "harder": 1.0, None: 0.5}
 
 _GEOMETRY = TaskGeometry()
 
@@ -156,10 +179,11 @@ class EnvSettings:
     noise : float
         The subject's fluctuation scale (:class:`VirtualSubject`).
     calibrate : bool
-        Ask the subject "harder or easier?" after every interval and learn their
-        own performance target from the answers
+        Learn the subject's own performance target from their answers
         (:class:`~services.rl_agent.calibration.TargetCalibration`); the observed
         and rewarded performance is then rescaled to it. Off: the raw performance.
+    answer_weight : float
+        Cost of an answer other than "same" (>= 0).
     """
 
     levels: tuple[int, int] = (1, 10)
@@ -179,6 +203,7 @@ class EnvSettings:
     scl_clip_us: float = 4.0
     noise: float = 1.0
     calibrate: bool = False
+    answer_weight: float = 0.0
 
     def __post_init__(self) -> None:
         lo, hi = check_levels(self.levels)
@@ -194,7 +219,14 @@ class EnvSettings:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a positive number, got {v!r}")
-        for name in ("perf_weight", "scl_weight", "scl_noise_us", "noise", "handling_s"):
+        for name in (
+            "perf_weight",
+            "scl_weight",
+            "scl_noise_us",
+            "noise",
+            "handling_s",
+            "answer_weight",
+        ):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be a number >= 0, got {v!r}")
@@ -218,14 +250,19 @@ class EnvSettings:
         return self.n_decisions * self.interval_s
 
     @property
+    def asks(self) -> bool:
+        """The subject is asked after every interval (``calibrate`` or ``answer_weight``)."""
+        return self.calibrate or self.answer_weight > 0
+
+    @property
     def reward_range(self) -> tuple[float, float]:
-        return (-(self.perf_weight + self.scl_weight) * self.clip, 0.0)
+        return (-(self.perf_weight + self.scl_weight) * self.clip - self.answer_weight, 0.0)
 
     def observation_space(self) -> Box:
         c = self.scl_clip_us
         return Box(
-            low=np.array([0.0, -c, 0.0, 0.0], dtype=np.float32),
-            high=np.array([1.0, c, 1.0, 1.0], dtype=np.float32),
+            low=np.array([0.0, -c, 0.0, 0.0, 0.0], dtype=np.float32),
+            high=np.array([1.0, c, 1.0, 1.0, 1.0], dtype=np.float32),
         )
 
 
@@ -245,13 +282,21 @@ def reference_at(reference: Reference, t_s: float) -> float:
 
 
 def reward_from(
-    perf: float, scl_rel_us: float, reference_us: float, settings: EnvSettings
+    perf: float,
+    scl_rel_us: float,
+    reference_us: float,
+    settings: EnvSettings,
+    answer: str | None = None,
 ) -> float:
-    """The reward of an interval (see the module docstring); bounded, <= 0."""
+    """The reward of an interval (see the module docstring); bounded, <= 0.
+
+    ``answer`` is the subject's answer after the interval (None: not asked, no cost).
+    """
     s = settings
     e_perf = min(abs(perf - s.target) / s.band, s.clip)
     e_scl = min(abs(scl_rel_us - reference_us) / s.scl_scale_us, s.clip)
-    return -(s.perf_weight * e_perf + s.scl_weight * e_scl)
+    e_answer = 1.0 if answer in ("harder", "easier") else 0.0
+    return -(s.perf_weight * e_perf + s.scl_weight * e_scl + s.answer_weight * e_answer)
 
 
 def observation_from_compact(
@@ -261,19 +306,22 @@ def observation_from_compact(
     reference: float,
     t_session_s: float,
     settings: EnvSettings,
+    answer: str | None = None,
 ) -> np.ndarray | None:
     """The agent's observation from a ``state/compact`` message (names and values aligned).
 
     Reads ``caught_placed_pct`` (%), ``d_scl_mean_us`` (µS above rest) and
     ``difficulty`` (the level played) by name; ``reference`` is the SCL reference
-    in force now (µS above rest) and ``t_session_s`` the session clock.
+    in force now (µS above rest), ``t_session_s`` the session clock and ``answer``
+    the subject's answer after the period (None: none, encoded as "same").
 
     Returns
     -------
-    numpy.ndarray of shape (4,), float32, or None
+    numpy.ndarray of shape (5,), float32, or None
         None when a name is missing, a value is not finite, the performance is
-        outside [0, 100] % or the difficulty outside the levels. The SCL error is
-        clipped to ``±scl_clip_us`` and the time to [0, 1].
+        outside [0, 100] % or the difficulty outside the levels, or the answer is
+        not one of "harder", "easier", "same". The SCL error is clipped to
+        ``±scl_clip_us`` and the time to [0, 1].
     """
     try:
         row = dict(zip(names, values, strict=True))
@@ -286,6 +334,8 @@ def observation_from_compact(
         return None
     if not all(math.isfinite(v) for v in (perf_pct, d_scl, level, ref, t)):
         return None
+    if answer not in ANSWER_CODES:
+        return None
     lo, hi = settings.levels
     if not (0.0 <= perf_pct <= 100.0 and lo <= level <= hi and t >= 0.0):
         return None
@@ -296,6 +346,7 @@ def observation_from_compact(
             min(c, max(-c, d_scl - ref)),
             (level - lo) / (hi - lo),
             min(1.0, t / settings.session_s),
+            ANSWER_CODES[answer],
         ],
         dtype=np.float32,
     )
@@ -433,14 +484,13 @@ class DifficultyEnv:
         perf_expected = p_sum / balls if balls else math.nan
         ref_played = self.reference(t0)
         seen, answer, target_subject = perf, None, s.target
+        if s.asks:
+            answer = subject.answer(rng)
         if self.calibration is not None:
-            # rescaled with what the answers so far say; this interval's answer
-            # counts from the next one on, as online (the answer follows the state)
+            self.calibration.update(perf, answer)
             seen = self.calibration.normalise(perf)
             target_subject = self.calibration.target_
-            answer = subject.answer(rng)
-            self.calibration.update(perf, answer)
-        reward = reward_from(seen, scl_rel, ref_played, s)
+        reward = reward_from(seen, scl_rel, ref_played, s, answer)
         self.decision += 1
         t1 = self.t_session_s
         obs = observation_from_compact(
@@ -449,6 +499,7 @@ class DifficultyEnv:
             reference=self.reference(t1),
             t_session_s=t1,
             settings=s,
+            answer=answer,
         )
         assert obs is not None  # interval_s >= one ball period: balls >= 1
         info = {
@@ -459,7 +510,7 @@ class DifficultyEnv:
             "placed": placed,
             "perf": perf,
             "perf_seen": seen,  # the observed, rewarded performance (rescaled: calibrate)
-            "answer": answer,  # calibrate only
+            "answer": answer,  # asked only (calibrate or answer_weight)
             "target_subject": target_subject,  # the calibrated target it was rescaled with
             "perf_expected": perf_expected,
             "in_band": abs(perf_expected - s.target) <= s.band,

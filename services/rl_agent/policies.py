@@ -3,12 +3,30 @@
 :func:`make_difficulty_agent` builds a Sarsa(λ) agent (replacing traces,
 ε-greedy) over a tile coding of the environment's observation
 (:data:`~services.rl_agent.env.OBSERVATION_NAMES`: ``perf``, ``scl_err_us``,
-``difficulty``, ``time``) on its box (:data:`TILE_LOW` .. :data:`TILE_HIGH`),
-8 tilings. What to tile finely depends on what the reward asks for, so there are
-two presets (``task``):
+``difficulty``, ``time``, ``answer``) on its box (:data:`TILE_LOW` ..
+:data:`TILE_HIGH`), 8 tilings. What to tile finely depends on what the reward asks
+for, so there are three presets (``task``); the tiles are given per dimension in
+that order:
 
+``"preference"`` (the service's default: reward on the subject's answer and, half
+as much, on the performance rescaled to the subject's own target; ``calibrate``,
+``answer_weight = 1``, ``perf_weight = 0.5``)
+    tiles ``(4, 1, 1, 1, 3)``: a quarter of the (rescaled) performance range and
+    each answer; difficulty, SCL error and time coarse. With the performance
+    rescaled to each subject's target, one feedback law serves every subject, so
+    the levels are *not* memorised (they differ from person to person, and a
+    population prior that memorised them was the worst choice for an impaired
+    subject). ``initial_q = -2``, ``gamma = 0.5``: the answer after the next
+    interval says at once whether the move was right. Chosen in
+    ``DifficultyEnv`` with the evaluate-loop protocol (six 2-min intervals, start
+    level 4, 200 pre-training sessions on 20 other subjects of the population,
+    30 test subjects per population, in band from the third interval on): 0.84
+    for two pre-training seeds, against 0.75-0.86 for ``gamma = 0.3``, 0.75-0.78
+    with ``perf_weight = 1``, 0.44-0.52 for the ``"performance"`` preset
+    (calibrated or not) and 0.84 for a hand-written threshold law on the
+    calibrated performance.
 ``"performance"`` (reward on performance only, ``scl_weight = 0``)
-    tiles ``(3, 1, 9, 1)``: a third of the performance range, one level of a
+    tiles ``(3, 1, 9, 1, 1)``: a third of the performance range, one level of a
     1..10 game; SCL error and time are tiled coarsely (one tile: the 8 offset
     tilings still split them in two, so they can matter a little without
     splitting what is learnt). The difficulty is kept fine so that the agent
@@ -17,7 +35,7 @@ two presets (``task``):
     the return of a mediocre level (r ≈ -1, γ = 0.8): with an optimistic 0 the
     greedy policy kept walking into never-visited levels.
 ``"scl"`` (reward on the SCL reference, ``perf_weight = 0``)
-    tiles ``(1, 8, 1, 1)``: 1 µS of SCL error; the rest coarse. A reference that
+    tiles ``(1, 8, 1, 1, 1)``: 1 µS of SCL error; the rest coarse. A reference that
     changes makes the level→value map change, so the agent learns a feedback law
     on the error alone. ``initial_q = 0`` (optimistic): here the pessimistic value
     left large errors, seldom visited, without a learnt response.
@@ -52,6 +70,7 @@ from services.rl_agent.tiles import TileCoder
 __all__ = [
     "DEFAULTS",
     "PRESETS",
+    "TASK_REWARDS",
     "TILE_HIGH",
     "TILE_LOW",
     "make_difficulty_agent",
@@ -59,10 +78,10 @@ __all__ = [
 
 N_TILINGS = 8
 TABLE_SIZE = 8192
-#: The tile coder's box over (perf, scl_err_us, difficulty, time): the observation box
-#: of :class:`~services.rl_agent.env.EnvSettings` with its default ``scl_clip_us``.
-TILE_LOW = np.array([0.0, -4.0, 0.0, 0.0])
-TILE_HIGH = np.array([1.0, 4.0, 1.0, 1.0])
+#: The tile coder's box over (perf, scl_err_us, difficulty, time, answer): the observation
+#: box of :class:`~services.rl_agent.env.EnvSettings` with its default ``scl_clip_us``.
+TILE_LOW = np.array([0.0, -4.0, 0.0, 0.0, 0.0])
+TILE_HIGH = np.array([1.0, 4.0, 1.0, 1.0, 1.0])
 
 #: The agent settings common to both presets.
 DEFAULTS: dict[str, Any] = {
@@ -75,17 +94,26 @@ DEFAULTS: dict[str, Any] = {
     "epsilon": 0.1,
 }
 
-#: Per task: tiles per dimension of (perf, scl_err_us, difficulty, time) and ``initial_q``.
+#: Per task: tiles per dimension of (perf, scl_err_us, difficulty, time, answer),
+#: ``initial_q`` and any other setting that differs from :data:`DEFAULTS`.
 PRESETS: dict[str, dict[str, Any]] = {
-    "performance": {"tiles_per_dim": (3, 1, 9, 1), "initial_q": -5.0},
-    "scl": {"tiles_per_dim": (1, 8, 1, 1), "initial_q": 0.0},
+    "preference": {"tiles_per_dim": (4, 1, 1, 1, 3), "initial_q": -2.0, "gamma": 0.5},
+    "performance": {"tiles_per_dim": (3, 1, 9, 1, 1), "initial_q": -5.0},
+    "scl": {"tiles_per_dim": (1, 8, 1, 1, 1), "initial_q": 0.0},
+}
+
+#: The reward settings each task is meant for (``EnvSettings``/``RlSettings`` fields).
+TASK_REWARDS: dict[str, dict[str, Any]] = {
+    "preference": {"perf_weight": 0.5, "scl_weight": 0.0, "answer_weight": 1.0, "calibrate": True},
+    "performance": {"perf_weight": 1.0, "scl_weight": 0.0, "answer_weight": 0.0},
+    "scl": {"perf_weight": 0.0, "answer_weight": 0.0},
 }
 
 
 def make_difficulty_agent(
     seed: int = 0,
     *,
-    task: Literal["performance", "scl"] = "performance",
+    task: Literal["preference", "performance", "scl"] = "performance",
     tiles_per_dim: tuple[int, ...] | None = None,
     **overrides: Any,
 ) -> LambdaAgent:
@@ -96,9 +124,10 @@ def make_difficulty_agent(
     seed : int
         Seeds the agent's exploration (and the tile coder's hashing, unused here:
         the tables are dense).
-    task : {"performance", "scl"}
-        The preset (see the module docstring): keep performance in the band, or
-        make the SCL follow a reference.
+    task : {"preference", "performance", "scl"}
+        The preset (see the module docstring): keep the subject optimally
+        challenged by their answers, keep performance in the band, or make the SCL
+        follow a reference.
     tiles_per_dim : tuple of int, optional
         Replaces the preset's tiling.
     **overrides

@@ -15,16 +15,17 @@ logged and gives neither learning nor a command. Only this station's
 ``state/compact`` is subscribed (the key carries the station), so another station's
 states never reach it.
 
-**The subject's own target** (``calibrate = true``, the default for the performance
-task): the subject's answers to the preference question (``PreferenceAnswer`` on
-``game/events``) calibrate their own performance target
-(:class:`~services.rl_agent.calibration.TargetCalibration`), and the observed and
-rewarded performance is rescaled to it, so that ``target`` means this person's optimal
-challenge, whatever their impairment. The state of period ``p`` is rescaled with the
-answers of the periods before ``p`` (the answer of ``p`` usually arrives after its
-state); an answer whose period's state has not come yet waits for it. With no answers
-the rescaling is the identity. A new session (``max_gap_s``) or ``reset = weights``
-forgets the subject.
+**The subject's answers** (the default task, ``preference``): the answer to the
+preference question after each period (``PreferenceAnswer`` on ``game/events``) is
+part of the observation and of the reward ("same" costs nothing, "harder" or
+"easier" costs ``answer_weight``), and it calibrates the subject's own performance
+target (:class:`~services.rl_agent.calibration.TargetCalibration`), to which the
+observed and rewarded performance is rescaled, so that ``target`` means this
+person's optimal challenge whatever their impairment. A period's state therefore
+waits for its answer, at most ``answer_wait_s`` (then it is decided without one:
+counted as ``decided_without_answer``); an answer that comes first waits for its
+state. A new session (``max_gap_s``) or ``reset = weights`` forgets the subject.
+The bridge's deadline (20 s after the period's end) leaves room for both.
 
 ``control/rl_agent`` (a zenoh query carrying a ``ControlRequest``) shows the statistics, a
 policy snapshot and the calibrated ``target_subject``, and takes ``learning = on|off``,
@@ -33,10 +34,12 @@ policy snapshot and the calibrated ``target_subject``, and takes ``learning = on
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import math
 import time
-from typing import Annotated, Literal
+from dataclasses import dataclass
+from typing import Annotated, Any, Literal
 
 import msgspec
 import numpy as np
@@ -47,7 +50,7 @@ from common.service import Input, Output, Service
 from services.rl_agent.agent import LambdaAgent
 from services.rl_agent.calibration import TargetCalibration
 from services.rl_agent.env import EnvSettings, observation_from_compact, reference_at, reward_from
-from services.rl_agent.policies import make_difficulty_agent
+from services.rl_agent.policies import TASK_REWARDS, make_difficulty_agent
 
 log = logging.getLogger("mimics.rl_agent")
 
@@ -55,21 +58,35 @@ ACTIONS = ("easier", "same", "harder")
 _MAX_LOGS = 10
 
 
-class RlSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
-    """``[service.rl_agent]``: the task, its targets, learning and persistence."""
+_Weight = Annotated[float, msgspec.Meta(ge=0)]
 
-    task: Literal["performance", "scl"] = "performance"
-    target: Annotated[float, msgspec.Meta(ge=0, le=1)] = 0.65  # caught-and-placed fraction
+
+class RlSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
+    """``[service.rl_agent]``: the task, its targets, learning and persistence.
+
+    The reward weights and ``calibrate`` default to the task's
+    (:data:`~services.rl_agent.policies.TASK_REWARDS`): ``preference`` rewards the
+    answer (1) and the performance rescaled to the subject's target (0.5),
+    ``performance`` the raw performance, ``scl`` the SCL reference (set
+    ``scl_weight``).
+    """
+
+    task: Literal["preference", "performance", "scl"] = "preference"
+    target: Annotated[float, msgspec.Meta(gt=0, le=1)] = 0.65  # caught-and-placed fraction
     band: Annotated[float, msgspec.Meta(gt=0, le=1)] = 0.2
     # the SCL reference above rest, µS: a constant, or [[t_s, value], …] steps in session time
     reference_us: float = 0.0
     reference_steps: list[tuple[float, float]] = []
-    perf_weight: Annotated[float, msgspec.Meta(ge=0)] = 1.0  # 0 with task = "scl": SCL only
-    scl_weight: Annotated[float, msgspec.Meta(ge=0)] = 0.0  # 0: performance only
+    perf_weight: _Weight | None = None  # None: the task's
+    scl_weight: _Weight | None = None
+    answer_weight: _Weight | None = None  # the cost of an answer other than "same"
+    # learn the subject's own performance target from their answers (None: the task's)
+    calibrate: bool | None = None
+    # after a state, wait this long for the subject's answer to that period (when the
+    # answer is used); then decide without it
+    answer_wait_s: Annotated[float, msgspec.Meta(ge=0, le=60)] = 8.0
     scl_scale_us: Annotated[float, msgspec.Meta(gt=0)] = 1.0
     levels: tuple[int, int] = (1, 7)  # the simulated game's; set to the game's levels
-    # learn the subject's own performance target from their answers (game/events)
-    calibrate: bool = True
     decision_s: Annotated[float, msgspec.Meta(gt=0)] = 120.0  # a period: for the time input
     decisions: Annotated[int, msgspec.Meta(ge=1)] = 6  # per session: for the time input
     learning: bool = True
@@ -79,13 +96,19 @@ class RlSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_onl
     max_gap_s: Annotated[float, msgspec.Meta(gt=0)] = 900.0
 
     def __post_init__(self) -> None:
-        if self.task == "scl" and self.scl_weight == 0:
+        if self.task == "scl" and not self.scl_weight:
             raise ValueError('task = "scl" needs scl_weight > 0')
 
     def env(self) -> EnvSettings:
         reference: float | tuple[tuple[float, float], ...] = (
             tuple(self.reference_steps) if self.reference_steps else self.reference_us
         )
+        task = TASK_REWARDS[self.task]
+
+        def pick(name: str) -> Any:
+            v = getattr(self, name)
+            return task.get(name, 0.0 if name != "calibrate" else False) if v is None else v
+
         return EnvSettings(
             levels=self.levels,
             interval_s=self.decision_s,
@@ -93,10 +116,21 @@ class RlSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_onl
             target=self.target,
             band=self.band,
             reference=reference,
-            perf_weight=self.perf_weight,
-            scl_weight=self.scl_weight,
+            perf_weight=float(pick("perf_weight")),
+            scl_weight=float(pick("scl_weight")),
+            answer_weight=float(pick("answer_weight")),
+            calibrate=bool(pick("calibrate")),
             scl_scale_us=self.scl_scale_us,
         )
+
+
+@dataclass
+class _Pending:
+    """A period's state waiting for its answer."""
+
+    state: m.CompactState
+    received: float  # monotonic
+    answer: str | None = None
 
 
 class RlAgent(Service):
@@ -128,11 +162,12 @@ class RlAgent(Service):
         self.reward_sum = 0.0
         self.rewards = 0
         self.last_reward = math.nan
-        self.calibration = (
-            TargetCalibration(s.target) if s.calibrate and s.task == "performance" else None
-        )
-        self._perf: dict[int, float] = {}  # raw caught-and-placed fraction by period
-        self._answers: dict[int, str] = {}  # answers waiting for their period's state
+        env = self.env_settings
+        self.calibration = TargetCalibration(s.target) if env.calibrate else None
+        self.waits_for_answer = env.asks and s.answer_wait_s > 0
+        self.pending: dict[int, _Pending] = {}  # states waiting for their answer
+        self.answers: dict[int, str] = {}  # answers that came before their state
+        self.decided_without_answer = 0
         log.info(
             "rl agent: Sarsa(λ) for %s, target %.2f ± %.2f%s, learning %s",
             s.task,
@@ -151,19 +186,10 @@ class RlAgent(Service):
             self.agent.reset_traces()
             self.t0 = now  # and its clock (time input, reference schedule) starts again
             self._forget_subject()
-        t_session = now - self.t0
-        ref = reference_at(self.env_settings.reference, t_session)
-        names, values = list(cs.names), [float(v) for v in cs.values]
-        raw_perf = math.nan
-        if self.calibration is not None and "caught_placed_pct" in names:
-            i = names.index("caught_placed_pct")
-            raw_perf = values[i] / 100.0
-            if math.isfinite(raw_perf) and 0.0 <= raw_perf <= 1.0:
-                values[i] = 100.0 * self.calibration.normalise(raw_perf)
-        obs = observation_from_compact(
-            names, values, reference=ref, t_session_s=t_session, settings=self.env_settings
+        probe = observation_from_compact(
+            cs.names, cs.values, reference=0.0, t_session_s=0.0, settings=self.env_settings
         )
-        if obs is None:
+        if probe is None:
             self.rejected += 1
             self.bus.count_rejected(self.keys.state_compact(), "not observable (NaN/range)")
             if self.rejected <= _MAX_LOGS:
@@ -174,10 +200,66 @@ class RlAgent(Service):
                 )
             return
         self.last_at = now
-        row = dict(zip(cs.names, cs.values, strict=True))
+        answer = self.answers.pop(cs.period, None)
+        if not self.waits_for_answer or answer is not None:
+            self._decide(cs, answer)
+        else:
+            self.pending[cs.period] = _Pending(cs, now)
+
+    async def on_events(self, event: m.GameEvent) -> None:
+        if not isinstance(event, m.PreferenceAnswer) or not self.env_settings.asks:
+            return
+        p = self.pending.pop(event.period, None)
+        if p is not None:
+            self._decide(p.state, event.answer)
+            return
+        self.answers[event.period] = event.answer
+        for old in [k for k in self.answers if k < event.period - 10]:
+            del self.answers[old]  # answers whose state never came
+
+    async def run(self) -> None:
+        while True:  # states whose answer did not come in time
+            now = time.monotonic()
+            for period, p in list(self.pending.items()):
+                if now - p.received >= self.settings.answer_wait_s:
+                    del self.pending[period]
+                    self.decided_without_answer += 1
+                    log.info("rl agent: period %d: no answer in time, deciding without", period)
+                    self._decide(p.state, None)
+            await asyncio.sleep(0.2)
+
+    def _decide(self, cs: m.CompactState, answer: str | None) -> None:
+        """Observe (answer included), reward the previous action, learn, command."""
+        now = time.monotonic()
+        t_session = now - (self.t0 if self.t0 is not None else now)
+        ref = reference_at(self.env_settings.reference, t_session)
+        names, values = list(cs.names), [float(v) for v in cs.values]
         if self.calibration is not None:
-            self._perf[cs.period] = raw_perf
-            self._calibrate(cs.period)
+            i = names.index("caught_placed_pct")
+            raw = values[i] / 100.0
+            before = self.calibration.target_
+            self.calibration.update(raw, answer)
+            values[i] = 100.0 * self.calibration.normalise(raw)
+            if answer is not None:
+                log.info(
+                    "rl agent: period %d answered %s at %.0f %%: subject's target %.2f -> %.2f",
+                    cs.period,
+                    answer,
+                    100 * raw,
+                    before,
+                    self.calibration.target_,
+                )
+        obs = observation_from_compact(
+            names,
+            values,
+            reference=ref,
+            t_session_s=t_session,
+            settings=self.env_settings,
+            answer=answer,
+        )
+        if obs is None:  # checked on arrival; an answer outside the schema cannot come
+            return
+        row = dict(zip(names, values, strict=True))
         if not self.in_episode or (self.agent.learning and not self.learning_episode):
             # an episode begins (first state, after a gap, or learning just switched on)
             if self.agent.learning:
@@ -189,7 +271,7 @@ class RlAgent(Service):
             self.episodes += 1
         else:
             reward = reward_from(
-                float(obs[0]), row["d_scl_mean_us"], self.prev_ref, self.env_settings
+                float(obs[0]), row["d_scl_mean_us"], self.prev_ref, self.env_settings, answer
             )
             self.last_reward = reward
             self.reward_sum += reward
@@ -213,35 +295,10 @@ class RlAgent(Service):
         )
         self.decisions += 1
 
-    async def on_events(self, event: m.GameEvent) -> None:
-        if not isinstance(event, m.PreferenceAnswer) or self.calibration is None:
-            return
-        self._answers[event.period] = event.answer
-        self._calibrate(event.period)
-
-    def _calibrate(self, period: int) -> None:
-        """Learn from the answer of ``period`` once its state (its performance) is known."""
-        if self.calibration is None or period not in self._answers or period not in self._perf:
-            return
-        answer = self._answers.pop(period)
-        before = self.calibration.target_
-        self.calibration.update(self._perf.pop(period), answer)
-        log.info(
-            "rl agent: period %d answered %s: subject's target %.2f -> %.2f",
-            period,
-            answer,
-            before,
-            self.calibration.target_,
-        )
-        for store in (self._answers, self._perf):
-            for old in [k for k in store if k < period - 10]:
-                del store[old]  # an answer whose state never came, or the reverse
-
     def _forget_subject(self) -> None:
         if self.calibration is not None:
             self.calibration.reset()
-        self._perf.clear()
-        self._answers.clear()
+        self.answers.clear()
 
     # -- control --------------------------------------------------------------------
 
@@ -260,6 +317,8 @@ class RlAgent(Service):
             "target_subject": (
                 "off" if self.calibration is None else f"{self.calibration.target_:.3f}"
             ),
+            "waiting": str(len(self.pending)),
+            "decided_without_answer": str(self.decided_without_answer),
         }
 
     def _policy_snapshot(self) -> str:
@@ -327,4 +386,4 @@ class RlAgent(Service):
 
 
 def _obs(perf: float) -> np.ndarray:
-    return np.array([perf, 0.0, 0.5, 0.5], dtype=np.float32)
+    return np.array([perf, 0.0, 0.5, 0.5, 0.5], dtype=np.float32)

@@ -32,18 +32,20 @@ Controllers
     else one easier; no verdict (NaN or 0) ⇒ no command (held); after the answer
     ("harder"/"easier" only) it learns with ``partial_fit`` from a complete row.
 ``rl``
-    ``make_difficulty_agent(task="performance")``, observing
-    ``observation_from_compact`` of the period's ``difficulty``,
-    ``caught_placed_pct`` and ``d_scl_mean_us`` (the service's settings with
-    ``levels = (1, 7)``, ``decision_s = period_s``, ``decisions = n_periods``),
-    learning online within the session exactly as ``RlAgent.on_compact`` does
-    (``start`` on the first state, ``reward_from`` + ``step`` after). By default
-    the agent is **pre-trained** on :class:`~services.rl_agent.env.DifficultyEnv`
-    (``rl_pretrain`` sessions, default 100 of ``n_periods`` decisions, same
-    interval and levels, start level 4) on *other* subjects drawn from the same
-    population (20 of them, seeds disjoint from the evaluated ones): a
-    population prior, never the evaluated person. ``rl_pretrain = 0`` evaluates
-    the agent from scratch (it cannot learn much in 6 decisions).
+    ``make_difficulty_agent(task="preference")`` with the service's default
+    settings (``levels = (1, 7)``, ``decision_s = period_s``, ``decisions =
+    n_periods``): it observes ``observation_from_compact`` of the period's
+    ``difficulty``, ``caught_placed_pct`` (rescaled to the subject's own target,
+    which the period's answer calibrates first) and ``d_scl_mean_us``, and the
+    period's answer, and learns online within the session exactly as
+    ``RlAgent._decide`` does (``start`` on the first state, ``reward_from`` +
+    ``step`` after). By default the agent is **pre-trained** on
+    :class:`~services.rl_agent.env.DifficultyEnv` (``rl_pretrain`` sessions,
+    default 200 of ``n_periods`` decisions, same interval, levels and reward,
+    start level 4) on *other* subjects drawn from the same population (20 of
+    them, seeds disjoint from the evaluated ones): a population prior, never the
+    evaluated person. ``rl_pretrain = 0`` evaluates the agent from scratch (it
+    cannot learn much in 6 decisions).
 
 The player is a :class:`~services.sim_game.game.SimGame` (levels 1..7) driven with
 the bridge's frames (``StartPeriod``/``EndPeriod``/``AskPreference``/``SetDifficulty``;
@@ -134,6 +136,7 @@ GOAL_MARGIN = 0.10  # "clearly above fixed": at least 10 percentage points
 FROM_PERIOD = 3
 _DEADLINE_S = 20.0
 _PRETRAIN_SUBJECTS = 20
+RL_TASK = "preference"  # the RL service's default task
 
 Progress = Callable[[int, int, str, float], None]
 
@@ -149,8 +152,7 @@ class LoopConfig:
     rest_s: float = 120.0
     period_s: float = 120.0
     seed: int = 0
-    rl_pretrain: int = 100
-    rl_calibrate: bool = True
+    rl_pretrain: int = 200
     robot_rate: float = 200.0
     amp_rate: float = 256.0
     step_s: float = 0.125
@@ -289,32 +291,23 @@ def _rl_env_settings(cfg: LoopConfig) -> Any:
 
 @lru_cache(maxsize=8)
 def _pretrained_agent(
-    population: str,
-    seed: int,
-    n_sessions: int,
-    period_s: float,
-    n_periods: int,
-    calibrate: bool = True,
+    population: str, seed: int, n_sessions: int, period_s: float, n_periods: int
 ) -> Any:
     """An agent pre-trained on DifficultyEnv with other subjects of ``population``."""
+    from dataclasses import replace
+
     from common.sim.subject import SubjectParams
-    from services.rl_agent.env import DifficultyEnv, EnvSettings
+    from services.rl_agent.env import DifficultyEnv
     from services.rl_agent.policies import make_difficulty_agent
 
-    agent = make_difficulty_agent(seed, task="performance")
+    agent = make_difficulty_agent(seed, task=RL_TASK)
     if n_sessions == 0:
         return agent
-    base = _rl_env_settings(
-        LoopConfig(populations=(population,), period_s=period_s, n_periods=n_periods)
-    )
-    settings = EnvSettings(
-        levels=LEVELS,
-        interval_s=float(period_s),
-        n_decisions=n_periods,
+    settings = replace(
+        _rl_env_settings(
+            LoopConfig(populations=(population,), period_s=period_s, n_periods=n_periods)
+        ),
         start_level=START_LEVEL,
-        target=base.target,
-        band=base.band,
-        calibrate=calibrate,
     )
     root = np.random.SeedSequence(int(seed), spawn_key=(POPULATIONS.index(population), 10**6))
     subs = root.spawn(_PRETRAIN_SUBJECTS)
@@ -337,41 +330,33 @@ def _pretrained_agent(
 
 
 class _Rl:
-    """RlAgent.on_compact (and on_answer) without the bus."""
+    """RlAgent._decide without the bus: the period's state and its answer."""
 
     def __init__(self, cfg: LoopConfig, population: str, seed: int) -> None:
         from services.rl_agent.calibration import TargetCalibration
 
         self.env = _rl_env_settings(cfg)
         self.agent = copy.deepcopy(
-            _pretrained_agent(
-                population,
-                seed,
-                cfg.rl_pretrain,
-                float(cfg.period_s),
-                cfg.n_periods,
-                cfg.rl_calibrate,
-            )
+            _pretrained_agent(population, seed, cfg.rl_pretrain, float(cfg.period_s), cfg.n_periods)
         )
         self.agent.learning = True
         self.in_episode = False
         self.prev_ref = 0.0
         self.rewards: list[float] = []
-        self.calibration = TargetCalibration(self.env.target) if cfg.rl_calibrate else None
-        self.perf = math.nan
+        self.calibration = TargetCalibration(self.env.target) if self.env.calibrate else None
 
-    def decide(self, row: Any, level: int, t_session_s: float) -> int | None:
+    def decide(self, row: Any, level: int, t_session_s: float, answer: str | None) -> int | None:
         from services.rl_agent.env import observation_from_compact, reference_at, reward_from
 
         ref = reference_at(self.env.reference, t_session_s)
         names = ("difficulty", "caught_placed_pct", "d_scl_mean_us")
         perf_pct = float(row["caught_placed_pct"])
-        self.perf = perf_pct / 100.0
-        if self.calibration is not None:
-            perf_pct = 100.0 * self.calibration.normalise(self.perf)
+        if self.calibration is not None and math.isfinite(perf_pct):
+            self.calibration.update(perf_pct / 100.0, answer)
+            perf_pct = 100.0 * self.calibration.normalise(perf_pct / 100.0)
         values = (float(level), perf_pct, row["d_scl_mean_us"])
         obs = observation_from_compact(
-            names, values, reference=ref, t_session_s=t_session_s, settings=self.env
+            names, values, reference=ref, t_session_s=t_session_s, settings=self.env, answer=answer
         )
         if obs is None:
             return None
@@ -379,17 +364,12 @@ class _Rl:
             action = self.agent.start(obs)
             self.in_episode = True
         else:
-            reward = reward_from(float(obs[0]), values[2], self.prev_ref, self.env)
+            reward = reward_from(float(obs[0]), values[2], self.prev_ref, self.env, answer)
             self.rewards.append(reward)
             action = self.agent.step(reward, obs)
         self.prev_ref = ref
         lo, hi = self.env.levels
         return int(min(hi, max(lo, level + int(action) - 1)))
-
-    def learn_answer(self, answer: str | None) -> None:
-        """The period's answer after the decision (as online: the answer follows the state)."""
-        if self.calibration is not None:
-            self.calibration.update(self.perf, answer)
 
     @property
     def target_subject(self) -> float:
@@ -493,9 +473,8 @@ def run_session(population: str, index: int, controller: str, cfg: LoopConfig) -
             extra["soft_decision"] = ada.soft
             ada.learn(answer)
         elif controller == "rl" and rl is not None and row is not None:
-            proposed = rl.decide(row, level, t - cfg.period_s - first_task_t)
+            proposed = rl.decide(row, level, t - cfg.period_s - first_task_t, answer)
             extra["target_subject"] = rl.target_subject
-            rl.learn_answer(answer)
         if decision is None and proposed is not None:
             decision = arbiter.offer(controller, int(proposed), p, t, controller)
         if decision is None:
@@ -687,7 +666,7 @@ def evaluate_loop(
     seed: int = 0,
     workers: int | None = None,
     progress: Progress | None = None,
-    rl_pretrain: int = 100,
+    rl_pretrain: int = 200,
 ) -> LoopResult:
     """Every seeded subject of every population under every controller (module docstring).
 
@@ -787,8 +766,8 @@ def add_evaluate_loop_arguments(parser: argparse.ArgumentParser) -> argparse.Arg
     parser.add_argument(
         "--rl-pretrain",
         type=int,
-        default=100,
-        help="DifficultyEnv sessions to pre-train rl on (other subjects; 0 = none; 100)",
+        default=200,
+        help="DifficultyEnv sessions to pre-train rl on (other subjects; 0 = none; 200)",
     )
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
     return parser
@@ -827,7 +806,7 @@ def evaluate_loop_main(args: Sequence[str] | argparse.Namespace | None = None) -
         seed=ns.seed,
         workers=ns.workers,
         progress=progress,
-        rl_pretrain=getattr(ns, "rl_pretrain", 100),
+        rl_pretrain=getattr(ns, "rl_pretrain", 200),
     )
     if getattr(ns, "json", False):
         print(res.to_json(indent=2))

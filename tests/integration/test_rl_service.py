@@ -29,7 +29,8 @@ async def test_rl_agent_decides_learns_and_obeys_control(
 ) -> None:  # type: ignore[no-untyped-def]
     saved = tmp_path / "agent.npz"
     config = msgspec.structs.replace(
-        station, service={"rl_agent": {"save_path": str(saved), "seed": 3}}
+        station,
+        service={"rl_agent": {"save_path": str(saved), "seed": 3, "task": "performance"}},
     )
     k = config.keys()
     commands = bus.subscribe(k.command_difficulty(), m.DifficultyCommand)
@@ -93,11 +94,14 @@ async def test_rl_agent_decides_learns_and_obeys_control(
     assert saved.exists()  # save_path: written at stop
 
 
-async def test_answers_calibrate_the_subjects_target(bus: Bus, station: StationConfig) -> None:
-    """PreferenceAnswers on game/events move the subject's own target, whichever of the
-    answer and the period's state comes first; the state of period p is rescaled with
-    the answers before p."""
-    config = msgspec.structs.replace(station, service={"rl_agent": {"seed": 1}})
+async def test_preference_task_waits_for_the_answer_and_calibrates(
+    bus: Bus, station: StationConfig
+) -> None:
+    """The default task decides a period once its answer is in (either order), or
+    answer_wait_s after its state; the answer calibrates the subject's own target."""
+    config = msgspec.structs.replace(
+        station, service={"rl_agent": {"seed": 1, "answer_wait_s": 1.0}}
+    )
     k = config.keys()
     commands = bus.subscribe(k.command_difficulty(), m.DifficultyCommand)
     watch = bus.watch_alive(k.health("rl_agent"))
@@ -109,29 +113,36 @@ async def test_answers_calibrate_the_subjects_target(bus: Bus, station: StationC
         events = bus.publisher(k.game_events(), m.GameEvent, congestion="block")
         assert await states.wait_matched(5) and await events.wait_matched(5)
 
-        async def target() -> float:
+        async def settings() -> dict[str, str]:
             replies = await bus.query(
                 k.control("rl_agent"), m.ControlReply, timeout=3, payload=m.ControlRequest()
             )
-            return float(replies[0].message.settings["target_subject"])
+            return replies[0].message.settings
 
-        assert await target() == 0.65
-        states.put(_compact(1, perf=40.0, level=4))  # the state first, then the answer
-        assert (await commands.next(5)).period == 1
-        events.put(m.PreferenceAnswer(period=1, answer="same"))
+        assert float((await settings())["target_subject"]) == 0.65
+        # the state first: it waits for its answer
+        states.put(_compact(1, perf=40.0, level=4))
         await asyncio.sleep(0.5)
-        assert await target() == 0.525  # halfway to 0.40
-        events.put(m.PreferenceAnswer(period=2, answer="easier"))  # the answer first
+        assert commands.take_pending() == [] and (await settings())["waiting"] == "1"
+        commands = bus.subscribe(k.command_difficulty(), m.DifficultyCommand)
+        events.put(m.PreferenceAnswer(period=1, answer="same"))
+        assert (await commands.next(5)).period == 1
+        got = await settings()
+        assert float(got["target_subject"]) == 0.525 and got["waiting"] == "0"  # halfway to 0.4
+        # the answer first: the state is decided on arrival
+        events.put(m.PreferenceAnswer(period=2, answer="easier"))
+        events.put(m.DifficultyApplied(period=2, level=4, previous=4, source="rl"))  # ignored
         await asyncio.sleep(0.3)
-        assert await target() == 0.525  # waits for period 2's state
         states.put(_compact(2, perf=50.0, level=4))
-        assert (await commands.next(5)).period == 2
-        await asyncio.sleep(0.3)
-        assert abs(await target() - 0.5625) < 1e-3  # towards 0.50 + 0.10
-        events.put(m.PreferenceAnswer(period=3, answer="harder"))
-        events.put(m.DifficultyApplied(period=3, level=4, previous=4, source="rl"))  # ignored
-        await asyncio.sleep(0.3)
-        assert abs(await target() - 0.5625) < 1e-3
+        cmd = await commands.next(5)
+        assert cmd.period == 2 and "reward" in cmd.reason
+        assert abs(float((await settings())["target_subject"]) - 0.5625) < 1e-3  # to 0.5 + 0.1
+        # no answer: decided answer_wait_s later, the target unchanged
+        states.put(_compact(3, perf=45.0, level=cmd.level))
+        assert (await commands.next(5)).period == 3
+        got = await settings()
+        assert got["decided_without_answer"] == "1"
+        assert abs(float(got["target_subject"]) - 0.5625) < 1e-3
     finally:
         stop.set()
         assert await asyncio.wait_for(runner, 10) == 0

@@ -127,15 +127,15 @@ def _stay(_obs: np.ndarray) -> int:
 def test_spaces_and_names() -> None:
     env = DifficultyEnv(MID)
     assert env.action_space.n == 3
-    assert env.observation_space.shape == (4,)
+    assert env.observation_space.shape == (5,)
     assert env.observation_names == OBSERVATION_NAMES == (
-        "perf", "scl_err_us", "difficulty", "time",
+        "perf", "scl_err_us", "difficulty", "time", "answer",
     )  # fmt: skip
     obs, info = env.reset(seed=1)
     assert env.observation_space.contains(obs)
     assert info["baseline_us"] == pytest.approx(MID.rest_scl_us, abs=0.5)  # rest + noise
     assert obs[2] == pytest.approx(4 / 9)  # level 5 of 1..10
-    assert obs[3] == 0.0
+    assert obs[3] == 0.0 and obs[4] == 0.5  # not asked: as "same"
     rng = np.random.default_rng(0)
     for _ in range(20):
         obs, *_ = env.step(env.action_space.sample(rng))
@@ -222,7 +222,13 @@ def test_observation_from_compact_is_what_the_service_builds() -> None:
     obs = observation_from_compact(COMPACT_NAMES, values, reference=1.0, t_session_s=200.0,
                                    settings=s)  # fmt: skip
     assert obs is not None
-    np.testing.assert_allclose(obs, [0.6, 0.8, 5 / 9, 200.0 / s.session_s], rtol=1e-6)
+    np.testing.assert_allclose(obs, [0.6, 0.8, 5 / 9, 200.0 / s.session_s, 0.5], rtol=1e-6)
+    for answer, code in (("easier", 0.0), ("same", 0.5), ("harder", 1.0)):
+        coded = observation_from_compact(COMPACT_NAMES, values, reference=1.0, t_session_s=200.0,
+                                         settings=s, answer=answer)  # fmt: skip
+        assert coded is not None and coded[4] == code
+    assert observation_from_compact(COMPACT_NAMES, values, reference=1.0, t_session_s=0.0,
+                                    settings=s, answer="maybe") is None  # fmt: skip
     kw = {"reference": 1.0, "t_session_s": 0.0, "settings": s}
     assert (
         observation_from_compact(COMPACT_NAMES, [*values[:4], math.nan, *values[5:]], **kw) is None
@@ -253,6 +259,32 @@ def test_env_observation_matches_the_mapping() -> None:
         again = observation_from_compact(names, values, reference=env.reference(t),
                                          t_session_s=t, settings=s)  # fmt: skip
         np.testing.assert_array_equal(obs, again)
+
+
+def test_asked_env_observes_rewards_and_calibrates_with_the_answer() -> None:
+    """With answer_weight and calibrate the subject answers after every interval: the
+    answer is observed, costs answer_weight unless "same", and calibrates the target
+    the observed performance is rescaled with (this interval's answer first)."""
+    from services.rl_agent.calibration import TargetCalibration
+
+    s = EnvSettings(answer_weight=1.0, calibrate=True, perf_weight=0.5)
+    env = DifficultyEnv(MID, s)
+    env.reset(seed=2)
+    cal = TargetCalibration(s.target)
+    answers = set()
+    for k in range(12):
+        obs, reward, _, _, info = env.step(2 if k < 6 else 0)
+        answers.add(info["answer"])
+        cal.update(info["perf"], info["answer"])
+        assert info["target_subject"] == pytest.approx(cal.target_)
+        assert info["perf_seen"] == pytest.approx(cal.normalise(info["perf"]))
+        assert obs[0] == pytest.approx(info["perf_seen"], abs=1e-6)
+        assert obs[4] == {"easier": 0.0, "same": 0.5, "harder": 1.0}[info["answer"]]
+        want = reward_from(info["perf_seen"], info["scl_rel"], info["reference"], s,
+                           info["answer"])  # fmt: skip
+        assert reward == pytest.approx(want)
+    assert {"easier", "harder"} & answers  # from level 5 up to 10 and back down
+    assert s.reward_range == (-(0.5 + 0.0) * s.clip - 1.0, 0.0)
 
 
 def test_reference_schedules() -> None:

@@ -48,7 +48,7 @@ def test_periods_yield_every_family_and_the_games_performance(measured) -> None:
         assert m.kind == "task" and m.level == level
         assert m.physio is not None and m.haptic is not None
         assert m.t_end_s - m.t_start_s == pytest.approx(30.0)
-        assert 0 < m.balls and 0 <= m.placed <= m.caught <= m.balls
+        assert m.balls > 0 and 0 <= m.placed <= m.caught <= m.balls
         # the performance is the game's frames, counted as the bridge counts them
         spawned = sum(isinstance(f, fr.BallSpawned) for f in m.frames)
         assert m.balls == spawned
