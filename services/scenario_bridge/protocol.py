@@ -62,13 +62,16 @@ class Hello(_Frame, tag="hello"):
     """First frame of a game: who it is, which protocol, which levels it has.
 
     ``session`` resumes an earlier session after a reconnect (the id from its
-    :class:`Welcome`); empty for a new one.
+    :class:`Welcome`); empty for a new one. While a session runs, a ``hello``
+    without its id is refused unless ``replace`` is true, which ends the running
+    session and starts a new one.
     """
 
     game: str
     protocol: int
     levels: tuple[Level, Level]
     session: str = ""
+    replace: bool = False
 
 
 class BallSpawned(_Frame, tag="ball_spawned"):

@@ -72,6 +72,9 @@ class BridgeSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw
     # after the welcome, before the session's first period: every service's subscription
     # to game/events must have reached the router, or the rest baseline is cut short
     start_delay_s: Annotated[float, msgspec.Meta(ge=0, le=60)] = 2.0
+    # after a task period's end, wait at most this long for its balls still in play
+    # (rolling or carried) before publishing its performance
+    close_grace_s: Annotated[float, msgspec.Meta(ge=0, le=30)] = 5.0
     end_when_done: bool = False  # stop the service (exit 0) when the session has ended
 
 
@@ -95,8 +98,15 @@ class ScenarioBridge(Service):
         self.t0 = 0.0
         self.done = False
         self.frames_in = self.frames_bad = self.decisions = 0
-        self._counts = {"balls": 0, "caught": 0, "placed": 0}
-        self._task_period: StartPeriodAction | None = None
+        self.undelivered = 0  # frames due while no game was connected
+        self.hello_refused = 0  # hellos without the running session's id
+        self._counts: dict[int, dict[str, int]] = {}  # per task period: balls/caught/placed
+        self._ball_period: dict[int, int] = {}  # the period each ball was spawned in
+        self._in_play: dict[int, int] = {}  # balls spawned, not yet missed or placed
+        self._closing: dict[int, tuple[EndPeriodAction, float]] = {}  # ended, balls in play
+        self._running: StartPeriodAction | None = None  # the period running now
+        self._assist: dict[str, p.SetAssistance] = {}  # the modes last sent, for a resume
+        self._end_reason = ""
         self._pending_active: str | None = None
         self._ending: EndSessionAction | None = None  # held until the last decision is made
         self.server: Server = await serve(self._connection, s.host, s.port)
@@ -141,22 +151,26 @@ class ScenarioBridge(Service):
         if self.session is None:
             await self._refuse("state", "send hello first", data)
             return
-        period = self.session.period_
         level = self.session.level_
         if isinstance(frame, p.BallSpawned):
-            self._counts["balls"] += 1
+            period = self.session.period_
+            self._ball_period[frame.ball] = period
+            self._in_play[frame.ball] = period
+            self._count(period, "balls")
             self.events.put(
                 m.Spawn(
                     ball=frame.ball, period=period, difficulty=level, speed=frame.speed, x=frame.x
                 )
             )
         elif isinstance(frame, p.BallCaught):
-            self._counts["caught"] += 1
+            period = self._ball_period.get(frame.ball, self.session.period_)
+            self._count(period, "caught")
             self.events.put(
                 m.Catch(ball=frame.ball, period=period, reaction_time_s=_nan(frame.reaction_time_s))
             )
         elif isinstance(frame, p.BallPlaced):
-            self._counts["placed"] += int(frame.success)
+            period = self._ball_period.get(frame.ball, self.session.period_)
+            self._count(period, "placed", int(frame.success))
             self.events.put(
                 m.Place(
                     ball=frame.ball,
@@ -165,8 +179,11 @@ class ScenarioBridge(Service):
                     error_m=_nan(frame.error_m),
                 )
             )
+            self._resolved(frame.ball)
         elif isinstance(frame, p.BallMissed):
+            period = self._ball_period.get(frame.ball, self.session.period_)
             self.events.put(m.Miss(ball=frame.ball, period=period))
+            self._resolved(frame.ball)
         elif isinstance(frame, p.Answer):
             t = self._now()
             if self.session.on_answer(frame.period, frame.answer, t):
@@ -199,24 +216,41 @@ class ScenarioBridge(Service):
                 await self.ws.close()
             return
         if self.session is not None and hello.session == self.session_id:
-            await self._send(
-                p.Welcome(
-                    protocol=p.PROTOCOL_VERSION,
-                    session=self.session_id,
-                    resumed=True,
-                    level=self.session.level_,
+            await self._resume(hello)
+            return
+        if self.session is not None and not self.done:
+            if not hello.replace:
+                self.hello_refused += 1
+                got = f"session {hello.session!r}" if hello.session else "no session id"
+                await self._refuse(
+                    "state",
+                    f"session {self.session_id} is running and this hello has {got}: resume "
+                    "it with its id, or send replace = true to end it and start a new one",
+                    "",
                 )
+                return
+            log.warning(
+                "scenario bridge: session %s (period %d, %s) ended: %s asked for a new one",
+                self.session_id,
+                self.session.period_,
+                self.session.phase_,
+                hello.game,
             )
-            if self._task_period is not None and self.session.phase_ == "task":
-                sp = self._task_period  # replay the running period for a game that lost it
-                left = self.session.remaining_s(self._now())
-                await self._send(
-                    p.StartPeriod(
-                        period=sp.period, kind=sp.kind, duration_s=max(0.0, left), level=sp.level
+            if self._running is not None:  # the station's services close the period too
+                self.events.put(
+                    m.PeriodEnd(
+                        period=self._running.period,
+                        kind=self._running.kind,
+                        difficulty=self.session.level_,
                     )
                 )
-            log.info("scenario bridge: session %s resumed by %s", self.session_id, hello.game)
-            return
+        elif hello.session:
+            log.info(
+                "scenario bridge: %s asked to resume session %s, which is not running: "
+                "a new session starts",
+                hello.game,
+                hello.session,
+            )
         lo, hi = hello.levels
         if not lo < hi:
             await self._refuse("invalid", f"levels must be (low, high), got {hello.levels}", "")
@@ -248,6 +282,13 @@ class ScenarioBridge(Service):
         self.session_id = secrets.token_hex(8)
         self.t0 = time.monotonic() + s.start_delay_s  # the session clock starts after it
         self.done = False
+        self._ending = None
+        self._running = None
+        self._end_reason = ""
+        self._counts.clear()
+        self._ball_period.clear()
+        self._in_play.clear()
+        self._closing.clear()
         await self._send(
             p.Welcome(
                 protocol=p.PROTOCOL_VERSION, session=self.session_id, level=self.arbiter.level_
@@ -270,12 +311,53 @@ class ScenarioBridge(Service):
         text = data.decode(errors="replace") if isinstance(data, bytes) else str(data)
         await self._send(p.Error(code=code, message=message, frame=text[:200]))  # type: ignore[arg-type]
 
+    async def _resume(self, hello: p.Hello) -> None:
+        """Welcome back, then what the game needs to be where the session is."""
+        assert self.session is not None
+        session, now = self.session, self._now()
+        await self._send(
+            p.Welcome(
+                protocol=p.PROTOCOL_VERSION,
+                session=self.session_id,
+                resumed=True,
+                level=session.level_,
+            )
+        )
+        for frame in self._assist.values():
+            await self._send(frame)
+        sp = self._running
+        if sp is not None and session.phase_ in ("rest", "task"):
+            left = max(0.0, session.remaining_s(now))  # the period, for the time it has left
+            await self._send(
+                p.StartPeriod(period=sp.period, kind=sp.kind, duration_s=left, level=sp.level)
+            )
+        elif session.phase_ == "asking":
+            await self._send(p.AskPreference(period=session.period_))  # the question is open
+        elif self.done:
+            await self._send(p.EndSession(reason=self._end_reason))
+        log.info(
+            "scenario bridge: session %s resumed by %s (%s; %d frames were undelivered)",
+            self.session_id,
+            hello.game,
+            session.phase_,
+            self.undelivered,
+        )
+
     async def _send(self, frame: Any) -> None:
         ws = self.ws
-        if ws is None:
-            return
-        with contextlib.suppress(ConnectionClosed):
-            await ws.send(p.encode(frame))
+        if ws is not None:
+            try:
+                await ws.send(p.encode(frame))
+                return
+            except ConnectionClosed:
+                pass  # the game is going: as if it had gone
+        self.undelivered += 1
+        if self.undelivered <= _MAX_LOGS:
+            log.info(
+                "scenario bridge: no game connected, %s not delivered (a resume restores "
+                "the period, the level, an open question and the assistance)",
+                type(frame).__name__,
+            )
 
     # -- the session clock ------------------------------------------------------------
 
@@ -292,11 +374,26 @@ class ScenarioBridge(Service):
             t = self._now()
             if t < 0:
                 continue  # the start delay
-            for action in self.session.step(t):
+            # the next period waits for the ended one's decision (the arbiter's deadline
+            # bounds the wait), so it starts at the level decided for it
+            waiting = self.session.phase_ == "between" and self.arbiter.awaiting
+            if waiting:
+                self.session.wait(t)
+            for action in () if waiting else self.session.step(t):
                 if isinstance(action, EndSessionAction) and self.arbiter.awaiting:
                     self._ending = action  # the last period's decision first
                     continue
                 await self._act(action)
+            mono = time.monotonic()
+            for period, (_, due) in list(self._closing.items()):
+                if mono >= due:
+                    left = sum(1 for q in self._in_play.values() if q == period)
+                    log.info(
+                        "scenario bridge: period %d closed with %d ball(s) still in play",
+                        period,
+                        left,
+                    )
+                    self._close(period)
             self._apply(self.arbiter.tick(t))
             if self._ending is not None and not self.arbiter.awaiting:
                 ending, self._ending = self._ending, None
@@ -305,8 +402,16 @@ class ScenarioBridge(Service):
     async def _act(self, action: Any) -> None:
         assert self.session is not None and self.arbiter is not None
         if isinstance(action, StartPeriodAction):
-            self._counts = dict.fromkeys(self._counts, 0)
-            self._task_period = action if action.kind == "task" else None
+            for period in list(self._closing):
+                self._close(period)  # its balls are not waited for any longer
+            self._running = action
+            if action.kind == "task":
+                self._counts[action.period] = {"balls": 0, "caught": 0, "placed": 0}
+                for old in [k for k in self._counts if k < action.period - 3]:
+                    del self._counts[old]
+                for ball in [b for b, q in self._ball_period.items() if q < action.period - 3]:
+                    del self._ball_period[ball]
+                    self._in_play.pop(ball, None)
             await self._send(
                 p.StartPeriod(
                     period=action.period,
@@ -329,18 +434,45 @@ class ScenarioBridge(Service):
                 m.PeriodEnd(period=action.period, kind=action.kind, difficulty=action.level)
             )
             if action.kind == "task":
-                self._publish_performance(action)
+                self._closing[action.period] = (
+                    action,
+                    time.monotonic() + self.settings.close_grace_s,
+                )
+                self._maybe_close(action.period)
                 self._apply(self.arbiter.period_ended(action.period, action.t_s))
-            self._task_period = None
+            self._running = None
         elif isinstance(action, AskAction):
             await self._send(p.AskPreference(period=action.period))
         elif isinstance(action, EndSessionAction):
+            for period in list(self._closing):
+                self._close(period)
+            self._end_reason = action.reason
             await self._send(p.EndSession(reason=action.reason))
             self.done = True
             log.info("scenario bridge: session %s ended (%s)", self.session_id, action.reason)
 
+    def _count(self, period: int, what: str, n: int = 1) -> None:
+        counts = self._counts.get(period)
+        if counts is None:
+            return  # a ball outside any task period the bridge ran (before the first one)
+        counts[what] += n
+
+    def _resolved(self, ball: int) -> None:
+        period = self._in_play.pop(ball, None)
+        if period is not None:
+            self._maybe_close(period)
+
+    def _maybe_close(self, period: int) -> None:
+        """Publish an ended period's performance once none of its balls is in play."""
+        if period in self._closing and period not in self._in_play.values():
+            self._close(period)
+
+    def _close(self, period: int) -> None:
+        ended, _ = self._closing.pop(period)
+        self._publish_performance(ended)
+
     def _publish_performance(self, action: EndPeriodAction) -> None:
-        c = self._counts
+        c = self._counts.get(action.period, {"balls": 0, "caught": 0, "placed": 0})
         balls, caught, placed = c["balls"], c["caught"], c["placed"]
 
         def pct(a: int, b: int) -> float:
@@ -413,9 +545,9 @@ class ScenarioBridge(Service):
             self.bus.count_rejected(self.keys.command_difficulty(), str(exc))
 
     async def on_assistance(self, cmd: m.AssistanceCommand) -> None:
-        await self._send(
-            p.SetAssistance(mode=cmd.mode, enabled=cmd.enabled, params=dict(cmd.params))
-        )
+        frame = p.SetAssistance(mode=cmd.mode, enabled=cmd.enabled, params=dict(cmd.params))
+        self._assist[cmd.mode] = frame
+        await self._send(frame)
 
     # -- control --------------------------------------------------------------------------
 
@@ -429,6 +561,8 @@ class ScenarioBridge(Service):
             "decisions": str(self.decisions),
             "frames_in": str(self.frames_in),
             "frames_refused": str(self.frames_bad),
+            "frames_undelivered": str(self.undelivered),
+            "hello_refused": str(self.hello_refused),
         }
         if self.session is not None:
             out.update(
@@ -438,6 +572,8 @@ class ScenarioBridge(Service):
             )
         if a is not None:
             out["ignored"] = ",".join(f"{k}:{v}" for k, v in a.ignored_.items() if v) or "0"
+            out["rejected"] = ",".join(f"{k}:{v}" for k, v in a.rejected_.items() if v) or "0"
+            out["clipped"] = str(a.clipped_)
         return out
 
     def control_set(self, name: str, value: str) -> None:

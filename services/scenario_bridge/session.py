@@ -244,6 +244,16 @@ class ExperimentSession:
             raise ValueError(f"level must be in [{lo}, {hi}], got {level}")
         self.level_ = int(level)
 
+    def wait(self, t_s: float) -> None:
+        """Between periods: the next one starts no earlier than ``t_s``.
+
+        The shell calls it while the ended period's decision is awaited, so that the next
+        period starts at the level decided for it, for its full length.
+        """
+        _check_number("t_s", t_s, positive=False)
+        if self.phase_ == "between":
+            self._t_mark = max(self._t_mark, t_s)
+
     def stop(self, reason: str, t_s: float) -> list[Action]:
         """End the session now (operator, game gone for good): close the period, end."""
         if self.phase_ == "done":

@@ -156,6 +156,9 @@ class SimGameClient:
             protocol=PROTOCOL_VERSION,
             levels=self.game.levels,
             session=self.session,
+            # a fresh simulated game is a new person: it ends a session left running by
+            # an earlier game (a real game would ask its operator first)
+            replace=not self.session,
         )
         await ws.send(encode(hello))
         deadline = self.clock() + self.welcome_timeout_s

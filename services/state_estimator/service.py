@@ -114,7 +114,7 @@ class EstimatorSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True,
     adapt: bool = True  # adaptive models learn from the subject's answers
     deadline_s: Annotated[float, msgspec.Meta(gt=0, le=120)] = 10.0
     controller: Literal["ada", "none"] = "ada"
-    levels: tuple[int, int] = (1, 10)
+    levels: tuple[int, int] = (1, 7)  # the range commands are clipped to: the game's
 
     def __post_init__(self) -> None:
         lo, hi = self.levels

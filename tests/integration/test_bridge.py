@@ -143,3 +143,85 @@ async def test_second_game_and_other_version_are_refused(bus: Bus, station: Stat
     finally:
         stop.set()
         assert await asyncio.wait_for(runner, 10) == 0
+
+
+async def test_resume_restores_the_session_and_late_balls_count(
+    bus: Bus, station: StationConfig
+) -> None:
+    """A ball resolved after its period's end counts in that period; a hello without
+    the running session's id is refused unless it asks to replace the session; a
+    resume restores the assistance, the running period and an open question; the next
+    period waits for the ended one's decision; control shows what was lost."""
+    config = msgspec.structs.replace(station, service={"scenario_bridge": {
+        "port": 0, "rest_s": 0.5, "n_periods": 2, "period_s": 1.5, "answer_timeout_s": 4.0,
+        "deadline_s": 2.5, "seed": 3, "controller": "manual", "close_grace_s": 3.0}})  # fmt: skip
+    k = config.keys()
+    events = bus.subscribe(k.game_events(), m.GameEvent)
+    perf = bus.subscribe(k.features("performance"), m.FeatureVector)
+    watch = bus.watch_alive(k.health("scenario_bridge"))
+    stop = asyncio.Event()
+    runner = asyncio.create_task(
+        run_service(ScenarioBridge, config, stop=stop, install_signals=False)
+    )
+    try:
+        assert (await watch.next(15))[1] is True
+
+        async def control() -> dict[str, str]:
+            r = await bus.query(k.control("scenario_bridge"), m.ControlReply, timeout=3,
+                                payload=m.ControlRequest())  # fmt: skip
+            return r[0].message.settings
+
+        url = f"ws://127.0.0.1:{(await control())['port']}"
+        assist = bus.publisher(k.command_assistance(), m.AssistanceCommand, congestion="block")
+        async with connect(url) as ws:
+            await ws.send(p.encode(p.Hello(game="test", protocol=1, levels=(1, 7))))
+            welcome = await _recv(ws, p.Welcome)
+            # another hello without the session's id: refused, the connection stays open
+            await ws.send(p.encode(p.Hello(game="other", protocol=1, levels=(1, 7))))
+            err = await _recv(ws, p.Error)
+            assert err.code == "state" and welcome.session in err.message
+            assert await assist.wait_matched(5)
+            assist.put(m.AssistanceCommand(source="test", mode="adaptive", enabled=True,
+                                           params={"gain": 0.5}))  # fmt: skip
+            assert (await _recv(ws, p.SetAssistance)).enabled
+            task = await _recv(ws, p.StartPeriod)
+            while task.kind != "task":
+                task = await _recv(ws, p.StartPeriod)
+            await ws.send(p.encode(p.BallSpawned(ball=7, t=1.0, x=0.0, speed=0.3, level=4)))
+            await ws.send(p.encode(p.BallCaught(ball=7, t=1.5, reaction_time_s=0.3)))
+        # the game is offline when period 1 ends and its question is asked
+        ended = await _event(events, m.PeriodEnd)
+        while ended.period != 1:
+            ended = await _event(events, m.PeriodEnd)
+        await asyncio.sleep(0.3)
+        assert perf.take_pending() == []  # its performance waits for ball 7, still carried
+        perf = bus.subscribe(k.features("performance"), m.FeatureVector)
+        async with connect(url) as ws:
+            await ws.send(p.encode(p.Hello(game="test", protocol=1, levels=(1, 7),
+                                           session=welcome.session)))  # fmt: skip
+            assert (await _recv(ws, p.Welcome)).resumed
+            assert (await _recv(ws, p.SetAssistance)).mode == "adaptive"
+            assert (await _recv(ws, p.AskPreference)).period == 1  # the open question again
+            await ws.send(p.encode(p.BallPlaced(ball=7, t=3.5, success=True, error_m=0.01)))
+            fv = await perf.next(5)
+            vals = dict(zip(fv.names, fv.values, strict=True))
+            assert fv.period == 1 and vals["balls"] == 1 and vals["caught_placed_pct"] == 100.0
+            assert (await _event(events, m.Place)).period == 1
+            await ws.send(p.encode(p.Answer(period=1, answer="harder")))
+            # manual is silent: the next period waits for the deadline's hold, then starts
+            held = await _event(events, m.DifficultyApplied, timeout=6)
+            nxt = await _event(events, m.PeriodStart, timeout=6)
+            assert held.held and held.period == 1 and nxt.period == 2
+        got = await control()
+        assert int(got["frames_undelivered"]) >= 2 and got["hello_refused"] == "1"  # end, ask
+        assert got["clipped"] == "0" and got["rejected"] == "0"
+        # a hello that asks to replace the running session starts a new one
+        async with connect(url) as ws:
+            await ws.send(p.encode(p.Hello(game="new", protocol=1, levels=(1, 7), replace=True)))
+            fresh = await _recv(ws, p.Welcome)
+            assert not fresh.resumed and fresh.session != welcome.session
+            closed = await _event(events, m.PeriodEnd)  # the replaced session's period
+            assert closed.period == 2
+    finally:
+        stop.set()
+        assert await asyncio.wait_for(runner, 10) == 0

@@ -81,7 +81,9 @@ async def test_plays_a_session_answers_and_stops() -> None:
     async with bridge(handler) as url:
         client = client_for(url)
         assert await asyncio.wait_for(client.run(), 10) == "protocol done"
-    assert hellos == [Hello(game="mimics-sim-game", protocol=1, levels=(1, 7), session="")]
+    # a fresh simulated game replaces a session left running; its retries resume
+    assert hellos == [Hello(game="mimics-sim-game", protocol=1, levels=(1, 7), session="",
+                            replace=True)]  # fmt: skip
     assert client.session == "S1" and client.connections == 1
     spawned = [f for f in got if isinstance(f, BallSpawned)]
     assert [s.ball for s in spawned[:3]] == [0, 1, 2]

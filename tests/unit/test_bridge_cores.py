@@ -382,3 +382,17 @@ def test_protocol_session_through_the_arbiter() -> None:
     assert starts[0] == starts[1] == 4
     assert all(1 <= b - c <= 2 or b == 7 for c, b in itertools.pairwise(starts[1:]))
     assert starts[-1] == 7 and a.level_ == s.level_
+
+
+def test_wait_delays_the_next_period_between_periods_only() -> None:
+    s = ExperimentSession(SHORT)
+    s.step(0.0)
+    s.step(30.0)  # rest, period 1 and its question
+    assert s.phase_ == "asking"
+    s.wait(31.0)  # not between periods: nothing changes
+    assert s.on_answer(1, "harder", 32.0)
+    s.wait(35.5)  # the shell awaits the decision until 35.5
+    assert s.step(35.0) == []
+    start = s.step(35.5)
+    assert start == [StartPeriodAction(2, "task", 20.0, 4, 35.5)]
+    assert s.step(55.4) == [] and s.step(55.5)[0] == EndPeriodAction(2, "task", 4, 55.5)
