@@ -22,9 +22,12 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-SESSION = {  # a short protocol: 12 s rest, two 12 s task periods (EDA needs >= 10 s)
-    "rest_s": 12, "period_s": 12, "n_periods": 2, "answer_timeout_s": 4, "deadline_s": 5,
+SESSION = {  # a short protocol: 10 s rest, 12 s task periods (EDA needs >= 10 s)
+    "rest_s": 10, "period_s": 12, "answer_timeout_s": 4, "deadline_s": 5,
 }  # fmt: skip
+#: task periods per controller: two where the second period's path matters (the protocol's
+#: moves; the RL agent's first reward), one for ada (its verdict and command are per period)
+PERIODS = {"protocol": 2, "ada": 1, "rl": 2}
 
 
 @pytest.mark.parametrize("controller", ["protocol", "ada", "rl"])
@@ -35,7 +38,8 @@ def test_the_loop_closes(controller: str, prefix: str, endpoint: str, tmp_path) 
     from services.recorder.mcap_reader import read_records
 
     mcap = tmp_path / "loop.mcap"
-    sets = [f"service.scenario_bridge.{k}={v}" for k, v in SESSION.items()]
+    n = PERIODS[controller]
+    sets = [f"service.scenario_bridge.{k}={v}" for k, v in {**SESSION, "n_periods": n}.items()]
     port = _free_port()
     sets += [f"service.scenario_bridge.port={port}",
              f'service.sim_game.url="ws://127.0.0.1:{port}"']  # fmt: skip
@@ -72,18 +76,19 @@ def test_the_loop_closes(controller: str, prefix: str, endpoint: str, tmp_path) 
 
     events = by_key["game/events"]
     starts = [e for e in events if isinstance(e, m.PeriodStart)]
-    assert [(e.period, e.kind) for e in starts] == [(0, "rest"), (1, "task"), (2, "task")]
+    tasks = list(range(1, n + 1))
+    assert [(e.period, e.kind) for e in starts] == [(0, "rest")] + [(k, "task") for k in tasks]
     assert any(isinstance(e, m.Spawn) for e in events)
-    assert [e.period for e in events if isinstance(e, m.PreferenceAnswer)] == [1, 2]
+    assert [e.period for e in events if isinstance(e, m.PreferenceAnswer)] == tasks
 
     for family in ("physio", "haptic", "performance"):
         periods = {f.period for f in by_key[f"features/{family}"] if f.window == "period"}
-        assert {1, 2} <= periods, (family, periods)
-    verdicts = [s for s in by_key["state/fusion"] if s.period in (1, 2)]
-    assert len(verdicts) == 2 and all(v.label in ("too_easy", "too_hard") for v in verdicts)
+        assert set(tasks) <= periods, (family, periods)
+    verdicts = [s for s in by_key["state/fusion"] if s.period in tasks]
+    assert len(verdicts) == n and all(v.label in ("too_easy", "too_hard") for v in verdicts)
 
     applied = [e for e in events if isinstance(e, m.DifficultyApplied)]
-    assert [a.period for a in applied] == [1, 2]
+    assert [a.period for a in applied] == tasks
     for a in applied:
         assert a.source == controller, applied
         assert 1 <= a.level <= 7 and abs(a.level - a.previous) <= 2

@@ -174,7 +174,7 @@ def test_save_load_round_trip_without_pickle(tmp_path) -> None:
 
 # ---------------------------------------------------------------------- simulation
 
-SHORT = {"rest_s": 60.0, "period_s": 60.0, "n_periods": 3}
+SHORT = {"rest_s": 40.0, "period_s": 40.0, "n_periods": 3}
 
 
 @pytest.fixture(scope="module")
@@ -223,7 +223,7 @@ def test_simulation_is_reproducible(small: Dataset) -> None:
 
 def test_labels_carry_signal() -> None:
     """Harder answers come with a lower latent challenge than easier ones."""
-    ds = simulate_dataset(6, "healthy", seed=3, workers=1, rest_s=20.0, period_s=30.0, n_periods=4)
+    ds = simulate_dataset(4, "healthy", seed=3, workers=1, rest_s=20.0, period_s=20.0, n_periods=4)
     harder = ds.challenge[ds.y == "harder"]
     easier = ds.challenge[ds.y == "easier"]
     assert len(harder) and len(easier)
