@@ -54,23 +54,20 @@ performance (balls spawned, caught, placed successfully: counted from its frames
 the bridge counts them for ``features/performance``, which the estimator prefers to
 the robot's aggregate), and its answers are the subject's.
 
-Measurements (a copy of the loop of
-:func:`services.state_estimator.dataset.simulate_subject`, which is not
-reusable with a controller in the loop; same devices, same cores, same rates):
-every ``step_s`` (0.125 s) the game is stepped and its subject's latent state drives the
-:class:`~services.acquisition.devices.simulated.SimulatedAmplifier` (256 Hz) into a
-:class:`~services.acquisition.features.PhysioFeatureExtractor` and, in task
-periods, the :class:`~services.haptics.devices.simulated.SimulatedRobot`
-(200 Hz, playing at the robot task level of the game level,
-``level_spec(level).task_level``) with an
-:class:`~services.haptics.controller.AssistanceController` (not adaptive), a
-:class:`~services.haptics.trials.TrialAssembler` and
-:func:`~services.haptics.variables.haptic_features` (the 8 haptic variables).
+Measurements: a :class:`~services.sim_game.station.SimStation`, the one
+``mimics simulate-dataset`` uses, so the estimator's model was trained on the
+same measurement chain: every ``step_s`` (0.125 s) the game is stepped and its
+subject's latent state drives the simulated amplifier (256 Hz) into the physio
+feature cores and, in task periods, the simulated robot (200 Hz, at the robot
+task level of the game level) with its assistance controller (not adaptive), the
+trial assembler and the 8 haptic variables; the performance is the game's balls.
 
-Speed: the in-band truth does not depend on the devices, and neither do the
-``fixed`` and ``protocol`` decisions, so those sessions run the subject alone
-(milliseconds). ``ada`` and ``rl`` sessions run the full measurement chain,
-haptic variables included (the robot is the expensive part).
+Speed: the in-band truth does not depend on the devices (a test holds it), and
+neither do the ``fixed`` and ``protocol`` decisions, so those sessions run the
+game alone (``measure=False``, milliseconds). ``ada`` and ``rl`` sessions run the
+full measurement chain (the robot is the expensive part): about 20 s per session
+in one process; the whole default evaluation (48 sessions, rl pre-training
+included) takes about 6 min with 2 workers.
 
 Outcome
 -------
@@ -83,9 +80,11 @@ mean share of time in band. Goal: ``ada`` and ``rl`` each in band in at least 80
 of the periods from the third on, and at least 10 percentage points above
 ``fixed`` (that is what "clearly above" means here).
 
-Simplifications: the answer is immediate (no break between periods: the subject
-goes straight into the next period); a ball still rolling at a period's end is not
-counted; the estimator and RL shells are replicated in a few lines (no bus).
+Simplifications: the answer is immediate and every decision is made before the next
+period starts (no break between periods: the subject goes straight into the next
+period, as the bridge does once the decision is in); a ball still rolling at a
+period's end is not counted (the bridge waits up to ``close_grace_s`` for it: about
+one ball in 30); the estimator and RL shells are replicated in a few lines (no bus).
 """
 
 from __future__ import annotations
