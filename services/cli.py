@@ -217,6 +217,17 @@ def cmd_rl_bench(args: argparse.Namespace) -> int:
         raise ConfigError(f"rl-bench: {exc}") from None
 
 
+def cmd_rl_train(args: argparse.Namespace) -> int:
+    from services.rl_agent.pretrain import rl_train_main
+    from services.rl_agent.service import RlSettings
+
+    rl = _config(args).section("rl_agent", RlSettings)  # a bad section: exit 2
+    try:
+        return rl_train_main(args, rl)
+    except ValueError as exc:
+        raise ConfigError(f"rl-train: {exc}") from None
+
+
 def cmd_evaluate_loop(args: argparse.Namespace) -> int:
     from services.scenario_bridge.evaluate_loop import evaluate_loop_main
 
@@ -467,6 +478,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = add("rl-bench", cmd_rl_bench, "the RL agent against the book's result (Mountain Car)")
     add_rl_bench_arguments(p)
+
+    from services.rl_agent.pretrain import add_rl_train_arguments
+
+    p = add("rl-train", cmd_rl_train, "pre-train the RL agent on a population of virtual subjects")
+    add_rl_train_arguments(p)
 
     p = add("haptics-stats", cmd_haptics_stats, "haptic parameters of recorded sessions by group")
     p.add_argument("sessions", nargs="+", metavar="SESSION.mcap", help="recordings")

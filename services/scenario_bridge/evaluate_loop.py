@@ -295,13 +295,11 @@ def _pretrained_agent(
     """An agent pre-trained on DifficultyEnv with other subjects of ``population``."""
     from dataclasses import replace
 
-    from common.sim.subject import SubjectParams
-    from services.rl_agent.env import DifficultyEnv
     from services.rl_agent.policies import make_difficulty_agent
+    from services.rl_agent.pretrain import pretrain_agent
 
-    agent = make_difficulty_agent(seed, task=RL_TASK)
     if n_sessions == 0:
-        return agent
+        return make_difficulty_agent(seed, task=RL_TASK)
     settings = replace(
         _rl_env_settings(
             LoopConfig(populations=(population,), period_s=period_s, n_periods=n_periods)
@@ -309,22 +307,15 @@ def _pretrained_agent(
         start_level=START_LEVEL,
     )
     root = np.random.SeedSequence(int(seed), spawn_key=(POPULATIONS.index(population), 10**6))
-    subs = root.spawn(_PRETRAIN_SUBJECTS)
-    envs = [
-        DifficultyEnv(
-            SubjectParams.sample(population, seed=int(s.generate_state(1)[0]), levels=LEVELS),
-            settings,
-        )
-        for s in subs
-    ]
-    for k in range(n_sessions):
-        env = envs[k % len(envs)]
-        obs, _ = env.reset(seed=int(root.generate_state(1)[0]) + k)
-        action = agent.start(obs)
-        done = False
-        while not done:
-            obs, reward, _, done, _ = env.step(int(action))
-            action = agent.step(reward, obs, done=done)
+    agent, _ = pretrain_agent(
+        population,
+        settings,
+        task=RL_TASK,
+        sessions=n_sessions,
+        subjects=_PRETRAIN_SUBJECTS,
+        seed=root,
+        agent_seed=seed,
+    )
     return agent
 
 

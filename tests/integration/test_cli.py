@@ -224,42 +224,6 @@ def test_inspect_reports_keys_and_repairs_a_torn_file(tmp_path) -> None:  # type
     assert f"{n} messages" in out.stdout and "complete" in out.stdout
 
 
-def test_up_records_and_monitors_the_demo_station(prefix: str, endpoint: str, tmp_path) -> None:  # type: ignore[no-untyped-def]
-    """`make run`'s path: up with recorder and monitor leaves an MCAP and an .rrd of the subject."""
-    from services.monitor.rerun_log import read_rrd
-    from services.recorder.mcap_reader import read_records
-
-    mcap, rrd = tmp_path / "demo.mcap", tmp_path / "demo.rrd"
-    out = subprocess.run(
-        [sys.executable, "-m", "services.cli", "up", "--duration", "4", "--prefix", prefix,
-         "--set", f"up.router={json.dumps(endpoint)}",
-         "--set", f"up.record={json.dumps(str(mcap))}",
-         "--set", f"up.monitor={json.dumps(str(rrd))}",
-         "--set", "service.sim_game.rate_hz=20"],
-        capture_output=True, text=True, timeout=90, env=python_env(), cwd=REPO,
-    )
-    assert out.returncode == 0, out.stderr
-    assert ('exit codes {"recorder": 0, "monitor": 0, "scenario_bridge": 0, "acquisition": 0, '
-            '"haptics": 0, "state_estimator": 0, "rl_agent": 0, "sim_game": 0}' in out.stderr)
-    records, report = read_records(mcap)
-    assert report.complete
-    subject = [r for r in records if r.key == f"{prefix}/s1/sim/subject"]
-    assert len(subject) >= 40  # 20 Hz for ~4 s, all of it: the observers started first
-    seqs = [m.decode(r.payload).seq for r in subject]
-    assert seqs == list(range(len(seqs)))  # from the first message, none missing
-    chunks = [m.decode(r.payload) for r in records if r.key == f"{prefix}/s1/raw/physio"]
-    assert len(chunks) >= 100  # ~50 chunks/s of the simulated amplifier
-    assert [c.first_sample for c in chunks] == [
-        i * chunks[0].n_samples for i in range(len(chunks))]  # every sample, in order
-    entities = read_rrd(rrd)
-    hr = entities.get("sim/subject/heart_rate_bpm", [])
-    assert len(hr) >= len(subject) - 2
-    assert "raw/physio/ECG" in entities  # channel names from the info/physio queryable
-    robot = [m.decode(r.payload) for r in records if r.key == f"{prefix}/s1/raw/haptic"]
-    assert len(robot) >= 100 and robot[0].n_samples == 20  # the 1 kHz robot, 20 ms blocks
-    assert [c.first_sample for c in robot] == [20 * i for i in range(len(robot))]
-
-
 async def test_record_never_overwrites_a_recording(router: Bus, endpoint: str, prefix: str,
                                                     tmp_path) -> None:  # type: ignore[no-untyped-def]
     """`mimics record` onto an existing file refuses with one line and exit 2, file intact."""

@@ -37,7 +37,9 @@ def test_the_loop_closes(controller: str, prefix: str, endpoint: str, tmp_path) 
     recording holds every key without seq gaps."""
     from services.recorder.mcap_reader import read_records
 
-    mcap = tmp_path / "loop.mcap"
+    mcap, rrd = tmp_path / "loop.mcap", tmp_path / "loop.rrd"
+    # the protocol run is `make run`'s path too: the monitor on, every exit code checked
+    monitor = str(rrd) if controller == "protocol" else ""
     n = PERIODS[controller]
     sets = [f"service.scenario_bridge.{k}={v}" for k, v in {**SESSION, "n_periods": n}.items()]
     port = _free_port()
@@ -45,13 +47,19 @@ def test_the_loop_closes(controller: str, prefix: str, endpoint: str, tmp_path) 
              f'service.sim_game.url="ws://127.0.0.1:{port}"']  # fmt: skip
     args = [sys.executable, "-m", "services.cli", "up", "--duration", "90", "--prefix", prefix,
             "--controller", controller, "--set", f"up.router={json.dumps(endpoint)}",
-            "--set", f"up.record={json.dumps(str(mcap))}", "--set", 'up.monitor=""']  # fmt: skip
+            "--set", f"up.record={json.dumps(str(mcap))}",
+            "--set", f"up.monitor={json.dumps(monitor)}"]  # fmt: skip
     for s in sets:
         args += ["--set", s]
     out = subprocess.run(args, capture_output=True, text=True, timeout=150, env=python_env(),
                          cwd=REPO)  # fmt: skip
     assert out.returncode == 0, out.stderr[-3000:]
     assert "session" in out.stderr and "ended" in out.stderr  # the game ended the session
+    codes = {"recorder": 0, "scenario_bridge": 0, "acquisition": 0, "haptics": 0,
+             "state_estimator": 0, "rl_agent": 0, "sim_game": 0}  # fmt: skip
+    if monitor:
+        codes = {"recorder": 0, "monitor": 0, **{k: v for k, v in codes.items() if k != "recorder"}}
+    assert f"exit codes {json.dumps(codes)}" in out.stderr, out.stderr[-2000:]
 
     records, report = read_records(mcap)
     assert report.complete
@@ -73,6 +81,19 @@ def test_the_loop_closes(controller: str, prefix: str, endpoint: str, tmp_path) 
         for src, seqs in groups.items():
             assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), (key, src, seqs[:20])
             assert seqs[0] == 0, (key, src)  # from the first message on
+
+    # raw streams: every sample, in order (the amplifier's chunks, the 1 kHz robot's blocks)
+    for key in ("raw/physio", "raw/haptic"):
+        chunks = by_key[key]
+        assert [c.first_sample for c in chunks] == [
+            i * chunks[0].n_samples for i in range(len(chunks))], key  # fmt: skip
+    assert by_key["raw/haptic"][0].n_samples == 20  # 20 ms blocks
+    if monitor:
+        from services.monitor.rerun_log import read_rrd
+
+        entities = read_rrd(rrd)
+        assert len(entities.get("sim/subject/heart_rate_bpm", [])) >= len(by_key["sim/subject"]) - 2
+        assert "raw/physio/ECG" in entities  # channel names from the info/physio queryable
 
     events = by_key["game/events"]
     starts = [e for e in events if isinstance(e, m.PeriodStart)]

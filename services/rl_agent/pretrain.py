@@ -1,0 +1,183 @@
+"""Pre-training a difficulty agent on a population of virtual subjects (``mimics rl-train``).
+
+Six decisions are too few for an agent to learn a person from scratch, so the agent
+the station runs can start from a *population prior*: sessions of
+:class:`~services.rl_agent.env.DifficultyEnv` with other subjects drawn from the same
+population (``subjects`` of them, taken in turn), never the person it will meet.
+``mimics evaluate-loop`` pre-trains its ``rl`` agents this way; ``mimics rl-train``
+does it once and saves the agent for the service (``[service.rl_agent] model_path``).
+
+The settings are the service's (:class:`~services.rl_agent.service.RlSettings`:
+task, reward, levels, decision interval and number of decisions), so the saved agent
+observes and is rewarded as it will be online.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from services.rl_agent.agent import LambdaAgent
+from services.rl_agent.env import DifficultyEnv, EnvSettings
+from services.rl_agent.policies import make_difficulty_agent
+
+__all__ = ["add_rl_train_arguments", "pretrain_agent", "rl_train_main"]
+
+Progress = Callable[[int, int, float], None]
+
+
+def pretrain_agent(
+    population: str,
+    settings: EnvSettings,
+    *,
+    task: str = "preference",
+    sessions: int = 200,
+    subjects: int = 20,
+    seed: int | np.random.SeedSequence = 0,
+    agent_seed: int = 0,
+    progress: Progress | None = None,
+) -> tuple[LambdaAgent, dict[str, Any]]:
+    """A ``task`` agent trained on ``sessions`` sessions of ``subjects`` drawn from ``population``.
+
+    ``seed`` (an int or a SeedSequence) draws the subjects and seeds the sessions;
+    ``progress(done, total, in_band)`` is called every 10 sessions with the share of
+    decisions in the optimal-challenge band so far. Returns the agent (learning on)
+    and a summary: sessions, decisions, the in-band share over the first and the last
+    fifth of the sessions, and the mean reward of each.
+    """
+    from common.sim.subject import BAND, SubjectParams
+
+    for name, v in (("sessions", sessions), ("subjects", subjects)):
+        if isinstance(v, bool) or not isinstance(v, int) or v < 0 or (name == "subjects" and v < 1):
+            raise ValueError(f"{name} must be a positive integer, got {v!r}")
+    root = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(int(seed))
+    agent = make_difficulty_agent(agent_seed, task=task)  # type: ignore[arg-type]
+    envs = [
+        DifficultyEnv(
+            SubjectParams.sample(
+                population, seed=int(s.generate_state(1)[0]), levels=settings.levels
+            ),
+            settings,
+        )
+        for s in root.spawn(subjects)
+    ]
+    in_band: list[list[bool]] = []
+    rewards: list[list[float]] = []
+    for k in range(sessions):
+        env = envs[k % len(envs)]
+        obs, _ = env.reset(seed=int(root.generate_state(1)[0]) + k)
+        action = agent.start(obs)
+        done = False
+        inb, rew = [], []
+        while not done:
+            obs, reward, _, done, info = env.step(int(action))
+            inb.append(abs(info["challenge"]) <= BAND * env.subject.unit)  # type: ignore[union-attr]
+            rew.append(float(reward))
+            action = agent.step(reward, obs, done=done)
+        in_band.append(inb)
+        rewards.append(rew)
+        if progress is not None and ((k + 1) % 10 == 0 or k + 1 == sessions):
+            progress(k + 1, sessions, float(np.mean([x for s in in_band for x in s])))
+    fifth = max(1, sessions // 5)
+
+    def share(rows: list[list[Any]]) -> float | None:
+        flat = [x for r in rows for x in r]
+        return float(np.mean(flat)) if flat else None
+
+    summary = {
+        "population": population,
+        "task": task,
+        "sessions": sessions,
+        "subjects": subjects,
+        "decisions": sum(len(r) for r in rewards),
+        "in_band_first": share(in_band[:fifth]),
+        "in_band_last": share(in_band[-fifth:]),
+        "mean_reward_first": share(rewards[:fifth]),
+        "mean_reward_last": share(rewards[-fifth:]),
+    }
+    return agent, summary
+
+
+# ---------------------------------------------------------------------- command line
+
+_POPULATIONS = {
+    "healthy": "healthy",
+    "subacute": "subacute_stroke",
+    "chronic": "chronic_stroke",
+    "subacute_stroke": "subacute_stroke",
+    "chronic_stroke": "chronic_stroke",
+}
+
+
+def add_rl_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add the ``rl-train`` options to ``parser`` (for ``services.cli``)."""
+    parser.add_argument(
+        "--population", required=True, choices=sorted(_POPULATIONS), help="who to train on"
+    )
+    parser.add_argument("--out", required=True, help="the agent file to write (.npz)")
+    parser.add_argument("--sessions", type=int, default=200, help="training sessions (200)")
+    parser.add_argument("--subjects", type=int, default=20, help="virtual subjects (20)")
+    parser.add_argument("--seed", type=int, default=0, help="draws the subjects (0)")
+    parser.add_argument("--json", action="store_true", help="print the summary as JSON")
+    return parser
+
+
+def rl_train_main(args: argparse.Namespace, rl: Any = None) -> int:
+    """``mimics rl-train``: pre-train, save, print the summary; ValueError on bad input.
+
+    ``rl`` is the station's ``[service.rl_agent]`` (an ``RlSettings``; ``services.cli``
+    reads it from ``--config``/``--set service.rl_agent.KEY=VALUE``); default the defaults.
+    """
+    if rl is None:
+        from services.rl_agent.service import RlSettings
+
+        rl = RlSettings()
+    population = _POPULATIONS[args.population]
+    env = replace(rl.env(), start_level=None)
+    t0 = time.perf_counter()
+
+    def progress(done: int, total: int, in_band: float) -> None:
+        print(
+            f"rl-train: {done}/{total} sessions, {100 * in_band:.0f} % of decisions in band "
+            f"({time.perf_counter() - t0:.1f} s)",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    agent, summary = pretrain_agent(
+        population,
+        env,
+        task=rl.task,
+        sessions=args.sessions,
+        subjects=args.subjects,
+        seed=args.seed,
+        agent_seed=rl.seed,
+        progress=progress,
+    )
+    try:
+        agent.save(args.out)
+    except OSError as exc:
+        raise ValueError(f"cannot write {args.out}: {exc}") from None
+    summary.update(out=str(args.out), wall_s=time.perf_counter() - t0)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+
+        def pct(v: float | None) -> str:
+            return "-" if v is None else f"{100 * v:.0f} %"
+
+        print(
+            f"rl-train: {rl.task} agent, {summary['sessions']} sessions "
+            f"({summary['decisions']} decisions) on {summary['subjects']} {population} subjects; "
+            f"in band {pct(summary['in_band_first'])} (first fifth) -> "
+            f"{pct(summary['in_band_last'])} (last fifth); saved to {args.out}\n"
+            f'use it: --set service.rl_agent.model_path="{args.out}"'
+        )
+    return 0
