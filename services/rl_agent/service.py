@@ -48,8 +48,8 @@ from common import messages as m
 from common.config import ConfigError
 from common.service import Input, Output, Service
 from services.rl_agent.agent import LambdaAgent
-from services.rl_agent.calibration import TargetCalibration
-from services.rl_agent.env import EnvSettings, observation_from_compact, reference_at, reward_from
+from services.rl_agent.decider import Decider
+from services.rl_agent.env import EnvSettings
 from services.rl_agent.policies import TASK_REWARDS, make_difficulty_agent
 
 log = logging.getLogger("mimics.rl_agent")
@@ -149,22 +149,17 @@ class RlAgent(Service):
             self.env_settings = s.env()
         except ValueError as exc:
             raise ConfigError(f"service.rl_agent: {exc}") from None
-        self.agent: LambdaAgent = make_difficulty_agent(s.seed, task=s.task)
+        self.decider = Decider(make_difficulty_agent(s.seed, task=s.task), self.env_settings)
         if s.model_path:
             self._load(s.model_path, at_start=True)
         self.agent.learning = s.learning
         self.t0: float | None = None  # monotonic time of the session's first state
         self.last_at: float | None = None
-        self.prev_ref = 0.0
-        self.in_episode = False
-        self.learning_episode = False  # the episode was started by agent.start (it can learn)
         self.decisions = self.rejected = self.episodes = 0
         self.reward_sum = 0.0
         self.rewards = 0
         self.last_reward = math.nan
-        env = self.env_settings
-        self.calibration = TargetCalibration(s.target) if env.calibrate else None
-        self.waits_for_answer = env.asks and s.answer_wait_s > 0
+        self.waits_for_answer = self.env_settings.asks and s.answer_wait_s > 0
         self.pending: dict[int, _Pending] = {}  # states waiting for their answer
         self.answers: dict[int, str] = {}  # answers that came before their state
         self.decided_without_answer = 0
@@ -182,14 +177,12 @@ class RlAgent(Service):
         if self.t0 is None:
             self.t0 = now
         if self.last_at is not None and now - self.last_at > self.settings.max_gap_s:
-            self.in_episode = False  # a long silence: a new session, no learning across it
-            self.agent.reset_traces()
-            self.t0 = now  # and its clock (time input, reference schedule) starts again
-            self._forget_subject()
-        probe = observation_from_compact(
-            cs.names, cs.values, reference=0.0, t_session_s=0.0, settings=self.env_settings
-        )
-        if probe is None:
+            # a long silence: a new session and person, no learning across it; its clock
+            # (time input, reference schedule) starts again
+            self.decider.new_session(forget_subject=True)
+            self.answers.clear()
+            self.t0 = now
+        if not self.decider.observable(cs.names, cs.values):
             self.rejected += 1
             self.bus.count_rejected(self.keys.state_compact(), "not observable (NaN/range)")
             if self.rejected <= _MAX_LOGS:
@@ -228,77 +221,45 @@ class RlAgent(Service):
                     self._decide(p.state, None)
             await asyncio.sleep(0.2)
 
+    @property
+    def agent(self) -> LambdaAgent:
+        return self.decider.agent
+
     def _decide(self, cs: m.CompactState, answer: str | None) -> None:
-        """Observe (answer included), reward the previous action, learn, command."""
+        """The decider's move for the period, as a command."""
         now = time.monotonic()
         t_session = now - (self.t0 if self.t0 is not None else now)
-        ref = reference_at(self.env_settings.reference, t_session)
-        names, values = list(cs.names), [float(v) for v in cs.values]
-        if self.calibration is not None:
-            i = names.index("caught_placed_pct")
-            raw = values[i] / 100.0
-            before = self.calibration.target_
-            self.calibration.update(raw, answer)
-            values[i] = 100.0 * self.calibration.normalise(raw)
-            if answer is not None:
-                log.info(
-                    "rl agent: period %d answered %s at %.0f %%: subject's target %.2f -> %.2f",
-                    cs.period,
-                    answer,
-                    100 * raw,
-                    before,
-                    self.calibration.target_,
-                )
-        obs = observation_from_compact(
-            names,
-            values,
-            reference=ref,
-            t_session_s=t_session,
-            settings=self.env_settings,
-            answer=answer,
-        )
-        if obs is None:  # checked on arrival; an answer outside the schema cannot come
+        move = self.decider.decide(cs.names, cs.values, answer=answer, t_session_s=t_session)
+        if move is None:  # checked on arrival; an answer outside the schema cannot come
             return
-        row = dict(zip(names, values, strict=True))
-        if not self.in_episode or (self.agent.learning and not self.learning_episode):
-            # an episode begins (first state, after a gap, or learning just switched on)
-            if self.agent.learning:
-                action = self.agent.start(obs)
-            else:
-                action = self.agent.act(obs, greedy=True)
-            self.in_episode, self.learning_episode = True, self.agent.learning
-            self.last_reward = math.nan
+        if answer is not None and self.decider.calibration is not None:
+            log.info(
+                "rl agent: period %d answered %s at %.0f %%: subject's target %.2f -> %.2f",
+                cs.period,
+                answer,
+                100 * move.perf,
+                move.target_before,
+                move.target_after,
+            )
+        self.last_reward = move.reward
+        if move.new_episode:
             self.episodes += 1
         else:
-            reward = reward_from(
-                float(obs[0]), row["d_scl_mean_us"], self.prev_ref, self.env_settings, answer
-            )
-            self.last_reward = reward
-            self.reward_sum += reward
+            self.reward_sum += move.reward
             self.rewards += 1
-            if self.agent.learning:
-                action = self.agent.step(reward, obs)
-            else:
-                action = self.agent.act(obs, greedy=True)
-                self.learning_episode = False  # its trace history is stale now
-        self.prev_ref = ref
+        row = dict(zip(cs.names, cs.values, strict=True))
         lo, hi = self.settings.levels
-        level = int(min(hi, max(lo, round(row["difficulty"]) + int(action) - 1)))
+        level = int(min(hi, max(lo, round(row["difficulty"]) + move.action - 1)))
         self.command.put(
             m.DifficultyCommand(
                 source="rl",
                 level=level,
                 period=cs.period,
-                reason=f"rl: {ACTIONS[int(action)]}"
-                + ("" if math.isnan(self.last_reward) else f" (reward {self.last_reward:+.2f})"),
+                reason=f"rl: {ACTIONS[move.action]}"
+                + ("" if math.isnan(move.reward) else f" (reward {move.reward:+.2f})"),
             )
         )
         self.decisions += 1
-
-    def _forget_subject(self) -> None:
-        if self.calibration is not None:
-            self.calibration.reset()
-        self.answers.clear()
 
     # -- control --------------------------------------------------------------------
 
@@ -315,7 +276,9 @@ class RlAgent(Service):
             "last_reward": f"{self.last_reward:.3f}",
             "policy": self._policy_snapshot(),
             "target_subject": (
-                "off" if self.calibration is None else f"{self.calibration.target_:.3f}"
+                "off"
+                if self.decider.calibration is None
+                else f"{self.decider.target_subject:.3f}"
             ),
             "waiting": str(len(self.pending)),
             "decided_without_answer": str(self.decided_without_answer),
@@ -337,10 +300,12 @@ class RlAgent(Service):
         elif name == "reset":
             if value == "weights":
                 learning = self.agent.learning
-                self.agent = make_difficulty_agent(self.settings.seed, task=self.settings.task)
+                self.decider.agent = make_difficulty_agent(
+                    self.settings.seed, task=self.settings.task
+                )
                 self.agent.learning = learning
-                self.in_episode = False
-                self._forget_subject()
+                self.decider.new_session(forget_subject=True)
+                self.answers.clear()
             elif value == "traces":
                 self.agent.reset_traces()
             else:
@@ -349,7 +314,6 @@ class RlAgent(Service):
             self._save(value)
         elif name == "load":
             self._load(value, at_start=False)
-            self.in_episode = False
         else:
             raise ValueError(f"rl_agent has no runtime setting {name!r}")
 
@@ -361,7 +325,7 @@ class RlAgent(Service):
         log.info("rl agent: saved to %s", path)
 
     def _load(self, path: str, *, at_start: bool) -> None:
-        learning = getattr(self, "agent", None) and self.agent.learning
+        learning = self.agent.learning
         try:
             agent = LambdaAgent.load(path)
         except (OSError, ValueError, KeyError) as exc:
@@ -374,7 +338,7 @@ class RlAgent(Service):
                 raise ConfigError(f"service.rl_agent: {msg}")
             raise ValueError(msg)
         agent.learning = bool(learning) if not at_start else self.settings.learning
-        self.agent = agent
+        self.decider.agent = agent  # the next state starts an episode
         log.info("rl agent: loaded %s", path)
 
     async def stop(self) -> None:

@@ -320,50 +320,33 @@ def _pretrained_agent(
 
 
 class _Rl:
-    """RlAgent._decide without the bus: the period's state and its answer."""
+    """The RL service's decisions (its Decider) without the bus."""
 
     def __init__(self, cfg: LoopConfig, population: str, seed: int) -> None:
-        from services.rl_agent.calibration import TargetCalibration
+        from services.rl_agent.decider import Decider
 
         self.env = _rl_env_settings(cfg)
-        self.agent = copy.deepcopy(
+        agent = copy.deepcopy(
             _pretrained_agent(population, seed, cfg.rl_pretrain, float(cfg.period_s), cfg.n_periods)
         )
-        self.agent.learning = True
-        self.in_episode = False
-        self.prev_ref = 0.0
+        agent.learning = True
+        self.decider = Decider(agent, self.env)
         self.rewards: list[float] = []
-        self.calibration = TargetCalibration(self.env.target) if self.env.calibrate else None
 
     def decide(self, row: Any, level: int, t_session_s: float, answer: str | None) -> int | None:
-        from services.rl_agent.env import observation_from_compact, reference_at, reward_from
-
-        ref = reference_at(self.env.reference, t_session_s)
         names = ("difficulty", "caught_placed_pct", "d_scl_mean_us")
-        perf_pct = float(row["caught_placed_pct"])
-        if self.calibration is not None and math.isfinite(perf_pct):
-            self.calibration.update(perf_pct / 100.0, answer)
-            perf_pct = 100.0 * self.calibration.normalise(perf_pct / 100.0)
-        values = (float(level), perf_pct, row["d_scl_mean_us"])
-        obs = observation_from_compact(
-            names, values, reference=ref, t_session_s=t_session_s, settings=self.env, answer=answer
-        )
-        if obs is None:
+        values = (float(level), float(row["caught_placed_pct"]), float(row["d_scl_mean_us"]))
+        move = self.decider.decide(names, values, answer=answer, t_session_s=t_session_s)
+        if move is None:
             return None
-        if not self.in_episode:
-            action = self.agent.start(obs)
-            self.in_episode = True
-        else:
-            reward = reward_from(float(obs[0]), values[2], self.prev_ref, self.env, answer)
-            self.rewards.append(reward)
-            action = self.agent.step(reward, obs)
-        self.prev_ref = ref
+        if not move.new_episode:
+            self.rewards.append(move.reward)
         lo, hi = self.env.levels
-        return int(min(hi, max(lo, level + int(action) - 1)))
+        return int(min(hi, max(lo, level + move.action - 1)))
 
     @property
     def target_subject(self) -> float:
-        return math.nan if self.calibration is None else self.calibration.target_
+        return self.decider.target_subject
 
 
 # ---------------------------------------------------------------------- one session
