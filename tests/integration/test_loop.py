@@ -22,8 +22,10 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-SESSION = {  # a short protocol: 10 s rest, 12 s task periods (EDA needs >= 10 s)
-    "rest_s": 10, "period_s": 12, "answer_timeout_s": 4, "deadline_s": 5,
+# a short protocol: 10 s rest, 12 s task periods (EDA needs >= 10 s); the deadline leaves
+# room for a ball still in play at a period's end (its performance waits for it, <= 5 s)
+SESSION = {
+    "rest_s": 10, "period_s": 12, "answer_timeout_s": 4, "deadline_s": 8,
 }  # fmt: skip
 #: task periods per controller: two where the second period's path matters (the protocol's
 #: moves; the RL agent's first reward), one for ada (its verdict and command are per period)

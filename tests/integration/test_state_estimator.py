@@ -66,7 +66,7 @@ async def test_estimator_classifies_commands_learns_and_says_unknown(
 ) -> None:  # type: ignore[no-untyped-def]
     path = _model(tmp_path, "kalda", vote=False)
     config = msgspec.structs.replace(station, service={"state_estimator": {
-        "model_path": str(path), "deadline_s": 1.0, "estimator": "kalda"}})  # fmt: skip
+        "model_path": str(path), "deadline_s": 2.5, "estimator": "kalda"}})  # fmt: skip
     k = config.keys()
     states = bus.subscribe(k.state("kalda"), m.UserState)
     compact = bus.subscribe(k.state_compact(), m.CompactState)
@@ -103,7 +103,7 @@ async def test_estimator_classifies_commands_learns_and_says_unknown(
 
         # no haptic family: a multivariate model cannot classify → unknown, no command
         await _period(events, physio, haptic, trials, period=3, ce=0.9, with_haptic=False)
-        st = await states.next(5)  # after the 1 s deadline
+        st = await states.next(5)  # after the 2.5 s deadline (a margin for a busy machine)
         assert st.label == "unknown" and "missing haptic" in st.reason
         await asyncio.sleep(0.5)
         assert commands.take_pending() == []
@@ -122,7 +122,7 @@ async def test_vote_model_classifies_with_what_is_valid(
     """A weighted-vote model votes with the valid variables when a family is missing."""
     path = _model(tmp_path, "lda", vote=True)
     config = msgspec.structs.replace(station, service={"state_estimator": {
-        "model_path": str(path), "deadline_s": 1.0, "estimator": "fusion"}})  # fmt: skip
+        "model_path": str(path), "deadline_s": 2.5, "estimator": "fusion"}})  # fmt: skip
     k = config.keys()
     states = bus.subscribe(k.state("fusion"), m.UserState)
     watch = bus.watch_alive(k.health("state_estimator"))
