@@ -20,11 +20,12 @@ as much, on the performance rescaled to the subject's own target; ``calibrate``,
     interval says at once whether the move was right. Chosen in
     ``DifficultyEnv`` with the evaluate-loop protocol (six 2-min intervals, start
     level 4, 200 pre-training sessions on 20 other subjects of the population,
-    30 test subjects per population, in band from the third interval on): 0.84
-    for two pre-training seeds, against 0.75-0.86 for ``gamma = 0.3``, 0.75-0.78
-    with ``perf_weight = 1``, 0.44-0.52 for the ``"performance"`` preset
-    (calibrated or not) and 0.84 for a hand-written threshold law on the
-    calibrated performance.
+    30 test subjects per population, in band from the third interval on): 0.87
+    and 0.89 for two pre-training seeds (``services/rl_agent/README.md`` gives
+    the alternatives, measured on a 4-D prototype of this observation: 0.75-0.86
+    for ``gamma = 0.3``, 0.75-0.78 with ``perf_weight = 1``, 0.43-0.52 for the
+    ``"performance"`` preset on the rescaled performance, 0.84 for a hand-written
+    threshold law on it).
 ``"performance"`` (reward on performance only, ``scl_weight = 0``)
     tiles ``(3, 1, 9, 1, 1)``: a third of the performance range, one level of a
     1..10 game; SCL error and time are tiled coarsely (one tile: the 8 offset
@@ -103,10 +104,16 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 #: The reward settings each task is meant for (``EnvSettings``/``RlSettings`` fields).
+#: Task "scl" needs an explicit ``scl_weight`` (its scale is the user's; RlSettings refuses 0).
 TASK_REWARDS: dict[str, dict[str, Any]] = {
     "preference": {"perf_weight": 0.5, "scl_weight": 0.0, "answer_weight": 1.0, "calibrate": True},
-    "performance": {"perf_weight": 1.0, "scl_weight": 0.0, "answer_weight": 0.0},
-    "scl": {"perf_weight": 0.0, "answer_weight": 0.0},
+    "performance": {
+        "perf_weight": 1.0,
+        "scl_weight": 0.0,
+        "answer_weight": 0.0,
+        "calibrate": False,
+    },
+    "scl": {"perf_weight": 0.0, "scl_weight": 0.0, "answer_weight": 0.0, "calibrate": False},
 }
 
 

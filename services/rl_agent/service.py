@@ -107,7 +107,7 @@ class RlSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_onl
 
         def pick(name: str) -> Any:
             v = getattr(self, name)
-            return task.get(name, 0.0 if name != "calibrate" else False) if v is None else v
+            return task[name] if v is None else v
 
         return EnvSettings(
             levels=self.levels,

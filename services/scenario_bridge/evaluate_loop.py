@@ -67,7 +67,7 @@ neither do the ``fixed`` and ``protocol`` decisions, so those sessions run the
 game alone (``measure=False``, milliseconds). ``ada`` and ``rl`` sessions run the
 full measurement chain (the robot is the expensive part): about 20 s per session
 in one process; the whole default evaluation (48 sessions, rl pre-training
-included) takes about 6 min with 2 workers.
+included) took 255 s with 2 workers.
 
 Outcome
 -------
@@ -211,57 +211,38 @@ def _subject_params(population: str, seed: int, index: int) -> Any:
 # ---------------------------------------------------------------------- controllers
 
 
-def ada_delta(decision: float, total_weight: float, soft: float | None = None) -> int:
-    """The estimator's step, as the online service takes it (``hold_or_step``)."""
-    from services.state_estimator.service import hold_or_step
-
-    return hold_or_step(decision, total_weight, soft=soft)
-
-
 class _Ada:
-    """The online estimator's verdict and learning (StateEstimator._classify/_decide/_learn)."""
+    """The online estimator's verdict (``verdict``) and learning (StateEstimator._learn)."""
 
     def __init__(self) -> None:
         from services.state_estimator.service import DEFAULT_MODEL
+        from services.state_estimator.verdict import is_vote
 
         loaded = _packaged_model(str(DEFAULT_MODEL))
         self.model = copy.deepcopy(loaded.estimator)
         self.names = list(loaded.variables or ())
-        self.vote = hasattr(self.model, "votes") and hasattr(self.model, "weights_")
+        self.vote = is_vote(self.model)
         self.x: np.ndarray | None = None
-        self.soft = math.nan
         self.learned = 0
-        self.total_weight = float(np.sum(np.abs(self.model.weights_))) if self.vote else math.nan
 
-    def decide(self, row: Any, level: int) -> tuple[int | None, float]:
+    def decide(self, row: Any, level: int) -> tuple[int | None, float, float]:
+        """The proposed level (None: no verdict), the decision and the soft vote."""
+        from services.state_estimator.verdict import verdict
+
         idx = [row.names.index(n) for n in self.names]
         x = row.values[idx]
         ok = row.valid[idx] & np.isfinite(x)
         self.x = None
-        decision = math.nan
-        soft: float | None = None
+        if not (ok.all() or (self.vote and ok.any())):
+            return None, math.nan, math.nan
         try:
-            if ok.all() or (self.vote and ok.any()):
-                decision, soft = self._decide(x, None if ok.all() else ok)
+            v = verdict(self.model, x, None if ok.all() else ok)
         except ValueError:
-            decision = math.nan
-        self.soft = math.nan if soft is None else soft
-        if not math.isfinite(decision) or decision == 0.0:
-            return None, decision
+            return None, math.nan, math.nan
+        if not v.decided:
+            return None, v.decision, v.soft
         self.x = np.where(ok, x, np.nan)
-        delta = ada_delta(decision, self.total_weight, soft)
-        return int(min(LEVELS[1], max(LEVELS[0], level + delta))), decision
-
-    def _decide(self, x: np.ndarray, ok: np.ndarray | None) -> tuple[float, float | None]:
-        """The hard decision and (a vote) the soft one."""
-        if not self.vote:
-            return float(np.ravel(self.model.decision_function(x[None, :]))[0]), None
-        from services.state_estimator.fusion import weighted_decision
-
-        return (
-            weighted_decision(self.model, x, ok)[0],
-            weighted_decision(self.model, x, ok, soft=True)[0],
-        )
+        return int(min(LEVELS[1], max(LEVELS[0], level + v.delta))), v.decision, v.soft
 
     def learn(self, answer: str | None) -> None:
         if answer not in ("harder", "easier") or self.x is None:
@@ -383,7 +364,6 @@ def run_session(population: str, index: int, controller: str, cfg: LoopConfig) -
         game,
         horizon_s=cfg.rest_s + cfg.n_periods * cfg.period_s,
         seeds=(int(ss_amp.generate_state(1)[0]), int(ss_robot.generate_state(1)[0])),
-        start_level=START_LEVEL,
         settings=StationSettings(
             robot_rate=cfg.robot_rate, amp_rate=cfg.amp_rate, step_s=cfg.step_s, measure=measured
         ),
@@ -442,8 +422,7 @@ def run_session(population: str, index: int, controller: str, cfg: LoopConfig) -
         if controller == "protocol":
             proposed = session.proposed_level_
         elif controller == "ada" and ada is not None and row is not None:
-            proposed, extra["decision"] = ada.decide(row, level)
-            extra["soft_decision"] = ada.soft
+            proposed, extra["decision"], extra["soft_decision"] = ada.decide(row, level)
             ada.learn(answer)
         elif controller == "rl" and rl is not None and row is not None:
             proposed = rl.decide(row, level, t - cfg.period_s - first_task_t, answer)

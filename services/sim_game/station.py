@@ -122,8 +122,6 @@ class SimStation:
         The longest session to be played (the amplifier features' history).
     seeds : tuple of int
         ``(amplifier, robot)`` device seeds.
-    start_level : int
-        The level the robot's task starts at.
     settings : StationSettings
         Rates, step, assistance, ``measure``.
     """
@@ -134,7 +132,6 @@ class SimStation:
         *,
         horizon_s: float,
         seeds: tuple[int, int] = (0, 0),
-        start_level: int | None = None,
         settings: StationSettings | None = None,
     ) -> None:
         self.game = game
@@ -154,7 +151,7 @@ class SimStation:
         from services.haptics.safety import LimiterSettings
         from services.haptics.trials import TrialAssembler
 
-        lv = game.level if start_level is None else start_level
+        lv = game.level  # the robot's task starts at the game's level
         self.amp = SimulatedAmplifier(
             rate=s.amp_rate, seed=int(seeds[0]), chunk_s=self.dt, name="sim-amp"
         )

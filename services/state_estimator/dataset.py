@@ -365,7 +365,6 @@ def simulate_subject(index: int, config: SimConfig) -> dict[str, Any]:
         game,
         horizon_s=c.rest_s + c.n_periods * c.period_s,
         seeds=(int(ss_amp.generate_state(1)[0]), int(ss_robot.generate_state(1)[0])),
-        start_level=start,
         settings=StationSettings(
             robot_rate=c.robot_rate, amp_rate=c.amp_rate, step_s=c.step_s, adaptive=c.adaptive
         ),

@@ -25,14 +25,14 @@ Decision
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from services.state_estimator.multiclass import available_if_base_partial_fit
 from services.state_estimator.shrinkage import check_binary_classes, check_X, encode_binary
 
-__all__ = ["WeightedVote", "weighted_decision"]
+__all__ = ["Vote", "WeightedVote", "weighted_decision"]
 
 
 class WeightedVote:
@@ -71,13 +71,17 @@ class WeightedVote:
             est.partial_fit(X[:, i : i + 1], y)
         return self
 
-    def votes(self, X: np.ndarray) -> np.ndarray:
-        """Per-variable votes ``Cᵢ ∈ {−1, +1}``, shape (n, p) (the service publishes them)."""
+    def decisions(self, X: np.ndarray) -> np.ndarray:
+        """Per-variable decisions ``Dᵢ`` of the univariate classifiers, shape (n, p)."""
         X = check_X(X, self.n_features_in_)
         out = np.empty(X.shape)
         for i, est in enumerate(self.estimators_):
-            out[:, i] = np.where(est.decision_function(X[:, i : i + 1]) > 0, 1.0, -1.0)
+            out[:, i] = est.decision_function(X[:, i : i + 1])
         return out
+
+    def votes(self, X: np.ndarray) -> np.ndarray:
+        """Per-variable votes ``Cᵢ ∈ {−1, +1}``, shape (n, p) (the service publishes them)."""
+        return np.where(self.decisions(X) > 0, 1.0, -1.0)
 
     def soft_votes(self, X: np.ndarray) -> np.ndarray:
         """Per-variable soft votes ``clip(Dᵢ, −1, 1)``, shape (n, p).
@@ -88,11 +92,7 @@ class WeightedVote:
         the hard votes cannot: every one of them is ±1 as soon as the sample is on a
         side (scikit-learn's ``VotingClassifier(voting="soft")`` is the same idea).
         """
-        X = check_X(X, self.n_features_in_)
-        out = np.empty(X.shape)
-        for i, est in enumerate(self.estimators_):
-            out[:, i] = np.clip(est.decision_function(X[:, i : i + 1]), -1.0, 1.0)
-        return out
+        return np.clip(self.decisions(X), -1.0, 1.0)
 
     def decision_function(self, X: np.ndarray) -> np.ndarray:
         return self.votes(X) @ self.weights_
@@ -101,15 +101,23 @@ class WeightedVote:
         return self.classes_[(self.decision_function(X) > 0).astype(np.intp)]
 
 
-def weighted_decision(
-    model: WeightedVote, x: np.ndarray, valid: np.ndarray | None = None, *, soft: bool = False
-) -> tuple[float, np.ndarray]:
-    """``D = Σ kᵢCᵢ`` for one row and the weighted votes ``kᵢCᵢ``; an invalid variable
-    (``valid[i]`` False) does not vote, so a row with missing families can still be
-    classified with what it has. ``soft``: the soft votes ``Cᵢ = clip(Dᵢ, −1, 1)``."""
+class Vote(NamedTuple):
+    """One row's weighted vote: ``decision = Σ kᵢCᵢ``, the weighted votes ``kᵢCᵢ``, and the
+    soft vote ``soft = Σ kᵢ·clip(Dᵢ, −1, 1)``."""
+
+    decision: float
+    votes: np.ndarray
+    soft: float
+
+
+def weighted_decision(model: WeightedVote, x: np.ndarray, valid: np.ndarray | None = None) -> Vote:
+    """The hard and soft weighted votes of one row, from one pass over the classifiers.
+
+    An invalid variable (``valid[i]`` False) does not vote, so a row with missing
+    families can still be classified with what it has.
+    """
     filled = x if valid is None else np.where(valid, x, 0.0)
-    cast = model.soft_votes if soft else model.votes
-    votes = np.asarray(cast(filled[None, :])[0], dtype=float) * model.weights_
-    if valid is not None:
-        votes = np.where(valid, votes, 0.0)
-    return float(votes.sum()), votes
+    d = np.asarray(model.decisions(filled[None, :])[0], dtype=float)
+    k = model.weights_ if valid is None else np.where(valid, model.weights_, 0.0)
+    votes = np.where(d > 0, 1.0, -1.0) * k
+    return Vote(float(votes.sum()), votes, float((np.clip(d, -1.0, 1.0) * k).sum()))

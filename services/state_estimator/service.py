@@ -12,7 +12,7 @@ model's variables with the loaded model:
 - ``state/<name>``: a ``UserState``: ``too_easy`` (the model says the subject would
   answer "harder") or ``too_hard`` ("easier"), with the decision value, the weighted
   votes of a vote model, and ``difficulty_delta`` ±1 (0 when a vote is too close to
-  call: :func:`hold_or_step`); ``unknown`` with the reason when
+  call: :func:`~services.state_estimator.verdict.hold_or_step`); ``unknown`` with the reason when
   it cannot classify;
 - ``state/compact``: the few numbers the RL agent observes;
 - ``command/difficulty`` (when ``controller = "ada"``): one level harder or easier,
@@ -42,7 +42,6 @@ import numpy as np
 from common import messages as m
 from common.config import ConfigError
 from common.service import Input, Output, Service
-from services.state_estimator.fusion import weighted_decision
 from services.state_estimator.variables import (
     HAPTIC_NAMES,
     PERFORMANCE_NAMES,
@@ -51,6 +50,7 @@ from services.state_estimator.variables import (
     PeriodRow,
     period_variables,
 )
+from services.state_estimator.verdict import is_vote, verdict
 
 log = logging.getLogger("mimics.state_estimator")
 
@@ -77,32 +77,6 @@ def _families_of(names: list[str]) -> set[str]:
     if any(n in PERFORMANCE_NAMES[2:] for n in names):  # difficulty, period: PeriodStart
         need.add("performance")
     return need
-
-
-#: a weighted vote whose *soft* vote (``weighted_decision(..., soft=True)``) is below this
-#: fraction of the summed weights is too close to call: the controller holds the level
-#: instead of stepping (see hold_or_step)
-HOLD_FRACTION = 0.2
-
-
-def hold_or_step(
-    decision: float, total_weight: float, hold: float = HOLD_FRACTION, soft: float | None = None
-) -> int:
-    """+1 (too easy), −1 (too hard) or 0: hold when a vote is too close to call.
-
-    Always stepping makes the level bounce between the two neighbours of the subject's
-    best level (the optimal-challenge band is about one level wide). Inside the band the
-    subject is nearly as likely to want harder as easier, so the votes are weak: the
-    soft vote ``soft`` (each variable's clipped decision, weighted) is small. A vote
-    model holds when ``|soft| < hold · total_weight`` (``|decision|`` when ``soft`` is
-    None), or when the soft and hard votes point different ways. A multivariate model
-    (no weights, ``total_weight`` NaN) always steps.
-    """
-    if math.isfinite(total_weight):
-        strength = decision if soft is None else soft
-        if abs(strength) < hold * total_weight or (soft is not None and soft * decision <= 0):
-            return 0
-    return 1 if decision > 0 else -1
 
 
 class EstimatorSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
@@ -168,8 +142,7 @@ class StateEstimator(Service):
         self.meta: dict[str, Any] = dict(loaded.meta)
         self.names: list[str] = list(loaded.variables)
         self.method = str(self.meta.get("method", type(self.model).__name__.lower()))
-        self.vote = hasattr(self.model, "votes") and hasattr(self.model, "weights_")
-        self.total_weight = float(np.sum(np.abs(self.model.weights_))) if self.vote else math.nan
+        self.vote = is_vote(self.model)
         self.estimator_name = s.estimator
         self.state_key = self.keys.state(s.estimator)
         self.adaptive = hasattr(self.model, "partial_fit")
@@ -279,13 +252,13 @@ class StateEstimator(Service):
         x = row.values[idx]
         ok = row.valid[idx] & np.isfinite(x)
         missing = self._missing(p)
-        decision, votes = math.nan, np.zeros(0)
+        v = None
         reason = ""
         try:
             if ok.all():
-                decision, votes = self._decide(x, None)
+                v = verdict(self.model, x)
             elif self.vote and ok.any():
-                decision, votes = self._decide(x, ok)  # vote with the valid variables
+                v = verdict(self.model, x, ok)  # vote with the valid variables
             else:
                 bad = [n for n, good in zip(self.names, ok, strict=True) if not good]
                 reason = "invalid: " + ",".join(bad[:8]) + ("…" if len(bad) > 8 else "")
@@ -293,7 +266,7 @@ class StateEstimator(Service):
             reason = f"model refused the row: {exc}"
         if missing:
             reason = ("missing " + ",".join(missing) + "; " + reason).rstrip("; ")
-        if not math.isfinite(decision) or decision == 0.0:
+        if v is None or not v.decided:
             reason = reason or "undecided (no variable voted)"
             self._publish_unknown(p, reason)
             return
@@ -303,12 +276,8 @@ class StateEstimator(Service):
                 p.period,
                 ",".join(missing),
             )
+        decision, votes, delta = v.decision, v.votes, v.delta
         label = CLASSES[1] if decision > 0 else CLASSES[0]
-        soft = math.nan
-        if self.vote:
-            soft = weighted_decision(self.model, x, None if ok.all() else ok, soft=True)[0]
-        delta = hold_or_step(decision, self.total_weight, soft=soft if self.vote else None)
-        strength = min(1.0, abs(soft) / max(self.total_weight, 1e-12)) if self.vote else math.nan
         names = self.names if self.vote else []
         vote_values = [float(v) for v in votes] if self.vote else []
         self.state.put(
@@ -318,7 +287,7 @@ class StateEstimator(Service):
                 label=label,
                 classes=list(CLASSES),
                 difficulty_delta=delta,
-                confidence=strength,
+                confidence=v.confidence,
                 decision=float(decision),
                 votes=vote_values,
                 vote_names=list(names) if vote_values else [],
@@ -342,12 +311,6 @@ class StateEstimator(Service):
             )
         if p.answer is not None:  # it came before the verdict
             self._learn(p.period, p.answer)
-
-    def _decide(self, x: np.ndarray, ok: np.ndarray | None) -> tuple[float, np.ndarray]:
-        """Decision value and the weighted votes kᵢCᵢ (empty for a multivariate model)."""
-        if not self.vote:
-            return float(np.ravel(self.model.decision_function(x[None, :]))[0]), np.zeros(0)
-        return weighted_decision(self.model, x, ok)
 
     def _publish_unknown(self, p: _Period, reason: str) -> None:
         self.unknown += 1

@@ -120,7 +120,8 @@ def step_case(conn: Any, n_steps: int, reps: int) -> None:
     scl = np.clip(rng.normal(0.0, 1.5, n_steps), -4.0, 4.0)
     level = rng.integers(0, 10, n_steps) / 9.0
     t = (np.arange(n_steps) % 20) / 19.0
-    dobs = list(np.stack([perf, scl, level, t], axis=1).astype(np.float32))
+    answer = rng.integers(0, 3, n_steps) / 2.0  # easier / same / harder
+    dobs = list(np.stack([perf, scl, level, t, answer], axis=1).astype(np.float32))
     diff_eps = [dobs[i : i + 20] for i in range(0, n_steps, 20)]
     rewards = (-rng.uniform(0.0, 2.0, n_steps)).tolist()
 
@@ -130,7 +131,7 @@ def step_case(conn: Any, n_steps: int, reps: int) -> None:
     makers = {
         "tabular": (tab_agent, tab_eps),
         "mountain car": (lambda: mountain_car_agent(MC_LAM, MC_ALPHA, 1), mc_eps),
-        "difficulty": (lambda: make_difficulty_agent(1), diff_eps),
+        "difficulty": (lambda: make_difficulty_agent(1, task="preference"), diff_eps),
     }
 
     def learn(label: str) -> Any:
@@ -267,6 +268,8 @@ def rt_config(prefix: str, listen_port: int, connect_port: int | None) -> Any:
         "zenoh.multicast=false",
         "up.stats_interval_s=60.0",
         "service.rl_agent.seed=1",
+        # no game here to answer: the answer-free task, so a state is decided on arrival
+        'service.rl_agent.task="performance"',
     ]
     if connect_port:
         sets.append(f'zenoh.connect=["tcp/127.0.0.1:{connect_port}"]')
@@ -469,7 +472,7 @@ def fmt(x: float, digits: int = 4) -> str:
 STEP_LABELS = {
     "coder mountain car active": "TileCoder.active, Mountain Car 2-D, 8 tilings (baseline)",
     "coder mountain car active_list": "TileCoder.active_list, Mountain Car (what the agent calls)",
-    "coder difficulty active": "TileCoder.active, difficulty 4-D, 8 tilings",
+    "coder difficulty active": "TileCoder.active, difficulty 5-D, 8 tilings",
     "coder tabular active": "TabularStates.active, 100 states",
     "act tabular": "LambdaAgent.act, tabular",
     "act mountain car": "LambdaAgent.act, Mountain Car",

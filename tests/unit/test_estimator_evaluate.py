@@ -510,7 +510,7 @@ def test_hold_or_step_holds_a_weak_or_contradicted_vote():
     the other way than the hard one; a multivariate model always steps."""
     import math
 
-    from services.state_estimator.service import HOLD_FRACTION, hold_or_step
+    from services.state_estimator.verdict import HOLD_FRACTION, hold_or_step
 
     assert HOLD_FRACTION == 0.2
     assert hold_or_step(3.0, 10.0) == 1 and hold_or_step(-3.0, 10.0) == -1
