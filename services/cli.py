@@ -123,7 +123,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
 def cmd_inspect(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from services.recorder.mcap_reader import repair, summary
+    from common.recording import summary
+    from services.recorder.repair import repair
 
     if not Path(args.input).is_file():
         raise ConfigError(f"{args.input}: no such file")
@@ -161,8 +162,8 @@ def cmd_features(args: argparse.Namespace) -> int:
 
 
 def cmd_haptics_stats(args: argparse.Namespace) -> int:
+    from common.features import PARAMETER_NAMES
     from services.haptics.group_stats import group_summary, render_table
-    from services.haptics.parameters import PARAMETER_NAMES
     from services.haptics.sessions import EFFICIENCIES, session_rows
 
     try:
@@ -200,7 +201,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def cmd_simulate_dataset(args: argparse.Namespace) -> int:
-    from services.state_estimator.dataset import simulate_main
+    from services.offline.simulate_dataset import simulate_main
 
     try:
         return simulate_main(args)
@@ -219,7 +220,7 @@ def cmd_rl_bench(args: argparse.Namespace) -> int:
 
 def cmd_rl_train(args: argparse.Namespace) -> int:
     from services.rl_agent.pretrain import rl_train_main
-    from services.rl_agent.service import RlSettings
+    from services.rl_agent.settings import RlSettings
 
     rl = _config(args).section("rl_agent", RlSettings)  # a bad section: exit 2
     try:
@@ -229,7 +230,7 @@ def cmd_rl_train(args: argparse.Namespace) -> int:
 
 
 def cmd_evaluate_loop(args: argparse.Namespace) -> int:
-    from services.scenario_bridge.evaluate_loop import evaluate_loop_main
+    from services.offline.evaluate_loop import evaluate_loop_main
 
     try:
         return evaluate_loop_main(args)
@@ -452,7 +453,7 @@ def build_parser() -> argparse.ArgumentParser:
         "(Lipponen & Tarvainen 2019, as Kubios)",
     )
 
-    from services.state_estimator.dataset import add_simulate_arguments
+    from services.offline.simulate_dataset import add_simulate_arguments
     from services.state_estimator.evaluate import add_arguments as estimator_arguments
 
     p = add(
@@ -466,8 +467,8 @@ def build_parser() -> argparse.ArgumentParser:
     p_eval = add("evaluate", cmd_evaluate, "leave-one-subject-out accuracy of the estimators")
     estimator_arguments(p_train, p_eval)
 
+    from services.offline.evaluate_loop import add_evaluate_loop_arguments
     from services.rl_agent.mountain_car import add_rl_bench_arguments
-    from services.scenario_bridge.evaluate_loop import add_evaluate_loop_arguments
 
     p = add(
         "evaluate-loop",

@@ -47,7 +47,16 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
 
-__all__ = ["PARAMETER_NAMES", "POPULATIONS", "Dist", "Population", "get_population"]
+__all__ = [
+    "PARAMETER_NAMES",
+    "POPULATIONS",
+    "POPULATION_ALIASES",
+    "Dist",
+    "Population",
+    "get_population",
+    "resolve_population",
+    "short_name",
+]
 
 
 @dataclass(frozen=True, slots=True)
@@ -192,3 +201,29 @@ def get_population(name: str) -> Population:
         raise ValueError(
             f"unknown population {name!r}; known: {', '.join(sorted(POPULATIONS))}"
         ) from None
+
+
+#: the names a population goes by on the command line (and in datasets' file names)
+POPULATION_ALIASES: dict[str, str] = {
+    "healthy": "healthy",
+    "subacute": "subacute_stroke",
+    "chronic": "chronic_stroke",
+    "subacute_stroke": "subacute_stroke",
+    "chronic_stroke": "chronic_stroke",
+}
+_SHORT_NAMES = {"healthy": "healthy", "subacute_stroke": "subacute", "chronic_stroke": "chronic"}
+
+
+def resolve_population(name: str) -> str:
+    """The preset's name for ``name`` or one of its aliases (ValueError otherwise)."""
+    try:
+        return POPULATION_ALIASES[name]
+    except (KeyError, TypeError):
+        raise ValueError(
+            f"unknown population {name!r}; use healthy, subacute or chronic"
+        ) from None
+
+
+def short_name(population: str) -> str:
+    """``subacute_stroke`` -> ``subacute`` (subject names, table headers); others unchanged."""
+    return _SHORT_NAMES.get(population, population)

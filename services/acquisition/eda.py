@@ -55,7 +55,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import signal as sps
 
-from services.acquisition.streaming import CausalSOS, History, decimation, signal_flags
+from common.devices.history import History
+from services.acquisition.streaming import CausalSOS, decimation, signal_flags
 
 __all__ = ["SCR", "EDAFeatures", "EDAProcessor", "eda_features"]
 

@@ -76,22 +76,29 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Literal
 
 import numpy as np
 
-from common.messages import FeatureVector
+from common.checks import check_rate
+from common.devices.history import History
+from common.features import (
+    ECG_NAMES,
+    EDA_NAMES,
+    PHYSIO_NAMES,
+    RSP_NAMES,
+    TEMP_NAMES,
+    Flags,
+    NamedValues,
+)
 from services.acquisition.ecg import RPeakDetector
 from services.acquisition.eda import EDAProcessor
 from services.acquisition.hrv import HRV_NAMES, hrv_features
 from services.acquisition.resp import RespProcessor
 from services.acquisition.rr_artefacts import correct_rr_artefacts
-from services.acquisition.streaming import History, signal_flags
+from services.acquisition.streaming import signal_flags
 from services.acquisition.temperature import TemperatureProcessor
 
 __all__ = [
-    "PHYSIO_NAMES",
-    "PHYSIO_UNITS",
     "ROLES",
     "RR_ARTEFACT_MODES",
     "OfflineResult",
@@ -99,60 +106,19 @@ __all__ = [
     "PhysioWindow",
     "physio_offline",
     "physio_windows",
-    "to_feature_vector",
 ]
 
 ROLES: tuple[str, ...] = ("ECG", "EDA", "RSP", "TEMP")
 
-_ECG_NAMES = (
-    "mean_hr_bpm",
-    "nn_min_ms",
-    "nn_max_ms",
-    "nn_range_ms",
-    "sdnn_ms",
-    "rmssd_ms",
-    "pnn50_pct",
-    "hf_ms2",
-    "lf_ms2",
-    "lf_hf",
-)
-_EDA_NAMES = (
-    "scl_mean_us",
-    "scl_end_us",
-    "scl_change_us",
-    "scr_rate_per_min",
-    "scr_amp_mean_us",
-    "scr_amp_sd_us",
-)
-_RSP_NAMES = ("resp_rate_mean_bpm", "resp_rate_sd_bpm")
-_TEMP_NAMES = ("temp_mean_c", "temp_end_c")
-
 #: how beats are cleaned before HRV (see PhysioFeatureExtractor)
 RR_ARTEFACT_MODES: tuple[str, ...] = ("reject", "correct")
 
-PHYSIO_NAMES: tuple[str, ...] = _ECG_NAMES + _EDA_NAMES + _RSP_NAMES + _TEMP_NAMES
-
-PHYSIO_UNITS: dict[str, str] = dict(
-    zip(
-        PHYSIO_NAMES,
-        (
-            *("bpm", "ms", "ms", "ms", "ms", "ms", "%", "ms2", "ms2", ""),
-            *("uS", "uS", "uS", "1/min", "uS", "uS"),
-            *("1/min", "1/min", "degC", "degC"),
-        ),
-        strict=True,
-    )
-)
-
-_MODALITY_NAMES = {"ECG": _ECG_NAMES, "EDA": _EDA_NAMES, "RSP": _RSP_NAMES, "TEMP": _TEMP_NAMES}
+_MODALITY_NAMES = {"ECG": ECG_NAMES, "EDA": EDA_NAMES, "RSP": RSP_NAMES, "TEMP": TEMP_NAMES}
 # HRV core name -> our name (same order)
-_HRV_MAP = dict(zip(HRV_NAMES, _ECG_NAMES, strict=True))
-
-Flags = tuple[str, ...]
-
+_HRV_MAP = dict(zip(HRV_NAMES, ECG_NAMES, strict=True))
 
 @dataclass(frozen=True, slots=True)
-class PhysioWindow:
+class PhysioWindow(NamedValues):
     """The twenty variables over one window (stream seconds ``[t_start_s, t_end_s)``).
 
     ``values[i]`` is NaN whenever ``valid[i]`` is False, and ``flags[i]`` then says
@@ -170,31 +136,9 @@ class PhysioWindow:
     n_scr: int = 0
     n_breaths: int = 0
 
-    def __getitem__(self, name: str) -> float:
-        return self.values[self.names.index(name)]
-
-    def is_valid(self, name: str) -> bool:
-        return self.valid[self.names.index(name)]
-
-    def flags_of(self, name: str) -> Flags:
-        return self.flags[self.names.index(name)]
-
-    def as_dict(self, *, valid_only: bool = False) -> dict[str, float]:
-        return {
-            n: v
-            for n, v, ok in zip(self.names, self.values, self.valid, strict=True)
-            if ok or not valid_only
-        }
-
-
-def _check_rate(rate: object) -> float:
-    try:
-        value = float(rate) if not isinstance(rate, bool | str | bytes) else math.nan  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        value = math.nan
-    if not (math.isfinite(value) and value > 0):
-        raise ValueError(f"rate must be a positive number of Hz, got {rate!r}")
-    return value
+    def bounds_ns(self, t0_ns: int) -> tuple[int, int]:
+        """The window's bounds in ns since the epoch, stream sample 0 being at ``t0_ns``."""
+        return int(t0_ns) + round(self.t_start_s * 1e9), int(t0_ns) + round(self.t_end_s * 1e9)
 
 
 def _check_channels(channels: Mapping[str, int]) -> dict[str, int]:
@@ -257,7 +201,7 @@ class PhysioFeatureExtractor:
         ecg_max_nonfinite: float = 0.0,
         rr_artefacts: str = "reject",
     ) -> None:
-        self.rate = _check_rate(rate)
+        self.rate = check_rate(rate)
         if rr_artefacts not in RR_ARTEFACT_MODES:
             raise ValueError(
                 f"rr_artefacts must be one of {', '.join(RR_ARTEFACT_MODES)}, got {rr_artefacts!r}"
@@ -419,7 +363,7 @@ class PhysioFeatureExtractor:
             counts["n_scr"] = f.n_scr
             quality = tuple(x for x in f.flags if x not in ("no_scr", "one_scr"))
             for n, v in zip(
-                _EDA_NAMES[:4], (f.scl_mean, f.scl_end, f.scl_change, f.scr_rate), strict=True
+                EDA_NAMES[:4], (f.scl_mean, f.scl_end, f.scl_change, f.scr_rate), strict=True
             ):
                 vals[n], flags[n] = v, quality
             amp_fl = quality + (("no_scr",) if "no_scr" in f.flags else ())
@@ -551,7 +495,7 @@ def physio_offline(
     OfflineResult
         The windows in order and every R peak of the recording.
     """
-    rate = _check_rate(rate)
+    rate = check_rate(rate)
     x = np.asarray(data, dtype=np.float64)
     if x.ndim == 1:
         x = x[:, None]
@@ -598,31 +542,3 @@ def physio_windows(
 ) -> list[PhysioWindow]:
     """The windows of :func:`physio_offline` (whole recording when ``window_s`` is None)."""
     return physio_offline(data, rate, channels, window_s=window_s, step_s=step_s).windows
-
-
-def to_feature_vector(
-    w: PhysioWindow,
-    *,
-    window: Literal["sliding", "rest", "period"],
-    t0_ns: int,
-    period: int = -1,
-) -> FeatureVector:
-    """The ``physio`` :class:`~common.messages.FeatureVector` of a window.
-
-    ``t0_ns`` is the time of stream sample 0 (ns since the epoch); the window's
-    bounds become ``t0_ns + round(t · 1e9)``. Flags of a variable are joined by
-    ``","`` (empty when valid); invalid values are NaN.
-    """
-    if window not in ("sliding", "rest", "period"):
-        raise ValueError(f"window must be 'sliding', 'rest' or 'period', got {window!r}")
-    return FeatureVector(
-        family="physio",
-        window=window,
-        t_start_ns=int(t0_ns) + round(w.t_start_s * 1e9),
-        t_end_ns=int(t0_ns) + round(w.t_end_s * 1e9),
-        names=list(w.names),
-        values=[v if ok else math.nan for v, ok in zip(w.values, w.valid, strict=True)],
-        valid=list(w.valid),
-        flags=[",".join(f) for f in w.flags],
-        period=int(period),
-    )

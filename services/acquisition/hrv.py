@@ -76,6 +76,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import fft, interpolate, signal
 
+from common.features import NamedValues
+
 __all__ = [
     "HRV_NAMES",
     "HrvResult",
@@ -138,7 +140,7 @@ class NNIntervals:
 
 
 @dataclass(frozen=True, slots=True)
-class HrvResult:
+class HrvResult(NamedValues):
     """Ten HRV values with validity: ``names``, ``values`` (NaN if invalid), ``valid``, ``flags``.
 
     ``flags[i]`` is a tuple of flag names explaining why ``values[i]`` is invalid
@@ -151,18 +153,6 @@ class HrvResult:
     flags: tuple[tuple[str, ...], ...]
     n_nn: int = 0
     n_rejected: int = 0
-
-    def __getitem__(self, name: str) -> float:
-        return self.values[self.names.index(name)]
-
-    def as_dict(self) -> dict[str, float]:
-        return dict(zip(self.names, self.values, strict=True))
-
-    def is_valid(self, name: str) -> bool:
-        return self.valid[self.names.index(name)]
-
-    def flags_of(self, name: str) -> tuple[str, ...]:
-        return self.flags[self.names.index(name)]
 
 
 def _running_median(x: np.ndarray, window: int) -> np.ndarray:

@@ -41,7 +41,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import signal as sps
 
-from services.acquisition.streaming import CausalSOS, History, decimation, signal_flags
+from common.devices.history import History
+from services.acquisition.streaming import CausalSOS, decimation, signal_flags
 
 __all__ = ["Breath", "RespFeatures", "RespProcessor", "resp_features"]
 

@@ -20,17 +20,15 @@ import msgspec
 from common import messages as m
 from common.bus import IncomingQuery
 from common.config import ConfigError
+from common.devices.base import to_sample_chunk, to_stream_info
+from common.devices.replay import McapReplayDevice
+from common.features import to_feature_vector
 from common.service import Input, Output, Service
-from services.acquisition.devices.base import (
-    AmplifierDevice,
-    to_sample_chunk,
-    to_stream_info,
-)
+from services.acquisition.devices.base import AmplifierDevice
 from services.acquisition.devices.csvfile import CsvFileDevice
 from services.acquisition.devices.lsl import LslInletDevice
-from services.acquisition.devices.mcap import McapReplayDevice
 from services.acquisition.devices.simulated import SimulatedAmplifier
-from services.acquisition.features import PhysioFeatureExtractor, to_feature_vector
+from services.acquisition.features import PhysioFeatureExtractor
 
 log = logging.getLogger("mimics.acquisition")
 
@@ -190,7 +188,15 @@ class Acquisition(Service):
         zero_ns = (self.last_t0_ns or 0) - round(
             self.last_first_sample / self.device.info.rate * 1e9
         )
-        fv = to_feature_vector(w, window=window, t0_ns=max(0, zero_ns), period=period)  # type: ignore[arg-type]
+        t_start_ns, t_end_ns = w.bounds_ns(max(0, zero_ns))
+        fv = to_feature_vector(
+            w,
+            family="physio",
+            window=window,  # type: ignore[arg-type]
+            t_start_ns=t_start_ns,
+            t_end_ns=t_end_ns,
+            period=period,
+        )
         self.features.put(fv)
         self.windows_published += 1
 

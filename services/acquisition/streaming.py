@@ -1,4 +1,4 @@
-"""What the streaming physio cores share: a sample history, a causal filter with state
+"""What the streaming physio cores share: a causal filter with state
 carried across chunks, signal-quality flags, and the detection rate.
 
 Pure numpy/scipy, used by eda.py, resp.py, temperature.py and features.py.
@@ -16,47 +16,9 @@ try:  # the C kernel behind scipy.signal.sosfilt (private; the public path is th
 except ImportError:  # pragma: no cover - a scipy that moved it
     _sosfilt_inplace = None
 
-__all__ = ["DETECTION_HZ", "CausalSOS", "History", "decimation", "signal_flags", "sosfilt_1d"]
+__all__ = ["DETECTION_HZ", "CausalSOS", "decimation", "signal_flags", "sosfilt_1d"]
 
 DETECTION_HZ = 20.0
-
-
-class History:
-    """Ring buffer of the last ``capacity`` samples of a stream, indexed absolutely."""
-
-    def __init__(self, capacity: int) -> None:
-        if capacity < 1:
-            raise ValueError(f"capacity must be >= 1, got {capacity}")
-        self._buf = np.full(int(capacity), np.nan)
-        self.n = 0  # samples appended so far
-
-    def extend(self, x: np.ndarray) -> None:
-        cap = self._buf.size
-        k = x.size
-        if k == 0:
-            return
-        if k > cap:
-            self.n += k - cap
-            x = x[-cap:]
-            k = cap
-        # at most two slices: contiguous copies, not a gather through index arrays
-        at = self.n % cap
-        first = min(k, cap - at)
-        self._buf[at : at + first] = x[:first]
-        self._buf[: k - first] = x[first:]
-        self.n += k
-
-    def get(self, i0: int, i1: int) -> tuple[int, np.ndarray]:
-        """Samples with absolute indices in ``[i0, i1)`` still held, and the first index."""
-        i0 = max(int(i0), self.n - self._buf.size, 0)
-        i1 = min(int(i1), self.n)
-        if i1 <= i0:
-            return i0, np.empty(0)
-        cap = self._buf.size
-        a, b = i0 % cap, (i1 - 1) % cap + 1
-        if a < b:
-            return i0, self._buf[a:b].copy()
-        return i0, np.concatenate((self._buf[a:], self._buf[:b]))
 
 
 def sosfilt_1d(sos: np.ndarray, x: np.ndarray, zi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

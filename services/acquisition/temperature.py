@@ -21,7 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from services.acquisition.streaming import History, signal_flags
+from common.devices.history import History
+from services.acquisition.streaming import signal_flags
 
 __all__ = ["TemperatureFeatures", "TemperatureProcessor", "temperature_features"]
 

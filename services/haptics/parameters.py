@@ -90,13 +90,11 @@ from typing import Any, Literal
 
 import numpy as np
 
+from common.features import PARAMETER_NAMES, PERIOD_NAMES, Flags, NamedValues
 from common.messages import TrialParameters
 from services.haptics.channels import GRASP, IDX, N_CHANNELS, POS
 
 __all__ = [
-    "PARAMETER_NAMES",
-    "PARAMETER_UNITS",
-    "PERIOD_NAMES",
     "ParameterSettings",
     "PeriodResult",
     "TrialRecord",
@@ -106,27 +104,6 @@ __all__ = [
     "trial_parameters",
 ]
 
-PARAMETER_NAMES: tuple[str, ...] = (
-    "reach_force_n",
-    "deviation_error",
-    "work_toward_j",
-    "work_away_j",
-    "grasp_rise_s",
-    "grasp_fall_s",
-    "corr_grasping",
-    "corr_transport",
-    "corr_release",
-)
-PARAMETER_UNITS: dict[str, str] = dict(
-    zip(PARAMETER_NAMES, ("N", "", "J", "J", "s", "s", "", "", ""), strict=True)
-)
-PERIOD_NAMES: tuple[str, ...] = (
-    "catching_efficiency",
-    "placing_efficiency",
-    *(f"mean_{n}" for n in PARAMETER_NAMES),
-)
-
-Flags = tuple[str, ...]
 _NAN = float("nan")
 
 
@@ -213,34 +190,8 @@ class ParameterSettings:
             raise ValueError("min_samples must be at least 2")
 
 
-class _Named:
-    """Access by name to the aligned ``names``/``values``/``valid``/``flags`` of a result."""
-
-    __slots__ = ()
-    names: tuple[str, ...]
-    values: tuple[float, ...]
-    valid: tuple[bool, ...]
-    flags: tuple[Flags, ...]
-
-    def __getitem__(self, name: str) -> float:
-        return self.values[self.names.index(name)]
-
-    def is_valid(self, name: str) -> bool:
-        return self.valid[self.names.index(name)]
-
-    def flags_of(self, name: str) -> Flags:
-        return self.flags[self.names.index(name)]
-
-    def as_dict(self, *, valid_only: bool = False) -> dict[str, float]:
-        return {
-            n: v
-            for n, v, ok in zip(self.names, self.values, self.valid, strict=True)
-            if ok or not valid_only
-        }
-
-
 @dataclass(frozen=True, slots=True)
-class TrialResult(_Named):
+class TrialResult(NamedValues):
     """Parameters of one trial: ``names``, ``values`` (NaN if invalid), ``valid``, ``flags``.
 
     ``flags[i]`` is a tuple of flag names explaining why ``values[i]`` is invalid
@@ -258,7 +209,7 @@ class TrialResult(_Named):
 
 
 @dataclass(frozen=True, slots=True)
-class PeriodResult(_Named):
+class PeriodResult(NamedValues):
     """Period aggregates (:data:`PERIOD_NAMES`); ``n_valid[i]`` trials entered mean ``i``.
 
     ``values[i]`` is NaN whenever ``valid[i]`` is False, and ``flags[i]`` says why.

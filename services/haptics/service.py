@@ -29,10 +29,12 @@ import msgspec
 import numpy as np
 
 from common import messages as m
+from common.ball_game import level_spec
 from common.bus import IncomingQuery
 from common.config import ConfigError
+from common.devices.base import DeviceChunk, to_sample_chunk, to_stream_info
+from common.features import PERIOD_NAMES, to_feature_vector
 from common.service import Input, Output, Service
-from services.acquisition.devices.base import DeviceChunk, to_sample_chunk, to_stream_info
 from services.haptics.arm import SubjectState
 from services.haptics.controller import (
     MODES,
@@ -44,10 +46,10 @@ from services.haptics.devices.base import HapticDevice
 from services.haptics.devices.replay import ReplayRobot
 from services.haptics.devices.simulated import SimulatedRobot
 from services.haptics.loop import ControlLoop, LoopBlock
-from services.haptics.parameters import PERIOD_NAMES, period_parameters, to_trial_parameters
+from services.haptics.parameters import period_parameters, to_trial_parameters
 from services.haptics.safety import LimiterSettings
 from services.haptics.trials import Trial, TrialAssembler
-from services.haptics.variables import haptic_features, to_feature_vector
+from services.haptics.variables import haptic_features
 
 log = logging.getLogger("mimics.haptics")
 
@@ -198,7 +200,7 @@ class Haptics(Service):
     async def on_events(self, event: m.GameEvent) -> None:
         dev = self.device
         if isinstance(event, m.DifficultyApplied) and isinstance(dev, SimulatedRobot):
-            level = float(min(10, max(1, event.level)))
+            level = level_spec(event.level).task_level  # as the offline station maps it
             self.loop.call(lambda: dev.set_level(level))
         elif isinstance(event, m.Spawn) and isinstance(dev, SimulatedRobot):
             # the game's ball: the simulated arm goes for it instead of scripted ones
@@ -317,6 +319,7 @@ class Haptics(Service):
         self.features.put(
             to_feature_vector(
                 res,
+                family="haptic",
                 window=window,  # type: ignore[arg-type]
                 t_start_ns=self._wall_ns(t0),
                 t_end_ns=self._wall_ns(t1),

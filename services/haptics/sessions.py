@@ -25,8 +25,8 @@ from pathlib import Path
 import numpy as np
 
 from common import messages as m
-from services.haptics.parameters import PARAMETER_NAMES
-from services.recorder.mcap_reader import METADATA_NAME, ReadReport, iter_records
+from common.features import PARAMETER_NAMES
+from common.recording import METADATA_NAME, ReadReport, iter_records
 
 __all__ = ["EFFICIENCIES", "session_row", "session_rows"]
 

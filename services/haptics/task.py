@@ -3,20 +3,8 @@
 Pure and seeded (the standard library and numpy's Generator only). It is the task
 the simulated robot plays when no game runs, and the game's geometry when one does.
 
-Geometry (robot frame of :mod:`services.haptics.channels`, metres, table top ``z = 0``)
-=====================  ===========================================================
-origin                 the near edge of the table, centred on the patient
-home                   ``(0, 0.05, 0.05)``: the hand rests near the patient, 5 cm up
-far edge               ``y_far = 0.60``: balls spawn here, centre at ``z = r_ball``
-table centre           ``y_centre = 0.35``: the line the ball crosses half-way
-catch line             ``y_catch = 0.20``: where the hand meets the ball
-catch                  the hand within ``catch_radius = 0.04`` of the ball centre
-                       while it rolls; ``miss`` once the ball is past
-                       ``y_catch - catch_radius`` uncaught
-baskets                ``(∓0.25, 0.10, 0.15)``: left and right of the patient, 15 cm
-                       above the table (the transport is a lift); one drawn per trial
-placed                 released within ``basket_radius = 0.06`` of the basket centre
-=====================  ===========================================================
+The table (:class:`~common.ball_game.TaskGeometry`) and the speeds and ranges of
+the levels live in :mod:`common.ball_game`, shared with the game.
 
 Trial: ``spawn`` (ball at ``(x, y_far)``, ``x`` uniform in ``±half_range``) → the
 ball rolls toward the patient at ``speed`` (``centre`` when it crosses the table
@@ -27,11 +15,6 @@ the grasp force falls below ``release_threshold_n`` (or after ``carry_timeout_s`
 and at once ``place`` with ``success`` and the 3-D ``error_m`` from the basket
 centre → the next ``spawn`` ``iti_s`` later, the target being home meanwhile.
 
-Difficulty (levels 1..10, clipped; a new level applies from the next spawn)
-``speed = 0.15 + 0.05 (level - 1)`` m/s (0.15 .. 0.60: the 0.40 m roll to the catch
-line takes 2.7 .. 0.67 s, bracketing a healthy reach of ~0.5-0.7 s with reaction
-time) and ``half_range = 0.05 + 0.15 (level - 1) / 9`` m (0.05 .. 0.20: the lateral
-reach to the catch point grows with the level).
 """
 
 from __future__ import annotations
@@ -44,95 +27,19 @@ from typing import Literal
 
 import numpy as np
 
-__all__ = [
-    "BallTask",
-    "EventKind",
-    "Phase",
-    "TaskEvent",
-    "TaskGeometry",
-    "TrialPlan",
-    "ball_speed",
-    "lateral_half_range",
-]
+from common.ball_game import (
+    TASK_LEVELS,
+    TaskGeometry,
+    Vec3,
+    ball_speed,
+    clip_task_level,
+    lateral_half_range,
+)
 
-Vec3 = tuple[float, float, float]
+__all__ = ["BallTask", "EventKind", "Phase", "TaskEvent", "TrialPlan"]
+
 EventKind = Literal["spawn", "centre", "catch", "miss", "grasp", "release", "place"]
 Phase = Literal["wait", "rolling", "caught", "carrying"]
-
-LEVEL_MIN = 1.0
-LEVEL_MAX = 10.0
-
-
-def _vec3(v: Sequence[float], name: str) -> Vec3:
-    if len(v) != 3 or not all(math.isfinite(float(c)) for c in v):
-        raise ValueError(f"{name} must be 3 finite numbers, got {v!r}")
-    return (float(v[0]), float(v[1]), float(v[2]))
-
-
-def _positive(value: float, name: str) -> None:
-    if not (math.isfinite(value) and value > 0):
-        raise ValueError(f"{name} must be a positive number, got {value!r}")
-
-
-@dataclass(frozen=True, slots=True)
-class TaskGeometry:
-    """The table, in metres (see the module docstring), and the task's thresholds."""
-
-    home: Vec3 = (0.0, 0.05, 0.05)
-    y_far: float = 0.60
-    y_centre: float = 0.35
-    y_catch: float = 0.20
-    ball_radius: float = 0.03
-    ball_mass_kg: float = 0.2  # a tennis-ball-sized soft ball: a load the impaired can lift
-    catch_radius: float = 0.04
-    baskets: tuple[Vec3, ...] = ((-0.25, 0.10, 0.15), (0.25, 0.10, 0.15))
-    basket_radius: float = 0.06
-    grasp_threshold_n: float = 2.0  # below a weak impaired grip (~4 N), above the noise
-    release_threshold_n: float = 1.0  # hysteresis against grip noise
-    grasp_timeout_s: float = 1.5
-    carry_timeout_s: float = 8.0
-    iti_s: float = 1.0
-    first_spawn_s: float = 1.0  # the hand settles at home first
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "home", _vec3(self.home, "home"))
-        if not self.baskets:
-            raise ValueError("at least one basket is needed")
-        object.__setattr__(
-            self, "baskets", tuple(_vec3(b, f"baskets[{i}]") for i, b in enumerate(self.baskets))
-        )
-        for name in (
-            "ball_radius", "ball_mass_kg", "catch_radius", "basket_radius",
-            "grasp_threshold_n", "release_threshold_n", "grasp_timeout_s",
-            "carry_timeout_s", "iti_s",
-        ):  # fmt: skip
-            _positive(float(getattr(self, name)), name)
-        if not (self.y_far > self.y_centre > self.y_catch):
-            raise ValueError(
-                f"need y_far > y_centre > y_catch, got {self.y_far}, {self.y_centre}, "
-                f"{self.y_catch}"
-            )
-        if self.release_threshold_n >= self.grasp_threshold_n:
-            raise ValueError("release_threshold_n must be below grasp_threshold_n")
-        if not (math.isfinite(self.first_spawn_s) and self.first_spawn_s >= 0):
-            raise ValueError(f"first_spawn_s must be >= 0, got {self.first_spawn_s}")
-
-
-def ball_speed(level: float) -> float:
-    """Rolling speed at a difficulty level, m/s (levels clipped to 1..10)."""
-    return 0.15 + 0.05 * (_clip_level(level) - 1.0)
-
-
-def lateral_half_range(level: float) -> float:
-    """Half-width of the lateral spawn range at a difficulty level, m."""
-    return 0.05 + 0.15 * (_clip_level(level) - 1.0) / 9.0
-
-
-def _clip_level(level: float) -> float:
-    if not math.isfinite(level):
-        raise ValueError(f"level must be a finite number, got {level!r}")
-    return min(max(float(level), LEVEL_MIN), LEVEL_MAX)
-
 
 @dataclass(frozen=True, slots=True)
 class TrialPlan:
@@ -186,7 +93,7 @@ class BallTask:
     ) -> None:
         self.geometry = geometry if geometry is not None else TaskGeometry()
         self._geometry0 = self.geometry
-        self._level = _clip_level(level)
+        self._level = clip_task_level(level)
         self.reset(seed=seed)
 
     # -- control --------------------------------------------------------------
@@ -224,7 +131,7 @@ class BallTask:
             self._enter("wait", t)
         xx = float(self._rng.uniform(-half, half)) if not math.isfinite(x) else float(x)
         sp = ball_speed(self._level) if not (math.isfinite(speed) and speed > 0) else speed
-        limit = lateral_half_range(10.0)  # the widest the task itself ever throws
+        limit = lateral_half_range(TASK_LEVELS[1])  # the widest the task itself ever throws
         self._pending_throw = (t, max(-limit, min(limit, xx)), float(sp), ball)
 
     def abort(self, t: float) -> None:
@@ -262,7 +169,7 @@ class BallTask:
 
     def set_level(self, level: float) -> None:
         """The difficulty of the trials spawned from now on."""
-        self._level = _clip_level(level)
+        self._level = clip_task_level(level)
 
     # -- state ----------------------------------------------------------------
 

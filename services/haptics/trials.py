@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from services.acquisition.streaming import History
+from common.devices.history import History
 from services.haptics.channels import N_CHANNELS
 from services.haptics.parameters import TrialRecord, TrialResult, trial_parameters
 from services.haptics.task import TaskEvent

@@ -49,39 +49,21 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 from scipy import signal
 
-from common.messages import FeatureVector
+from common.checks import check_rate
+from common.features import HAPTIC_NAMES, Flags, NamedValues
 from services.haptics.channels import FORCE, N_CHANNELS, POS, VEL
 
 __all__ = [
-    "HAPTIC_NAMES",
-    "HAPTIC_UNITS",
     "HapticResult",
     "HapticSettings",
     "haptic_features",
     "mean_frequency",
-    "to_feature_vector",
 ]
 
-HAPTIC_NAMES: tuple[str, ...] = (
-    "force_mean_n",
-    "velocity_mean_ms",
-    "accel_mean_ms2",
-    "work_total_j",
-    "pos_mean_freq_hz",
-    "vel_mean_freq_hz",
-    "acc_mean_freq_hz",
-    "force_mean_freq_hz",
-)
-HAPTIC_UNITS: dict[str, str] = dict(
-    zip(HAPTIC_NAMES, ("N", "m/s", "m/s2", "J", "Hz", "Hz", "Hz", "Hz"), strict=True)
-)
-
-Flags = tuple[str, ...]
 _NAN = float("nan")
 
 
@@ -98,7 +80,7 @@ class HapticSettings:
 
 
 @dataclass(frozen=True, slots=True)
-class HapticResult:
+class HapticResult(NamedValues):
     """Haptic variables of a window: ``names``, ``values`` (NaN if invalid), ``valid``, ``flags``.
 
     ``n_samples`` is the window's length, ``n_repaired`` the samples that were
@@ -111,32 +93,6 @@ class HapticResult:
     flags: tuple[Flags, ...]
     n_samples: int = 0
     n_repaired: int = 0
-
-    def __getitem__(self, name: str) -> float:
-        return self.values[self.names.index(name)]
-
-    def is_valid(self, name: str) -> bool:
-        return self.valid[self.names.index(name)]
-
-    def flags_of(self, name: str) -> Flags:
-        return self.flags[self.names.index(name)]
-
-    def as_dict(self, *, valid_only: bool = False) -> dict[str, float]:
-        return {
-            n: v
-            for n, v, ok in zip(self.names, self.values, self.valid, strict=True)
-            if ok or not valid_only
-        }
-
-
-def _check_rate(rate: object) -> float:
-    try:
-        value = float(rate) if not isinstance(rate, bool | str | bytes) else math.nan  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        value = math.nan
-    if not (math.isfinite(value) and value > 0):
-        raise ValueError(f"rate must be a positive number of Hz, got {rate!r}")
-    return value
 
 
 def _repair(
@@ -205,7 +161,7 @@ def haptic_features(
         positive number. Bad *content* (too short, NaN) gives flags, not errors.
     """
     s = settings or HapticSettings()
-    fs = _check_rate(rate)
+    fs = check_rate(rate)
     d = np.asarray(data, dtype=np.float64)
     if d.ndim != 2 or d.shape[1] != N_CHANNELS:
         raise ValueError(f"data must be (n, {N_CHANNELS}), got shape {d.shape}")
@@ -271,28 +227,4 @@ def haptic_features(
         flags=tuple(out_f),
         n_samples=n,
         n_repaired=n_repaired,
-    )
-
-
-def to_feature_vector(
-    r: HapticResult,
-    *,
-    window: Literal["sliding", "rest", "period"],
-    t_start_ns: int,
-    t_end_ns: int,
-    period: int = -1,
-) -> FeatureVector:
-    """The ``haptic`` :class:`~common.messages.FeatureVector` of a window (flags joined by ",")."""
-    if window not in ("sliding", "rest", "period"):
-        raise ValueError(f"window must be 'sliding', 'rest' or 'period', got {window!r}")
-    return FeatureVector(
-        family="haptic",
-        window=window,
-        t_start_ns=int(t_start_ns),
-        t_end_ns=int(t_end_ns),
-        names=list(r.names),
-        values=[v if ok else _NAN for v, ok in zip(r.values, r.valid, strict=True)],
-        valid=list(r.valid),
-        flags=[",".join(f) for f in r.flags],
-        period=int(period),
     )

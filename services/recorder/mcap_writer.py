@@ -37,12 +37,12 @@ from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
 from common import messages as m
 from common.keys import message_type_for
+from common.recording import METADATA_NAME
 
 __all__ = [
     "COMPRESSIONS",
     "DEFAULT_COMPRESSION",
     "MESSAGE_ENCODING",
-    "METADATA_NAME",
     "SCHEMA_ENCODING",
     "Compression",
     "McapRecorder",
@@ -55,7 +55,6 @@ Compression = Literal["none", "lz4", "zstd"]
 COMPRESSIONS: tuple[str, ...] = ("none", "lz4", "zstd")
 MESSAGE_ENCODING = "msgpack"
 SCHEMA_ENCODING = "jsonschema"
-METADATA_NAME = "mimics.recording"
 PROFILE = ""  # no well-known profile fits msgpack arrays
 
 _U32 = 0xFFFF_FFFF

@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 from common.bus import Bus, Congestion, Publisher
 from common.config import StationConfig
 from common.keys import lookup
-from services.recorder.mcap_reader import ReadReport, iter_records, summary
+from common.recording import ReadReport, iter_records, summary
 
 log = logging.getLogger("mimics.replay")
 

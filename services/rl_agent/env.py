@@ -105,9 +105,9 @@ from typing import Any
 
 import numpy as np
 
+from common.ball_game import TaskGeometry, ball_speed
 from common.sim.env import Box, Discrete
 from common.sim.subject import AROUSAL_REST, SubjectParams, VirtualSubject, check_levels
-from services.haptics.task import TaskGeometry, ball_speed
 from services.rl_agent.calibration import TargetCalibration
 
 __all__ = [

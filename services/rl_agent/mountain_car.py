@@ -46,6 +46,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from common.argparsing import RaisingParser
 from services.rl_agent.agent import AgentSettings, LambdaAgent
 from services.rl_agent.tiles import TileCoder
 
@@ -164,11 +165,6 @@ def add_rl_bench_arguments(parser: argparse.ArgumentParser) -> argparse.Argument
     return parser
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # type: ignore[override]
-        raise ValueError(f"rl-bench: {message}")
-
-
 def rl_bench_main(argv: Sequence[str] | argparse.Namespace | None = None) -> int:
     """``mimics rl-bench mountain-car``: mean ± SD over runs of the mean steps per episode.
 
@@ -179,7 +175,7 @@ def rl_bench_main(argv: Sequence[str] | argparse.Namespace | None = None) -> int
     if isinstance(argv, argparse.Namespace):
         args = argv
     else:
-        parser = add_rl_bench_arguments(_Parser(prog="mimics rl-bench"))
+        parser = add_rl_bench_arguments(RaisingParser(prog="mimics rl-bench"))
         args = parser.parse_args(list(sys.argv[1:] if argv is None else argv))
     if args.seeds < 1:
         raise ValueError(f"--seeds must be >= 1, got {args.seeds}")

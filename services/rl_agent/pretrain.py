@@ -136,7 +136,7 @@ def rl_train_main(args: argparse.Namespace, rl: Any = None) -> int:
     reads it from ``--config``/``--set service.rl_agent.KEY=VALUE``); default the defaults.
     """
     if rl is None:
-        from services.rl_agent.service import RlSettings
+        from services.rl_agent.settings import RlSettings
 
         rl = RlSettings()
     population = _POPULATIONS[args.population]

@@ -38,6 +38,7 @@ import math
 from dataclasses import dataclass
 from typing import Literal, get_args
 
+from common.ball_game import GAME_LEVELS
 from services.scenario_bridge.session import check_levels
 
 __all__ = ["SOURCES", "ActiveSource", "Arbiter", "ArbitrationSettings", "Decision"]
@@ -62,7 +63,7 @@ class ArbitrationSettings:
     """
 
     active: ActiveSource = "protocol"
-    levels: tuple[int, int] = (1, 7)
+    levels: tuple[int, int] = GAME_LEVELS
     max_step: int = 2
     deadline_s: float = 20.0
     fixed_level: int = 4

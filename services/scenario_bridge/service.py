@@ -1,7 +1,7 @@
 """The scenario bridge shell: the game on a WebSocket, the station on zenoh.
 
 It owns no algorithm. A game (a real one, or ``services/sim_game``) connects to
-``ws://<host>:<port>`` and speaks :mod:`~services.scenario_bridge.protocol`. The
+``ws://<host>:<port>`` and speaks :mod:`~common.game_protocol`. The
 bridge runs the experiment protocol (:class:`~services.scenario_bridge.session.ExperimentSession`:
 rest, task periods, the preference question) and decides the difficulty in one place
 (:class:`~services.scenario_bridge.arbitration.Arbiter`: the active controller, level
@@ -35,9 +35,9 @@ import msgspec
 from websockets.asyncio.server import Server, ServerConnection, serve
 from websockets.exceptions import ConnectionClosed
 
+from common import game_protocol as p
 from common import messages as m
 from common.service import Input, Output, Service
-from services.scenario_bridge import protocol as p
 from services.scenario_bridge.arbitration import Arbiter, ArbitrationSettings, Decision
 from services.scenario_bridge.session import (
     AskAction,

@@ -46,6 +46,8 @@ from typing import Any, Literal
 
 import numpy as np
 
+from common.ball_game import GAME_LEVELS
+
 __all__ = [
     "ANSWERS",
     "Action",
@@ -104,7 +106,7 @@ class SessionSettings:
     n_periods: int = 6
     period_s: float = 120.0
     answer_timeout_s: float = 15.0
-    levels: tuple[int, int] = (1, 7)
+    levels: tuple[int, int] = GAME_LEVELS
     start_level: int = 4
     seed: int | None = None
 

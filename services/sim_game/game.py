@@ -11,30 +11,11 @@ amplifier and robot express the player of this game.
 
 Levels
 ------
-The game has 7 levels (``levels=(1, 7)``); the virtual subject plays on the same
-range (its skill, drawn on the reference 1..10 scale, is mapped linearly onto 1..7
-by :class:`VirtualSubject`, so one game level is 1.5 reference levels). Ball speed
-and lateral range are those of the simulated robot's task
-(:func:`services.haptics.task.ball_speed`, :func:`~services.haptics.task.lateral_half_range`)
-at the task level ``1 + 9 (level - lo) / (hi - lo)``, i.e. the game's 7 levels
-span the robot's 1..10. Higher levels: faster, smaller balls, wider spread, more
-often.
+The game has 7 levels (:data:`common.ball_game.GAME_LEVELS`); what a level means at the
+table (ball speed, size, lateral range, spawn interval) is
+:func:`common.ball_game.level_spec`, the same for the live robot and the offline station.
 
-=====  =========  ==========  ==========  ==========  ===========
-level  task lvl   speed m/s   radius m    ± x m       spawn every
-=====  =========  ==========  ==========  ==========  ===========
-1      1.0        0.150       0.045       0.050       5.0 s
-2      2.5        0.225       0.041       0.075       4.6 s
-3      4.0        0.300       0.037       0.100       4.2 s
-4      5.5        0.375       0.033       0.125       3.8 s
-5      7.0        0.450       0.029       0.150       3.4 s
-6      8.5        0.525       0.025       0.175       3.0 s
-7      10.0       0.600       0.021       0.200       2.6 s
-=====  =========  ==========  ==========  ==========  ===========
-
-(Other level ranges interpolate the same table linearly.)
-
-Trial timeline (game seconds; table geometry of :class:`~services.haptics.task.TaskGeometry`)
+Trial timeline (game seconds; table geometry of :class:`~common.ball_game.TaskGeometry`)
 -----------------------------------------------------------------------------------------
 ``BallSpawned`` at ``(x, y_far = 0.60)``; the ball reaches the catch line
 ``y_catch = 0.20`` after ``0.40 / speed``; there it is caught with probability
@@ -64,15 +45,12 @@ from __future__ import annotations
 import heapq
 import logging
 import math
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from common.messages import SubjectLatent
-from common.sim.subject import SubjectParams, VirtualSubject, check_levels
-from services.haptics.task import TaskGeometry, ball_speed, lateral_half_range
-from services.scenario_bridge.protocol import (
+from common.ball_game import GAME_LEVELS, LevelSpec, TaskGeometry, level_spec
+from common.game_protocol import (
     Answer,
     AskPreference,
     BallCaught,
@@ -87,18 +65,14 @@ from services.scenario_bridge.protocol import (
     StartPeriod,
     Welcome,
 )
+from common.messages import SubjectLatent
+from common.sim.subject import SubjectParams, VirtualSubject, check_levels
 
-__all__ = ["GAME_NAME", "LEVELS", "LevelSpec", "SimGame", "level_spec"]
+__all__ = ["GAME_NAME", "SimGame"]
 
 log = logging.getLogger("mimics.sim_game")
 
 GAME_NAME = "mimics-sim-game"
-LEVELS = (1, 7)
-
-RADIUS_EASIEST_M = 0.045
-RADIUS_HARDEST_M = 0.021
-INTERVAL_EASIEST_S = 5.0
-INTERVAL_HARDEST_S = 2.6
 FIRST_SPAWN_S = 1.0
 ITI_S = 0.5
 ANSWER_DELAY_S = 2.0
@@ -106,34 +80,6 @@ REACTION_S = 0.35  # median reaction time of a rested, unimpaired player
 STEP_S = 0.1  # the virtual subject's integration step
 
 GameFrame = BallSpawned | BallCaught | BallPlaced | BallMissed | Answer
-
-
-@dataclass(frozen=True, slots=True)
-class LevelSpec:
-    """What a level means at the table (see the module's level table)."""
-
-    level: int
-    task_level: float  # the simulated robot's level 1..10
-    speed_m_s: float
-    radius_m: float
-    half_range_m: float
-    interval_s: float
-
-
-def level_spec(level: int, levels: tuple[int, int] = LEVELS) -> LevelSpec:
-    """The ball speed, size, lateral range and spawn interval of ``level`` (clipped)."""
-    lo, hi = check_levels(levels)
-    lv = min(max(int(level), lo), hi)
-    frac = (lv - lo) / (hi - lo)
-    task_level = 1.0 + 9.0 * frac
-    return LevelSpec(
-        level=lv,
-        task_level=task_level,
-        speed_m_s=ball_speed(task_level),
-        radius_m=RADIUS_EASIEST_M + (RADIUS_HARDEST_M - RADIUS_EASIEST_M) * frac,
-        half_range_m=lateral_half_range(task_level),
-        interval_s=INTERVAL_EASIEST_S + (INTERVAL_HARDEST_S - INTERVAL_EASIEST_S) * frac,
-    )
 
 
 class SimGame:
@@ -164,7 +110,7 @@ class SimGame:
 
     def __init__(
         self,
-        levels: tuple[int, int] = LEVELS,
+        levels: tuple[int, int] = GAME_LEVELS,
         seed: int = 0,
         params: SubjectParams | None = None,
         *,

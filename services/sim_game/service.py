@@ -30,8 +30,7 @@ from websockets.asyncio.client import ClientConnection, connect
 from websockets.exceptions import ConnectionClosed, InvalidHandshake
 
 from common import messages as m
-from common.service import Output, Service
-from services.scenario_bridge.protocol import (
+from common.game_protocol import (
     PROTOCOL_VERSION,
     EndSession,
     Error,
@@ -41,6 +40,7 @@ from services.scenario_bridge.protocol import (
     decode_bridge,
     encode,
 )
+from common.service import Output, Service
 from services.sim_game.game import GAME_NAME, SimGame
 
 __all__ = ["SimGameClient", "SimGameService", "SimGameSettings"]

@@ -50,6 +50,8 @@ from typing import Any, Protocol, TextIO
 
 import numpy as np
 
+from common.sim.populations import POPULATION_ALIASES
+
 __all__ = [
     "ADAPTIVE_METHODS",
     "GROUP_LABELS",
@@ -764,8 +766,9 @@ def select_population(dataset: Any, population: str) -> Any:
     """The periods of one population (ValueError naming the known ones otherwise)."""
     pops = _strings(dataset.population)
     known = list(dict.fromkeys(pops.tolist()))
-    if population not in known and f"{population}_stroke" in known:
-        population = f"{population}_stroke"  # the names simulate-dataset's --population takes
+    alias = POPULATION_ALIASES.get(population, population)
+    if population not in known and alias in known:
+        population = alias  # the names simulate-dataset's --population takes
     if population not in known:
         raise ValueError(
             f"no population {population!r} in the dataset; populations: {', '.join(known)}"

@@ -34,14 +34,14 @@ import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Any
 
-import msgspec
 import numpy as np
 
 from common import messages as m
 from common.config import ConfigError
 from common.service import Input, Output, Service
+from services.state_estimator.settings import DEFAULT_MODEL, EstimatorSettings
 from services.state_estimator.variables import (
     HAPTIC_NAMES,
     PERFORMANCE_NAMES,
@@ -54,7 +54,6 @@ from services.state_estimator.verdict import is_vote, verdict
 
 log = logging.getLogger("mimics.state_estimator")
 
-DEFAULT_MODEL = Path(__file__).resolve().parent / "models" / "default.npz"
 CLASSES = ["too_hard", "too_easy"]
 #: what the subject's answer means for the task: "harder" = it is too easy
 ANSWER_TO_STATE = {"harder": "too_easy", "easier": "too_hard"}
@@ -77,23 +76,6 @@ def _families_of(names: list[str]) -> set[str]:
     if any(n in PERFORMANCE_NAMES[2:] for n in names):  # difficulty, period: PeriodStart
         need.add("performance")
     return need
-
-
-class EstimatorSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
-    """``[service.state_estimator]``: which model, how long to wait, who commands."""
-
-    model_path: str = ""  # a model from `mimics train`; "" = the packaged default
-    estimator: str = "fusion"  # the <estimator> of state/<estimator>; the default model is
-    # a weighted vote of KALDAs over all 33 variables (`make model`)
-    adapt: bool = True  # adaptive models learn from the subject's answers
-    deadline_s: Annotated[float, msgspec.Meta(gt=0, le=120)] = 10.0
-    controller: Literal["ada", "none"] = "ada"
-    levels: tuple[int, int] = (1, 7)  # the range commands are clipped to: the game's
-
-    def __post_init__(self) -> None:
-        lo, hi = self.levels
-        if not lo < hi:
-            raise ValueError(f"levels must be (low, high) with low < high, got {self.levels}")
 
 
 @dataclass(slots=True)

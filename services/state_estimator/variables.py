@@ -36,9 +36,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from common.features import HAPTIC_NAMES, PHYSIO_NAMES, NamedValues
 from common.messages import FeatureVector
-from services.acquisition.features import PHYSIO_NAMES
-from services.haptics.variables import HAPTIC_NAMES
 
 __all__ = [
     "ALL_NAMES",
@@ -155,7 +154,7 @@ class Performance:
 
 
 @dataclass(frozen=True, slots=True)
-class PeriodRow:
+class PeriodRow(NamedValues):
     """The 33 variables of a period: ``values`` (NaN where invalid), ``valid``, ``flags``.
 
     ``flags[i]`` is ``""`` for a valid variable, otherwise why it is not
@@ -166,16 +165,6 @@ class PeriodRow:
     values: np.ndarray  # float64 (33,)
     valid: np.ndarray  # bool (33,)
     flags: tuple[str, ...]
-
-    def __getitem__(self, name: str) -> float:
-        return float(self.values[self.names.index(name)])
-
-    def as_dict(self, *, valid_only: bool = False) -> dict[str, float]:
-        return {
-            n: float(v)
-            for n, v, ok in zip(self.names, self.values, self.valid, strict=True)
-            if ok or not valid_only
-        }
 
 
 def _lookup(fv: FeatureVector | None, family: str) -> dict[str, tuple[float, str]]:

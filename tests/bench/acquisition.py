@@ -189,7 +189,7 @@ def streaming_case(
     conn: Any, rate: float, n_channels: int, warm_s: float, measure_s: float
 ) -> None:
     from common import messages as m
-    from services.acquisition.devices.base import DeviceChunk, DeviceInfo, to_sample_chunk
+    from common.devices.base import DeviceChunk, DeviceInfo, to_sample_chunk
     from services.acquisition.devices.simulated import SimulatedAmplifier
     from services.acquisition.features import PhysioFeatureExtractor
 
@@ -337,7 +337,7 @@ def latency_sub(conn: Any, port: int, n: int) -> None:
 def latency_pub(conn: Any, port: int, peer: int, duration_s: float) -> None:
     from common import messages as m
     from common.bus import Bus
-    from services.acquisition.devices.base import to_sample_chunk
+    from common.devices.base import to_sample_chunk
     from services.acquisition.devices.simulated import SimulatedAmplifier
 
     async def main() -> None:

@@ -204,7 +204,7 @@ def dataset_ok(path: Path, n_subjects: int) -> tuple[bool, str]:
 
 def simulate_case(conn: Any, n_subjects: int, workers: int, path: str) -> None:
     _own_group()
-    from services.state_estimator.dataset import simulate_dataset
+    from services.offline.simulate_dataset import simulate_dataset
 
     c0 = time.process_time()
     t0 = time.perf_counter()

@@ -200,7 +200,7 @@ def step_case(conn: Any, n_ticks: int, reps: int) -> None:
 
 def loop_case(conn: Any, load: str, duration_s: float) -> None:
     from common import messages as m
-    from services.acquisition.devices.base import DeviceChunk, to_sample_chunk
+    from common.devices.base import DeviceChunk, to_sample_chunk
     from services.haptics.controller import AssistanceController
     from services.haptics.devices.simulated import SimulatedRobot
     from services.haptics.loop import ControlLoop

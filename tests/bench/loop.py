@@ -180,11 +180,10 @@ def game_client(
 ) -> None:
     from websockets.asyncio.client import connect as ws_connect
 
+    from common import game_protocol as p
     from common import messages as m
     from common.bus import Bus
-    from services.acquisition.features import PHYSIO_NAMES
-    from services.haptics.variables import HAPTIC_NAMES
-    from services.scenario_bridge import protocol as p
+    from common.features import HAPTIC_NAMES, PHYSIO_NAMES
 
     config = loop_config(prefix, port, connect, [])
     k = config.keys()

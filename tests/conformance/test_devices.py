@@ -9,13 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from common.devices.base import to_sample_chunk, to_stream_info
 from common.messages import SampleChunk, StreamInfo, decode, encode
-from services.acquisition.devices.base import (
-    AmplifierDevice,
-    ClockedDevice,
-    to_sample_chunk,
-    to_stream_info,
-)
+from services.acquisition.devices.base import AmplifierDevice, ClockedDevice
 from services.acquisition.devices.csvfile import CsvFileDevice
 from services.acquisition.devices.simulated import SimulatedAmplifier
 

@@ -10,8 +10,8 @@ import msgspec
 from common import messages as m
 from common.bus import Bus
 from common.config import StationConfig
+from common.features import PHYSIO_NAMES
 from common.service import run_service
-from services.acquisition.features import PHYSIO_NAMES
 from services.acquisition.service import Acquisition
 
 
@@ -67,7 +67,7 @@ async def test_acquisition_replays_a_recording_sample_for_sample(
     """source = "replay": a recording's raw chunks come out again, same samples, in order."""
     import numpy as np
 
-    from services.acquisition.devices.base import to_sample_chunk
+    from common.devices.base import to_sample_chunk
     from services.acquisition.devices.simulated import SimulatedAmplifier
     from services.recorder.mcap_writer import McapRecorder
 
@@ -102,7 +102,7 @@ async def test_bad_device_chunks_are_counted_and_the_service_carries_on(
     """A chunk of the wrong width and one with NaNs: counted/flagged, later chunks still flow."""
     import numpy as np
 
-    from services.acquisition.devices.base import DeviceChunk
+    from common.devices.base import DeviceChunk
     from services.acquisition.devices.simulated import SimulatedAmplifier
 
     class Faulty(SimulatedAmplifier):

@@ -8,11 +8,11 @@ import json
 import msgspec
 from websockets.asyncio.client import connect
 
+from common import game_protocol as p
 from common import messages as m
 from common.bus import Bus
 from common.config import StationConfig
 from common.service import run_service
-from services.scenario_bridge import protocol as p
 from services.scenario_bridge.service import ScenarioBridge
 
 

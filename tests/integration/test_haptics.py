@@ -11,11 +11,10 @@ import msgspec
 from common import messages as m
 from common.bus import Bus
 from common.config import StationConfig
+from common.features import HAPTIC_NAMES, PARAMETER_NAMES, PERIOD_NAMES
 from common.service import run_service
 from services.haptics.channels import CHANNELS
-from services.haptics.parameters import PARAMETER_NAMES, PERIOD_NAMES
 from services.haptics.service import Haptics
-from services.haptics.variables import HAPTIC_NAMES
 
 
 async def test_haptics_streams_trials_windows_and_obeys_commands(

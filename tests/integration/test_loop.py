@@ -37,7 +37,7 @@ def test_the_loop_closes(controller: str, prefix: str, endpoint: str, tmp_path) 
     """Events flow; each task period has its three feature families; the estimator
     classifies; the active controller's commands are applied within the rules; the
     recording holds every key without seq gaps."""
-    from services.recorder.mcap_reader import read_records
+    from common.recording import read_records
 
     mcap, rrd = tmp_path / "loop.mcap", tmp_path / "loop.rrd"
     # the protocol run is `make run`'s path too: the monitor on, every exit code checked

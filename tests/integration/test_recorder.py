@@ -21,9 +21,9 @@ from common import messages as m
 from common.bus import Bus, Publisher
 from common.config import StationConfig
 from common.keys import Keys
+from common.recording import METADATA_NAME, read_records
 from common.service import run_service
-from services.recorder.mcap_reader import read_records
-from services.recorder.mcap_writer import METADATA_NAME, McapRecorder
+from services.recorder.mcap_writer import McapRecorder
 from services.recorder.replay import replay
 from services.recorder.service import Recorder
 from tests.support import spawn

@@ -15,8 +15,7 @@ from websockets.asyncio.server import ServerConnection, serve
 from common import messages as m
 from common.bus import Bus
 from common.config import StationConfig
-from common.service import run_service
-from services.scenario_bridge.protocol import (
+from common.game_protocol import (
     Answer,
     AskPreference,
     BallSpawned,
@@ -28,6 +27,7 @@ from services.scenario_bridge.protocol import (
     decode_game,
     encode,
 )
+from common.service import run_service
 from services.sim_game.game import SimGame
 from services.sim_game.service import FatalBridgeError, SimGameClient, SimGameService
 

@@ -11,10 +11,8 @@ import numpy as np
 from common import messages as m
 from common.bus import Bus
 from common.config import StationConfig
+from common.features import HAPTIC_NAMES, PERIOD_NAMES, PHYSIO_NAMES
 from common.service import run_service
-from services.acquisition.features import PHYSIO_NAMES
-from services.haptics.parameters import PERIOD_NAMES
-from services.haptics.variables import HAPTIC_NAMES
 from services.state_estimator.methods import make, save_model
 from services.state_estimator.service import StateEstimator
 from services.state_estimator.variables import ALL_NAMES, GROUPS

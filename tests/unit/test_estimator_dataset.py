@@ -7,17 +7,11 @@ import math
 import numpy as np
 import pytest
 
+from common.features import HAPTIC_NAMES as HAPTICS_OWN
+from common.features import PHYSIO_NAMES
 from common.messages import FeatureVector
-from services.acquisition.features import PHYSIO_NAMES
-from services.haptics.variables import HAPTIC_NAMES as HAPTICS_OWN
-from services.state_estimator.dataset import (
-    FORMAT,
-    LABELS,
-    Dataset,
-    level_range,
-    simulate_dataset,
-    simulate_main,
-)
+from services.offline.simulate_dataset import level_range, simulate_dataset, simulate_main
+from services.state_estimator.dataset import FORMAT, LABELS, Dataset
 from services.state_estimator.variables import (
     ALL_NAMES,
     GROUPS,
@@ -260,7 +254,7 @@ def test_cli_writes_dataset_readme_and_summary(tmp_path, capsys) -> None:
 
 def test_dataset_from_mcap(tmp_path) -> None:
     from common import messages as m
-    from services.haptics.parameters import PERIOD_NAMES
+    from common.features import PERIOD_NAMES
     from services.recorder.mcap_writer import McapRecorder
     from services.state_estimator.dataset import McapReport, dataset_from_mcap
 

@@ -8,7 +8,7 @@ import math
 
 import pytest
 
-from services.scenario_bridge.evaluate_loop import (
+from services.offline.evaluate_loop import (
     CONTROLLERS,
     LoopConfig,
     evaluate_loop,

@@ -8,10 +8,9 @@ import time
 import numpy as np
 import pytest
 
+from common.features import PARAMETER_NAMES, PERIOD_NAMES
 from services.haptics.channels import GRASP, IDX, N_CHANNELS
 from services.haptics.parameters import (
-    PARAMETER_NAMES,
-    PERIOD_NAMES,
     ParameterSettings,
     TrialRecord,
     period_parameters,

@@ -11,6 +11,7 @@ import pytest
 from scipy.optimize import brentq
 from scipy.signal import find_peaks, welch
 
+from common.ball_game import TaskGeometry, ball_speed, lateral_half_range
 from common.keys import Keys
 from common.messages import NDArray, SampleChunk, encode
 from services.acquisition.devices.simulated import scripted_latent
@@ -19,7 +20,7 @@ from services.haptics.channels import IDX, N_CHANNELS, POS
 from services.haptics.devices.base import HapticDevice
 from services.haptics.devices.replay import ReplayRobot
 from services.haptics.devices.simulated import SimulatedRobot
-from services.haptics.task import BallTask, TaskGeometry, ball_speed, lateral_half_range
+from services.haptics.task import BallTask
 from services.recorder.mcap_writer import McapRecorder
 
 DT = 1e-3

@@ -9,13 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from common.features import HAPTIC_NAMES, to_feature_vector
 from services.haptics.channels import FORCE, IDX, N_CHANNELS, POS, VEL
-from services.haptics.variables import (
-    HAPTIC_NAMES,
-    haptic_features,
-    mean_frequency,
-    to_feature_vector,
-)
+from services.haptics.variables import haptic_features, mean_frequency
 
 RATE = 1000.0
 HAPTICS = Path(__file__).resolve().parents[2] / "services" / "haptics"
@@ -151,10 +147,12 @@ def test_malformed_input_raises(data, rate):
 
 def test_feature_vector():
     r = haptic_features(np.zeros((500, N_CHANNELS)), RATE)
-    fv = to_feature_vector(r, window="sliding", t_start_ns=0, t_end_ns=500_000_000)
+    fv = to_feature_vector(r, family="haptic", window="sliding", t_start_ns=0,
+                           t_end_ns=500_000_000)
     assert fv.family == "haptic"
     assert fv.names == list(HAPTIC_NAMES)
     assert fv.flags[0] == "window_too_short"
     r = haptic_features(_sine_motion(), RATE)
-    fv = to_feature_vector(r, window="period", t_start_ns=0, t_end_ns=10**10, period=2)
+    fv = to_feature_vector(r, family="haptic", window="period", t_start_ns=0,
+                           t_end_ns=10**10, period=2)
     assert all(fv.valid) and fv.period == 2

@@ -9,9 +9,9 @@ import pytest
 from scipy import stats
 
 from common import messages as m
+from common.features import PARAMETER_NAMES, PERIOD_NAMES
 from common.sim import SubjectParams, VirtualSubject
 from services.cli import main
-from services.haptics.parameters import PARAMETER_NAMES, PERIOD_NAMES
 from services.haptics.sessions import session_row
 from services.recorder.mcap_writer import McapRecorder
 

@@ -12,13 +12,9 @@ from mcap.reader import make_reader
 
 from common import messages as m
 from common.config import ConfigError, load
-from services.recorder.mcap_reader import ReadReport, iter_records, read_records, repair, summary
-from services.recorder.mcap_writer import (
-    METADATA_NAME,
-    McapRecorder,
-    available_compressions,
-    schema_for_key,
-)
+from common.recording import METADATA_NAME, ReadReport, iter_records, read_records, summary
+from services.recorder.mcap_writer import McapRecorder, available_compressions, schema_for_key
+from services.recorder.repair import repair
 from services.recorder.replay import congestion_for, remap_key
 from services.recorder.service import RecorderSettings, expand_path
 

@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from common.devices.replay import McapReplayDevice
 from common.keys import Keys
 from common.messages import NDArray, SampleChunk, encode
 from services.acquisition.devices.base import AmplifierDevice
-from services.acquisition.devices.mcap import McapReplayDevice
 from services.recorder.mcap_writer import McapRecorder
 
 RATE = 250.0

@@ -11,16 +11,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from common.features import PHYSIO_NAMES, to_feature_vector
 from common.messages import FeatureVector, decode, encode
 from services.acquisition.devices.csvfile import read_csv_columns
 from services.acquisition.ecg import detect_r_peaks
-from services.acquisition.features import (
-    PHYSIO_NAMES,
-    PhysioFeatureExtractor,
-    physio_offline,
-    physio_windows,
-    to_feature_vector,
-)
+from services.acquisition.features import PhysioFeatureExtractor, physio_offline, physio_windows
 from services.acquisition.hrv import hrv_features
 from services.acquisition.offline import main, parse_columns
 from services.acquisition.resp import resp_features
@@ -148,7 +143,9 @@ def test_feature_vector_round_trip_and_invalid_nan():
     """to_feature_vector survives encode/decode; invalid values are NaN with valid False."""
     _, d = read_csv_columns(_need(RESTING), ["ECG", "RSP"])
     ws = physio_windows(d, 100.0, {"ECG": 0, "RSP": 1}, window_s=60.0, step_s=30.0)
-    fv = to_feature_vector(ws[1], window="sliding", t0_ns=1_700_000_000_000_000_000)
+    t_start, t_end = ws[1].bounds_ns(1_700_000_000_000_000_000)
+    fv = to_feature_vector(ws[1], family="physio", window="sliding", t_start_ns=t_start,
+                           t_end_ns=t_end)
     back = decode(encode(fv), FeatureVector)
     assert back.family == "physio" and back.window == "sliding" and back.period == -1
     assert back.t_end_ns - back.t_start_ns == 60_000_000_000
@@ -161,7 +158,8 @@ def test_feature_vector_round_trip_and_invalid_nan():
     with pytest.raises(ValueError, match="flagged valid"):
         FeatureVector(family="physio", window="rest", t_start_ns=0, t_end_ns=1,
                       names=["x"], values=[math.nan], valid=[True])  # fmt: skip
-    rest = to_feature_vector(ws[0], window="rest", t0_ns=0, period=3)
+    rest = to_feature_vector(ws[0], family="physio", window="rest", t_start_ns=0,
+                             t_end_ns=1, period=3)
     assert decode(encode(rest)).period == 3
 
 

@@ -10,7 +10,7 @@ import pytest
 from services.rl_agent.decider import Decider
 from services.rl_agent.env import reward_from
 from services.rl_agent.policies import make_difficulty_agent
-from services.rl_agent.service import RlSettings
+from services.rl_agent.settings import RlSettings
 
 NAMES = ("difficulty", "caught_placed_pct", "d_scl_mean_us")
 

@@ -11,7 +11,7 @@ import pytest
 from services.rl_agent.agent import LambdaAgent
 from services.rl_agent.policies import make_difficulty_agent
 from services.rl_agent.pretrain import add_rl_train_arguments, pretrain_agent, rl_train_main
-from services.rl_agent.service import RlSettings
+from services.rl_agent.settings import RlSettings
 
 
 def _settings():  # type: ignore[no-untyped-def]
@@ -33,7 +33,7 @@ def test_pretraining_is_seeded_and_learns() -> None:
 
 def test_evaluate_loop_prior_is_this_pretraining() -> None:
     """evaluate-loop's rl prior is pretrain_agent with its own seeding."""
-    from services.scenario_bridge.evaluate_loop import POPULATIONS, _pretrained_agent
+    from services.offline.evaluate_loop import POPULATIONS, _pretrained_agent
 
     prior = _pretrained_agent("healthy", 0, 8, 120.0, 6)
     root = np.random.SeedSequence(0, spawn_key=(POPULATIONS.index("healthy"), 10**6))

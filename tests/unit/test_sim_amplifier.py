@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from scipy.signal import butter, filtfilt, find_peaks, welch
 
+from common.devices.base import to_sample_chunk, to_stream_info
 from common.messages import SampleChunk, StreamInfo, SubjectLatent, decode, encode
-from services.acquisition.devices.base import to_sample_chunk, to_stream_info
 from services.acquisition.devices.simulated import (
     Artefacts,
     LeadOff,

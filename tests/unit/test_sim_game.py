@@ -7,8 +7,8 @@ import itertools
 import msgspec
 import pytest
 
-from common.sim.subject import SubjectParams
-from services.scenario_bridge.protocol import (
+from common.ball_game import level_spec
+from common.game_protocol import (
     Answer,
     AskPreference,
     BallCaught,
@@ -22,7 +22,8 @@ from services.scenario_bridge.protocol import (
     StartPeriod,
     encode,
 )
-from services.sim_game.game import SimGame, level_spec
+from common.sim.subject import SubjectParams
+from services.sim_game.game import SimGame
 
 
 def _player(**changes: float) -> SubjectParams:

@@ -6,9 +6,9 @@ import math
 
 import pytest
 
-from services.scenario_bridge import protocol as fr
+from common import game_protocol as fr
+from services.offline.station import SimStation, StationSettings
 from services.sim_game.game import SimGame
-from services.sim_game.station import SimStation, StationSettings
 from services.state_estimator.variables import (
     ALL_NAMES,
     HAPTIC_NAMES,

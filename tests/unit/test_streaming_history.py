@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.acquisition.streaming import History
+from common.devices.history import History
 
 
 @pytest.mark.parametrize("cap", [1, 7, 100])

@@ -32,82 +32,21 @@ from __future__ import annotations
 import math
 import time
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable
 from types import TracebackType
-from typing import Literal, Protocol, Self, runtime_checkable
+from typing import Protocol, Self, runtime_checkable
 
 import numpy as np
 
-from common.messages import NDArray, SampleChunk, StreamInfo
+from common.devices.base import (
+    DeviceChunk,
+    DeviceInfo,
+    DeviceLifecycle,
+    chunk_samples,
+    start_time_ns,
+)
 
-__all__ = [
-    "DEFAULT_CHUNK_S",
-    "AmplifierDevice",
-    "ClockedDevice",
-    "DeviceChunk",
-    "DeviceInfo",
-    "Source",
-    "check_rate",
-    "chunk_samples",
-    "default_units",
-    "to_sample_chunk",
-    "to_stream_info",
-]
-
-Source = Literal["sim", "file", "lsl", "replay"]
-
-#: default chunk duration, s (a g.USBamp-class amplifier delivers blocks of ~10-30 ms)
-DEFAULT_CHUNK_S = 0.02
-
-
-@dataclass(frozen=True, slots=True)
-class DeviceInfo:
-    """What a device streams. ``version`` changes whenever rate or channels change."""
-
-    name: str
-    channels: tuple[str, ...]
-    units: tuple[str, ...]
-    rate: float  # Hz, nominal
-    source: Source
-    dtype: str = "<f4"
-    version: int = 0
-    kind: str = "physio"
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "rate", check_rate(self.rate))
-        object.__setattr__(self, "channels", tuple(self.channels))
-        object.__setattr__(self, "units", tuple(self.units))
-        if not self.channels:
-            raise ValueError("a device needs at least one channel")
-        if len(self.units) != len(self.channels):
-            raise ValueError(
-                f"{len(self.channels)} channels but {len(self.units)} units: "
-                f"{self.channels} / {self.units}"
-            )
-        if len(set(self.channels)) != len(self.channels):
-            raise ValueError(f"duplicate channel names in {self.channels}")
-
-    @property
-    def n_channels(self) -> int:
-        return len(self.channels)
-
-
-@dataclass(frozen=True, slots=True)
-class DeviceChunk:
-    """Consecutive samples: ``data`` float32 ``(n_samples, n_channels)``.
-
-    Sample ``i`` of the chunk is sample ``first_sample + i`` of the stream, at
-    ``t0_ns + round(i * 1e9 / rate)``.
-    """
-
-    t0_ns: int
-    first_sample: int
-    data: np.ndarray = field(repr=False)
-
-    @property
-    def n_samples(self) -> int:
-        return int(self.data.shape[0])
+__all__ = ["AmplifierDevice", "ClockedDevice"]
 
 
 @runtime_checkable
@@ -135,54 +74,6 @@ class AmplifierDevice(Protocol):
         tb: TracebackType | None,
     ) -> None: ...
 
-
-def check_rate(rate: object) -> float:
-    """``rate`` as a float of Hz; ValueError unless it is a finite number > 0."""
-    try:
-        value = float(rate) if not isinstance(rate, bool | str | bytes) else math.nan  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        value = math.nan
-    if not (math.isfinite(value) and value > 0):
-        raise ValueError(f"rate must be a positive number of Hz, got {rate!r}")
-    return value
-
-
-def chunk_samples(chunk_s: float, rate: float) -> int:
-    """Samples per chunk: ``max(1, round(chunk_s * rate))``; ValueError if ``chunk_s <= 0``."""
-    if not (math.isfinite(chunk_s) and chunk_s > 0):
-        raise ValueError(f"chunk_s must be a positive number of seconds, got {chunk_s!r}")
-    return max(1, round(chunk_s * rate))
-
-
-class DeviceLifecycle:
-    """``with device:`` for any device with ``running``, ``start()`` and ``stop()``."""
-
-    running: bool
-
-    def start(self, start_ns: int | None = None) -> Self:
-        raise NotImplementedError
-
-    def stop(self) -> None:
-        raise NotImplementedError
-
-    def __enter__(self) -> Self:
-        return self if self.running else self.start()
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.stop()
-
-
-def start_time_ns(clock: Callable[[], int], start_ns: int | None) -> int:
-    """When sample 0 is due: ``start_ns``, or now by ``clock``; never negative."""
-    t0 = int(clock() if start_ns is None else start_ns)
-    if t0 < 0:
-        raise ValueError(f"start_ns must be >= 0, got {t0}")
-    return t0
 
 
 class ClockedDevice(DeviceLifecycle, ABC):
@@ -327,47 +218,3 @@ class ClockedDevice(DeviceLifecycle, ABC):
 
     def _reset(self) -> None:
         """Return to the state before sample 0 (called by ``start``)."""
-
-
-def to_stream_info(info: DeviceInfo, *, seq: int = 0, t_ns: int = 0) -> StreamInfo:
-    """The :class:`~common.messages.StreamInfo` message describing a device."""
-    return StreamInfo(
-        seq=seq,
-        t_ns=t_ns,
-        device=info.name,
-        kind=info.kind,
-        source=info.source,
-        rate=float(info.rate),
-        channels=list(info.channels),
-        units=list(info.units),
-        dtype=info.dtype,
-        version=info.version,
-    )
-
-
-def to_sample_chunk(
-    chunk: DeviceChunk, info: DeviceInfo, *, seq: int = 0, t_ns: int = 0
-) -> SampleChunk:
-    """The :class:`~common.messages.SampleChunk` message carrying a device chunk."""
-    if chunk.data.ndim != 2 or chunk.data.shape[1] != info.n_channels:
-        raise ValueError(
-            f"chunk of shape {chunk.data.shape} does not match {info.n_channels} channels"
-        )
-    return SampleChunk(
-        seq=seq,
-        t_ns=t_ns,
-        device=info.name,
-        t0_ns=chunk.t0_ns,
-        rate=float(info.rate),
-        first_sample=chunk.first_sample,
-        data=NDArray.from_numpy(chunk.data.astype(np.dtype(info.dtype), copy=False)),
-        info_version=info.version,
-    )
-
-
-def default_units(channels: Sequence[str]) -> tuple[str, ...]:
-    """Conventional units for well-known channel names ("a.u." otherwise)."""
-    return tuple(_UNITS.get(c.upper(), "a.u.") for c in channels)
-
-
-_UNITS = {"ECG": "mV", "EDA": "uS", "GSR": "uS", "RSP": "a.u.", "TEMP": "degC", "PPG": "a.u."}

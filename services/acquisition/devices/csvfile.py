@@ -18,13 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from services.acquisition.devices.base import (
-    DEFAULT_CHUNK_S,
-    ClockedDevice,
-    DeviceInfo,
-    check_rate,
-    default_units,
-)
+from common.checks import check_rate
+from common.devices.base import DEFAULT_CHUNK_S, DeviceInfo, default_units
+from services.acquisition.devices.base import ClockedDevice
 
 __all__ = ["CsvFileDevice", "read_csv_columns"]
 

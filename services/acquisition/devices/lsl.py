@@ -45,7 +45,7 @@ from typing import Any, Self
 
 import numpy as np
 
-from services.acquisition.devices.base import (
+from common.devices.base import (
     DEFAULT_CHUNK_S,
     DeviceChunk,
     DeviceInfo,

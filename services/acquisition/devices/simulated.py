@@ -49,12 +49,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import lfilter
 
+from common.devices.base import DEFAULT_CHUNK_S, DeviceInfo
 from common.messages import SubjectLatent
-from services.acquisition.devices.base import (
-    DEFAULT_CHUNK_S,
-    ClockedDevice,
-    DeviceInfo,
-)
+from services.acquisition.devices.base import ClockedDevice
 
 __all__ = [
     "CHANNELS",

@@ -27,7 +27,7 @@ from typing import Protocol, Self, runtime_checkable
 
 import numpy as np
 
-from services.acquisition.devices.base import DeviceInfo
+from common.devices.base import DeviceInfo
 
 __all__ = ["HapticDevice"]
 

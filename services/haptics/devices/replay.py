@@ -8,7 +8,7 @@ has no valid value).
 
 From a recording, :meth:`ReplayRobot.from_mcap` reads the SampleChunks of
 ``<prefix>/<station>/raw/<device>`` with the acquisition service's MCAP replay
-(:class:`~services.acquisition.devices.mcap.McapReplayDevice`: torn files replay up
+(:class:`~common.devices.replay.McapReplayDevice`: torn files replay up
 to their last complete chunk); gaps in the recording are rows of NaN, so row ``k``
 stays recorded sample ``k``.
 """
@@ -23,8 +23,8 @@ from typing import Self
 
 import numpy as np
 
-from services.acquisition.devices.base import DeviceInfo, DeviceLifecycle, start_time_ns
-from services.acquisition.devices.mcap import McapReplayDevice
+from common.devices.base import DeviceInfo, DeviceLifecycle, start_time_ns
+from common.devices.replay import McapReplayDevice
 from services.haptics.channels import CHANNELS, N_CHANNELS, UNITS
 
 __all__ = ["ReplayRobot"]

@@ -35,11 +35,12 @@ from typing import Literal, Self
 
 import numpy as np
 
+from common.ball_game import TaskGeometry
+from common.devices.base import DeviceInfo, DeviceLifecycle, start_time_ns
 from common.messages import SubjectLatent
-from services.acquisition.devices.base import DeviceInfo, DeviceLifecycle, start_time_ns
 from services.haptics.arm import ArmSettings, SubjectState, VirtualArm
 from services.haptics.channels import CHANNELS, N_CHANNELS, UNITS
-from services.haptics.task import BallTask, TaskEvent, TaskGeometry
+from services.haptics.task import BallTask, TaskEvent
 
 __all__ = ["Artefact", "SimulatedRobot"]
 

@@ -30,28 +30,23 @@ recording starts again after its last sample; the sample index keeps counting
 (cycle ``c`` adds ``c * span`` to ``first_sample``, ``span`` = recorded samples
 including gaps).
 
-Pure: mcap, msgspec, numpy and the standard library; no zenoh, no asyncio, and no
-import of another service (DESIGN §2).
+Pure: msgspec, numpy and the standard library over :mod:`common.recording` (the one
+reader of recordings); no zenoh, no asyncio. The acquisition service replays
+``raw/physio`` with it, the haptics service ``raw/haptic``.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-import os
-import struct
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Self
 
 import numpy as np
-from mcap.exceptions import McapError
-from mcap.records import Channel, Message
-from mcap.stream_reader import StreamReader
 
-from common.messages import MessageRejected, SampleChunk, decode
-from services.acquisition.devices.base import (
+from common.devices.base import (
     DeviceChunk,
     DeviceInfo,
     DeviceLifecycle,
@@ -59,6 +54,8 @@ from services.acquisition.devices.base import (
     default_units,
     start_time_ns,
 )
+from common.messages import MessageRejected, SampleChunk, decode
+from common.recording import ReadReport, iter_records
 
 __all__ = ["McapReplayDevice", "RawSegment", "read_raw_chunks"]
 
@@ -93,23 +90,15 @@ def read_raw_chunks(
         raise ValueError(f"MCAP file not found: {p}")
     suffix = f"/raw/{device}"
     by_key: dict[str, list[bytes]] = {}
-    report: dict[str, int | bool | str] = {"rejected": 0, "torn": True, "error": ""}
-    with p.open("rb") as f:
-        size = os.fstat(f.fileno()).st_size
-        reader = StreamReader(f, validate_crcs=True, record_size_limit=max(size, 1))
-        channels: dict[int, str] = {}
-        try:
-            for record in reader.records:
-                if isinstance(record, Channel):
-                    channels[record.id] = record.topic
-                elif isinstance(record, Message):
-                    topic = channels.get(record.channel_id, "")
-                    if (topic == key) if key is not None else topic.endswith(suffix):
-                        by_key.setdefault(topic, []).append(bytes(record.data))
-            report["torn"] = False
-        except (McapError, ValueError, struct.error, EOFError) as exc:
-            # a torn tail: keep what was read (the non-seeking reader got that far)
-            report["error"] = f"{type(exc).__name__}: {exc}" if str(exc) else "unexpected end"
+    read = ReadReport(str(p))
+    for record in iter_records(p, report=read):
+        if (record.key == key) if key is not None else record.key.endswith(suffix):
+            by_key.setdefault(record.key, []).append(record.payload)
+    report: dict[str, int | bool | str] = {
+        "rejected": 0,
+        "torn": not read.complete,
+        "error": read.error,
+    }
     if not by_key:
         want = key if key is not None else f"*{suffix}"
         raise ValueError(f"{p}: no messages on {want}")

@@ -6,7 +6,7 @@ without the network:
 
 1. a rest baseline of ``rest_s``;
 2. ``n_periods`` task periods of ``period_s`` on the game's levels 1..7
-   (:data:`services.sim_game.game.LEVELS`), starting at level 4;
+   (:data:`common.ball_game.GAME_LEVELS`), starting at level 4;
 3. after each period the subject is asked "harder or easier?"
    (:meth:`~common.sim.subject.VirtualSubject.answer`, "same" allowed, as the
    bridge asks it), the active controller proposes the next level, and the level
@@ -54,7 +54,7 @@ performance (balls spawned, caught, placed successfully: counted from its frames
 the bridge counts them for ``features/performance``, which the estimator prefers to
 the robot's aggregate), and its answers are the subject's.
 
-Measurements: a :class:`~services.sim_game.station.SimStation`, the one
+Measurements: a :class:`~services.offline.station.SimStation`, the one
 ``mimics simulate-dataset`` uses, so the estimator's model was trained on the
 same measurement chain: every ``step_s`` (0.125 s) the game is stepped and its
 subject's latent state drives the simulated amplifier (256 Hz) into the physio
@@ -104,6 +104,10 @@ from typing import Any
 
 import numpy as np
 
+from common.argparsing import RaisingParser
+from common.ball_game import GAME_LEVELS
+from common.sim.populations import POPULATION_ALIASES, short_name
+
 __all__ = [
     "CONTROLLERS",
     "GOAL_MARGIN",
@@ -118,16 +122,7 @@ __all__ = [
 
 CONTROLLERS: tuple[str, ...] = ("fixed", "protocol", "ada", "rl")
 POPULATIONS: tuple[str, ...] = ("healthy", "subacute_stroke", "chronic_stroke")
-_ALIASES = {
-    "healthy": "healthy",
-    "subacute": "subacute_stroke",
-    "chronic": "chronic_stroke",
-    "subacute_stroke": "subacute_stroke",
-    "chronic_stroke": "chronic_stroke",
-}
-_SHORT = {"healthy": "healthy", "subacute_stroke": "subacute", "chronic_stroke": "chronic"}
 _ROW_LABELS = {"fixed": "fixed (level 4)"}
-LEVELS = (1, 7)
 START_LEVEL = 4
 MAX_STEP = 2
 GOAL_SHARE = 0.80
@@ -159,9 +154,9 @@ class LoopConfig:
     def __post_init__(self) -> None:
         pops = []
         for p in self.populations:
-            if p not in _ALIASES:
+            if p not in POPULATION_ALIASES:
                 raise ValueError(f"unknown population {p!r}; use healthy, subacute or chronic")
-            pops.append(_ALIASES[p])
+            pops.append(POPULATION_ALIASES[p])
         if not pops:
             raise ValueError("at least one population is needed")
         object.__setattr__(self, "populations", tuple(dict.fromkeys(pops)))
@@ -202,9 +197,9 @@ def _subject_params(population: str, seed: int, index: int) -> Any:
     from common.sim.subject import SubjectParams
 
     ss = _seeds(seed, population, index)[0]
-    name = f"{_SHORT[population]}-{seed}-{index:03d}"
+    name = f"{short_name(population)}-{seed}-{index:03d}"
     return SubjectParams.sample(
-        population, seed=int(ss.generate_state(1)[0]), levels=LEVELS, subject=name
+        population, seed=int(ss.generate_state(1)[0]), levels=GAME_LEVELS, subject=name
     )
 
 
@@ -215,7 +210,7 @@ class _Ada:
     """The online estimator's verdict (``verdict``) and learning (StateEstimator._learn)."""
 
     def __init__(self) -> None:
-        from services.state_estimator.service import DEFAULT_MODEL
+        from services.state_estimator.settings import DEFAULT_MODEL
         from services.state_estimator.verdict import is_vote
 
         loaded = _packaged_model(str(DEFAULT_MODEL))
@@ -242,7 +237,7 @@ class _Ada:
         if not v.decided:
             return None, v.decision, v.soft
         self.x = np.where(ok, x, np.nan)
-        return int(min(LEVELS[1], max(LEVELS[0], level + v.delta))), v.decision, v.soft
+        return int(min(GAME_LEVELS[1], max(GAME_LEVELS[0], level + v.delta))), v.decision, v.soft
 
     def learn(self, answer: str | None) -> None:
         if answer not in ("harder", "easier") or self.x is None:
@@ -264,9 +259,12 @@ def _packaged_model(path: str) -> Any:
 
 
 def _rl_env_settings(cfg: LoopConfig) -> Any:
-    from services.rl_agent.service import RlSettings
+    from services.rl_agent.settings import RlSettings
 
-    return RlSettings(levels=LEVELS, decision_s=float(cfg.period_s), decisions=cfg.n_periods).env()
+    settings = RlSettings(
+        levels=GAME_LEVELS, decision_s=float(cfg.period_s), decisions=cfg.n_periods
+    )
+    return settings.env()
 
 
 @lru_cache(maxsize=8)
@@ -335,7 +333,8 @@ class _Rl:
 
 def run_session(population: str, index: int, controller: str, cfg: LoopConfig) -> dict[str, Any]:
     """One subject, one controller: the session's levels, decisions and in-band truth."""
-    from services.scenario_bridge import protocol as fr
+    from common import game_protocol as fr
+    from services.offline.station import SimStation, StationSettings
     from services.scenario_bridge.arbitration import Arbiter, ArbitrationSettings
     from services.scenario_bridge.session import (
         AskAction,
@@ -345,16 +344,15 @@ def run_session(population: str, index: int, controller: str, cfg: LoopConfig) -
         StartPeriodAction,
     )
     from services.sim_game.game import SimGame
-    from services.sim_game.station import SimStation, StationSettings
     from services.state_estimator.variables import period_variables
 
     t_wall = time.perf_counter()
-    population = _ALIASES[population]
+    population = POPULATION_ALIASES[population]
     params = _subject_params(population, cfg.seed, index)
     _, ss_amp, ss_robot, ss_proto, ss_table = _seeds(cfg.seed, population, index)
     # the player: the simulated game's own virtual subject (its balls, its answers)
     game = SimGame(
-        LEVELS, seed=int(ss_table.generate_state(1)[0] >> 1), params=params, answer_delay_s=0.0
+        GAME_LEVELS, seed=int(ss_table.generate_state(1)[0] >> 1), params=params, answer_delay_s=0.0
     )
     subject = game.subject
     game.on_frame(fr.SetDifficulty(level=START_LEVEL), 0.0)
@@ -376,7 +374,7 @@ def run_session(population: str, index: int, controller: str, cfg: LoopConfig) -
             rest_s=float(cfg.rest_s),
             n_periods=cfg.n_periods,
             period_s=float(cfg.period_s),
-            levels=LEVELS,
+            levels=GAME_LEVELS,
             start_level=START_LEVEL,
             seed=int(ss_proto.generate_state(1)[0] >> 1),
         )
@@ -384,7 +382,7 @@ def run_session(population: str, index: int, controller: str, cfg: LoopConfig) -
     arbiter = Arbiter(
         ArbitrationSettings(
             active=controller,  # type: ignore[arg-type]
-            levels=LEVELS,
+            levels=GAME_LEVELS,
             max_step=MAX_STEP,
             deadline_s=_DEADLINE_S,
             fixed_level=START_LEVEL,
@@ -538,7 +536,7 @@ class LoopResult:
 
     def table(self) -> str:
         cols = [*self.config.populations, "all"]
-        heads = [_SHORT.get(c, c) for c in cols]
+        heads = [short_name(c) for c in cols]
         lines = [
             "Share of task periods in the optimal-challenge band "
             f"(|mean challenge| <= BAND unit), overall / from period {FROM_PERIOD} on",
@@ -673,15 +671,6 @@ def evaluate_loop(
 # ---------------------------------------------------------------------- command line
 
 
-class _ArgError(ValueError):
-    pass
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # type: ignore[override]
-        raise _ArgError(f"evaluate-loop: {message}")
-
-
 def _csv(choices: Sequence[str]) -> Callable[[str], tuple[str, ...]]:
     def parse(text: str) -> tuple[str, ...]:
         items = tuple(x.strip() for x in text.split(",") if x.strip())
@@ -700,7 +689,7 @@ def add_evaluate_loop_arguments(parser: argparse.ArgumentParser) -> argparse.Arg
     parser.add_argument("--subjects", type=int, default=4, help="subjects per population (4)")
     parser.add_argument(
         "--populations",
-        type=_csv(tuple(_ALIASES)),
+        type=_csv(tuple(POPULATION_ALIASES)),
         default=POPULATIONS,
         help="comma-separated: healthy,subacute,chronic (default all three)",
     )
@@ -734,7 +723,7 @@ def evaluate_loop_main(args: Sequence[str] | argparse.Namespace | None = None) -
     if isinstance(args, argparse.Namespace):
         ns = args
     else:
-        parser = add_evaluate_loop_arguments(_Parser(prog="mimics evaluate-loop"))
+        parser = add_evaluate_loop_arguments(RaisingParser(prog="mimics evaluate-loop"))
         ns = parser.parse_args(list(sys.argv[1:] if args is None else args))
     if ns.workers is not None and ns.workers < 1:
         raise ValueError(f"--workers must be >= 1, got {ns.workers}")

@@ -1,12 +1,15 @@
 """Reading recordings back, torn or not: the pure core of replay and analysis.
 
 :func:`iter_records` reads a file front to back, chunk by chunk, with CRCs checked
-(``../shared/notes/mcap.md``: a seeking reader reads 0 messages of a torn file, a
+(``docs/notes/mcap.md``: a seeking reader reads 0 messages of a torn file, a
 sorting one too). It yields every message of every complete chunk in file order and
 stops cleanly where the file is torn (a recorder killed mid-chunk), leaving what
 happened in a :class:`ReadReport`. A chunk whose CRC fails in the middle of a file is
-skipped and counted, and reading goes on. :func:`repair` copies what is salvageable
-into a finished file; :func:`summary` gives per-key counts and the time span.
+skipped and counted, and reading goes on. :func:`summary` gives per-key counts and
+the time span; the recorder's ``repair`` copies what is salvageable into a finished
+file. This is the one reader of recordings: the recorder's replay and repair, the
+replay devices (:mod:`common.devices.replay`) and the offline datasets all read
+through it.
 
 Pure: mcap and the standard library; no zenoh, no asyncio.
 """
@@ -24,20 +27,21 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
-from mcap.writer import CompressionType, IndexType, Writer
-
-from services.recorder.mcap_writer import DEFAULT_COMPRESSION, METADATA_NAME
 
 __all__ = [
+    "METADATA_NAME",
     "KeySummary",
     "ReadReport",
     "Record",
     "RecordingSummary",
     "iter_records",
     "read_records",
-    "repair",
     "summary",
 ]
+
+
+#: the name of the recorder's own metadata record (station, prefix, start time, host)
+METADATA_NAME = "mimics.recording"
 
 
 @dataclass(frozen=True, slots=True)
@@ -157,60 +161,6 @@ def read_records(path: str | Path) -> tuple[list[Record], ReadReport]:
     """All salvageable records of a file and the report (convenience for small files)."""
     report = ReadReport(str(path))
     return list(iter_records(path, report=report)), report
-
-
-def repair(
-    src: str | Path,
-    dst: str | Path,
-    *,
-    compression: str = DEFAULT_COMPRESSION,
-    chunk_size: int = 1024 * 1024,
-) -> ReadReport:
-    """Copy what is salvageable of ``src`` into a finished file ``dst`` (must not exist).
-
-    Schemas, channels, metadata and messages are copied as they are (times, sequence
-    and payload bytes unchanged); the result reads fully with a seeking reader.
-    """
-    report = ReadReport(str(src))
-    comp = {"none": CompressionType.NONE, "lz4": CompressionType.LZ4, "zstd": CompressionType.ZSTD}[
-        compression
-    ]
-    with open(dst, "xb") as out:
-        writer = Writer(out, chunk_size=chunk_size, compression=comp, index_types=IndexType.ALL)
-        writer.start(library="mimics-recorder repair")
-        schema_ids: dict[int, int] = {}
-        channel_ids: dict[int, int] = {}
-        schemas: dict[int, Schema] = {}
-        for r, channels in _iter_mcap(src, report):
-            if isinstance(r, Schema):
-                schemas[r.id] = r
-            elif isinstance(r, Metadata):
-                writer.add_metadata(r.name, dict(r.metadata))
-            elif isinstance(r, Message):
-                cid = channel_ids.get(r.channel_id)
-                if cid is None:
-                    ch = channels[r.channel_id]
-                    sid = 0
-                    if ch.schema_id:
-                        sid = schema_ids.get(ch.schema_id, 0)
-                        if not sid:
-                            s = schemas[ch.schema_id]
-                            sid = writer.register_schema(s.name, s.encoding, s.data)
-                            schema_ids[ch.schema_id] = sid
-                    cid = writer.register_channel(
-                        ch.topic, ch.message_encoding, sid, dict(ch.metadata)
-                    )
-                    channel_ids[r.channel_id] = cid
-                writer.add_message(
-                    cid,
-                    log_time=r.log_time,
-                    data=r.data,
-                    publish_time=r.publish_time,
-                    sequence=r.sequence,
-                )
-                report.records += 1
-        writer.finish()
-    return report
 
 
 @dataclass(frozen=True, slots=True)

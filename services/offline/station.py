@@ -11,7 +11,7 @@ person, and the real feature cores
 :func:`~services.haptics.variables.haptic_features`). Both offline workflows that
 need the loop's measurements use it: ``mimics simulate-dataset``
 (:func:`services.state_estimator.dataset.simulate_subject`) and ``mimics
-evaluate-loop`` (:mod:`services.scenario_bridge.evaluate_loop`). What the
+evaluate-loop`` (:mod:`services.offline.evaluate_loop`). What the
 controller does between periods is theirs; the station only plays periods.
 
 Every ``step_s`` (0.125 s) of simulated time the game is stepped (its subject
@@ -46,9 +46,10 @@ from typing import Any
 
 import numpy as np
 
+from common import game_protocol as fr
+from common.ball_game import level_spec
 from common.sim.subject import BAND
-from services.scenario_bridge import protocol as fr
-from services.sim_game.game import SimGame, level_spec
+from services.sim_game.game import SimGame
 
 __all__ = ["PeriodMeasurement", "SimStation", "StationSettings"]
 
@@ -281,24 +282,31 @@ class SimStation:
         return block
 
     def _features(self, m: PeriodMeasurement, blocks: list[np.ndarray]) -> None:
-        from services.acquisition.features import to_feature_vector
+        from common.features import to_feature_vector
 
         t0, t1 = m.t_start_s, m.t_end_s
         if t1 <= t0:
             return
         window = "rest" if m.kind == "rest" else "period"
+        w = self.ext.window(t0, t1)
+        t_start_ns, t_end_ns = w.bounds_ns(0)
         m.physio = to_feature_vector(
-            self.ext.window(t0, t1), window=window, t0_ns=0, period=m.period
+            w,
+            family="physio",
+            window=window,  # type: ignore[arg-type]
+            t_start_ns=t_start_ns,
+            t_end_ns=t_end_ns,
+            period=m.period,
         )
         if m.kind == "rest":
             self.rest_features = m.physio
             return
         from services.haptics.variables import haptic_features
-        from services.haptics.variables import to_feature_vector as haptic_vector
 
         rate = self.settings.robot_rate
-        m.haptic = haptic_vector(
+        m.haptic = to_feature_vector(
             haptic_features(np.concatenate(blocks), rate),
+            family="haptic",
             window="period",
             t_start_ns=round(t0 * 1e9),
             t_end_ns=round(t1 * 1e9),

@@ -1,0 +1,82 @@
+"""``[service.rl_agent]``: the agent's settings, without the shell.
+
+In a module of its own so that offline code (``mimics rl-train``, ``evaluate-loop``)
+reads the same settings as the service without importing zenoh.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+import msgspec
+
+from common.ball_game import GAME_LEVELS
+from services.rl_agent.env import EnvSettings
+from services.rl_agent.policies import TASK_REWARDS
+
+__all__ = ["RlSettings"]
+
+_Weight = Annotated[float, msgspec.Meta(ge=0)]
+
+
+class RlSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
+    """``[service.rl_agent]``: the task, its targets, learning and persistence.
+
+    The reward weights and ``calibrate`` default to the task's
+    (:data:`~services.rl_agent.policies.TASK_REWARDS`): ``preference`` rewards the
+    answer (1) and the performance rescaled to the subject's target (0.5),
+    ``performance`` the raw performance, ``scl`` the SCL reference (set
+    ``scl_weight``).
+    """
+
+    task: Literal["preference", "performance", "scl"] = "preference"
+    target: Annotated[float, msgspec.Meta(gt=0, le=1)] = 0.65  # caught-and-placed fraction
+    band: Annotated[float, msgspec.Meta(gt=0, le=1)] = 0.2
+    # the SCL reference above rest, µS: a constant, or [[t_s, value], …] steps in session time
+    reference_us: float = 0.0
+    reference_steps: list[tuple[float, float]] = []
+    perf_weight: _Weight | None = None  # None: the task's
+    scl_weight: _Weight | None = None
+    answer_weight: _Weight | None = None  # the cost of an answer other than "same"
+    # learn the subject's own performance target from their answers (None: the task's)
+    calibrate: bool | None = None
+    # after a state, wait this long for the subject's answer to that period (when the
+    # answer is used); then decide without it
+    answer_wait_s: Annotated[float, msgspec.Meta(ge=0, le=60)] = 8.0
+    scl_scale_us: Annotated[float, msgspec.Meta(gt=0)] = 1.0
+    levels: tuple[int, int] = GAME_LEVELS  # the game's levels
+    decision_s: Annotated[float, msgspec.Meta(gt=0)] = 120.0  # a period: for the time input
+    decisions: Annotated[int, msgspec.Meta(ge=1)] = 6  # per session: for the time input
+    learning: bool = True
+    seed: int = 0
+    model_path: str = ""  # an agent saved by `save`; loaded at start when given
+    save_path: str = ""  # saved here at stop when given
+    max_gap_s: Annotated[float, msgspec.Meta(gt=0)] = 900.0
+
+    def __post_init__(self) -> None:
+        if self.task == "scl" and not self.scl_weight:
+            raise ValueError('task = "scl" needs scl_weight > 0')
+
+    def env(self) -> EnvSettings:
+        reference: float | tuple[tuple[float, float], ...] = (
+            tuple(self.reference_steps) if self.reference_steps else self.reference_us
+        )
+        task = TASK_REWARDS[self.task]
+
+        def pick(name: str) -> Any:
+            v = getattr(self, name)
+            return task[name] if v is None else v
+
+        return EnvSettings(
+            levels=self.levels,
+            interval_s=self.decision_s,
+            n_decisions=self.decisions,
+            target=self.target,
+            band=self.band,
+            reference=reference,
+            perf_weight=float(pick("perf_weight")),
+            scl_weight=float(pick("scl_weight")),
+            answer_weight=float(pick("answer_weight")),
+            calibrate=bool(pick("calibrate")),
+            scl_scale_us=self.scl_scale_us,
+        )

@@ -1,0 +1,36 @@
+"""``[service.state_estimator]``: the estimator's settings and packaged model, without the shell.
+
+In a module of its own so that offline code (``evaluate-loop``) finds the packaged
+model and reads the same settings as the service without importing zenoh.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Literal
+
+import msgspec
+
+from common.ball_game import GAME_LEVELS
+
+__all__ = ["DEFAULT_MODEL", "EstimatorSettings"]
+
+#: the packaged model (`make model`): a weighted vote of KALDAs over the 33 variables
+DEFAULT_MODEL = Path(__file__).resolve().parent / "models" / "default.npz"
+
+
+class EstimatorSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
+    """``[service.state_estimator]``: which model, how long to wait, who commands."""
+
+    model_path: str = ""  # a model from `mimics train`; "" = the packaged default
+    estimator: str = "fusion"  # the <estimator> of state/<estimator>; the default model is
+    # a weighted vote of KALDAs over all 33 variables (`make model`)
+    adapt: bool = True  # adaptive models learn from the subject's answers
+    deadline_s: Annotated[float, msgspec.Meta(gt=0, le=120)] = 10.0
+    controller: Literal["ada", "none"] = "ada"
+    levels: tuple[int, int] = GAME_LEVELS  # the range commands are clipped to: the game's
+
+    def __post_init__(self) -> None:
+        lo, hi = self.levels
+        if not lo < hi:
+            raise ValueError(f"levels must be (low, high) with low < high, got {self.levels}")
