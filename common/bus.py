@@ -4,7 +4,7 @@ zenoh-python calls back on its own threads. This module is the one place that
 bridges them into asyncio, with :class:`_Inbox`: a thread appends to a
 ``collections.deque`` and wakes the loop only when a consumer is actually waiting,
 so a busy stream costs one ``call_soon_threadsafe`` per *batch*, not per sample
-(``../shared/notes/zenoh-python.md``: 23–68 k msg/s per-sample vs ~300 k batched).
+(``docs/notes/zenoh-python.md``: 23–68 k msg/s per-sample vs ~300 k batched).
 
 Subscriptions go one step further: zenoh queues their samples in a Rust FIFO
 channel, and a pump thread waits on it with the GIL released and moves everything
@@ -221,6 +221,7 @@ class Publisher:
             key, congestion_control=cc, priority=prio, express=self.express
         )
         self._source = zenoh.ZBytes(os.urandom(8))  # converted once, not on every put
+        self._bus = bus
         self._seq = 0
         self.counter = bus._counter(key, "out")
 
@@ -231,7 +232,7 @@ class Publisher:
                 f"not {type(message).__name__}"
             )
         message.seq = self._seq
-        message.t_ns = time.time_ns()
+        message.t_ns = self._bus.time_ns()
         payload = m.encode(message)
         self._pub.put(payload, attachment=self._source)
         self._seq += 1
@@ -610,6 +611,8 @@ class Bus:
         self._pumps: list[threading.Thread] = []
         self._subscriptions: list[Subscription[Any]] = []
         self._closed = False
+        #: the clock that stamps ``t_ns`` on what this session publishes (the station's)
+        self.time_ns: Callable[[], int] = time.time_ns
 
     @classmethod
     async def open(cls, settings: ZenohSettings, stop: asyncio.Event | None = None) -> Bus:

@@ -13,6 +13,7 @@ field and what was expected; the CLI prints it and exits with code 2.
 
 from __future__ import annotations
 
+import math
 import re
 import tomllib
 from pathlib import Path
@@ -70,6 +71,20 @@ class UpSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_onl
     stats_interval_s: float = 10.0
 
 
+class ClockSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
+    """The station's clock (:mod:`common.clock`).
+
+    ``scale`` station seconds pass per wall second: 1 is real time; above 1 (say 4)
+    an all-simulated station runs that much faster, every duration in the settings
+    meaning station seconds. A service with a real device, or a bridge whose game is
+    not the simulated one, refuses any other scale. ``epoch_ns`` is when the station's
+    clock equals the wall clock; ``mimics up`` sets it for every process it starts.
+    """
+
+    scale: float = 1.0
+    epoch_ns: int = 0
+
+
 class StationConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
     """One station: one patient, one robot, one game."""
 
@@ -77,6 +92,7 @@ class StationConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_
     station: str = "s1"
     zenoh: ZenohSettings = ZenohSettings()
     up: UpSettings = UpSettings()
+    clock: ClockSettings = ClockSettings()
     service: dict[str, dict[str, Any]] = {}
     source: str = "<defaults>"  # the file it came from, for error messages
 
@@ -84,6 +100,15 @@ class StationConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_
         """Settings of one service, checked against its Struct (defaults if absent)."""
         raw = self.service.get(name, {})
         return _convert(raw, settings_type, self.source, f"service.{name}")
+
+    def station_clock(self) -> Any:
+        """The :class:`~common.clock.StationClock` of ``[clock]`` (ConfigError if unusable)."""
+        from common.clock import StationClock
+
+        try:
+            return StationClock(self.clock.scale, self.clock.epoch_ns or None)
+        except ValueError as exc:
+            raise ConfigError(f"{self.source}: clock: {exc}") from None
 
     def keys(self) -> Any:
         from common.keys import Keys
@@ -185,6 +210,11 @@ def _check(config: StationConfig) -> None:
             )
     if config.up.stats_interval_s <= 0:
         raise ConfigError(f"{config.source}: up.stats_interval_s: expected a positive number")
+    scale = config.clock.scale
+    if not (math.isfinite(scale) and 0 < scale <= 100):
+        raise ConfigError(
+            f"{config.source}: clock.scale: expected a number in (0, 100], got {scale}"
+        )
 
 
 def joined(config: StationConfig) -> StationConfig:

@@ -351,10 +351,33 @@ PeriodKind = Literal["rest", "task"]
 
 
 class PeriodStart(Message, kw_only=True):
+    """A period begins. The bridge also announces the session it belongs to: the game's
+    levels and the number of task periods (0 from a bridge that does not say), so the
+    controllers follow the running session instead of settings that must agree by hand."""
+
     period: int
     kind: PeriodKind
     difficulty: int
     duration_s: float
+    level_min: int = 0
+    level_max: int = 0
+    n_periods: int = 0
+
+    def __post_init__(self) -> None:
+        announced = (self.level_min, self.level_max) != (0, 0)
+        if announced and not self.level_min < self.level_max:
+            raise ValueError(
+                f"PeriodStart: levels must be low < high, got {self.level_min}..{self.level_max}"
+            )
+        if self.n_periods < 0:
+            raise ValueError(f"PeriodStart: n_periods must be >= 0, got {self.n_periods}")
+
+    @property
+    def levels(self) -> tuple[int, int] | None:
+        """The session's ``(lowest, highest)`` level, or None when not announced."""
+        if (self.level_min, self.level_max) == (0, 0):
+            return None
+        return (self.level_min, self.level_max)
 
 
 class PeriodEnd(Message, kw_only=True):

@@ -48,6 +48,7 @@ from common.bus import (
     Publisher,
     Subscription,
 )
+from common.clock import StationClock
 from common.config import ConfigError, StationConfig, joined, load, with_zenoh
 from common.keys import lookup
 
@@ -159,12 +160,23 @@ class Service:
         self.config = config
         self.bus = bus
         self.keys = config.keys()
+        #: the station's clock: every duration in the settings is on it (common.clock)
+        self.clock: StationClock = config.station_clock()
         self.instance = self.name
         self._publishers: dict[str, Publisher] = {}
         self._subscriptions: dict[str, Subscription[Any]] = {}
         self.handler_errors = 0
 
     # -- hooks for subclasses ----------------------------------------------
+
+    @classmethod
+    def real_time_only(cls, settings: Any, config: StationConfig) -> str:
+        """Why this service cannot run on a scaled clock with these settings ("" if it can).
+
+        A real device or a real game runs at the speed of the world; only a station
+        whose every device is simulated may run faster (``[clock] scale``).
+        """
+        return ""
 
     async def start(self) -> None:
         """After the ports exist, before inputs are dispatched."""
@@ -275,6 +287,19 @@ class Service:
         return f"{self.instance}: " + (" | ".join(parts) if parts else "no traffic")
 
 
+def check_clock(cls: type[Service], settings: Any, config: StationConfig) -> None:
+    """ConfigError (one line) when the station's clock is scaled but ``cls`` needs real time."""
+    if config.clock.scale == 1.0:
+        return
+    config.station_clock()  # an epoch is needed
+    why = cls.real_time_only(settings, config)
+    if why:
+        raise ConfigError(
+            f"{config.source}: clock.scale = {config.clock.scale:g}: {cls.name} runs in real "
+            f"time only ({why})"
+        )
+
+
 async def _orphan_watch(parent_pid: int, stop: asyncio.Event) -> None:
     """Stop when the parent that started us (``mimics up``) is gone, so no child outlives it."""
     while os.getppid() == parent_pid:
@@ -302,6 +327,11 @@ async def run_service(
     Returns the process exit code: 0 on a clean stop, 1 if ``run`` or ``start`` raised.
     """
     settings = config.section(cls.name, cls.Settings)
+    try:
+        check_clock(cls, settings, config)
+    except ConfigError as exc:
+        log.error("%s: %s", instance or cls.name, exc)
+        return 2
     stop = stop or asyncio.Event()
     loop = asyncio.get_running_loop()
     if install_signals:
@@ -340,6 +370,7 @@ async def _run_with_signals(
     try:
         service = cls(settings, config, bus)
         service.instance = name
+        bus.time_ns = service.clock.time_ns
         service._started_ns = time.time_ns()
         service._wire()
         bus.serve(service.keys.stats(name), service._serve_stats)

@@ -16,15 +16,29 @@ import math
 import signal
 import sys
 import time
-from typing import Any
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 from common import messages as m
 from common.config import DEFAULT_ROUTER, ConfigError, StationConfig, joined, with_zenoh
-from common.service import Service, add_common_flags, config_from_args, run_service, setup_logging
+from common.service import (
+    Service,
+    add_common_flags,
+    check_clock,
+    config_from_args,
+    run_service,
+    setup_logging,
+)
+from services.acquisition import cli_args as acquisition_args
+from services.haptics import cli_args as haptics_args
+from services.monitor import cli_args as monitor_args
+from services.offline import cli_args as offline_args
+from services.recorder import cli_args as recorder_args
+from services.rl_agent import cli_args as rl_args
+from services.state_estimator import cli_args as estimator_args
 
 #: service name → "module:Class"; `mimics up` and `mimics run` start these.
 SERVICES: dict[str, str] = {
-    "subject": "services.subject.service:SubjectService",
     "acquisition": "services.acquisition.service:Acquisition",
     "haptics": "services.haptics.service:Haptics",
     "state_estimator": "services.state_estimator.service:StateEstimator",
@@ -359,9 +373,13 @@ def cmd_up(args: argparse.Namespace) -> int:
                            ("deadline_s", 8)):  # fmt: skip
             args.overrides.append(f"service.scenario_bridge.{key}={value}")
     config = config_from_args(args)
+    if config.clock.scale != 1.0 and not config.clock.epoch_ns:
+        # one epoch for every process of the station, so their scaled clocks agree
+        args.overrides.append(f"clock.epoch_ns={time.time_ns()}")
+        config = config_from_args(args)
     for name in config.up.services:
         cls = service_class(name)
-        config.section(name, cls.Settings)
+        check_clock(cls, config.section(name, cls.Settings), config)  # exit 2, before anything
     return up(config, args, duration=args.duration)
 
 
@@ -370,134 +388,107 @@ def cmd_up(args: argparse.Namespace) -> int:
 # ---------------------------------------------------------------------------
 
 
+def add_up_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add the ``up`` options to ``parser``."""
+    parser.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    parser.add_argument(
+        "--controller",
+        choices=("protocol", "ada", "rl", "manual", "fixed"),
+        help="the bridge's active difficulty controller (default: the config's, protocol)",
+    )
+    parser.add_argument(
+        "--short-protocol",
+        action="store_true",
+        help="20 s rest and 20 s task periods (demos and tests; HRV spectra need longer)",
+    )
+    return parser
+
+
+def add_run_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add the ``run`` options to ``parser``."""
+    parser.add_argument("service", help=f"one of: {', '.join(sorted(SERVICES))}")
+    return parser
+
+
+def add_router_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """``router`` takes the common flags only."""
+    return parser
+
+
+def add_status_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add the ``status`` options to ``parser``."""
+    parser.add_argument("--all", action="store_true", help="every station under the prefix")
+    parser.add_argument("--json", action="store_true", help="machine-readable output")
+    parser.add_argument("--timeout", type=float, default=2.0, metavar="S", help="query timeout")
+    return parser
+
+
+def add_schema_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add the ``schema`` options to ``parser``."""
+    parser.add_argument("type", nargs="*", help="message names (default: all)")
+    return parser
+
+
+class Command(NamedTuple):
+    """One subcommand: its options, what runs it and its one-line help."""
+
+    name: str
+    arguments: Callable[[argparse.ArgumentParser], argparse.ArgumentParser]
+    handler: Callable[[argparse.Namespace], int]
+    help: str
+
+
+#: The subcommands, in the order ``mimics --help`` lists them. Every ``arguments``
+#: comes from a light module (no scipy, no numerical cores): each ``mimics`` process,
+#: every child of ``mimics up`` included, builds the whole parser before it runs.
+COMMANDS: tuple[Command, ...] = (
+    Command("up", add_up_arguments, cmd_up,
+            "start the station's services (+ recorder, monitor) and watch them"),
+    Command("run", add_run_arguments, cmd_run, "run one service in the foreground"),
+    Command("router", add_router_arguments, cmd_router,
+            "a zenoh router in a Python session (for labs without zenohd)"),
+    Command("status", add_status_arguments, cmd_status,
+            "live services per station, with their per-key figures"),
+    Command("record", recorder_args.add_record_arguments, cmd_record,
+            "record every sample of the bus to MCAP, bytes unchanged"),
+    Command("replay", recorder_args.add_replay_arguments, cmd_replay,
+            "re-publish an MCAP recording with its timing"),
+    Command("inspect", recorder_args.add_inspect_arguments, cmd_inspect,
+            "what an MCAP recording holds; --repair a torn one"),
+    Command("monitor", monitor_args.add_monitor_arguments, cmd_monitor,
+            "live view in rerun: save .rrd, serve gRPC, or connect"),
+    Command("features", acquisition_args.add_features_arguments, cmd_features,
+            "physiological features of a recording (CSV or WFDB)"),
+    Command("simulate-dataset", offline_args.add_simulate_arguments, cmd_simulate_dataset,
+            "virtual subjects through the data-collection protocol, with the real feature cores"),
+    Command("train", estimator_args.add_train_arguments, cmd_train,
+            "fit a state-estimator model on a dataset, save it (npz)"),
+    Command("evaluate", estimator_args.add_evaluate_arguments, cmd_evaluate,
+            "leave-one-subject-out accuracy of the estimators"),
+    Command("evaluate-loop", offline_args.add_evaluate_loop_arguments, cmd_evaluate_loop,
+            "closed-loop outcome offline: share of periods in the optimal band per controller"),
+    Command("rl-bench", rl_args.add_rl_bench_arguments, cmd_rl_bench,
+            "the RL agent against the book's result (Mountain Car)"),
+    Command("rl-train", rl_args.add_rl_train_arguments, cmd_rl_train,
+            "pre-train the RL agent on a population of virtual subjects"),
+    Command("haptics-stats", haptics_args.add_haptics_stats_arguments, cmd_haptics_stats,
+            "haptic parameters of recorded sessions by group"),
+    Command("schema", add_schema_arguments, cmd_schema,
+            "print the JSON Schema of every message (or of some)"),
+)  # fmt: skip
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="mimics",
         description="Closed-loop, physiology-aware robot rehabilitation on Eclipse Zenoh.",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-
-    def add(name: str, fn: Any, help_: str) -> argparse.ArgumentParser:
-        p = sub.add_parser(name, help=help_, description=help_)
+    for command in COMMANDS:
+        p = sub.add_parser(command.name, help=command.help, description=command.help)
         add_common_flags(p)
-        p.set_defaults(fn=fn)
-        return p
-
-    p = add("up", cmd_up, "start the station's services (+ recorder, monitor) and watch them")
-    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
-    p.add_argument(
-        "--controller",
-        choices=("protocol", "ada", "rl", "manual", "fixed"),
-        help="the bridge's active difficulty controller (default: the config's, protocol)",
-    )
-    p.add_argument(
-        "--short-protocol",
-        action="store_true",
-        help="20 s rest and 20 s task periods (demos and tests; HRV spectra need longer)",
-    )
-
-    p = add("run", cmd_run, "run one service in the foreground")
-    p.add_argument("service", help=f"one of: {', '.join(sorted(SERVICES))}")
-
-    add("router", cmd_router, "a zenoh router in a Python session (for labs without zenohd)")
-
-    p = add("status", cmd_status, "live services per station, with their per-key figures")
-    p.add_argument("--all", action="store_true", help="every station under the prefix")
-    p.add_argument("--json", action="store_true", help="machine-readable output")
-    p.add_argument("--timeout", type=float, default=2.0, metavar="S", help="query timeout")
-
-    p = add("record", cmd_record, "record every sample of the bus to MCAP, bytes unchanged")
-    p.add_argument("out", metavar="OUT.mcap")
-    p.add_argument("--keys", metavar="EXPR", help="key expression (default: <prefix>/**)")
-
-    p = add("replay", cmd_replay, "re-publish an MCAP recording with its timing")
-    p.add_argument("input", metavar="IN.mcap")
-    g = p.add_mutually_exclusive_group()
-    g.add_argument("--speed", type=float, default=1.0, metavar="X", help="time scale (2 = 2×)")
-    g.add_argument("--fast", action="store_true", help="as fast as possible, lossless")
-    p.add_argument("--remap", metavar="FROM=TO", help="replace a key prefix, e.g. mimics/s1=x/s9")
-
-    p = add("inspect", cmd_inspect, "what an MCAP recording holds; --repair a torn one")
-    p.add_argument("input", metavar="IN.mcap")
-    p.add_argument("--repair", metavar="OUT.mcap", help="copy what is readable into a new file")
-
-    p = add("monitor", cmd_monitor, "live view in rerun: save .rrd, serve gRPC, or connect")
-    p.add_argument("--save", metavar="FILE.rrd", help="write everything to an .rrd file")
-    p.add_argument("--serve", type=int, metavar="PORT", help="serve gRPC for a viewer to join")
-    p.add_argument(
-        "--viewer",
-        metavar="URL",
-        help="connect to a running viewer "
-        "(rerun+http://HOST:PORT/proxy; `--connect URL` does the same)",
-    )
-    p.add_argument("--spawn", action="store_true", help="spawn a local viewer (needs a display)")
-
-    p = add("features", cmd_features, "physiological features of a recording (CSV or WFDB)")
-    p.add_argument("file", metavar="FILE", help="a CSV with a header row, or a WFDB .hea/.dat")
-    p.add_argument("--rate", type=float, metavar="HZ", help="Hz (CSV; WFDB: from the header)")
-    p.add_argument(
-        "--columns",
-        required=True,
-        metavar="ECG=col,EDA=col,RSP=col[,TEMP=col]",
-        help="which column holds which signal",
-    )
-    p.add_argument("--window", type=float, metavar="S", help="window length (default: whole)")
-    p.add_argument("--step", type=float, metavar="S", help="step between windows (default: S)")
-    p.add_argument("--json", action="store_true", help="JSON lines instead of a table")
-    p.add_argument("--peaks", metavar="OUT.csv", help="write R-peak times and sample indices")
-    p.add_argument(
-        "--rr-artefacts",
-        choices=("reject", "correct"),
-        default="reject",
-        help="drop ectopic/artefactual RR intervals (default) or first correct the beats "
-        "(Lipponen & Tarvainen 2019, as Kubios)",
-    )
-
-    from services.offline.simulate_dataset import add_simulate_arguments
-    from services.state_estimator.evaluate import add_arguments as estimator_arguments
-
-    p = add(
-        "simulate-dataset",
-        cmd_simulate_dataset,
-        "virtual subjects through the data-collection protocol, with the real feature cores",
-    )
-    add_simulate_arguments(p)
-
-    p_train = add("train", cmd_train, "fit a state-estimator model on a dataset, save it (npz)")
-    p_eval = add("evaluate", cmd_evaluate, "leave-one-subject-out accuracy of the estimators")
-    estimator_arguments(p_train, p_eval)
-
-    from services.offline.evaluate_loop import add_evaluate_loop_arguments
-    from services.rl_agent.mountain_car import add_rl_bench_arguments
-
-    p = add(
-        "evaluate-loop",
-        cmd_evaluate_loop,
-        "closed-loop outcome offline: share of periods in the optimal band per controller",
-    )
-    add_evaluate_loop_arguments(p)
-
-    p = add("rl-bench", cmd_rl_bench, "the RL agent against the book's result (Mountain Car)")
-    add_rl_bench_arguments(p)
-
-    from services.rl_agent.pretrain import add_rl_train_arguments
-
-    p = add("rl-train", cmd_rl_train, "pre-train the RL agent on a population of virtual subjects")
-    add_rl_train_arguments(p)
-
-    p = add("haptics-stats", cmd_haptics_stats, "haptic parameters of recorded sessions by group")
-    p.add_argument("sessions", nargs="+", metavar="SESSION.mcap", help="recordings")
-    p.add_argument(
-        "--group-by",
-        required=True,
-        metavar="FIELD[,FIELD]",
-        help="population, subject, assistance (on/off), session, station, …",
-    )
-    p.add_argument("--groups", metavar="G1,G2[,G3]", help="which groups, in column order")
-    p.add_argument("--digits", type=int, default=2, help="decimals in the table")
-
-    p = add("schema", cmd_schema, "print the JSON Schema of every message (or of some)")
-    p.add_argument("type", nargs="*", help="message names (default: all)")
+        p.set_defaults(fn=command.handler)
+        command.arguments(p)
     return parser
 
 

@@ -194,7 +194,9 @@ async def _up(config: StationConfig, args: argparse.Namespace, duration: float |
         health = asyncio.create_task(_report_health(watch, alive))
         waiters = {c.waiter: c for c in started}
         stopper = asyncio.create_task(stop.wait())
-        timer = asyncio.create_task(asyncio.sleep(duration if duration else 1e9))
+        # the duration is in station seconds (a scaled clock runs it faster)
+        wall_s = config.station_clock().real_s(duration) if duration else 1e9
+        timer = asyncio.create_task(asyncio.sleep(wall_s))
         done, _ = await asyncio.wait(
             {stopper, timer, *waiters}, return_when=asyncio.FIRST_COMPLETED
         )

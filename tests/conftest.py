@@ -16,9 +16,9 @@ import pytest
 
 from common.bus import Bus
 from common.config import StationConfig, ZenohSettings, load
-from tests.support import REPO, SHARED_DATA, free_port, python_env, spawn
+from tests.support import DATA, REPO, free_port, python_env, spawn
 
-__all__ = ["REPO", "SHARED_DATA", "free_port", "python_env", "spawn"]
+__all__ = ["DATA", "REPO", "free_port", "python_env", "spawn"]
 
 
 @pytest.fixture

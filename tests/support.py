@@ -9,7 +9,8 @@ import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
-SHARED_DATA = REPO.parent / "shared" / "data"
+#: the real recordings the tests and benchmarks read (sources and licences: tests/data/README.md)
+DATA = REPO / "tests" / "data"
 
 
 def free_port() -> int:

@@ -12,14 +12,13 @@ from __future__ import annotations
 
 import asyncio
 import logging
-import time
 from typing import Annotated, Literal
 
 import msgspec
 
 from common import messages as m
 from common.bus import IncomingQuery
-from common.config import ConfigError
+from common.config import ConfigError, StationConfig
 from common.devices.base import to_sample_chunk, to_stream_info
 from common.devices.replay import McapReplayDevice
 from common.features import to_feature_vector
@@ -80,6 +79,11 @@ class Acquisition(Service):
     raw = Output("raw/{device}", m.SampleChunk)
     features = Output("features/physio", m.FeatureVector)
 
+    @classmethod
+    def real_time_only(cls, settings: AcquisitionSettings, config: StationConfig) -> str:
+        # a recording (csv, replay) plays on the station's clock like the simulator
+        return "source = 'lsl' is a live amplifier" if settings.source == "lsl" else ""
+
     async def start(self) -> None:
         s: AcquisitionSettings = self.settings
         self.device: AmplifierDevice = self._make_device(s)
@@ -113,13 +117,24 @@ class Acquisition(Service):
     def _make_device(self, s: AcquisitionSettings) -> AmplifierDevice:
         if s.source == "sim":
             return SimulatedAmplifier(
-                rate=s.rate, channels=s.channels, seed=s.seed, chunk_s=s.chunk_s, name=s.device
+                rate=s.rate,
+                channels=s.channels,
+                seed=s.seed,
+                chunk_s=s.chunk_s,
+                name=s.device,
+                clock=self.clock.time_ns,
             )
         try:
             if s.source == "csv":
                 columns = s.csv_columns or {c: c for c in s.channels}
                 return CsvFileDevice(
-                    s.csv_path, s.rate, columns, loop=s.loop, chunk_s=s.chunk_s, name=s.device
+                    s.csv_path,
+                    s.rate,
+                    columns,
+                    loop=s.loop,
+                    chunk_s=s.chunk_s,
+                    name=s.device,
+                    clock=self.clock.time_ns,
                 )
             if s.source == "replay":
                 return McapReplayDevice(
@@ -128,6 +143,7 @@ class Acquisition(Service):
                     loop=s.loop,
                     channels=s.replay_channels or None,
                     name=s.device,
+                    clock=self.clock.time_ns,
                 )
             return LslInletDevice(
                 name=s.lsl_name or None,
@@ -176,9 +192,9 @@ class Acquisition(Service):
         return self.samples_seen / self.device.info.rate
 
     async def _when_samples_reach(self, t_s: float, timeout_s: float = 2.0) -> None:
-        deadline = time.monotonic() + timeout_s
-        while self._samples_s() < t_s and time.monotonic() < deadline:
-            await asyncio.sleep(self.settings.chunk_s)
+        deadline = self.clock.monotonic() + timeout_s
+        while self._samples_s() < t_s and self.clock.monotonic() < deadline:
+            await asyncio.sleep(self.clock.real_s(self.settings.chunk_s))
 
     def _publish_window(self, t0: float, t1: float, window: str, period: int) -> None:
         if self.extractor is None:
@@ -206,7 +222,7 @@ class Acquisition(Service):
         s: AcquisitionSettings = self.settings
         info = self.device.info
         while True:
-            for chunk in self.device.read(time.time_ns()):
+            for chunk in self.device.read(self.clock.time_ns()):
                 try:
                     self.raw.put(to_sample_chunk(chunk, info))
                 except ValueError as exc:  # e.g. a chunk of the wrong width: flag it, go on
@@ -233,7 +249,7 @@ class Acquisition(Service):
             if getattr(self.device, "ended", False):
                 log.info("acquisition: the file has ended")
                 return
-            await asyncio.sleep(s.chunk_s)
+            await asyncio.sleep(self.clock.real_s(s.chunk_s))
 
     def _report_device_trouble(self) -> None:
         """Gaps and steps back that a device counted (LSL, replay) get one log line each

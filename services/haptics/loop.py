@@ -8,7 +8,8 @@ it. Everything the shell needs comes back as :class:`LoopBlock` s on a queue, on
 goes in with :meth:`ControlLoop.call` and runs in the loop thread between two ticks,
 so the device is only ever touched by one thread.
 
-Timing: tick ``k`` is due at ``start + k / rate`` on the monotonic clock; the loop
+Timing: tick ``k`` is due at ``start + k / rate`` on the station's monotonic clock
+(:mod:`common.clock`: real time, or scaled for an all-simulated station); the loop
 sleeps until then. Ticks are never skipped: a loop that fell behind runs its ticks
 back to back until it has caught up (a simulated robot integrates each of them). How
 late each tick started is recorded (:meth:`ControlLoop.timing`) for the benchmark and
@@ -31,6 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from common.clock import REAL, StationClock
 from services.haptics.channels import N_CHANNELS
 from services.haptics.controller import AssistanceController, ControllerState, TaskContext
 from services.haptics.devices.base import HapticDevice
@@ -84,6 +86,9 @@ class ControlLoop:
         ``context(device) -> TaskContext`` each tick; default :func:`context_of`.
     timing_window : int
         How many tick latenesses :meth:`timing` keeps.
+    clock : StationClock
+        The station's clock: ticks are due on it (at ``scale`` 4, 4000 wall ticks a
+        second at 1 kHz) and blocks are stamped with its time.
     """
 
     def __init__(
@@ -94,6 +99,7 @@ class ControlLoop:
         chunk_n: int,
         context: Callable[[HapticDevice], TaskContext] = context_of,
         timing_window: int = 60_000,
+        clock: StationClock = REAL,
     ) -> None:
         if chunk_n < 1:
             raise ValueError(f"chunk_n must be >= 1, got {chunk_n}")
@@ -101,6 +107,7 @@ class ControlLoop:
         self.controller = controller
         self.chunk_n = int(chunk_n)
         self.context = context
+        self.clock = clock
         self.out: queue.SimpleQueue[LoopBlock] = queue.SimpleQueue()
         self._calls: queue.SimpleQueue[Callable[[], None]] = queue.SimpleQueue()
         self._stop = threading.Event()
@@ -164,6 +171,7 @@ class ControlLoop:
         dev, ctl = self.device, self.controller
         rate = dev.info.rate
         period_ns = 1e9 / rate
+        real_period_ns = period_ns / self.clock.scale  # wall time between ticks
         n = self.chunk_n
         rows = np.empty((n, N_CHANNELS), dtype=np.float32)
         forces = np.empty((n, 3))
@@ -171,13 +179,13 @@ class ControlLoop:
         events: list[object] = []
         drain = getattr(dev, "drain_events", None)
         mono0 = time.monotonic_ns()
-        wall0 = time.time_ns()
+        wall0 = self.clock.time_ns()
         k = i = 0
         block_k = 0
         ctx = TaskContext()
         try:
             while not self._stop.is_set():
-                due = mono0 + round(k * period_ns)
+                due = mono0 + round(k * real_period_ns)
                 now = time.monotonic_ns()
                 if now < due:
                     time.sleep((due - now) / 1e9)

@@ -1,4 +1,4 @@
-"""The fixed (non-adaptive) haptic modes: catching, grasping and the tunnel.
+"""The fixed (non-adaptive) haptic force modes: catching and the tunnel.
 
 All forces are in the robot frame (:mod:`services.haptics.channels`), N.
 
@@ -12,10 +12,8 @@ point whose strength rises as the ball comes in::
 throw and full when the ball arrives; the damping is scaled with it so the hand is
 not dragged at the start either.
 
-Grasping (:class:`GraspHold`): ``"sticky"``, the ball attaches as soon as the gripper
-touches it and stays until released; ``"threshold"``, the subject must squeeze above
-``grasp_threshold`` to hold it and drops it below ``release_threshold`` (hysteresis,
-so a force hovering at the threshold does not make the ball flicker).
+Grasping is not a force and has no class here: the controller's ``grasping`` mode
+changes what counts as holding the ball (:mod:`services.haptics.controller`).
 
 Tunnel (:class:`Tunnel`): a centre line, a B-spline through the control points
 (chord-length parameter, cubic with >= 4 points, otherwise of degree ``n - 1``),
@@ -32,13 +30,12 @@ centre line and never holds a hand that is returning.
 from __future__ import annotations
 
 import math
-from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike
 from scipy.interpolate import make_interp_spline
 
-__all__ = ["CatchingAssist", "GraspHold", "Tunnel"]
+__all__ = ["CatchingAssist", "Tunnel"]
 
 
 def _finite_non_negative(name: str, v: float) -> float:
@@ -90,66 +87,6 @@ class CatchingAssist:
         f -= self.damping * _vec3(hand_vel, "hand_vel")
         f *= self.scale_
         return np.where(np.isfinite(f), f, 0.0)
-
-
-class GraspHold:
-    """Whether the ball is held: sticky attachment or a grasp-force threshold.
-
-    Parameters
-    ----------
-    mode : "sticky" or "threshold"
-    grasp_threshold : float
-        Grasp force to exceed to take hold, N (``"threshold"`` mode).
-    release_threshold : float or None
-        Grasp force below which the ball drops, N; ``None``: 60 % of
-        ``grasp_threshold``. Must not exceed ``grasp_threshold``.
-    """
-
-    def __init__(
-        self,
-        mode: Literal["sticky", "threshold"] = "threshold",
-        grasp_threshold: float = 5.0,
-        release_threshold: float | None = None,
-    ) -> None:
-        self.mode = mode
-        self.grasp_threshold = grasp_threshold
-        self.release_threshold = release_threshold
-        if mode not in ("sticky", "threshold"):
-            raise ValueError(f"mode must be 'sticky' or 'threshold', got {mode!r}")
-        self.set_threshold(grasp_threshold, release_threshold)
-        self.held_ = False
-
-    def set_threshold(self, grasp: float, release: float | None = None) -> None:
-        """Adjust the thresholds (e.g. by the therapist between trials), N."""
-        grasp = _finite_non_negative("grasp_threshold", grasp)
-        release = 0.6 * grasp if release is None else release
-        release = _finite_non_negative("release_threshold", release)
-        if release > grasp:
-            raise ValueError(
-                f"release_threshold ({release}) must not exceed grasp_threshold ({grasp})"
-            )
-        self.grasp_threshold_, self.release_threshold_ = grasp, release
-
-    def update(self, grasp_force: float, in_contact: bool = True) -> bool:
-        """Whether the ball is held after this sample.
-
-        ``in_contact``: the gripper is at the ball (taking hold needs it; holding
-        does not). A NaN grasp force changes nothing.
-        """
-        if self.mode == "sticky":
-            self.held_ = self.held_ or bool(in_contact)
-            return self.held_
-        if math.isnan(grasp_force):
-            return self.held_
-        if self.held_:
-            self.held_ = grasp_force >= self.release_threshold_
-        else:
-            self.held_ = bool(in_contact) and grasp_force > self.grasp_threshold_
-        return self.held_
-
-    def release(self) -> None:
-        """Drop the ball (end of trial, or the sticky ball put down)."""
-        self.held_ = False
 
 
 class Tunnel:

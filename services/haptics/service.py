@@ -29,7 +29,7 @@ import msgspec
 import numpy as np
 
 from common import messages as m
-from common.ball_game import level_spec
+from common.ball_game import GAME_LEVELS, level_spec
 from common.bus import IncomingQuery
 from common.config import ConfigError
 from common.devices.base import DeviceChunk, to_sample_chunk, to_stream_info
@@ -116,10 +116,14 @@ class Haptics(Service):
         )
         self.assembler = TrialAssembler(info.rate, horizon_s=s.horizon_s)
         self.loop = ControlLoop(
-            self.device, self.controller, chunk_n=max(1, round(s.chunk_s * info.rate))
+            self.device,
+            self.controller,
+            chunk_n=max(1, round(s.chunk_s * info.rate)),
+            clock=self.clock,
         )
         self.bus.serve(self.keys.info(s.device), self._serve_info)
         self.period: m.PeriodStart | None = None
+        self.game_levels = GAME_LEVELS  # until the bridge announces the session's
         self.period_start_s = 0.0
         self.period_trials: list[Trial] = []
         self.next_sliding_s = s.sliding_window_s
@@ -147,9 +151,10 @@ class Haptics(Service):
                 subject=SubjectState(impairment=s.impairment),
                 level=s.level,
                 name=s.device,
+                clock=self.clock.time_ns,
             )
         try:
-            return ReplayRobot.from_mcap(s.replay_path, device=s.device)
+            return ReplayRobot.from_mcap(s.replay_path, device=s.device, clock=self.clock.time_ns)
         except (ValueError, LookupError, OSError) as exc:
             raise ConfigError(f"service.haptics: {exc}") from None
 
@@ -200,13 +205,15 @@ class Haptics(Service):
     async def on_events(self, event: m.GameEvent) -> None:
         dev = self.device
         if isinstance(event, m.DifficultyApplied) and isinstance(dev, SimulatedRobot):
-            level = level_spec(event.level).task_level  # as the offline station maps it
+            # the robot's task level of the game's level, as the offline station maps it
+            level = level_spec(event.level, self.game_levels).task_level
             self.loop.call(lambda: dev.set_level(level))
         elif isinstance(event, m.Spawn) and isinstance(dev, SimulatedRobot):
             # the game's ball: the simulated arm goes for it instead of scripted ones
             ball, x, speed = event.ball, event.x, event.speed
             self.loop.call(lambda: dev.throw(ball=ball, x=x, speed=speed))
         elif isinstance(event, m.PeriodStart):
+            self.game_levels = event.levels or self.game_levels
             self.period, self.period_start_s = event, self._stream_s(event.t_ns)
             self.assembler.new_period(event.period)
             self.period_trials = []
@@ -237,7 +244,7 @@ class Haptics(Service):
             if self.loop.ended and self.loop.out.empty():
                 log.info("haptics: the recording has ended")
                 return
-            await asyncio.sleep(s.chunk_s)
+            await asyncio.sleep(self.clock.real_s(s.chunk_s))
 
     def _handle(self, block: LoopBlock) -> None:
         info = self.device.info

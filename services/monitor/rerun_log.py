@@ -263,6 +263,18 @@ class StationLogger:
         self.counts[type(message).__name__] += 1
         return True
 
+    def log_chunks(self, relative_key: str, chunks: Sequence[m.SampleChunk]) -> None:
+        """Log several :class:`~common.messages.SampleChunk` s of one key at once.
+
+        The same rows as logging them one by one, in fewer and larger columns: what a
+        monitor does with the chunks that arrived together (a station faster than real
+        time sends many). Chunks of another width than the first are skipped.
+        """
+        if not chunks:
+            return
+        self._chunks(relative_key, chunks)
+        self.counts["SampleChunk"] += len(chunks)
+
     # -- helpers ------------------------------------------------------------
 
     def _at(self, t_ns: int, period: int = -1) -> None:
@@ -298,14 +310,25 @@ class StationLogger:
     # -- one method per message type ------------------------------------------
 
     def _chunk(self, key: str, chunk: m.SampleChunk) -> None:
-        device = key.split("/", 1)[1] if key.startswith("raw/") else chunk.device
-        data = chunk.data.to_numpy()
-        n, c = data.shape
-        if n == 0 or c == 0:
+        self._chunks(key, [chunk])
+
+    def _chunks(self, key: str, chunks: Sequence[m.SampleChunk]) -> None:
+        """Chunks of one device as one ``send_columns`` per entity (the per-call cost, not
+        the samples, is what a chunk costs: ten 20 ms chunks cost about one)."""
+        first = chunks[0]
+        device = key.split("/", 1)[1] if key.startswith("raw/") else first.device
+        blocks = [c.data.to_numpy() for c in chunks]
+        c = blocks[0].shape[1]
+        blocks = [b for b in blocks if b.shape[0] and b.shape[1] == c]
+        if not blocks or c == 0:
             return
+        data = blocks[0] if len(blocks) == 1 else np.concatenate(blocks)
+        stamps = [ch.times_ns() for ch in chunks if ch.data.shape[0] and ch.data.shape[1] == c]
+        times_ns = stamps[0] if len(stamps) == 1 else np.concatenate(stamps)
+        n = data.shape[0]
         names = channel_names(self._info.get(device), c)
         self._use_channels(device, tuple(names))
-        times = pa.array(chunk.times_ns().view("datetime64[ns]"), pa.timestamp("ns"))
+        times = pa.array(times_ns.view("datetime64[ns]"), pa.timestamp("ns"))
         indexes = [_Index(SAMPLE_TIME, times), _Index(TIME, times)]
         send = self.recording.send_columns
         paths = self._device_paths(device, names)

@@ -269,6 +269,7 @@ class Monitor(Service):
             return
         root = self.keys.root + "/"
         started = time.monotonic_ns()
+        chunks: dict[str, list[m.SampleChunk]] = {}  # logged together: one column per batch
         for sample in samples:
             rel = sample.key[len(root):] if sample.key.startswith(root) else sample.key
             msg = self._decode(sample.key, rel, sample.payload)
@@ -277,14 +278,27 @@ class Monitor(Service):
             try:
                 if isinstance(msg, m.SampleChunk):
                     await self._ensure_info(rel, msg)
-                logger.log(rel, msg)
+                    chunks.setdefault(rel, []).append(msg)
+                else:
+                    logger.log(rel, msg)
             except Exception as exc:  # one message rerun cannot take costs only itself
                 self._count_rejected(sample.key, f"not drawable: {type(exc).__name__}: {exc}")
             if time.monotonic_ns() - started > _SLICE_NS:
+                self._log_chunks(logger, chunks)
                 await asyncio.sleep(0)  # let queries and the bridge run during a long batch
                 started = time.monotonic_ns()
+        self._log_chunks(logger, chunks)
         if logger.layout_version != self._layout_sent:
             self._send_blueprint()
+
+    def _log_chunks(self, logger: StationLogger, chunks: dict[str, list[m.SampleChunk]]) -> None:
+        for rel, run in chunks.items():
+            try:
+                logger.log_chunks(rel, run)
+            except Exception as exc:  # a batch rerun cannot take costs only itself
+                key = f"{self.keys.root}/{rel}"
+                self._count_rejected(key, f"not drawable: {type(exc).__name__}: {exc}")
+        chunks.clear()
 
     def _decode(self, key: str, rel: str, payload: bytes) -> Any:
         if rel not in self._expected:

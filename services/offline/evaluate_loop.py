@@ -100,13 +100,20 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from functools import lru_cache
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from common.argparsing import RaisingParser
 from common.ball_game import GAME_LEVELS
 from common.sim.populations import POPULATION_ALIASES, short_name
+from services.offline.cli_args import CONTROLLERS, POPULATIONS, add_evaluate_loop_arguments
+
+if TYPE_CHECKING:
+    from services.offline.station import PeriodMeasurement
+    from services.scenario_bridge.arbitration import Arbiter, Decision
+    from services.scenario_bridge.session import ExperimentSession, StartPeriodAction
+    from services.state_estimator.variables import PeriodRow
 
 __all__ = [
     "CONTROLLERS",
@@ -120,8 +127,6 @@ __all__ = [
     "run_session",
 ]
 
-CONTROLLERS: tuple[str, ...] = ("fixed", "protocol", "ada", "rl")
-POPULATIONS: tuple[str, ...] = ("healthy", "subacute_stroke", "chronic_stroke")
 _ROW_LABELS = {"fixed": "fixed (level 4)"}
 START_LEVEL = 4
 MAX_STEP = 2
@@ -333,53 +338,169 @@ class _Rl:
 
 def run_session(population: str, index: int, controller: str, cfg: LoopConfig) -> dict[str, Any]:
     """One subject, one controller: the session's levels, decisions and in-band truth."""
-    from common import game_protocol as fr
-    from services.offline.station import SimStation, StationSettings
-    from services.scenario_bridge.arbitration import Arbiter, ArbitrationSettings
-    from services.scenario_bridge.session import (
-        AskAction,
-        EndSessionAction,
-        ExperimentSession,
-        SessionSettings,
-        StartPeriodAction,
-    )
-    from services.sim_game.game import SimGame
-    from services.state_estimator.variables import period_variables
-
     t_wall = time.perf_counter()
-    population = POPULATION_ALIASES[population]
-    params = _subject_params(population, cfg.seed, index)
-    _, ss_amp, ss_robot, ss_proto, ss_table = _seeds(cfg.seed, population, index)
-    # the player: the simulated game's own virtual subject (its balls, its answers)
-    game = SimGame(
-        GAME_LEVELS, seed=int(ss_table.generate_state(1)[0] >> 1), params=params, answer_delay_s=0.0
-    )
-    subject = game.subject
-    game.on_frame(fr.SetDifficulty(level=START_LEVEL), 0.0)
-    capability_start = float(subject.capability)
-    measured = controller in ("ada", "rl")
-    station = SimStation(
-        game,
-        horizon_s=cfg.rest_s + cfg.n_periods * cfg.period_s,
-        seeds=(int(ss_amp.generate_state(1)[0]), int(ss_robot.generate_state(1)[0])),
-        settings=StationSettings(
-            robot_rate=cfg.robot_rate, amp_rate=cfg.amp_rate, step_s=cfg.step_s, measure=measured
-        ),
-    )
-    ada = _Ada() if controller == "ada" else None
-    rl = _Rl(cfg, population, cfg.seed) if controller == "rl" else None
+    run = _SessionRun(POPULATION_ALIASES[population], index, controller, cfg)
+    periods = run.play()
+    out: dict[str, Any] = {
+        "population": run.population,
+        "subject": run.params.subject,
+        "index": index,
+        "controller": controller,
+        "capability_start": run.capability_start,
+        "periods": periods,
+        "clipped": run.arbiter.clipped_,
+        "elapsed_s": time.perf_counter() - t_wall,
+    }
+    if run.ada is not None:
+        out["learned"] = run.ada.learned
+    if run.rl is not None:
+        out["rewards"] = run.rl.rewards
+    return out
 
-    session = ExperimentSession(
+
+class _SessionRun:
+    """One session's parts: the player, its measurements, the bridge's rules, a controller.
+
+    The bridge's parts are its own cores: the timeline is an ``ExperimentSession`` and
+    every proposal goes through an ``Arbiter`` (the module docstring).
+    """
+
+    def __init__(self, population: str, index: int, controller: str, cfg: LoopConfig) -> None:
+        from common import game_protocol as fr
+        from services.offline.station import SimStation, StationSettings
+        from services.sim_game.game import SimGame
+
+        self.population, self.controller, self.cfg = population, controller, cfg
+        self.params = _subject_params(population, cfg.seed, index)
+        _, ss_amp, ss_robot, ss_proto, ss_table = _seeds(cfg.seed, population, index)
+        # the player: the simulated game's own virtual subject (its balls, its answers)
+        game = SimGame(
+            GAME_LEVELS,
+            seed=int(ss_table.generate_state(1)[0] >> 1),
+            params=self.params,
+            answer_delay_s=0.0,
+        )
+        game.on_frame(fr.SetDifficulty(level=START_LEVEL), 0.0)
+        self.capability_start = float(game.subject.capability)
+        self.measured = controller in ("ada", "rl")
+        self.station = SimStation(
+            game,
+            horizon_s=cfg.rest_s + cfg.n_periods * cfg.period_s,
+            seeds=(int(ss_amp.generate_state(1)[0]), int(ss_robot.generate_state(1)[0])),
+            settings=StationSettings(
+                robot_rate=cfg.robot_rate,
+                amp_rate=cfg.amp_rate,
+                step_s=cfg.step_s,
+                measure=self.measured,
+            ),
+        )
+        self.ada = _Ada() if controller == "ada" else None
+        self.rl = _Rl(cfg, population, cfg.seed) if controller == "rl" else None
+        self.session = _experiment_session(cfg, int(ss_proto.generate_state(1)[0] >> 1))
+        self.arbiter = _arbiter(controller)
+        self.first_task_t: float | None = None
+
+    def play(self) -> list[dict[str, Any]]:
+        """Every period of the timeline; the task periods' records."""
+        from services.scenario_bridge.session import EndSessionAction, StartPeriodAction
+
+        periods: list[dict[str, Any]] = []
+        actions = self.session.step(0.0)
+        while True:
+            start = next((a for a in actions if isinstance(a, StartPeriodAction)), None)
+            if any(isinstance(a, EndSessionAction) for a in actions) or start is None:
+                return periods
+            if start.kind == "rest":
+                self.station.rest(start.period, start.duration_s)
+            else:
+                periods.append(self._task(start))
+            # the frames sent after a period do not advance the station's clock
+            actions = self.session.step(self.station.t)
+
+    def _task(self, start: StartPeriodAction) -> dict[str, Any]:
+        """A task period, its question and the next level, as the bridge runs them."""
+        from common import game_protocol as fr
+        from services.scenario_bridge.session import AskAction
+        from services.state_estimator.variables import period_variables
+
+        p, level = start.period, start.level
+        if self.first_task_t is None:
+            self.first_task_t = self.station.t
+        m = self.station.task(p, level, start.duration_s)
+        t = self.station.t
+        actions = self.session.step(t)
+        assert any(isinstance(a, AskAction) for a in actions)
+        answer = self._ask(p, t)
+        decision = self.arbiter.period_ended(p, t)
+        row = None
+        if self.measured:
+            row = period_variables(m.physio, self.station.rest_features, m.haptic, m.performance())
+        session_t = t - self.cfg.period_s - self.first_task_t
+        proposed, extra = self._propose(level, row, answer, session_t)
+        decision = self._settle(decision, proposed, p, t)
+        self.session.set_level(decision.level)
+        self.station.send(fr.SetDifficulty(level=decision.level, source=self.controller))
+        return _period_record(start, decision, proposed, answer, m, row, extra)
+
+    def _ask(self, period: int, t: float) -> str | None:
+        from common import game_protocol as fr
+
+        replies = self.station.send(fr.AskPreference(period=period))
+        answer = next((f.answer for f in replies if isinstance(f, fr.Answer)), None)
+        if answer is not None:
+            self.session.on_answer(period, answer, t)
+        return answer
+
+    def _propose(
+        self, level: int, row: PeriodRow | None, answer: str | None, session_t: float
+    ) -> tuple[int | None, dict[str, Any]]:
+        """The controller's proposal (None: none) and what it adds to the period's record."""
+        extra: dict[str, Any] = {}
+        if self.controller == "protocol":
+            return self.session.proposed_level_, extra
+        if self.ada is not None and row is not None:
+            proposed, extra["decision"], extra["soft_decision"] = self.ada.decide(row, level)
+            self.ada.learn(answer)
+            return proposed, extra
+        if self.rl is not None and row is not None:
+            proposed = self.rl.decide(row, level, session_t, answer)
+            extra["target_subject"] = self.rl.target_subject
+            return proposed, extra
+        return None, extra
+
+    def _settle(
+        self, decision: Decision | None, proposed: int | None, period: int, t: float
+    ) -> Decision:
+        """The arbiter's decision: the period's own, else the offer, else held at the deadline."""
+        if decision is None and proposed is not None:
+            decision = self.arbiter.offer(
+                self.controller, int(proposed), period, t, self.controller
+            )
+        if decision is None:
+            decision = self.arbiter.tick(t + _DEADLINE_S + 1.0)
+        assert decision is not None
+        return decision
+
+
+def _experiment_session(cfg: LoopConfig, seed: int) -> ExperimentSession:
+    from services.scenario_bridge.session import ExperimentSession, SessionSettings
+
+    return ExperimentSession(
         SessionSettings(
             rest_s=float(cfg.rest_s),
             n_periods=cfg.n_periods,
             period_s=float(cfg.period_s),
             levels=GAME_LEVELS,
             start_level=START_LEVEL,
-            seed=int(ss_proto.generate_state(1)[0] >> 1),
+            seed=seed,
         )
     )
-    arbiter = Arbiter(
+
+
+def _arbiter(controller: str) -> Arbiter:
+    from services.scenario_bridge.arbitration import Arbiter, ArbitrationSettings
+
+    return Arbiter(
         ArbitrationSettings(
             active=controller,  # type: ignore[arg-type]
             levels=GAME_LEVELS,
@@ -389,83 +510,35 @@ def run_session(population: str, index: int, controller: str, cfg: LoopConfig) -
             start_level=START_LEVEL,
         )
     )
-    periods: list[dict[str, Any]] = []
-    actions = session.step(0.0)
-    first_task_t: float | None = None
-    while True:
-        start = next((a for a in actions if isinstance(a, StartPeriodAction)), None)
-        if any(isinstance(a, EndSessionAction) for a in actions) or start is None:
-            break
-        if start.kind == "rest":
-            station.rest(start.period, start.duration_s)
-            actions = session.step(station.t)
-            continue
-        p, level = start.period, start.level
-        if first_task_t is None:
-            first_task_t = station.t
-        m = station.task(p, level, start.duration_s)
-        t = station.t
-        actions = session.step(t)
-        assert any(isinstance(a, AskAction) for a in actions)
-        replies = station.send(fr.AskPreference(period=p))
-        answer = next((f.answer for f in replies if isinstance(f, fr.Answer)), None)
-        if answer is not None:
-            session.on_answer(p, answer, t)
-        decision = arbiter.period_ended(p, t)
-        proposed: int | None = None
-        extra: dict[str, Any] = {}
-        row = None
-        if measured:
-            row = period_variables(m.physio, station.rest_features, m.haptic, m.performance())
-        if controller == "protocol":
-            proposed = session.proposed_level_
-        elif controller == "ada" and ada is not None and row is not None:
-            proposed, extra["decision"], extra["soft_decision"] = ada.decide(row, level)
-            ada.learn(answer)
-        elif controller == "rl" and rl is not None and row is not None:
-            proposed = rl.decide(row, level, t - cfg.period_s - first_task_t, answer)
-            extra["target_subject"] = rl.target_subject
-        if decision is None and proposed is not None:
-            decision = arbiter.offer(controller, int(proposed), p, t, controller)
-        if decision is None:
-            decision = arbiter.tick(t + _DEADLINE_S + 1.0)
-        assert decision is not None
-        session.set_level(decision.level)
-        station.send(fr.SetDifficulty(level=decision.level, source=controller))
-        rec: dict[str, Any] = {
-            "period": p,
-            "level": level,
-            "next_level": decision.level,
-            "held": bool(decision.held),
-            "proposed": proposed,
-            "answer": answer,
-            "challenge": m.challenge,
-            "in_band": m.in_band,
-            "time_in_band": m.time_in_band,
-            "balls": m.balls,
-            "caught_placed_pct": 100.0 * m.placed / m.balls if m.balls else None,
-        }
-        if row is not None:
-            rec["d_scl_mean_us"] = row["d_scl_mean_us"]
-            rec["valid_variables"] = int(row.valid.sum())
-        rec.update(extra)
-        periods.append(rec)
-        actions = session.step(t)
-    out: dict[str, Any] = {
-        "population": population,
-        "subject": params.subject,
-        "index": index,
-        "controller": controller,
-        "capability_start": capability_start,
-        "periods": periods,
-        "clipped": arbiter.clipped_,
-        "elapsed_s": time.perf_counter() - t_wall,
+
+
+def _period_record(
+    start: StartPeriodAction,
+    decision: Decision,
+    proposed: int | None,
+    answer: str | None,
+    m: PeriodMeasurement,
+    row: PeriodRow | None,
+    extra: dict[str, Any],
+) -> dict[str, Any]:
+    rec: dict[str, Any] = {
+        "period": start.period,
+        "level": start.level,
+        "next_level": decision.level,
+        "held": bool(decision.held),
+        "proposed": proposed,
+        "answer": answer,
+        "challenge": m.challenge,
+        "in_band": m.in_band,
+        "time_in_band": m.time_in_band,
+        "balls": m.balls,
+        "caught_placed_pct": 100.0 * m.placed / m.balls if m.balls else None,
     }
-    if ada is not None:
-        out["learned"] = ada.learned
-    if rl is not None:
-        out["rewards"] = rl.rewards
-    return out
+    if row is not None:
+        rec["d_scl_mean_us"] = row["d_scl_mean_us"]
+        rec["valid_variables"] = int(row.valid.sum())
+    rec.update(extra)
+    return rec
 
 
 def _worker(task: tuple[str, int, str, LoopConfig]) -> dict[str, Any]:
@@ -669,49 +742,6 @@ def evaluate_loop(
 
 
 # ---------------------------------------------------------------------- command line
-
-
-def _csv(choices: Sequence[str]) -> Callable[[str], tuple[str, ...]]:
-    def parse(text: str) -> tuple[str, ...]:
-        items = tuple(x.strip() for x in text.split(",") if x.strip())
-        bad = [x for x in items if x not in choices]
-        if bad or not items:
-            raise argparse.ArgumentTypeError(
-                f"expected a comma-separated list of {', '.join(choices)}, got {text!r}"
-            )
-        return items
-
-    return parse
-
-
-def add_evaluate_loop_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """Add the ``evaluate-loop`` options to ``parser`` (for ``services.cli``)."""
-    parser.add_argument("--subjects", type=int, default=4, help="subjects per population (4)")
-    parser.add_argument(
-        "--populations",
-        type=_csv(tuple(POPULATION_ALIASES)),
-        default=POPULATIONS,
-        help="comma-separated: healthy,subacute,chronic (default all three)",
-    )
-    parser.add_argument(
-        "--controllers",
-        type=_csv(CONTROLLERS),
-        default=CONTROLLERS,
-        help="comma-separated: fixed,protocol,ada,rl (default all)",
-    )
-    parser.add_argument("--periods", type=int, default=6, help="task periods (6)")
-    parser.add_argument("--period-s", type=float, default=120.0, help="period length, s (120)")
-    parser.add_argument("--rest-s", type=float, default=120.0, help="rest baseline, s (120)")
-    parser.add_argument("--seed", type=int, default=0, help="seed (0)")
-    parser.add_argument("--workers", type=int, default=None, help="processes (all CPUs)")
-    parser.add_argument(
-        "--rl-pretrain",
-        type=int,
-        default=200,
-        help="DifficultyEnv sessions to pre-train rl on (other subjects; 0 = none; 200)",
-    )
-    parser.add_argument("--json", action="store_true", help="print the result as JSON")
-    return parser
 
 
 def evaluate_loop_main(args: Sequence[str] | argparse.Namespace | None = None) -> int:

@@ -59,6 +59,7 @@ from common.argparsing import RaisingParser
 from common.ball_game import GAME_LEVELS
 from common.game_protocol import SetDifficulty
 from common.sim.populations import POPULATION_ALIASES, short_name
+from services.offline.cli_args import add_simulate_arguments
 from services.state_estimator.dataset import _FIELDS, FORMAT, LABELS, VERSION, Dataset
 from services.state_estimator.variables import ALL_NAMES, period_variables
 
@@ -312,29 +313,6 @@ def simulate_dataset(
 
 
 # ---------------------------------------------------------------------- command line
-
-
-def add_simulate_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """Add the ``simulate-dataset`` options to ``parser`` (for ``services.cli``)."""
-    parser.add_argument("--subjects", type=int, required=True, help="number of virtual subjects")
-    parser.add_argument(
-        "--population",
-        required=True,
-        choices=("healthy", "subacute", "chronic"),
-        help="population preset",
-    )
-    parser.add_argument("--out", required=True, help="output directory")
-    parser.add_argument("--seed", type=int, default=0, help="seed (default 0)")
-    parser.add_argument("--workers", type=int, default=None, help="processes (default: all CPUs)")
-    parser.add_argument("--periods", type=int, default=6, help="task periods (default 6)")
-    parser.add_argument("--period-s", type=float, default=120.0, help="period length, s (120)")
-    parser.add_argument("--rest-s", type=float, default=120.0, help="rest baseline, s (120)")
-    parser.add_argument(
-        "--start-level", type=int, default=None, help="first level (default: near capability)"
-    )
-    parser.add_argument("--adaptive", action="store_true", help="adaptive assistance on")
-    parser.add_argument("--robot-rate", type=float, default=200.0, help="robot rate, Hz (200)")
-    return parser
 
 
 def simulate_main(argv: Sequence[str] | argparse.Namespace | None = None) -> int:

@@ -7,7 +7,7 @@ Payload bytes are written unchanged, decodable or not. ``log_time`` is the recei
 time, ``publish_time`` the message's own ``t_ns`` and ``sequence`` its ``seq``
 where the payload's header can be read (``log_time`` and 0 otherwise).
 
-Crash safety (``../shared/notes/mcap.md``): a recorder killed with SIGKILL loses
+Crash safety (``docs/notes/mcap.md``): a recorder killed with SIGKILL loses
 only its unfinished chunk, so chunks are small (``chunk_size``, uncompressed bytes)
 *and* time-bounded: a chunk is closed and written to the OS no later than
 ``flush_interval_s`` after its first message arrived (checked on every write and

@@ -11,7 +11,7 @@ waits, for at most ``match_timeout_s`` (2 s), until each of them matches a
 subscriber; keys nobody listens to are reported in ``ReplayReport.unmatched``.
 While it runs, a replay holds the liveliness token ``health/replay`` of the station.
 At the end it lingers ``linger_s`` before closing the session, because closing
-right after a burst loses what zenoh still queues (``notes/zenoh-python.md``).
+right after a burst loses what zenoh still queues (``docs/notes/zenoh-python.md``).
 
 Delivery. At recorded speed, keys whose key-table delivery is ``stream`` are
 published with congestion DROP (as live, newest wins) and everything else with
@@ -128,6 +128,21 @@ async def replay(
     remap = _check_remap(remap)
     stop = stop or asyncio.Event()
     report = report if report is not None else ReplayReport(str(path))
+    keys = await _keys_of(path, remap, report)
+    async with await Bus.open(config.zenoh) as bus:
+        pubs = _Publishers(bus, remap, fast=fast)
+        for key in keys:
+            pubs.get(key)
+        bus.token(config.keys().health("replay"))  # `mimics status` shows the replay
+        await pubs.wait_matched(match_timeout_s, report)
+        await _play(path, pubs, report, stop, speed=speed, fast=fast)
+        if report.records:
+            await asyncio.sleep(linger_s)  # let zenoh send what it still queues
+    return report
+
+
+async def _keys_of(path: str, remap: tuple[str, str] | None, report: ReplayReport) -> list[str]:
+    """The recording's keys, from its summary (which also fills ``total`` and ``recorded_s``)."""
     summ = await asyncio.to_thread(summary, path)
     report.total = summ.messages
     report.recorded_s = summ.duration_s
@@ -141,67 +156,94 @@ async def replay(
             remap[0] if remap else "",
             ", ".join(outside[:5]),
         )
-    loop = asyncio.get_running_loop()
-    async with await Bus.open(config.zenoh) as bus:
-        pubs: dict[str, Publisher] = {}
+    return list(summ.keys)
 
-        def publisher(src: str) -> Publisher:
-            pub = pubs.get(src)
-            if pub is None:
-                dst = remap_key(src, remap)
-                congestion = congestion_for(dst, fast=fast)
-                # fast = bulk: batching (express off) is what makes BLOCK quick
-                pub = pubs[src] = bus.publisher(
-                    dst, None, congestion=congestion, express=False if fast else None
-                )
-            return pub
 
-        for key in summ.keys:
-            publisher(key)
-        bus.token(config.keys().health("replay"))  # `mimics status` shows the replay
-        matched = await asyncio.gather(*(p.wait_matched(match_timeout_s) for p in pubs.values()))
-        report.unmatched = [p.key for p, ok in zip(pubs.values(), matched, strict=True) if not ok]
+class _Publishers:
+    """One publisher per recorded key, declared on first use, on its remapped key."""
+
+    def __init__(self, bus: Bus, remap: tuple[str, str] | None, *, fast: bool) -> None:
+        self.bus, self.remap, self.fast = bus, remap, fast
+        self.pubs: dict[str, Publisher] = {}
+
+    def get(self, src: str) -> Publisher:
+        pub = self.pubs.get(src)
+        if pub is None:
+            dst = remap_key(src, self.remap)
+            congestion = congestion_for(dst, fast=self.fast)
+            # fast = bulk: batching (express off) is what makes BLOCK quick
+            pub = self.pubs[src] = self.bus.publisher(
+                dst, None, congestion=congestion, express=False if self.fast else None
+            )
+        return pub
+
+    async def wait_matched(self, timeout_s: float, report: ReplayReport) -> None:
+        """Wait until each publisher has a subscriber; the ones left go to ``report``."""
+        pubs = list(self.pubs.values())
+        matched = await asyncio.gather(*(p.wait_matched(timeout_s) for p in pubs))
+        report.unmatched = [p.key for p, ok in zip(pubs, matched, strict=True) if not ok]
         if report.unmatched:
             log.warning(
                 "replay: no subscriber after %.1f s for %s",
-                match_timeout_s,
+                timeout_s,
                 ", ".join(report.unmatched),
             )
-        read = report.read = ReadReport(str(path))
-        per_key = report.per_key
-        t0 = loop.time()
-        report.started = time.monotonic()
-        first_log: int | None = None
-        since_yield = 0
-        for rec in iter_records(path, report=read):
+
+
+class _Schedule:
+    """Recorded time (``log_time``) over ``speed`` against one target clock taken at start."""
+
+    def __init__(self, speed: float) -> None:
+        self.loop = asyncio.get_running_loop()
+        self.speed = speed
+        self.t0 = self.loop.time()
+        self.first_log: int | None = None
+
+    async def wait(self, log_time_ns: int, stop: asyncio.Event, report: ReplayReport) -> bool:
+        """Sleep until the record is due (or ``stop``); whether it had to sleep."""
+        if self.first_log is None:
+            self.first_log = log_time_ns
+        target = self.t0 + (log_time_ns - self.first_log) / 1e9 / self.speed
+        delay = target - self.loop.time()
+        if delay > 0:
+            await _pause(delay, stop)
+            return True
+        report.max_late_s = max(report.max_late_s, -delay)
+        return False
+
+
+async def _play(
+    path: str,
+    pubs: _Publishers,
+    report: ReplayReport,
+    stop: asyncio.Event,
+    *,
+    speed: float,
+    fast: bool,
+) -> None:
+    """Publish the records in order, on time unless ``fast``, until the end or ``stop``."""
+    read = report.read = ReadReport(str(path))
+    schedule = _Schedule(speed)
+    report.started = time.monotonic()
+    since_yield = 0
+    for rec in iter_records(path, report=read):
+        if stop.is_set():
+            report.stopped = True
+            break
+        if not fast and await schedule.wait(rec.log_time_ns, stop, report):
+            since_yield = 0
             if stop.is_set():
                 report.stopped = True
                 break
-            if not fast:
-                if first_log is None:
-                    first_log = rec.log_time_ns
-                target = t0 + (rec.log_time_ns - first_log) / 1e9 / speed
-                delay = target - loop.time()
-                if delay > 0:
-                    await _pause(delay, stop)
-                    since_yield = 0
-                    if stop.is_set():
-                        report.stopped = True
-                        break
-                elif -delay > report.max_late_s:
-                    report.max_late_s = -delay
-            pub = publisher(rec.key)
-            pub.put_bytes(rec.payload)
-            report.records += 1
-            per_key[pub.key] = per_key.get(pub.key, 0) + 1
-            since_yield += 1
-            if since_yield >= _YIELD_EVERY:  # let stop, progress and zenoh's wake-ups run
-                since_yield = 0
-                await asyncio.sleep(0)
-        report.duration_s = loop.time() - t0
-        if report.records:
-            await asyncio.sleep(linger_s)  # let zenoh send what it still queues
-    return report
+        pub = pubs.get(rec.key)
+        pub.put_bytes(rec.payload)
+        report.records += 1
+        report.per_key[pub.key] = report.per_key.get(pub.key, 0) + 1
+        since_yield += 1
+        if since_yield >= _YIELD_EVERY:  # let stop, progress and zenoh's wake-ups run
+            since_yield = 0
+            await asyncio.sleep(0)
+    report.duration_s = schedule.loop.time() - schedule.t0
 
 
 # ---------------------------------------------------------------------------

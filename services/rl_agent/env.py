@@ -1,7 +1,7 @@
 """The virtual subject playing the ball game, as a difficulty environment for the RL agent.
 
 Gymnasium's API without gymnasium at runtime (the spaces are
-:class:`common.sim.env.Box` and :class:`~common.sim.env.Discrete`).
+:class:`services.rl_agent.spaces.Box` and :class:`~services.rl_agent.spaces.Discrete`).
 
 One step is one *decision interval* (``EnvSettings.interval_s``, 40 s by default):
 the difficulty moves by the action (clipped to the levels), the subject plays the
@@ -106,9 +106,9 @@ from typing import Any
 import numpy as np
 
 from common.ball_game import TaskGeometry, ball_speed
-from common.sim.env import Box, Discrete
 from common.sim.subject import AROUSAL_REST, SubjectParams, VirtualSubject, check_levels
 from services.rl_agent.calibration import TargetCalibration
+from services.rl_agent.spaces import Box, Discrete
 
 __all__ = [
     "ANSWER_CODES",

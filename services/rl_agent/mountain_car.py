@@ -48,6 +48,7 @@ import numpy as np
 
 from common.argparsing import RaisingParser
 from services.rl_agent.agent import AgentSettings, LambdaAgent
+from services.rl_agent.cli_args import add_rl_bench_arguments
 from services.rl_agent.tiles import TileCoder
 
 __all__ = [
@@ -146,23 +147,6 @@ def mountain_car_run(
                 break
         lengths.append(n)
     return lengths
-
-
-def add_rl_bench_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """Add the ``rl-bench`` arguments to ``parser`` (for ``services.cli``)."""
-    parser.add_argument("problem", choices=("mountain-car",), help="the benchmark")
-    parser.add_argument("--lam", type=float, default=0.9, help="trace decay λ (0.9)")
-    parser.add_argument(
-        "--alpha", type=float, default=1.0, help="step size times the number of tilings (1.0)"
-    )
-    parser.add_argument("--episodes", type=int, default=50, help="episodes per run (50)")
-    parser.add_argument("--seeds", type=int, default=10, help="runs, one seed each (10)")
-    parser.add_argument("--seed0", type=int, default=0, help="first seed (0)")
-    parser.add_argument(
-        "--max-steps", type=int, default=10_000, help="cut an episode after this many (10000)"
-    )
-    parser.add_argument("--json", action="store_true", help="one JSON object instead of text")
-    return parser
 
 
 def rl_bench_main(argv: Sequence[str] | argparse.Namespace | None = None) -> int:

@@ -24,7 +24,9 @@ from typing import Any
 
 import numpy as np
 
+from common.sim.populations import POPULATION_ALIASES
 from services.rl_agent.agent import LambdaAgent
+from services.rl_agent.cli_args import add_rl_train_arguments
 from services.rl_agent.env import DifficultyEnv, EnvSettings
 from services.rl_agent.policies import make_difficulty_agent
 
@@ -107,27 +109,6 @@ def pretrain_agent(
 
 # ---------------------------------------------------------------------- command line
 
-_POPULATIONS = {
-    "healthy": "healthy",
-    "subacute": "subacute_stroke",
-    "chronic": "chronic_stroke",
-    "subacute_stroke": "subacute_stroke",
-    "chronic_stroke": "chronic_stroke",
-}
-
-
-def add_rl_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """Add the ``rl-train`` options to ``parser`` (for ``services.cli``)."""
-    parser.add_argument(
-        "--population", required=True, choices=sorted(_POPULATIONS), help="who to train on"
-    )
-    parser.add_argument("--out", required=True, help="the agent file to write (.npz)")
-    parser.add_argument("--sessions", type=int, default=200, help="training sessions (200)")
-    parser.add_argument("--subjects", type=int, default=20, help="virtual subjects (20)")
-    parser.add_argument("--seed", type=int, default=0, help="draws the subjects (0)")
-    parser.add_argument("--json", action="store_true", help="print the summary as JSON")
-    return parser
-
 
 def rl_train_main(args: argparse.Namespace, rl: Any = None) -> int:
     """``mimics rl-train``: pre-train, save, print the summary; ValueError on bad input.
@@ -139,7 +120,7 @@ def rl_train_main(args: argparse.Namespace, rl: Any = None) -> int:
         from services.rl_agent.settings import RlSettings
 
         rl = RlSettings()
-    population = _POPULATIONS[args.population]
+    population = POPULATION_ALIASES[args.population]
     env = replace(rl.env(), start_level=None)
     t0 = time.perf_counter()
 

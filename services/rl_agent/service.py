@@ -37,8 +37,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
-import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -105,7 +104,7 @@ class RlAgent(Service):
         )
 
     async def on_compact(self, cs: m.CompactState) -> None:
-        now = time.monotonic()
+        now = self.clock.monotonic()
         if self.t0 is None:
             self.t0 = now
         if self.last_at is not None and now - self.last_at > self.settings.max_gap_s:
@@ -132,6 +131,9 @@ class RlAgent(Service):
             self.pending[cs.period] = _Pending(cs, now)
 
     async def on_events(self, event: m.GameEvent) -> None:
+        if isinstance(event, m.PeriodStart):
+            self._follow(event)
+            return
         if not isinstance(event, m.PreferenceAnswer) or not self.env_settings.asks:
             return
         p = self.pending.pop(event.period, None)
@@ -142,16 +144,39 @@ class RlAgent(Service):
         for old in [k for k in self.answers if k < event.period - 10]:
             del self.answers[old]  # answers whose state never came
 
+    def _follow(self, start: m.PeriodStart) -> None:
+        """The session the bridge announces sets the levels and the time input's scale
+        (its task periods' length and number), not settings that must agree by hand."""
+        if start.kind != "task":
+            return
+        s = self.env_settings
+        levels = start.levels or s.levels
+        n = start.n_periods or s.n_decisions
+        try:
+            follow = replace(s, levels=levels, interval_s=float(start.duration_s), n_decisions=n)
+        except ValueError as exc:  # e.g. periods shorter than a ball: keep what works
+            log.warning("rl agent: cannot follow the session (%s): keeping %s", exc, s.levels)
+            return
+        if follow == s:
+            return
+        log.info(
+            "rl agent: following the session: levels %d..%d, %d periods of %g s "
+            "(settings: %d..%d, %d of %g s)",
+            *levels, n, start.duration_s, *self.settings.levels, self.settings.decisions,
+            self.settings.decision_s,
+        )  # fmt: skip
+        self.env_settings = self.decider.settings = follow
+
     async def run(self) -> None:
         while True:  # states whose answer did not come in time
-            now = time.monotonic()
+            now = self.clock.monotonic()
             for period, p in list(self.pending.items()):
                 if now - p.received >= self.settings.answer_wait_s:
                     del self.pending[period]
                     self.decided_without_answer += 1
                     log.info("rl agent: period %d: no answer in time, deciding without", period)
                     self._decide(p.state, None)
-            await asyncio.sleep(0.2)
+            await asyncio.sleep(self.clock.real_s(0.2))
 
     @property
     def agent(self) -> LambdaAgent:
@@ -159,7 +184,7 @@ class RlAgent(Service):
 
     def _decide(self, cs: m.CompactState, answer: str | None) -> None:
         """The decider's move for the period, as a command."""
-        now = time.monotonic()
+        now = self.clock.monotonic()
         t_session = now - (self.t0 if self.t0 is not None else now)
         move = self.decider.decide(cs.names, cs.values, answer=answer, t_session_s=t_session)
         if move is None:  # checked on arrival; an answer outside the schema cannot come
@@ -180,7 +205,7 @@ class RlAgent(Service):
             self.reward_sum += move.reward
             self.rewards += 1
         row = dict(zip(cs.names, cs.values, strict=True))
-        lo, hi = self.settings.levels
+        lo, hi = self.env_settings.levels
         level = int(min(hi, max(lo, round(row["difficulty"]) + move.action - 1)))
         self.command.put(
             m.DifficultyCommand(

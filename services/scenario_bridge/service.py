@@ -28,7 +28,6 @@ import contextlib
 import logging
 import math
 import secrets
-import time
 from typing import Annotated, Any, Literal
 
 import msgspec
@@ -37,6 +36,7 @@ from websockets.exceptions import ConnectionClosed
 
 from common import game_protocol as p
 from common import messages as m
+from common.config import StationConfig
 from common.service import Input, Output, Service
 from services.scenario_bridge.arbitration import Arbiter, ArbitrationSettings, Decision
 from services.scenario_bridge.session import (
@@ -69,9 +69,11 @@ class BridgeSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw
     max_step: Annotated[int, msgspec.Meta(ge=1)] = 2
     deadline_s: Annotated[float, msgspec.Meta(gt=0)] = 20.0
     seed: int = 0
-    # after the welcome, before the session's first period: every service's subscription
-    # to game/events must have reached the router, or the rest baseline is cut short
-    start_delay_s: Annotated[float, msgspec.Meta(ge=0, le=60)] = 2.0
+    # after the welcome, the session's first period waits for these services to be alive
+    # (None: the station's up.services but this one and sim_game), at most start_timeout_s,
+    # so that none misses the start of the rest baseline
+    wait_for: tuple[str, ...] | None = None
+    start_timeout_s: Annotated[float, msgspec.Meta(gt=0, le=120)] = 20.0
     # after a task period's end, wait at most this long for its balls still in play
     # (rolling or carried) before publishing its performance
     close_grace_s: Annotated[float, msgspec.Meta(ge=0, le=30)] = 5.0
@@ -84,6 +86,12 @@ class ScenarioBridge(Service):
     name = "scenario_bridge"
     Settings = BridgeSettings
 
+    @classmethod
+    def real_time_only(cls, settings: BridgeSettings, config: StationConfig) -> str:
+        if "sim_game" in config.up.services:
+            return ""
+        return "its game is a person's: sim_game is not among up.services"
+
     commands = Input("command/difficulty", m.DifficultyCommand, delivery="fifo")
     assistance = Input("command/assistance", m.AssistanceCommand, delivery="fifo")
     events = Output("game/events", m.GameEvent)
@@ -95,7 +103,8 @@ class ScenarioBridge(Service):
         self.session: ExperimentSession | None = None
         self.arbiter: Arbiter | None = None
         self.session_id = ""
-        self.t0 = 0.0
+        self.t0 = math.inf
+        self._starting: asyncio.Task[None] | None = None
         self.done = False
         self.frames_in = self.frames_bad = self.decisions = 0
         self.undelivered = 0  # frames due while no game was connected
@@ -201,7 +210,6 @@ class ScenarioBridge(Service):
                 )
 
     async def _hello(self, hello: p.Hello) -> None:
-        s: BridgeSettings = self.settings
         if hello.protocol != p.PROTOCOL_VERSION:
             await self._send(
                 p.Error(
@@ -220,30 +228,9 @@ class ScenarioBridge(Service):
             return
         if self.session is not None and not self.done:
             if not hello.replace:
-                self.hello_refused += 1
-                got = f"session {hello.session!r}" if hello.session else "no session id"
-                await self._refuse(
-                    "state",
-                    f"session {self.session_id} is running and this hello has {got}: resume "
-                    "it with its id, or send replace = true to end it and start a new one",
-                    "",
-                )
+                await self._refuse_hello(hello)
                 return
-            log.warning(
-                "scenario bridge: session %s (period %d, %s) ended: %s asked for a new one",
-                self.session_id,
-                self.session.period_,
-                self.session.phase_,
-                hello.game,
-            )
-            if self._running is not None:  # the station's services close the period too
-                self.events.put(
-                    m.PeriodEnd(
-                        period=self._running.period,
-                        kind=self._running.kind,
-                        difficulty=self.session.level_,
-                    )
-                )
+            self._end_for(hello)
         elif hello.session:
             log.info(
                 "scenario bridge: %s asked to resume session %s, which is not running: "
@@ -255,15 +242,49 @@ class ScenarioBridge(Service):
         if not lo < hi:
             await self._refuse("invalid", f"levels must be (low, high), got {hello.levels}", "")
             return
+        await self._new_session(hello, (lo, hi))
+
+    async def _refuse_hello(self, hello: p.Hello) -> None:
+        """A hello that neither resumes the running session nor replaces it."""
+        self.hello_refused += 1
+        got = f"session {hello.session!r}" if hello.session else "no session id"
+        await self._refuse(
+            "state",
+            f"session {self.session_id} is running and this hello has {got}: resume "
+            "it with its id, or send replace = true to end it and start a new one",
+            "",
+        )
+
+    def _end_for(self, hello: p.Hello) -> None:
+        """The running session ends because a game asked for a new one."""
+        assert self.session is not None
+        log.warning(
+            "scenario bridge: session %s (period %d, %s) ended: %s asked for a new one",
+            self.session_id,
+            self.session.period_,
+            self.session.phase_,
+            hello.game,
+        )
+        if self._running is not None:  # the station's services close the period too
+            self.events.put(
+                m.PeriodEnd(
+                    period=self._running.period,
+                    kind=self._running.kind,
+                    difficulty=self.session.level_,
+                )
+            )
+
+    async def _new_session(self, hello: p.Hello, levels: tuple[int, int]) -> None:
+        s: BridgeSettings = self.settings
+        lo, hi = levels
         start = min(hi, max(lo, s.start_level))
-        fixed = min(hi, max(lo, s.fixed_level))
         self.session = ExperimentSession(
             SessionSettings(
                 rest_s=s.rest_s,
                 n_periods=s.n_periods,
                 period_s=s.period_s,
                 answer_timeout_s=s.answer_timeout_s,
-                levels=(lo, hi),
+                levels=levels,
                 start_level=start,
                 seed=s.seed,
             )
@@ -271,16 +292,16 @@ class ScenarioBridge(Service):
         self.arbiter = Arbiter(
             ArbitrationSettings(
                 active=self._pending_active or s.controller,
-                levels=(lo, hi),
+                levels=levels,
                 max_step=s.max_step,
                 deadline_s=s.deadline_s,
-                fixed_level=fixed,
+                fixed_level=min(hi, max(lo, s.fixed_level)),
                 start_level=start,
             )
         )
         self.session.set_level(self.arbiter.level_)
         self.session_id = secrets.token_hex(8)
-        self.t0 = time.monotonic() + s.start_delay_s  # the session clock starts after it
+        self.t0 = math.inf  # the session clock starts once the station listens
         self.done = False
         self._ending = None
         self._running = None
@@ -302,6 +323,43 @@ class ScenarioBridge(Service):
             hi,
             self.arbiter.active_,
         )
+        if self._starting is not None:
+            self._starting.cancel()
+        self._starting = asyncio.get_running_loop().create_task(self._start_when_listened())
+
+    async def _start_when_listened(self) -> None:
+        """Start the session clock once every service that must see the rest baseline
+        from its first second is subscribed: their health tokens are alive (a service
+        declares its subscriptions before its token) and ``game/events`` has a match."""
+        s: BridgeSettings = self.settings
+        wanted = self._listeners()
+        keys = {self.keys.health(n) for n in wanted}
+        deadline = self.clock.monotonic() + s.start_timeout_s
+        missing = sorted(wanted)
+        while True:
+            alive = set(await self.bus.alive(self.keys.health_all(), timeout=0.5))
+            missing = sorted(k.rsplit("/", 1)[-1] for k in keys - alive)
+            left = deadline - self.clock.monotonic()
+            if not missing and await self.events.wait_matched(max(0.05, self.clock.real_s(left))):
+                break
+            if left <= 0:
+                log.warning(
+                    "scenario bridge: starting without %s (not alive after %g s)",
+                    ", ".join(missing) or "any subscriber to game/events",
+                    s.start_timeout_s,
+                )
+                break
+            await asyncio.sleep(self.clock.real_s(min(0.1, left)))
+        self.t0 = self.clock.monotonic()
+        log.info("scenario bridge: session %s starts (%s listening)", self.session_id,
+                 ", ".join(sorted(wanted)) or "game/events")  # fmt: skip
+
+    def _listeners(self) -> set[str]:
+        """The services the session waits for (``wait_for``; default: the station's)."""
+        s: BridgeSettings = self.settings
+        if s.wait_for is not None:
+            return set(s.wait_for)
+        return {n for n in self.config.up.services if n not in (self.name, "sim_game")}
 
     async def _refuse(self, code: str, message: str, data: str | bytes) -> None:
         self.frames_bad += 1
@@ -362,18 +420,18 @@ class ScenarioBridge(Service):
     # -- the session clock ------------------------------------------------------------
 
     def _now(self) -> float:
-        return time.monotonic() - self.t0
+        return self.clock.monotonic() - self.t0
 
     async def run(self) -> None:
         while True:
-            await asyncio.sleep(0.05)
+            await asyncio.sleep(self.clock.real_s(0.05))
             if self.session is None or self.arbiter is None or self.done:
                 if self.done and self.settings.end_when_done:
                     return
                 continue
             t = self._now()
             if t < 0:
-                continue  # the start delay
+                continue  # waiting for the station to listen
             # the next period waits for the ended one's decision (the arbiter's deadline
             # bounds the wait), so it starts at the level decided for it
             waiting = self.session.phase_ == "between" and self.arbiter.awaiting
@@ -384,7 +442,7 @@ class ScenarioBridge(Service):
                     self._ending = action  # the last period's decision first
                     continue
                 await self._act(action)
-            mono = time.monotonic()
+            mono = self.clock.monotonic()
             for period, (_, due) in list(self._closing.items()):
                 if mono >= due:
                     left = sum(1 for q in self._in_play.values() if q == period)
@@ -420,12 +478,16 @@ class ScenarioBridge(Service):
                     level=action.level,
                 )
             )
+            lo, hi = self.session.settings.levels
             self.events.put(
                 m.PeriodStart(
                     period=action.period,
                     kind=action.kind,
                     difficulty=action.level,
                     duration_s=action.duration_s,
+                    level_min=lo,
+                    level_max=hi,
+                    n_periods=self.session.settings.n_periods,
                 )
             )
         elif isinstance(action, EndPeriodAction):
@@ -436,7 +498,7 @@ class ScenarioBridge(Service):
             if action.kind == "task":
                 self._closing[action.period] = (
                     action,
-                    time.monotonic() + self.settings.close_grace_s,
+                    self.clock.monotonic() + self.settings.close_grace_s,
                 )
                 self._maybe_close(action.period)
                 self._apply(self.arbiter.period_ended(action.period, action.t_s))
@@ -485,7 +547,7 @@ class ScenarioBridge(Service):
             pct(placed, caught),
             pct(placed, balls),
         ]
-        now = time.time_ns()
+        now = self.clock.time_ns()
         dur = round(self.settings.period_s * 1e9)
         self.performance.put(
             m.FeatureVector(
@@ -587,6 +649,8 @@ class ScenarioBridge(Service):
         self._apply(self.arbiter.set_active(value))
 
     async def stop(self) -> None:
+        if self._starting is not None:
+            self._starting.cancel()
         if self.ws is not None and not self.done:
             await self._send(p.EndSession(reason="bridge stopping"))
         self.server.close()

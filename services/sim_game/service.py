@@ -12,7 +12,11 @@ Malformed or unknown frames from the bridge are logged and skipped.
 
 :class:`SimGameService` runs the client inside a mimics service and publishes the
 player's latent state on ``sim/subject`` (so the simulated amplifier and robot
-express the same person); it ends (exit 0) when the bridge ends the session.
+express the same person); it ends (exit 0) when the bridge ends the session. It is
+the station's one publisher of ``sim/subject``: with ``mode = "scripted"`` it plays a
+protocol of its own (:mod:`~services.sim_game.script`) without any bridge. It runs
+on the station's clock: at ``[clock] scale`` 4 the game plays four game seconds a
+wall second (the client's ``speed``).
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ from websockets.asyncio.client import ClientConnection, connect
 from websockets.exceptions import ConnectionClosed, InvalidHandshake
 
 from common import messages as m
+from common.ball_game import GAME_LEVELS
 from common.game_protocol import (
     PROTOCOL_VERSION,
     EndSession,
@@ -42,6 +47,7 @@ from common.game_protocol import (
 )
 from common.service import Output, Service
 from services.sim_game.game import GAME_NAME, SimGame
+from services.sim_game.script import Script
 
 __all__ = ["SimGameClient", "SimGameService", "SimGameSettings"]
 
@@ -255,17 +261,37 @@ class SimGameClient:
 
 
 class SimGameSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
-    """``[service.sim_game]``: where the bridge is and who plays."""
+    """``[service.sim_game]``: where the bridge is, who plays, and what without a bridge.
 
+    ``mode = "game"`` plays against the scenario bridge at ``url``; ``"scripted"`` plays
+    a protocol of its own (``rest_s``, then ``period_s`` periods through ``schedule``)
+    with no bridge, so an amplifier and a robot can express a person without a game.
+    The game runs on the station's clock (``[clock] scale``).
+    """
+
+    mode: Literal["game", "scripted"] = "game"
     url: str = "ws://127.0.0.1:8765"
     seed: int = 0
     population: Literal["healthy", "subacute_stroke", "chronic_stroke"] = "healthy"
-    speed: Annotated[float, msgspec.Meta(gt=0, le=1000)] = 1.0
+    levels: tuple[int, int] = GAME_LEVELS
     rate_hz: Annotated[float, msgspec.Meta(gt=0, le=1000)] = 10.0
+    rest_s: Annotated[float, msgspec.Meta(ge=0)] = 30.0
+    period_s: Annotated[float, msgspec.Meta(gt=0)] = 30.0
+    schedule: Annotated[tuple[int, ...], msgspec.Meta(min_length=1)] = (2, 4, 6, 7, 5, 3)
+
+    def __post_init__(self) -> None:
+        # msgspec turns these into ConfigErrors naming the field: exit 2, one line
+        lo, hi = self.levels
+        if not lo < hi:
+            raise ValueError(f"levels must be (lowest, highest), got {self.levels}")
+        outside = [x for x in self.schedule if not lo <= x <= hi]
+        if outside:
+            raise ValueError(f"schedule levels {outside} are outside levels {self.levels}")
 
 
 class SimGameService(Service):
-    """The simulated ball-catching game: plays against the scenario bridge over WebSocket."""
+    """The simulated ball-catching game: plays against the scenario bridge over WebSocket
+    (or, scripted, a protocol of its own); its player is the station's ``sim/subject``."""
 
     name = "sim_game"
     Settings = SimGameSettings
@@ -274,14 +300,24 @@ class SimGameService(Service):
 
     async def start(self) -> None:
         s: SimGameSettings = self.settings
-        self.game = SimGame(seed=s.seed, population=s.population)
-        self.client = SimGameClient(s.url, self.game, speed=s.speed)
-        log.info("%s: player %s (%s), bridge %s, speed %g",
-                 self.instance, self.game.params.subject, s.population, s.url, s.speed)  # fmt: skip
+        self.game = SimGame(s.levels, seed=s.seed, population=s.population)
+        self.client = SimGameClient(s.url, self.game, speed=self.clock.scale)
+        self.script = (
+            Script(rest_s=s.rest_s, period_s=s.period_s, schedule=s.schedule)
+            if s.mode == "scripted"
+            else None
+        )
+        where = s.url if self.script is None else "scripted, no bridge"
+        log.info("%s: player %s (%s), %s, clock x%g",
+                 self.instance, self.game.params.subject, s.population, where,
+                 self.clock.scale)  # fmt: skip
 
     async def run(self) -> None:
+        if self.script is not None:
+            await self._run_scripted(self.script)
+            return
         client = asyncio.get_running_loop().create_task(self.client.run(), name="client")
-        period_s = 1.0 / self.settings.rate_hz
+        period_s = self.clock.real_s(1.0 / self.settings.rate_hz)
         next_t = time.monotonic()
         try:
             while not client.done():
@@ -295,9 +331,24 @@ class SimGameService(Service):
             with contextlib.suppress(asyncio.CancelledError):
                 await client
 
+    async def _run_scripted(self, script: Script) -> None:
+        """Play the script on the station's clock; the frames the game makes go nowhere."""
+        period_s = self.clock.real_s(1.0 / self.settings.rate_hz)
+        t0 = self.clock.monotonic()
+        next_t = time.monotonic()
+        while True:
+            t = self.clock.monotonic() - t0
+            for frame in script.frames(t):
+                self.game.on_frame(frame, t)
+            self.game.step(t)
+            self.subject.put(self.game.latent())
+            next_t += period_s
+            await asyncio.sleep(max(0.0, next_t - time.monotonic()))
+
     def control_get(self) -> dict[str, str]:
         g = self.game
         return {
+            "mode": self.settings.mode,
             "session": self.client.session,
             "connected": str(self.client.connected).lower(),
             "level": str(g.level),
@@ -307,3 +358,19 @@ class SimGameService(Service):
             "caught": str(g.counts["caught"]),
             "bad_frames": str(self.client.bad_frames),
         }
+
+    def control_set(self, name: str, value: str) -> None:
+        if name != "difficulty" or self.script is None:
+            raise ValueError(
+                f"sim_game has no runtime setting {name!r}"
+                + ("" if self.script is None else " (scripted: difficulty = LEVEL)")
+            )
+        try:
+            level = int(value)
+        except ValueError:
+            raise ValueError(f"difficulty must be an integer level, not {value!r}") from None
+        lo, hi = self.game.levels
+        if not lo <= level <= hi:
+            raise ValueError(f"difficulty must lie in {lo}..{hi}, not {level}")
+        for frame in self.script.set_level(level):
+            self.game.on_frame(frame, self.game.t)

@@ -25,6 +25,8 @@ from typing import Any
 
 import numpy as np
 
+from common import messages as m
+from common.features import PERIOD_NAMES
 from services.state_estimator.variables import (
     ALL_NAMES,
     Performance,
@@ -127,8 +129,8 @@ class Dataset:
 
     def rows(self, mask: np.ndarray | Sequence[int]) -> Dataset:
         """The rows selected by a boolean mask or indices."""
-        m = np.asarray(mask)
-        return self._replace(**{k: getattr(self, k)[m] for k in _FIELDS})
+        sel = np.asarray(mask)
+        return self._replace(**{k: getattr(self, k)[sel] for k in _FIELDS})
 
     def of_subject(self, subject: str) -> Dataset:
         return self.rows(self.subject == subject)
@@ -240,6 +242,45 @@ class _Period:
     challenge: list[float] = field(default_factory=list)
 
 
+@dataclass
+class _Recording:
+    """What one recording holds: its subject and the pieces of each period."""
+
+    subject: str  # from ``sim/subject`` when recorded, else the file's stem
+    population: str = "unknown"
+    periods: dict[int, _Period] = field(default_factory=dict)  # task periods
+    rests: dict[int, Any] = field(default_factory=dict)  # rest period -> physio rest vector
+    current: int | None = None  # the task period under way (its challenge samples)
+
+    def take(self, msg: Any, rep: McapReport) -> None:
+        """File one decoded message under its period."""
+        if isinstance(msg, m.PeriodStart):
+            if msg.kind == "rest":
+                self.current = None
+                return
+            rep.periods += 1
+            pr = self.periods.setdefault(msg.period, _Period())
+            pr.difficulty, pr.t_start_ns = msg.difficulty, msg.t_ns
+            self.current = msg.period
+        elif isinstance(msg, m.PeriodEnd):
+            if msg.period in self.periods:
+                self.periods[msg.period].t_end_ns = msg.t_ns
+            self.current = None
+        elif isinstance(msg, m.PreferenceAnswer):
+            self.periods.setdefault(msg.period, _Period()).answer = msg.answer
+        elif isinstance(msg, m.FeatureVector) and msg.window in ("rest", "period"):
+            if msg.family == "physio" and msg.window == "rest":
+                self.rests[msg.period] = msg
+            elif msg.window == "period" and msg.family in ("physio", "haptic"):
+                setattr(self.periods.setdefault(msg.period, _Period()), msg.family, msg)
+        elif isinstance(msg, m.TrialParameters) and msg.trial == -1:
+            self.periods.setdefault(msg.period, _Period()).aggregate = msg
+        elif isinstance(msg, m.SubjectLatent):
+            self.subject, self.population = msg.subject, msg.population
+            if self.current is not None:
+                self.periods[self.current].challenge.append(msg.challenge)
+
+
 def dataset_from_mcap(
     paths: str | os.PathLike[str] | Sequence[str | os.PathLike[str]],
     *,
@@ -258,103 +299,81 @@ def dataset_from_mcap(
     subject, population and the challenge (mean over the period); otherwise the
     subject is the file's stem and the population ``"unknown"``.
     """
-    from common import messages as m
-    from common.features import PERIOD_NAMES
-    from common.recording import iter_records
-
     rep = report if report is not None else McapReport()
     if isinstance(paths, str | os.PathLike):
         paths = [paths]
-    X, y, subj, pops, periods, diffs, chall = [], [], [], [], [], [], []
-    ce_i, pe_i = PERIOD_NAMES.index("catching_efficiency"), PERIOD_NAMES.index("placing_efficiency")
+    columns: dict[str, list[Any]] = {k: [] for k in _FIELDS}
     for path in paths:
         rep.files += 1
-        per: dict[int, _Period] = {}
-        rests: dict[int, Any] = {}  # rest period index -> physio rest FeatureVector
-        rest_periods: list[int] = []
-        subject_name = Path(path).stem
-        population = "unknown"
-        current: int | None = None
-        for rec in iter_records(path):
-            if not rec.key.endswith(_WANTED_KEYS):
+        recording = _read_recording(path, rep)
+        for p in sorted(recording.periods):
+            row = _row(recording, p, path, rep)
+            if row is None:
                 continue
-            try:
-                msg = m.decode(rec.payload)
-            except m.MessageRejected:
-                rep.undecodable += 1
-                continue
-            if isinstance(msg, m.PeriodStart):
-                if msg.kind == "rest":
-                    rest_periods.append(msg.period)
-                    current = None
-                    continue
-                rep.periods += 1
-                pr = per.setdefault(msg.period, _Period())
-                pr.difficulty, pr.t_start_ns = msg.difficulty, msg.t_ns
-                current = msg.period
-            elif isinstance(msg, m.PeriodEnd):
-                if msg.period in per:
-                    per[msg.period].t_end_ns = msg.t_ns
-                current = None
-            elif isinstance(msg, m.PreferenceAnswer):
-                per.setdefault(msg.period, _Period()).answer = msg.answer
-            elif isinstance(msg, m.FeatureVector) and msg.window in ("rest", "period"):
-                if msg.family == "physio" and msg.window == "rest":
-                    rests[msg.period] = msg
-                elif msg.window == "period" and msg.family in ("physio", "haptic"):
-                    setattr(per.setdefault(msg.period, _Period()), msg.family, msg)
-            elif isinstance(msg, m.TrialParameters) and msg.trial == -1:
-                per.setdefault(msg.period, _Period()).aggregate = msg
-            elif isinstance(msg, m.SubjectLatent):
-                subject_name, population = msg.subject, msg.population
-                if current is not None:
-                    per[current].challenge.append(msg.challenge)
-        for p in sorted(per):
-            pr = per[p]
-            if pr.answer is None:
-                rep.skipped_no_label += 1
-                continue
-            if pr.answer not in LABELS:
-                rep.skipped_same += 1
-                continue
-            rest_before = [r for r in rests if r < p]
-            rest_fv = rests[max(rest_before)] if rest_before else None
-            if rest_fv is None:
-                rep.notes.append(f"{path}: period {p} has no rest baseline before it")
-            perf = None
-            if pr.difficulty is not None:
-                ce = pe = math.nan
-                agg = pr.aggregate
-                if agg is not None and list(agg.names[:2]) == list(PERIOD_NAMES[:2]):
-                    ce, pe = agg.values[ce_i], agg.values[pe_i]
-                perf = Performance.from_efficiencies(
-                    difficulty=pr.difficulty,
-                    period=p,
-                    catching_efficiency=ce,
-                    placing_efficiency=pe,
-                )
-            row = period_variables(pr.physio, rest_fv, pr.haptic, perf)
-            X.append(row.values)
-            y.append(pr.answer)
-            subj.append(subject_name)
-            pops.append(population)
-            periods.append(p)
-            diffs.append(pr.difficulty if pr.difficulty is not None else -1)
-            chall.append(float(np.mean(pr.challenge)) if pr.challenge else math.nan)
+            for k, v in row.items():
+                columns[k].append(v)
             rep.rows += 1
-    if not X:
+    if not columns["X"]:
         ds = Dataset.empty()
         return Dataset(**{**{k: getattr(ds, k) for k in (*_FIELDS, "names")}, "info": _info(rep)})
-    return Dataset(
-        X=np.asarray(X),
-        names=ALL_NAMES,
-        y=y,
-        subject=subj,
-        population=pops,
-        period=periods,
-        difficulty=diffs,
-        challenge=chall,
-        info=_info(rep),
+    return Dataset(X=np.asarray(columns.pop("X")), names=ALL_NAMES, info=_info(rep), **columns)
+
+
+def _read_recording(path: str | os.PathLike[str], rep: McapReport) -> _Recording:
+    """The pieces of every period in one file (undecodable payloads are counted)."""
+    from common.recording import iter_records
+
+    recording = _Recording(subject=Path(path).stem)
+    for rec in iter_records(path):
+        if not rec.key.endswith(_WANTED_KEYS):
+            continue
+        try:
+            msg = m.decode(rec.payload)
+        except m.MessageRejected:
+            rep.undecodable += 1
+            continue
+        recording.take(msg, rep)
+    return recording
+
+
+def _row(
+    recording: _Recording, p: int, path: str | os.PathLike[str], rep: McapReport
+) -> dict[str, Any] | None:
+    """Task period ``p``'s row (one value per field), None when it has no usable label."""
+    pr = recording.periods[p]
+    if pr.answer is None:
+        rep.skipped_no_label += 1
+        return None
+    if pr.answer not in LABELS:
+        rep.skipped_same += 1
+        return None
+    rest_before = [r for r in recording.rests if r < p]
+    rest_fv = recording.rests[max(rest_before)] if rest_before else None
+    if rest_fv is None:
+        rep.notes.append(f"{path}: period {p} has no rest baseline before it")
+    row = period_variables(pr.physio, rest_fv, pr.haptic, _performance(pr, p))
+    return {
+        "X": row.values,
+        "y": pr.answer,
+        "subject": recording.subject,
+        "population": recording.population,
+        "period": p,
+        "difficulty": pr.difficulty if pr.difficulty is not None else -1,
+        "challenge": float(np.mean(pr.challenge)) if pr.challenge else math.nan,
+    }
+
+
+def _performance(pr: _Period, p: int) -> Performance | None:
+    """The period's performance from its difficulty and its aggregate's efficiencies."""
+    if pr.difficulty is None:
+        return None
+    ce = pe = math.nan
+    agg = pr.aggregate
+    if agg is not None and list(agg.names[:2]) == list(PERIOD_NAMES[:2]):
+        ce = agg.values[PERIOD_NAMES.index("catching_efficiency")]
+        pe = agg.values[PERIOD_NAMES.index("placing_efficiency")]
+    return Performance.from_efficiencies(
+        difficulty=pr.difficulty, period=p, catching_efficiency=ce, placing_efficiency=pe
     )
 
 

@@ -51,6 +51,12 @@ from typing import Any, Protocol, TextIO
 import numpy as np
 
 from common.sim.populations import POPULATION_ALIASES
+from services.state_estimator.cli_args import (
+    GROUP_ORDER,
+    METHOD_ORDER,
+    add_evaluate_arguments,
+    add_train_arguments,
+)
 
 __all__ = [
     "ADAPTIVE_METHODS",
@@ -74,16 +80,8 @@ __all__ = [
     "train_on_test_on",
 ]
 
-METHOD_ORDER: tuple[str, ...] = ("lda", "qda", "kalda", "adim")
 METHOD_LABELS: dict[str, str] = {"lda": "LDA", "qda": "QDA", "kalda": "KALDA", "adim": "ADIM"}
 ADAPTIVE_METHODS: frozenset[str] = frozenset({"kalda", "adim"})
-GROUP_ORDER: tuple[str, ...] = (
-    "performance",
-    "haptics",
-    "psychophysiology",
-    "performance+haptics",
-    "all",
-)
 GROUP_LABELS: dict[str, str] = {
     "performance": "performance",
     "haptics": "haptics",
@@ -792,43 +790,8 @@ def add_arguments(
     parser_train: argparse.ArgumentParser, parser_evaluate: argparse.ArgumentParser
 ) -> None:
     """The arguments of ``mimics train`` and ``mimics evaluate``."""
-    dataset_help = "dataset.npz files or directories holding one (concatenated), or .mcap sessions"
-    p = parser_train
-    p.add_argument("dataset", nargs="+", metavar="DATASET", help=dataset_help)
-    p.add_argument(
-        "--method", required=True, choices=METHOD_ORDER, help="classifier (lda, qda, kalda, adim)"
-    )
-    p.add_argument("--vote", action="store_true", help="a weighted vote of univariate classifiers")
-    p.add_argument("--group", required=True, choices=GROUP_ORDER, help="input variables")
-    p.add_argument("--out", required=True, metavar="MODEL.npz", help="where to save the model")
-
-    p = parser_evaluate
-    p.add_argument("dataset", nargs="+", metavar="DATASET", help=dataset_help)
-    p.add_argument("--json", action="store_true", help="strict JSON instead of the tables")
-    p.add_argument("--train-on", metavar="POP", help="train on this population's subjects …")
-    p.add_argument("--test-on", metavar="POP", help="… and test on this one's (no LOSO)")
-    p.add_argument(
-        "--methods",
-        nargs="+",
-        metavar="M",
-        help=f"methods, space- or comma-separated (default: {','.join(METHOD_ORDER)})",
-    )
-    p.add_argument(
-        "--groups",
-        nargs="+",
-        metavar="G",
-        help=f"input groups (default: {','.join(GROUP_ORDER)})",
-    )
-    v = p.add_mutually_exclusive_group()
-    v.add_argument("--vote-only", action="store_true", help="only the weighted votes")
-    v.add_argument("--no-vote", action="store_true", help="only the multivariate classifiers")
-    p.add_argument(
-        "--no-adaptive-update",
-        action="store_true",
-        help="do not update KALDA/ADIM with each tested period's true label",
-    )
-    p.add_argument("--workers", type=int, default=1, metavar="N", help="processes (default 1)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    add_train_arguments(parser_train)
+    add_evaluate_arguments(parser_evaluate)
 
 
 def train_main(args: argparse.Namespace, *, out: TextIO | None = None) -> int:

@@ -31,7 +31,6 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -113,6 +112,7 @@ class StateEstimator(Service):
         from services.state_estimator.methods import load_model
 
         s: EstimatorSettings = self.settings
+        self.levels: tuple[int, int] = tuple(s.levels)  # type: ignore[assignment]
         path = Path(s.model_path) if s.model_path else DEFAULT_MODEL
         try:
             loaded = load_model(path)
@@ -146,6 +146,7 @@ class StateEstimator(Service):
 
     async def on_events(self, event: m.GameEvent) -> None:
         if isinstance(event, m.PeriodStart):
+            self._follow(event)
             if event.kind == "task":
                 self.periods[event.period] = _Period(event.period, event.difficulty)
                 for old in [p for p in self.periods if p < event.period - 10]:
@@ -153,10 +154,18 @@ class StateEstimator(Service):
         elif isinstance(event, m.PeriodEnd):
             p = self.periods.get(event.period)
             if p is not None and p.ended_at is None:
-                p.ended_at = time.monotonic()
+                p.ended_at = self.clock.monotonic()
                 self._try(p)
         elif isinstance(event, m.PreferenceAnswer):
             self._learn(event.period, event.answer)
+
+    def _follow(self, start: m.PeriodStart) -> None:
+        """The running session's levels, when the bridge announces them, bound commands."""
+        levels = start.levels
+        if levels is not None and levels != self.levels:
+            log.info("state estimator: following the session's levels %d..%d (settings: %d..%d)",
+                     *levels, *self.levels)  # fmt: skip
+            self.levels = levels
 
     async def on_physio(self, fv: m.FeatureVector) -> None:
         if fv.window == "rest":
@@ -182,12 +191,12 @@ class StateEstimator(Service):
 
     async def run(self) -> None:
         while True:  # deadlines
-            now = time.monotonic()
+            now = self.clock.monotonic()
             for p in list(self.periods.values()):
                 due = p.ended_at is not None and now - p.ended_at >= self.settings.deadline_s
                 if not p.done and due:
                     self._classify(p, at_deadline=True)
-            await asyncio.sleep(0.2)
+            await asyncio.sleep(self.clock.real_s(0.2))
 
     # -- the verdict ----------------------------------------------------------------
 
@@ -280,7 +289,7 @@ class StateEstimator(Service):
         p.x = np.where(ok, x, np.nan)
         self._publish_compact(p, row, decision, delta)
         if self.settings.controller == "ada":
-            lo, hi = self.settings.levels
+            lo, hi = self.levels
             level = int(min(hi, max(lo, p.difficulty + delta)))
             self.command.put(
                 m.DifficultyCommand(

@@ -34,7 +34,7 @@ from benchlib import (
 )
 from benchlib import Worker as _Worker
 
-DATA = Path(__file__).resolve().parents[3] / "shared" / "data"
+DATA = Path(__file__).resolve().parents[1] / "data"  # tests/data (tests.support.DATA)
 MITDB = DATA / "mitdb_100" / "100.hea"
 EVENTRELATED = DATA / "nk_bio_eventrelated_100hz.csv"
 RAW_KEY = "bench/acq/raw/physio"

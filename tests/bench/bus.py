@@ -795,7 +795,7 @@ GOAL_TP_REF = {
     "bus drop vs decode": ("bus drop", "zenoh drop decode"),
 }
 # async p99 ≤ 1.5× raw zenoh blocking ping p99: the async ping against the same
-# callback pong (one asyncio hop, as in ../shared/notes/zenoh-python.md), and bus to bus
+# callback pong (one asyncio hop, as in docs/notes/zenoh-python.md), and bus to bus
 GOAL_RT = {"bus ping zenoh pong": 1.5, "bus": 1.5}
 
 

@@ -14,16 +14,16 @@ from common.messages import SampleChunk, StreamInfo, decode, encode
 from services.acquisition.devices.base import AmplifierDevice, ClockedDevice
 from services.acquisition.devices.csvfile import CsvFileDevice
 from services.acquisition.devices.simulated import SimulatedAmplifier
+from tests.support import DATA
 
 S = 1_000_000_000
 T0 = 1_800_000_000 * S
-DATA = Path(__file__).resolve().parents[3] / "shared" / "data"
 EVENTRELATED = DATA / "nk_bio_eventrelated_100hz.csv"
 
 
 def _data_file(path: Path) -> Path:
     if not path.is_file():
-        pytest.fail(f"recording {path} is missing: the shared data set must be present")
+        pytest.fail(f"recording {path} is missing (expected in tests/data/)")
     return path
 
 

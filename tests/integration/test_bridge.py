@@ -35,8 +35,8 @@ async def _event(sub, kind: type, timeout: float = 5.0):  # type: ignore[no-unty
 
 async def test_bridge_runs_the_protocol_and_arbitrates(bus: Bus, station: StationConfig) -> None:
     config = msgspec.structs.replace(station, service={"scenario_bridge": {
-        "port": 0, "rest_s": 0.5, "n_periods": 2, "period_s": 1.5, "answer_timeout_s": 2.0,
-        "deadline_s": 3.0, "seed": 7}})  # fmt: skip
+        "port": 0, "wait_for": [], "rest_s": 0.5, "n_periods": 2, "period_s": 1.5,
+        "answer_timeout_s": 2.0, "deadline_s": 3.0, "seed": 7}})  # fmt: skip
     k = config.keys()
     events = bus.subscribe(k.game_events(), m.GameEvent)
     perf = bus.subscribe(k.features("performance"), m.FeatureVector)
@@ -122,7 +122,9 @@ async def test_bridge_runs_the_protocol_and_arbitrates(bus: Bus, station: Statio
 
 
 async def test_second_game_and_other_version_are_refused(bus: Bus, station: StationConfig) -> None:
-    config = msgspec.structs.replace(station, service={"scenario_bridge": {"port": 0}})
+    config = msgspec.structs.replace(
+        station, service={"scenario_bridge": {"port": 0, "wait_for": []}}
+    )
     k = config.keys()
     watch = bus.watch_alive(k.health("scenario_bridge"))
     stop = asyncio.Event()
@@ -153,8 +155,9 @@ async def test_resume_restores_the_session_and_late_balls_count(
     resume restores the assistance, the running period and an open question; the next
     period waits for the ended one's decision; control shows what was lost."""
     config = msgspec.structs.replace(station, service={"scenario_bridge": {
-        "port": 0, "rest_s": 0.5, "n_periods": 2, "period_s": 1.5, "answer_timeout_s": 4.0,
-        "deadline_s": 2.5, "seed": 3, "controller": "manual", "close_grace_s": 3.0}})  # fmt: skip
+        "port": 0, "wait_for": [], "rest_s": 0.5, "n_periods": 2, "period_s": 1.5,
+        "answer_timeout_s": 4.0, "deadline_s": 2.5, "seed": 3, "controller": "manual",
+        "close_grace_s": 3.0}})  # fmt: skip
     k = config.keys()
     events = bus.subscribe(k.game_events(), m.GameEvent)
     perf = bus.subscribe(k.features("performance"), m.FeatureVector)

@@ -42,11 +42,11 @@ def test_every_subcommand_has_help_with_common_flags(sub: str) -> None:
 def test_bad_config_is_one_line_and_exit_2(tmp_path) -> None:  # type: ignore[no-untyped-def]
     """A bad station file or --set gives one clear line and exit code 2, before any network."""
     f = tmp_path / "bad.toml"
-    f.write_text("[service.subject]\nrate_hz = 'fast'\n")
-    out = mimics("run", "subject", "--config", str(f))
+    f.write_text("[service.sim_game]\nrate_hz = 'fast'\n")
+    out = mimics("run", "sim_game", "--config", str(f))
     assert out.returncode == 2
     lines = [line for line in out.stderr.splitlines() if line.strip()]
-    assert lines == [f"mimics: {f}: service.subject.rate_hz: expected float, got str"]
+    assert lines == [f"mimics: {f}: service.sim_game.rate_hz: expected float, got str"]
     out = mimics("run", "nosuch")
     assert out.returncode == 2 and "unknown service 'nosuch'" in out.stderr
     out = mimics("up", "--set", "zenoh.mode=bogus")
@@ -64,62 +64,68 @@ def test_schema_prints_valid_json_for_every_message() -> None:
 async def test_service_alone_serves_stats_and_stops_on_sigint(
     router: Bus, bus: Bus, station: StationConfig, endpoint: str, prefix: str
 ) -> None:
-    """`python -m services.subject` publishes, answers stats/control, stops on SIGINT in < 2 s."""
+    """`python -m services.sim_game` (scripted, no bridge) publishes, answers stats/control,
+    stops on SIGINT in < 2 s."""
     k = station.keys()
     watch = bus.watch_alive(k.health_all())
     sub = bus.subscribe(k.sim_subject(), m.SubjectLatent)
-    proc = spawn("-m", "services.subject", "--connect", endpoint, "--prefix", prefix,
-                 "--set", "service.subject.rate_hz=20")
+    proc = spawn("-m", "services.sim_game", "--connect", endpoint, "--prefix", prefix,
+                 "--set", 'service.sim_game.mode="scripted"',
+                 "--set", "service.sim_game.rate_hz=20")  # fmt: skip
     try:
-        assert await watch.next(20) == (k.health("subject"), True)
+        assert await watch.next(20) == (k.health("sim_game"), True)
         first = await sub.next(10)
         assert first.population == "healthy"
-        stats = await bus.query(k.stats("subject"), m.ServiceStats, timeout=2)
+        stats = await bus.query(k.stats("sim_game"), m.ServiceStats, timeout=2)
         assert stats and stats[0].message.pid == proc.pid
-        reply = await bus.query(k.control("subject"), m.ControlReply, timeout=2,
-                                payload=m.ControlRequest(set={"difficulty": "9"}))
-        assert reply[0].message.ok and reply[0].message.settings["difficulty"] == "9"
-        bad = await bus.query(k.control("subject"), m.ControlReply, timeout=2,
+        reply = await bus.query(k.control("sim_game"), m.ControlReply, timeout=2,
+                                payload=m.ControlRequest(set={"difficulty": "6"}))
+        assert reply[0].message.ok and reply[0].message.settings["level"] == "6"
+        bad = await bus.query(k.control("sim_game"), m.ControlReply, timeout=2,
                               payload=m.ControlRequest(set={"nonsense": "1"}))
         assert not bad[0].message.ok and "nonsense" in bad[0].message.error
+        far = await bus.query(k.control("sim_game"), m.ControlReply, timeout=2,
+                              payload=m.ControlRequest(set={"difficulty": "9"}))
+        assert not far[0].message.ok and "1..7" in far[0].message.error
         for _ in range(100):  # the published state follows the new difficulty
-            if (await sub.next(5)).difficulty == 9:
+            if (await sub.next(5)).difficulty == 6:
                 break
         else:
-            pytest.fail("sim/subject never showed difficulty 9")
+            pytest.fail("sim/subject never showed difficulty 6")
         t0 = time.monotonic()
         proc.send_signal(signal.SIGINT)
         code = await asyncio.to_thread(proc.wait, 10)
         assert code == 0
         assert time.monotonic() - t0 < 5  # the spec's 2 s is measured in the note, not here
-        assert await watch.next(5) == (k.health("subject"), False)
+        assert await watch.next(5) == (k.health("sim_game"), False)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
 
 
-async def test_subject_follows_game_events(router: Bus, bus: Bus, station: StationConfig,
-                                           endpoint: str, prefix: str) -> None:
-    """Once the game speaks, the subject takes its difficulty and rests from game/events."""
+async def test_scripted_game_plays_its_protocol(router: Bus, bus: Bus, station: StationConfig,
+                                                endpoint: str, prefix: str) -> None:
+    """Without a bridge, the scripted sim game rests, then plays the schedule's levels."""
     k = station.keys()
-    watch = bus.watch_alive(k.health("subject"))
-    sub = bus.subscribe(k.sim_subject(), m.SubjectLatent, delivery="latest", maxlen=1)
-    events = bus.publisher(k.game_events(), m.GameEvent, congestion="block")
-    proc = spawn("-m", "services.subject", "--connect", endpoint, "--prefix", prefix)
+    watch = bus.watch_alive(k.health("sim_game"))
+    sub = bus.subscribe(k.sim_subject(), m.SubjectLatent)
+    proc = spawn("-m", "services.sim_game", "--connect", endpoint, "--prefix", prefix,
+                 "--set", 'service.sim_game.mode="scripted"',
+                 "--set", "service.sim_game.rest_s=0.5", "--set", "service.sim_game.period_s=1",
+                 "--set", "service.sim_game.schedule=[3, 5]",
+                 "--set", "service.sim_game.rate_hz=20")  # fmt: skip
     try:
         assert (await watch.next(20))[1] is True
-        assert await events.wait_matched(10)
-        events.put(m.PeriodStart(period=1, kind="task", difficulty=3, duration_s=60))
-        events.put(m.DifficultyApplied(period=1, level=7, previous=3, source="rl"))
-        for _ in range(100):
-            latent = await sub.next(5)
-            if latent.difficulty == 7:
+        seen: list[float] = []
+        for _ in range(200):
+            d = (await sub.next(5)).difficulty
+            if not seen or seen[-1] != d:
+                seen.append(d)
+            if seen[-3:] == [3, 5, 3]:
                 break
         else:
-            pytest.fail("subject did not take the applied difficulty")
-        reply = await bus.query(k.control("subject"), m.ControlReply, timeout=2)
-        assert reply[0].message.settings["following_game"] == "true"
+            pytest.fail(f"the scripted levels never went 3, 5, 3: {seen}")
     finally:
         proc.send_signal(signal.SIGINT)
         await asyncio.to_thread(proc.wait, 10)
@@ -136,28 +142,29 @@ async def test_up_runs_station_status_lists_it_and_sigint_stops_it(
     mcap = tmp_path / "r.mcap"
     proc = spawn("-m", "services.cli", "up", "--duration", "120", "--prefix", prefix,
                  "--set", port_flag, "--set", f"up.record={json.dumps(str(mcap))}",
-                 "--set", 'up.monitor=""', "--set", 'up.services=["subject"]',
+                 "--set", 'up.monitor=""', "--set", 'up.services=["sim_game"]',
+                 "--set", 'service.sim_game.mode="scripted"',
                  stderr=subprocess.PIPE, text=True)
     try:
         k = Keys(prefix, "s1")
         async with await Bus.open(ZenohSettings(connect=(endpoint,), wait_for_router=True)) as b:
             watch = b.watch_alive(k.health_all())
             seen = {await watch.next(30), await watch.next(30)}
-            assert seen == {(k.health("recorder"), True), (k.health("subject"), True)}
+            assert seen == {(k.health("recorder"), True), (k.health("sim_game"), True)}
             sub = b.subscribe(k.sim_subject(), m.SubjectLatent)
             await sub.next(10)  # it publishes, so status has figures to show
             out = await asyncio.to_thread(
                 mimics, "status", "--prefix", prefix, "--connect", endpoint, "--timeout", "3")
             assert out.returncode == 0, out.stderr
-            assert "s1/subject" in out.stdout and "s1/recorder" in out.stdout, out.stdout
+            assert "s1/sim_game" in out.stdout and "s1/recorder" in out.stdout, out.stdout
             assert "out sim/subject" in out.stdout and "in  sim/subject" in out.stdout
             proc.send_signal(signal.SIGINT)
             code = await asyncio.to_thread(proc.wait, 30)
             err = proc.stderr.read()  # type: ignore[union-attr]
             assert code == 0, err
-            assert 'exit codes {"recorder": 0, "subject": 0}' in err
+            assert 'exit codes {"recorder": 0, "sim_game": 0}' in err
             gone = {await watch.next(10), await watch.next(10)}
-            assert gone == {(k.health("recorder"), False), (k.health("subject"), False)}
+            assert gone == {(k.health("recorder"), False), (k.health("sim_game"), False)}
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -171,19 +178,20 @@ async def test_up_exits_nonzero_when_a_service_crashes(prefix: str, endpoint: st
 
     proc = spawn("-m", "services.cli", "up", "--duration", "120", "--prefix", prefix,
                  "--set", f"up.router={json.dumps(endpoint)}", "--set", 'up.record=""',
-                 "--set", 'up.monitor=""', "--set", 'up.services=["subject"]',
+                 "--set", 'up.monitor=""', "--set", 'up.services=["sim_game"]',
+                 "--set", 'service.sim_game.mode="scripted"',
                  stderr=subprocess.PIPE, text=True)
     try:
         k = Keys(prefix, "s1")
         async with await Bus.open(ZenohSettings(connect=(endpoint,), wait_for_router=True)) as b:
             watch = b.watch_alive(k.health_all())
-            assert await watch.next(30) == (k.health("subject"), True)
-            stats = await b.query(k.stats("subject"), m.ServiceStats, timeout=3)
+            assert await watch.next(30) == (k.health("sim_game"), True)
+            stats = await b.query(k.stats("sim_game"), m.ServiceStats, timeout=3)
             os.kill(stats[0].message.pid, signal.SIGKILL)
             code = await asyncio.to_thread(proc.wait, 30)
         err = proc.stderr.read()  # type: ignore[union-attr]
         assert code == 1, err
-        assert "subject exited on its own with code -9" in err
+        assert "sim_game exited on its own with code -9" in err
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -239,10 +247,10 @@ async def test_record_never_overwrites_a_recording(router: Bus, endpoint: str, p
 
 def test_features_cli_on_a_real_recording(tmp_path) -> None:  # type: ignore[no-untyped-def]
     """`mimics features` runs the cores over a real CSV, writes the peaks, exits 2 on bad input."""
-    from tests.support import SHARED_DATA
+    from tests.support import DATA
 
-    csv = SHARED_DATA / "nk_bio_resting_5min_100hz.csv"
-    assert csv.exists(), f"shared data missing: {csv}"
+    csv = DATA / "nk_bio_resting_5min_100hz.csv"
+    assert csv.exists(), f"test data missing: {csv} (expected in tests/data/)"
     peaks = tmp_path / "peaks.csv"
     out = mimics("features", str(csv), "--rate", "100", "--columns", "ECG=ECG,RSP=RSP",
                  "--peaks", str(peaks))

@@ -1,121 +1,236 @@
-"""The whole loop, end to end: `mimics up` with the bridge, the simulated game and every
-service, one short session per controller, checked from the recording."""
+"""The whole loop, end to end: one `mimics up` with the bridge, the simulated game and every
+service, on a station clock four times faster than real time; the active controller is
+switched at run time through `control/scenario_bridge`, so one session exercises the
+protocol, the RL agent and the estimator in turn. Checked from the recording."""
 
 from __future__ import annotations
 
+import asyncio
 import json
-import subprocess
 import sys
 from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
 
 import pytest
 
 from common import messages as m
-from tests.support import REPO, python_env
+from common.bus import Bus
+from common.config import ZenohSettings
+from common.keys import Keys
+from tests.support import REPO, free_port, python_env
+
+SCALE = 4  # station seconds per wall second: every device, the game and the player are simulated
+# a short protocol: 10 s rest, 12 s task periods (EDA needs >= 10 s). The deadlines are
+# station seconds: at 4x a second of a busy machine's lateness is four, so they are wide
+# (the estimator's 30 s, the bridge's 40 s); on time the next period starts at once
+SESSION = {"rest_s": 10, "period_s": 12, "answer_timeout_s": 4, "deadline_s": 40}
+#: who decides each task period: two where the second period's path matters (the
+#: protocol's moves; the RL agent's rewards), one for ada (its verdict is per period)
+PLAN = {1: "protocol", 2: "protocol", 3: "rl", 4: "rl", 5: "ada"}
+PREFIX = "looptest"
 
 
-def _free_port() -> int:
-    import socket
+@dataclass
+class Run:
+    """What one shared station run left: its exit, the recording, the switches."""
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-# a short protocol: 10 s rest, 12 s task periods (EDA needs >= 10 s); the deadline leaves
-# room for a ball still in play at a period's end (its performance waits for it, <= 5 s)
-SESSION = {
-    "rest_s": 10, "period_s": 12, "answer_timeout_s": 4, "deadline_s": 8,
-}  # fmt: skip
-#: task periods per controller: two where the second period's path matters (the protocol's
-#: moves; the RL agent's first reward), one for ada (its verdict and command are per period)
-PERIODS = {"protocol": 2, "ada": 1, "rl": 2}
+    returncode: int
+    stderr: str
+    rrd: Path
+    by_key: dict[str, list[m.Message]] = field(default_factory=dict)
+    complete: bool = False
+    switches: dict[int, m.ControlReply] = field(default_factory=dict)
 
 
-@pytest.mark.parametrize("controller", ["protocol", "ada", "rl"])
-def test_the_loop_closes(controller: str, prefix: str, endpoint: str, tmp_path) -> None:  # type: ignore[no-untyped-def]
-    """Events flow; each task period has its three feature families; the estimator
-    classifies; the active controller's commands are applied within the rules; the
-    recording holds every key without seq gaps."""
+async def _drive(argv: list[str], endpoint: str, run_dir: Path) -> tuple[int, str, dict]:
+    """Start `mimics up`, switch the controller at each task period's start, wait for it."""
+    proc = await asyncio.create_subprocess_exec(
+        *argv, cwd=REPO, env=python_env(), stderr=asyncio.subprocess.PIPE
+    )
+    err = asyncio.create_task(proc.stderr.read())  # type: ignore[union-attr]
+    switches: dict[int, m.ControlReply] = {}
+    keys = Keys(PREFIX, "s1")
+    try:
+        settings = ZenohSettings(connect=(endpoint,), wait_for_router=True)
+        async with await Bus.open(settings) as bus:
+            events = bus.subscribe(keys.game_events(), m.GameEvent)
+            done = asyncio.create_task(proc.wait())
+            while not done.done():
+                nxt = asyncio.create_task(events.next(1e6))
+                finished, _ = await asyncio.wait({nxt, done}, return_when=asyncio.FIRST_COMPLETED)
+                if nxt not in finished:
+                    nxt.cancel()
+                    break
+                ev = nxt.result()
+                if isinstance(ev, m.PeriodStart) and ev.kind == "task" and ev.period in PLAN:
+                    replies = await bus.query(
+                        keys.control("scenario_bridge"), m.ControlReply, timeout=5,
+                        payload=m.ControlRequest(set={"controller": PLAN[ev.period]}),
+                    )  # fmt: skip
+                    switches[ev.period] = replies[0].message
+            code = await asyncio.wait_for(done, 60)
+    finally:
+        if proc.returncode is None:
+            proc.kill()
+            await proc.wait()
+    return code, (await err).decode(errors="replace"), switches
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory: pytest.TempPathFactory) -> Run:
+    """One station for every test of this module (the suite's most expensive fixture)."""
     from common.recording import read_records
 
-    mcap, rrd = tmp_path / "loop.mcap", tmp_path / "loop.rrd"
-    # the protocol run is `make run`'s path too: the monitor on, every exit code checked
-    monitor = str(rrd) if controller == "protocol" else ""
-    n = PERIODS[controller]
-    sets = [f"service.scenario_bridge.{k}={v}" for k, v in {**SESSION, "n_periods": n}.items()]
-    port = _free_port()
-    sets += [f"service.scenario_bridge.port={port}",
-             f'service.sim_game.url="ws://127.0.0.1:{port}"']  # fmt: skip
-    args = [sys.executable, "-m", "services.cli", "up", "--duration", "90", "--prefix", prefix,
-            "--controller", controller, "--set", f"up.router={json.dumps(endpoint)}",
-            "--set", f"up.record={json.dumps(str(mcap))}",
-            "--set", f"up.monitor={json.dumps(monitor)}"]  # fmt: skip
-    for s in sets:
-        args += ["--set", s]
-    out = subprocess.run(args, capture_output=True, text=True, timeout=150, env=python_env(),
-                         cwd=REPO)  # fmt: skip
-    assert out.returncode == 0, out.stderr[-3000:]
-    assert "session" in out.stderr and "ended" in out.stderr  # the game ended the session
-    codes = {"recorder": 0, "scenario_bridge": 0, "acquisition": 0, "haptics": 0,
-             "state_estimator": 0, "rl_agent": 0, "sim_game": 0}  # fmt: skip
-    if monitor:
-        codes = {"recorder": 0, "monitor": 0, **{k: v for k, v in codes.items() if k != "recorder"}}
-    assert f"exit codes {json.dumps(codes)}" in out.stderr, out.stderr[-2000:]
+    tmp = tmp_path_factory.mktemp("loop")
+    mcap, rrd = tmp / "loop.mcap", tmp / "loop.rrd"
+    endpoint, port = f"tcp/127.0.0.1:{free_port()}", free_port()
+    sets = {
+        **{f"service.scenario_bridge.{k}": v for k, v in SESSION.items()},
+        "service.scenario_bridge.n_periods": len(PLAN),
+        "service.state_estimator.deadline_s": 30,
+        "service.scenario_bridge.port": port,
+        "service.sim_game.url": json.dumps(f"ws://127.0.0.1:{port}"),
+        "clock.scale": SCALE,
+        "up.router": json.dumps(endpoint),
+        "up.record": json.dumps(str(mcap)),
+        "up.monitor": json.dumps(str(rrd)),  # `make run`'s path: the monitor on
+    }
+    argv = [sys.executable, "-m", "services.cli", "up", "--duration", "600", "--prefix", PREFIX,
+            "--controller", PLAN[1]]  # fmt: skip
+    for k, v in sets.items():
+        argv += ["--set", f"{k}={v}"]
+    code, stderr, switches = asyncio.run(asyncio.wait_for(_drive(argv, endpoint, tmp), 150))
+    (tmp / "up.stderr").write_text(stderr)  # the whole log, for a failure's post-mortem
+    out = Run(returncode=code, stderr=stderr, rrd=rrd, switches=switches)
+    if mcap.exists():
+        records, report = read_records(mcap)
+        out.complete = report.complete
+        root = f"{PREFIX}/s1/"
+        by_key: dict[str, list[m.Message]] = defaultdict(list)
+        for r in records:
+            by_key[r.key.removeprefix(root)].append(m.decode(r.payload))
+        out.by_key = dict(by_key)
+    return out
 
-    records, report = read_records(mcap)
-    assert report.complete
-    root = f"{prefix}/s1/"
-    by_key: dict[str, list[m.Message]] = defaultdict(list)
-    for r in records:
-        by_key[r.key.removeprefix(root)].append(m.decode(r.payload))
+
+def _applied(run: Run) -> dict[int, m.DifficultyApplied]:
+    events = run.by_key["game/events"]
+    return {e.period: e for e in events if isinstance(e, m.DifficultyApplied)}
+
+
+def test_the_station_ran_the_session_and_stopped_cleanly(run: Run) -> None:
+    """The game ended the session; every service (monitor, recorder last) exited 0; the
+    recording is finished and holds every key of the loop."""
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert "session" in run.stderr and "ended" in run.stderr
+    codes = {"recorder": 0, "monitor": 0, "scenario_bridge": 0, "acquisition": 0, "haptics": 0,
+             "state_estimator": 0, "rl_agent": 0, "sim_game": 0}  # fmt: skip
+    assert f"exit codes {json.dumps(codes)}" in run.stderr, run.stderr[-2000:]
+    assert run.complete
     for key in ("game/events", "sim/subject", "raw/physio", "raw/haptic", "features/physio",
                 "features/haptic", "features/performance", "haptics/trial", "state/fusion",
                 "state/compact", "command/difficulty"):  # fmt: skip
-        assert by_key.get(key), f"nothing recorded on {key}"
+        assert run.by_key.get(key), f"nothing recorded on {key}"
 
-    # no seq gaps: per key, and per source on command/difficulty (one publisher each)
-    for key, msgs in by_key.items():
+
+def test_nothing_was_lost(run: Run) -> None:
+    """No seq gaps per key (per source on command/difficulty), from each first message;
+    the raw streams hold every sample in order at four times real time."""
+    for key, msgs in run.by_key.items():
         groups: dict[str, list[int]] = defaultdict(list)
         for msg in msgs:
             src = msg.source if isinstance(msg, m.DifficultyCommand) else ""
             groups[src].append(msg.seq)
         for src, seqs in groups.items():
             assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), (key, src, seqs[:20])
-            assert seqs[0] == 0, (key, src)  # from the first message on
-
-    # raw streams: every sample, in order (the amplifier's chunks, the 1 kHz robot's blocks)
+            assert seqs[0] == 0, (key, src)
     for key in ("raw/physio", "raw/haptic"):
-        chunks = by_key[key]
+        chunks = run.by_key[key]
         assert [c.first_sample for c in chunks] == [
             i * chunks[0].n_samples for i in range(len(chunks))], key  # fmt: skip
-    assert by_key["raw/haptic"][0].n_samples == 20  # 20 ms blocks
-    if monitor:
-        from services.monitor.rerun_log import read_rrd
+    assert run.by_key["raw/haptic"][0].n_samples == 20  # 20 ms blocks
 
-        entities = read_rrd(rrd)
-        assert len(entities.get("sim/subject/heart_rate_bpm", [])) >= len(by_key["sim/subject"]) - 2
-        assert "raw/physio/ECG" in entities  # channel names from the info/physio queryable
 
-    events = by_key["game/events"]
+def test_the_clock_ran_four_times_faster(run: Run) -> None:
+    """Sample times follow the station's clock: a 12 s period spans 12 s of samples and
+    of event stamps, though it lasted 3 wall seconds."""
+    events = run.by_key["game/events"]
+    start = next(e for e in events if isinstance(e, m.PeriodStart) and e.period == 1)
+    end = next(e for e in events if isinstance(e, m.PeriodEnd) and e.period == 1)
+    assert (end.t_ns - start.t_ns) / 1e9 == pytest.approx(SESSION["period_s"], abs=0.5)
+    physio = [c for c in run.by_key["raw/physio"] if start.t_ns <= c.t0_ns <= end.t_ns]
+    span = (physio[-1].first_sample - physio[0].first_sample) / physio[0].rate
+    assert span == pytest.approx(SESSION["period_s"], abs=0.5)
+
+
+def test_periods_have_every_family_and_a_verdict(run: Run) -> None:
+    """Rest then five task periods; each has its physio, haptic and performance features,
+    an answer and a verdict of the estimator; the game's balls reached the robot."""
+    events = run.by_key["game/events"]
     starts = [e for e in events if isinstance(e, m.PeriodStart)]
-    tasks = list(range(1, n + 1))
+    tasks = list(PLAN)
     assert [(e.period, e.kind) for e in starts] == [(0, "rest")] + [(k, "task") for k in tasks]
+    assert all(e.levels == (1, 7) and e.n_periods == len(PLAN) for e in starts)  # announced
     assert any(isinstance(e, m.Spawn) for e in events)
     assert [e.period for e in events if isinstance(e, m.PreferenceAnswer)] == tasks
-
     for family in ("physio", "haptic", "performance"):
-        periods = {f.period for f in by_key[f"features/{family}"] if f.window == "period"}
+        periods = {f.period for f in run.by_key[f"features/{family}"] if f.window == "period"}
         assert set(tasks) <= periods, (family, periods)
-    verdicts = [s for s in by_key["state/fusion"] if s.period in tasks]
-    assert len(verdicts) == n and all(v.label in ("too_easy", "too_hard") for v in verdicts)
+    verdicts = [s for s in run.by_key["state/fusion"] if s.period in tasks]
+    assert len(verdicts) == len(tasks)
+    assert all(v.label in ("too_easy", "too_hard") for v in verdicts)
 
-    applied = [e for e in events if isinstance(e, m.DifficultyApplied)]
-    assert [a.period for a in applied] == tasks
-    for a in applied:
-        assert a.source == controller, applied
+
+def test_the_controller_switched_at_run_time(run: Run) -> None:
+    """Every switch through control/scenario_bridge was accepted, and each period's level
+    was set by the controller active then, in time, within the rules."""
+    assert sorted(run.switches) == list(PLAN)
+    for period, reply in run.switches.items():
+        assert reply.ok and reply.settings["controller"] == PLAN[period], reply
+    applied = _applied(run)
+    assert sorted(applied) == list(PLAN)
+    for period, a in applied.items():
+        assert a.source == PLAN[period], a
         assert 1 <= a.level <= 7 and abs(a.level - a.previous) <= 2
         assert not a.held, a  # the active controller decided in time
+
+
+@pytest.mark.parametrize("controller", ["protocol", "rl", "ada"])
+def test_each_controller_commanded_its_periods(run: Run, controller: str) -> None:
+    """The controller's own commands for its periods are what the bridge applied (ada: the
+    estimator's verdict's step, or a hold)."""
+    mine = [p for p, c in PLAN.items() if c == controller]
+    applied = _applied(run)
+    if controller == "protocol":  # the bridge's own proposal: 1 or 2 levels the way answered
+        answers = {e.period: e.answer for e in run.by_key["game/events"]
+                   if isinstance(e, m.PreferenceAnswer)}  # fmt: skip
+        for p in mine:
+            move = applied[p].level - applied[p].previous
+            if answers[p] == "harder":
+                assert move > 0 or applied[p].level == 7
+            elif answers[p] == "easier":
+                assert move < 0 or applied[p].level == 1
+        return
+    commands = {c.period: c for c in run.by_key["command/difficulty"] if c.source == controller}
+    for p in mine:
+        assert p in commands, (controller, p, sorted(commands))
+        assert applied[p].level == commands[p].level, (applied[p], commands[p])
     if controller == "ada":
-        asked = {v.period: v.difficulty_delta for v in verdicts}
-        assert all(a.level - a.previous in (asked[a.period], 0) for a in applied)
+        verdicts = {v.period: v for v in run.by_key["state/fusion"]}
+        for p in mine:
+            a = applied[p]
+            assert a.level - a.previous in (verdicts[p].difficulty_delta, 0)
+
+
+def test_the_monitor_saw_the_station(run: Run) -> None:
+    """The .rrd the monitor saved holds the subject's heart rate and the named raw channels.
+
+    ``sim/subject`` is a stream (newest wins): a monitor starved of CPU at four times real
+    time may skip a few of its states, never most."""
+    from services.monitor.rerun_log import read_rrd
+
+    entities = read_rrd(run.rrd)
+    shown = len(entities.get("sim/subject/heart_rate_bpm", []))
+    assert shown >= 0.95 * len(run.by_key["sim/subject"])
+    assert "raw/physio/ECG" in entities  # channel names from the info/physio queryable

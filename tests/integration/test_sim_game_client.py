@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import time
 from collections.abc import AsyncIterator, Awaitable, Callable
 from typing import Any
 
@@ -14,7 +15,7 @@ from websockets.asyncio.server import ServerConnection, serve
 
 from common import messages as m
 from common.bus import Bus
-from common.config import StationConfig
+from common.config import ClockSettings, StationConfig
 from common.game_protocol import (
     Answer,
     AskPreference,
@@ -182,8 +183,10 @@ async def test_service_publishes_the_player_and_ends_with_the_session(
             await asyncio.wait_for(ws.wait_closed(), 2)
 
     async with bridge(handler) as url:
-        settings = {"url": url, "seed": 3, "population": "chronic_stroke", "speed": 20.0}
-        config = msgspec.structs.replace(station, service={"sim_game": settings})
+        settings = {"url": url, "seed": 3, "population": "chronic_stroke"}
+        # the game plays on the station's clock: 20 game seconds a wall second
+        clock = ClockSettings(scale=20.0, epoch_ns=time.time_ns())
+        config = msgspec.structs.replace(station, service={"sim_game": settings}, clock=clock)
         sub = bus.subscribe(config.keys().sim_subject(), m.SubjectLatent)
         code = await asyncio.wait_for(
             run_service(SimGameService, config, install_signals=False), 15

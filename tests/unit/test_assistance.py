@@ -1,4 +1,4 @@
-"""Adaptive assistance, the fixed modes (catching, grasping, tunnel) and the force limiter."""
+"""Adaptive assistance, the fixed force modes (catching, tunnel) and the force limiter."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from services.haptics.assistance import AdaptiveAssistance, AssistanceSettings
 from services.haptics.minimum_jerk import minimum_jerk_distance, minimum_jerk_velocity
-from services.haptics.modes import CatchingAssist, GraspHold, Tunnel
+from services.haptics.modes import CatchingAssist, Tunnel
 from services.haptics.safety import ForceLimiter, LimiterSettings
 
 DT = 1e-3
@@ -239,28 +239,6 @@ def test_catching_force_grows_as_ball_approaches() -> None:
     assert norms[0] == 0.0
     assert np.all(np.diff(norms) > 0.0)
     assert norms[-1] == pytest.approx(300.0 * np.linalg.norm(catch.catch_point_ - hand))
-
-
-def test_grasp_threshold_with_hysteresis() -> None:
-    g = GraspHold("threshold", grasp_threshold=5.0, release_threshold=3.0)
-    forces = [0.0, 4.9, 5.1, 4.0, 3.1, 2.9, 4.9, 6.0, np.nan, 2.0]
-    held = [g.update(f) for f in forces]
-    assert held == [False, False, True, True, True, False, False, True, True, False]
-    assert not g.update(10.0, in_contact=False)  # no contact, no hold
-    g.set_threshold(2.0)
-    assert g.release_threshold_ == pytest.approx(1.2)
-    assert g.update(2.5)
-    with pytest.raises(ValueError, match="must not exceed"):
-        g.set_threshold(2.0, 3.0)
-
-
-def test_grasp_sticky() -> None:
-    g = GraspHold("sticky")
-    assert not g.update(0.0, in_contact=False)
-    assert g.update(0.0, in_contact=True)
-    assert g.update(0.0, in_contact=False)
-    g.release()
-    assert not g.held_
 
 
 # --- force limiter ------------------------------------------------------------------

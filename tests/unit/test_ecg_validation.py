@@ -11,14 +11,14 @@ import pytest
 from services.acquisition.devices.wfdb import read_annotations_csv, read_record
 from services.acquisition.ecg import RPeakDetector, detect_r_peaks
 from services.acquisition.hrv import hrv_features
-from tests.support import SHARED_DATA
+from tests.support import DATA
 
-MITDB = SHARED_DATA / "mitdb_100"
+MITDB = DATA / "mitdb_100"
 
 
 def _need(path: Path) -> Path:
     if not path.exists():
-        pytest.fail(f"validation data missing: {path} (expected the shared data folder)")
+        pytest.fail(f"validation data missing: {path} (expected in tests/data/)")
     return path
 
 
@@ -36,7 +36,7 @@ def mitdb() -> tuple[np.ndarray, np.ndarray]:
 
 @pytest.fixture(scope="module")
 def resting() -> np.ndarray:
-    return _csv_column(SHARED_DATA / "nk_bio_resting_5min_100hz.csv", "ECG")
+    return _csv_column(DATA / "nk_bio_resting_5min_100hz.csv", "ECG")
 
 
 def _match(ref: np.ndarray, found: np.ndarray, tol: int) -> np.ndarray:
@@ -153,7 +153,7 @@ def test_resting_with_kubios_correction_does_not_close_the_gap(resting):
 
 def test_ecg_1000hz_plausible_rhythm():
     """At 1000 Hz every detected RR interval is physiological (no doubles, no misses)."""
-    ecg = _csv_column(SHARED_DATA / "nk_ecg_1000hz.csv", "ECG")
+    ecg = _csv_column(DATA / "nk_ecg_1000hz.csv", "ECG")
     peaks = detect_r_peaks(ecg, 1000.0)
     rr = np.diff(peaks)
     assert len(peaks) >= 45

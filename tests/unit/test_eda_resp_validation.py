@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,8 +10,8 @@ import pytest
 from services.acquisition.eda import EDAProcessor, eda_features
 from services.acquisition.resp import RespProcessor, resp_features
 from services.acquisition.temperature import TemperatureProcessor, temperature_features
+from tests.support import DATA
 
-DATA = Path(__file__).resolve().parents[3] / "shared" / "data"
 FS = 100.0
 NEGATIVE_ONSETS = (1024, 12984)  # image onsets (samples) of the two Negative images
 
@@ -20,7 +19,7 @@ NEGATIVE_ONSETS = (1024, 12984)  # image onsets (samples) of the two Negative im
 def _column(name: str, col: str) -> np.ndarray:
     path = DATA / name
     if not path.exists():
-        pytest.fail(f"reference recording missing: {path} (see shared/data/README.md)")
+        pytest.fail(f"reference recording missing: {path} (expected in tests/data/)")
     with path.open() as f:
         return np.array([float(row[col]) for row in csv.DictReader(f)])
 

@@ -238,3 +238,32 @@ def test_core_imports_neither_zenoh_nor_asyncio() -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True, cwd=Path(__file__).resolve().parents[2])
     assert out.stdout.strip() == "[]"
+
+
+@pytest.mark.parametrize("layout", ["channel", "device"])
+def test_chunks_logged_together_give_the_same_rows(tmp_path: Path, layout: str) -> None:
+    """log_chunks (what the monitor does with the chunks of one batch) gives every sample
+    at its own time, exactly the values logging them one by one gives; counted per chunk."""
+    chunks = [sine_chunk(k) for k in range(5)]
+    one_by_one, _ = logged(tmp_path, [("raw/physio", c) for c in chunks], layout=layout,
+                           stream_info=info())  # fmt: skip
+    path = tmp_path / "together.rrd"
+    rec = rr.RecordingStream("mimics-test", recording_id=uuid.uuid4())
+    rec.save(path)
+    logger = StationLogger(rec, "s1", raw_layout=layout)  # type: ignore[arg-type]
+    logger.set_stream_info("physio", info())
+    logger.log_chunks("raw/physio", chunks[:2])
+    logger.log_chunks("raw/physio", chunks[2:])
+    rec.flush()
+    rec.disconnect()
+    together = read_rrd(path)
+    assert logger.counts["SampleChunk"] == 5
+    entities = [e for e in one_by_one if e.startswith("raw/physio")]
+    assert entities and sorted(entities) == sorted(e for e in together if e.startswith("raw/"))
+    for e in entities:
+        def samples(rows: list[dict[str, Any]]) -> list[tuple[int, list[float]]]:
+            return sorted((r["sample_time"], list(r["Scalars:scalars"])) for r in rows
+                          if not r["static"] and r.get("Scalars:scalars"))  # fmt: skip
+
+        assert samples(together[e]) == samples(one_by_one[e]), e
+        assert len(samples(together[e])) == 5 * 32

@@ -19,8 +19,8 @@ from services.acquisition.features import PhysioFeatureExtractor, physio_offline
 from services.acquisition.hrv import hrv_features
 from services.acquisition.offline import main, parse_columns
 from services.acquisition.resp import resp_features
+from tests.support import DATA
 
-DATA = Path(__file__).resolve().parents[3] / "shared" / "data"
 ACQ = Path(__file__).resolve().parents[2] / "services" / "acquisition"
 RESTING = DATA / "nk_bio_resting_5min_100hz.csv"
 EVENT = DATA / "nk_bio_eventrelated_100hz.csv"
@@ -28,7 +28,7 @@ EVENT = DATA / "nk_bio_eventrelated_100hz.csv"
 
 def _need(path: Path) -> Path:
     if not path.exists():
-        pytest.fail(f"test data missing: {path} (expected in ../shared/data)")
+        pytest.fail(f"test data missing: {path} (expected in tests/data/)")
     return path
 
 

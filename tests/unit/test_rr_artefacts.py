@@ -18,11 +18,11 @@ from services.acquisition.rr_artefacts import (
     ArtefactSettings,
     correct_rr_artefacts,
 )
-from tests.support import SHARED_DATA
+from tests.support import DATA
 
 MODULE = Path(__file__).resolve().parents[2] / "services" / "acquisition" / "rr_artefacts.py"
-RESTING = SHARED_DATA / "nk_bio_resting_5min_100hz.csv"
-MITDB = SHARED_DATA / "mitdb_100"
+RESTING = DATA / "nk_bio_resting_5min_100hz.csv"
+MITDB = DATA / "mitdb_100"
 CLASSES = ("ectopic", "missed", "extra", "longshort")
 
 

@@ -20,7 +20,6 @@ from common.messages import SubjectLatent, decode, encode
 from common.sim import (
     POPULATIONS,
     SubjectParams,
-    SubjectPublisher,
     VirtualSubject,
     get_population,
     sample_subject,
@@ -466,8 +465,6 @@ def test_latent_round_trips_on_the_wire() -> None:
         lambda: msgspec.structs.replace(person(), skill=math.inf),
         lambda: Dist(mean=5.0, sd=1.0, lo=6.0, hi=10.0),
         lambda: Dist(mean=5.0, sd=-1.0, lo=0.0, hi=10.0),
-        lambda: SubjectPublisher(None, VirtualSubject(person()), rate_hz=0.0),
-        lambda: SubjectPublisher(None, VirtualSubject(person())).tick(1.5),
     ],
 )
 def test_bad_input_raises_value_error(call) -> None:  # type: ignore[no-untyped-def]
@@ -482,48 +479,6 @@ def test_params_must_be_subject_params() -> None:
         VirtualSubject({"skill": 5})  # type: ignore[arg-type]
 
 
-# --- publisher --------------------------------------------------------------------
-
-
-def test_publisher_keeps_the_subject_on_the_clock_and_publishes_at_rate() -> None:
-    """Irregular ticks over 10 s step the subject exactly to the clock and publish ~10 Hz
-    with consecutive seq on the 100 ms grid."""
-    sent: list[SubjectLatent] = []
-    s = VirtualSubject(person())
-    pub = SubjectPublisher(sent.append, s, rate_hz=10.0)
-    rng = np.random.default_rng(0)
-    t0 = now = 1_700_000_000_000_000_000
-    returned = []
-    while now < t0 + 10_000_000_000:
-        msg = pub.tick(now)
-        if msg is not None:
-            returned.append(msg)
-        now += int(rng.integers(1_000_000, 30_000_000))
-    assert returned == sent
-    assert 99 <= len(sent) <= 101
-    assert [m.seq for m in sent] == list(range(len(sent)))
-    assert pub.clock_ns is not None
-    assert s.sim_time_s == pytest.approx((pub.clock_ns - t0) / 1e9, abs=1e-6)
-    assert all((m.t_ns - t0) % 100_000_000 == 0 for m in sent)  # whole steps of dt
-    gaps = [b.t_ns - a.t_ns for a, b in pairwise(sent)]
-    assert all(70_000_000 <= g <= 130_000_000 for g in gaps)
-
-
-def test_publisher_after_a_long_gap_catches_up_and_publishes_once() -> None:
-    """A tick 5 s late steps the subject 5 s at once and publishes one message, not 50."""
-    s = VirtualSubject(person())
-    pub = SubjectPublisher(None, s, rate_hz=10.0, start_ns=0)
-    assert pub.tick(0) is not None
-    assert pub.tick(50_000_000) is None
-    late = pub.tick(5_000_000_000)
-    assert late is not None and late.seq == 1
-    assert late.sim_time_s == pytest.approx(5.0)
-    assert pub.tick(5_050_000_000) is None
-    assert pub.tick(5_100_000_000) is not None
-    assert pub.tick(4_000_000_000) is None  # a clock going back steps nothing
-    assert s.sim_time_s == pytest.approx(5.1)
-
-
 # --- purity -----------------------------------------------------------------------
 
 
@@ -531,7 +486,7 @@ def test_common_sim_imports_neither_zenoh_nor_asyncio() -> None:
     """No module in common/sim imports zenoh or asyncio, directly or on import."""
     banned = {"zenoh", "asyncio"}
     files = sorted(SIM_DIR.glob("*.py"))
-    assert len(files) >= 5
+    assert len(files) >= 3  # __init__, populations, subject
     for path in files:
         for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
             names: list[str] = []

@@ -1,6 +1,6 @@
 """CSV replay: a recording streamed as if an amplifier were producing it.
 
-Files like ``../shared/data/*.csv``: one header row of column names, then one row
+Files like ``tests/data/*.csv``: one header row of column names, then one row
 of numbers per sample; the rate is given by the user (the file does not say).
 Channels are chosen and renamed by config (``columns={"ECG": "ECG", "EDA": "EDA"}``
 maps device channel -> file column). Replay runs against the target clock like

@@ -1,0 +1,90 @@
+"""The options of ``mimics simulate-dataset`` and ``mimics evaluate-loop``.
+
+Kept apart from the simulations, which import the feature cores: every ``mimics``
+process builds the parser, including each child of ``mimics up``. The controllers
+and populations that ``evaluate-loop`` offers are declared here for the same
+reason; :mod:`services.offline.evaluate_loop` uses (and re-exports) them.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Callable, Sequence
+
+from common.sim.populations import POPULATION_ALIASES
+
+__all__ = [
+    "CONTROLLERS",
+    "POPULATIONS",
+    "add_evaluate_loop_arguments",
+    "add_simulate_arguments",
+]
+
+CONTROLLERS: tuple[str, ...] = ("fixed", "protocol", "ada", "rl")
+POPULATIONS: tuple[str, ...] = ("healthy", "subacute_stroke", "chronic_stroke")
+
+
+def add_simulate_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add the ``simulate-dataset`` options to ``parser``."""
+    parser.add_argument("--subjects", type=int, required=True, help="number of virtual subjects")
+    parser.add_argument(
+        "--population",
+        required=True,
+        choices=("healthy", "subacute", "chronic"),
+        help="population preset",
+    )
+    parser.add_argument("--out", required=True, help="output directory")
+    parser.add_argument("--seed", type=int, default=0, help="seed (default 0)")
+    parser.add_argument("--workers", type=int, default=None, help="processes (default: all CPUs)")
+    parser.add_argument("--periods", type=int, default=6, help="task periods (default 6)")
+    parser.add_argument("--period-s", type=float, default=120.0, help="period length, s (120)")
+    parser.add_argument("--rest-s", type=float, default=120.0, help="rest baseline, s (120)")
+    parser.add_argument(
+        "--start-level", type=int, default=None, help="first level (default: near capability)"
+    )
+    parser.add_argument("--adaptive", action="store_true", help="adaptive assistance on")
+    parser.add_argument("--robot-rate", type=float, default=200.0, help="robot rate, Hz (200)")
+    return parser
+
+
+def _csv(choices: Sequence[str]) -> Callable[[str], tuple[str, ...]]:
+    def parse(text: str) -> tuple[str, ...]:
+        items = tuple(x.strip() for x in text.split(",") if x.strip())
+        bad = [x for x in items if x not in choices]
+        if bad or not items:
+            raise argparse.ArgumentTypeError(
+                f"expected a comma-separated list of {', '.join(choices)}, got {text!r}"
+            )
+        return items
+
+    return parse
+
+
+def add_evaluate_loop_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add the ``evaluate-loop`` options to ``parser``."""
+    parser.add_argument("--subjects", type=int, default=4, help="subjects per population (4)")
+    parser.add_argument(
+        "--populations",
+        type=_csv(tuple(POPULATION_ALIASES)),
+        default=POPULATIONS,
+        help="comma-separated: healthy,subacute,chronic (default all three)",
+    )
+    parser.add_argument(
+        "--controllers",
+        type=_csv(CONTROLLERS),
+        default=CONTROLLERS,
+        help="comma-separated: fixed,protocol,ada,rl (default all)",
+    )
+    parser.add_argument("--periods", type=int, default=6, help="task periods (6)")
+    parser.add_argument("--period-s", type=float, default=120.0, help="period length, s (120)")
+    parser.add_argument("--rest-s", type=float, default=120.0, help="rest baseline, s (120)")
+    parser.add_argument("--seed", type=int, default=0, help="seed (0)")
+    parser.add_argument("--workers", type=int, default=None, help="processes (all CPUs)")
+    parser.add_argument(
+        "--rl-pretrain",
+        type=int,
+        default=200,
+        help="DifficultyEnv sessions to pre-train rl on (other subjects; 0 = none; 200)",
+    )
+    parser.add_argument("--json", action="store_true", help="print the result as JSON")
+    return parser

@@ -1,0 +1,44 @@
+"""The options of ``mimics rl-bench`` and ``mimics rl-train``.
+
+Kept apart from ``mountain_car.py`` and ``pretrain.py``, which import the agent and
+the virtual subject: every ``mimics`` process builds the parser, including each
+child of ``mimics up``.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from common.sim.populations import POPULATION_ALIASES
+
+__all__ = ["add_rl_bench_arguments", "add_rl_train_arguments"]
+
+
+def add_rl_bench_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add the ``rl-bench`` arguments to ``parser``."""
+    parser.add_argument("problem", choices=("mountain-car",), help="the benchmark")
+    parser.add_argument("--lam", type=float, default=0.9, help="trace decay λ (0.9)")
+    parser.add_argument(
+        "--alpha", type=float, default=1.0, help="step size times the number of tilings (1.0)"
+    )
+    parser.add_argument("--episodes", type=int, default=50, help="episodes per run (50)")
+    parser.add_argument("--seeds", type=int, default=10, help="runs, one seed each (10)")
+    parser.add_argument("--seed0", type=int, default=0, help="first seed (0)")
+    parser.add_argument(
+        "--max-steps", type=int, default=10_000, help="cut an episode after this many (10000)"
+    )
+    parser.add_argument("--json", action="store_true", help="one JSON object instead of text")
+    return parser
+
+
+def add_rl_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add the ``rl-train`` options to ``parser``."""
+    parser.add_argument(
+        "--population", required=True, choices=sorted(POPULATION_ALIASES), help="who to train on"
+    )
+    parser.add_argument("--out", required=True, help="the agent file to write (.npz)")
+    parser.add_argument("--sessions", type=int, default=200, help="training sessions (200)")
+    parser.add_argument("--subjects", type=int, default=20, help="virtual subjects (20)")
+    parser.add_argument("--seed", type=int, default=0, help="draws the subjects (0)")
+    parser.add_argument("--json", action="store_true", help="print the summary as JSON")
+    return parser

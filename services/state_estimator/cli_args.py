@@ -1,0 +1,69 @@
+"""The options of ``mimics train`` and ``mimics evaluate``.
+
+Kept apart from ``evaluate.py``, which imports numpy and the dataset code: every
+``mimics`` process builds the parser, including each child of ``mimics up``. The
+method and group names the options offer are declared here for the same reason;
+:mod:`services.state_estimator.evaluate` uses (and re-exports) them.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+__all__ = ["GROUP_ORDER", "METHOD_ORDER", "add_evaluate_arguments", "add_train_arguments"]
+
+METHOD_ORDER: tuple[str, ...] = ("lda", "qda", "kalda", "adim")
+GROUP_ORDER: tuple[str, ...] = (
+    "performance",
+    "haptics",
+    "psychophysiology",
+    "performance+haptics",
+    "all",
+)
+
+_DATASET_HELP = "dataset.npz files or directories holding one (concatenated), or .mcap sessions"
+
+
+def add_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add the ``train`` options to ``parser``."""
+    p = parser
+    p.add_argument("dataset", nargs="+", metavar="DATASET", help=_DATASET_HELP)
+    p.add_argument(
+        "--method", required=True, choices=METHOD_ORDER, help="classifier (lda, qda, kalda, adim)"
+    )
+    p.add_argument("--vote", action="store_true", help="a weighted vote of univariate classifiers")
+    p.add_argument("--group", required=True, choices=GROUP_ORDER, help="input variables")
+    p.add_argument("--out", required=True, metavar="MODEL.npz", help="where to save the model")
+    return parser
+
+
+def add_evaluate_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add the ``evaluate`` options to ``parser``."""
+    p = parser
+    p.add_argument("dataset", nargs="+", metavar="DATASET", help=_DATASET_HELP)
+    p.add_argument("--json", action="store_true", help="strict JSON instead of the tables")
+    p.add_argument("--train-on", metavar="POP", help="train on this population's subjects …")
+    p.add_argument("--test-on", metavar="POP", help="… and test on this one's (no LOSO)")
+    p.add_argument(
+        "--methods",
+        nargs="+",
+        metavar="M",
+        help=f"methods, space- or comma-separated (default: {','.join(METHOD_ORDER)})",
+    )
+    p.add_argument(
+        "--groups",
+        nargs="+",
+        metavar="G",
+        help=f"input groups (default: {','.join(GROUP_ORDER)})",
+    )
+    v = p.add_mutually_exclusive_group()
+    v.add_argument("--vote-only", action="store_true", help="only the weighted votes")
+    v.add_argument("--no-vote", action="store_true", help="only the multivariate classifiers")
+    p.add_argument(
+        "--no-adaptive-update",
+        action="store_true",
+        help="do not update KALDA/ADIM with each tested period's true label",
+    )
+    p.add_argument("--workers", type=int, default=1, metavar="N", help="processes (default 1)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    return parser
