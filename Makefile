@@ -8,9 +8,11 @@ DURATION ?= 60
 
 .PHONY: run test lint bench clean schema model
 
+# --no-compile: byte-compiling every installed module took half of the install (~30 of
+# ~65 s here); Python compiles the modules it imports on first use instead
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PY) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet -e '.[test]'
+	$(BIN)/python -m pip install --quiet --no-compile -e '.[test]'
 	@touch $(STAMP)
 
 ## run: a realistic all-simulated demo station for DURATION seconds (default 60), recorded

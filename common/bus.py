@@ -588,6 +588,10 @@ def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
         # zenoh's default peer listens on every interface; ours only where asked
         conf.insert_json5("listen/endpoints", json.dumps(["tcp/127.0.0.1:0"]))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(settings.multicast))
+    if not settings.multicast:
+        # open() waits scouting/delay (500 ms for a router) for peers that scouting may
+        # find; with multicast off there is nothing to wait for: a router opens in ~2 ms
+        conf.insert_json5("scouting/delay", "0")
     return conf
 
 

@@ -48,7 +48,7 @@ from __future__ import annotations
 
 import collections
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 from pathlib import Path
 from typing import Any, Literal
 
@@ -421,8 +421,13 @@ class StationLogger:
         self._scalar("haptics/trial/success", float(tp.success))
 
 
-def read_rrd(path: str | Path) -> dict[str, list[dict[str, Any]]]:
+def read_rrd(
+    path: str | Path, entities: Collection[str] | None = None
+) -> dict[str, list[dict[str, Any]]]:
     """The rows of every entity of the first recording in an ``.rrd`` file (for tests, tools).
+
+    ``entities`` limits the rows to those paths (every chunk is still read, but only
+    theirs are converted: a long station's raw streams are most of the cost).
 
     Returns ``{entity_path: [row, …]}`` with paths as logged (no leading ``/``).
     A row maps each timeline to an int (ns for timestamps, the number for
@@ -434,6 +439,9 @@ def read_rrd(path: str | Path) -> dict[str, list[dict[str, Any]]]:
 
     rows: dict[str, list[dict[str, Any]]] = collections.defaultdict(list)
     for chunk in rc.RrdReader(str(path)).stream():
+        entity = chunk.entity_path.lstrip("/")
+        if entities is not None and entity not in entities:
+            continue
         batch = chunk.to_record_batch()
         columns: dict[str, list[Any]] = {}
         for name, column in zip(batch.schema.names, batch.columns, strict=True):
@@ -442,7 +450,6 @@ def read_rrd(path: str | Path) -> dict[str, list[dict[str, Any]]]:
             if pa.types.is_timestamp(column.type) or pa.types.is_duration(column.type):
                 column = column.cast(pa.int64())
             columns[name] = column.to_pylist()
-        entity = chunk.entity_path.lstrip("/")
         for i in range(chunk.num_rows):
             row = {name: values[i] for name, values in columns.items()}
             row["static"] = chunk.is_static

@@ -239,6 +239,12 @@ class RlAgent(Service):
             ),
             "waiting": str(len(self.pending)),
             "decided_without_answer": str(self.decided_without_answer),
+            # what it follows: the session's once the bridge announced it, else the settings
+            "session": "levels {}..{}, {} periods of {:g} s".format(
+                *self.env_settings.levels,
+                self.env_settings.n_decisions,
+                self.env_settings.interval_s,
+            ),
         }
 
     def _policy_snapshot(self) -> str:

@@ -113,6 +113,7 @@ class StateEstimator(Service):
 
         s: EstimatorSettings = self.settings
         self.levels: tuple[int, int] = tuple(s.levels)  # type: ignore[assignment]
+        self.early: dict[int, dict[str, Any]] = {}  # families that came before their period
         path = Path(s.model_path) if s.model_path else DEFAULT_MODEL
         try:
             loaded = load_model(path)
@@ -148,7 +149,9 @@ class StateEstimator(Service):
         if isinstance(event, m.PeriodStart):
             self._follow(event)
             if event.kind == "task":
-                self.periods[event.period] = _Period(event.period, event.difficulty)
+                p = self.periods[event.period] = _Period(event.period, event.difficulty)
+                for family, msg in self.early.pop(event.period, {}).items():
+                    setattr(p, family, msg)
                 for old in [p for p in self.periods if p < event.period - 10]:
                     del self.periods[old]  # bounded: answers come within a period or two
         elif isinstance(event, m.PeriodEnd):
@@ -170,24 +173,33 @@ class StateEstimator(Service):
     async def on_physio(self, fv: m.FeatureVector) -> None:
         if fv.window == "rest":
             self.rest = fv
-        elif fv.window == "period" and (p := self.periods.get(fv.period)) is not None:
-            p.physio = fv
-            self._try(p)
+        elif fv.window == "period":
+            self._arrived(fv.period, "physio", fv)
 
     async def on_haptic(self, fv: m.FeatureVector) -> None:
-        if fv.window == "period" and (p := self.periods.get(fv.period)) is not None:
-            p.haptic = fv
-            self._try(p)
+        if fv.window == "period":
+            self._arrived(fv.period, "haptic", fv)
 
     async def on_performance(self, fv: m.FeatureVector) -> None:
-        if fv.window == "period" and (p := self.periods.get(fv.period)) is not None:
-            p.game = fv
-            self._try(p)
+        if fv.window == "period":
+            self._arrived(fv.period, "game", fv)
 
     async def on_trials(self, tp: m.TrialParameters) -> None:
-        if tp.trial == -1 and (p := self.periods.get(tp.period)) is not None:
-            p.aggregate = tp
-            self._try(p)
+        if tp.trial == -1:
+            self._arrived(tp.period, "aggregate", tp)
+
+    def _arrived(self, period: int, family: str, msg: Any) -> None:
+        """A period's family; one that overtook its PeriodStart (another key, another
+        route) waits for it, so no family is lost to the order of arrival."""
+        p = self.periods.get(period)
+        if p is None:
+            early = self.early.setdefault(period, {})
+            early[family] = msg
+            for old in [k for k in self.early if k < period - 10]:
+                del self.early[old]
+            return
+        setattr(p, family, msg)
+        self._try(p)
 
     async def run(self) -> None:
         while True:  # deadlines
@@ -351,4 +363,5 @@ class StateEstimator(Service):
             "classified": str(self.classified),
             "unknown": str(self.unknown),
             "learned": str(self.learned),
+            "levels": f"{self.levels[0]}..{self.levels[1]}",  # the session's, once announced
         }

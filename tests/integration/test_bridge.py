@@ -6,6 +6,7 @@ import asyncio
 import json
 
 import msgspec
+import pytest
 from websockets.asyncio.client import connect
 
 from common import game_protocol as p
@@ -225,6 +226,38 @@ async def test_resume_restores_the_session_and_late_balls_count(
             assert not fresh.resumed and fresh.session != welcome.session
             closed = await _event(events, m.PeriodEnd)  # the replaced session's period
             assert closed.period == 2
+    finally:
+        stop.set()
+        assert await asyncio.wait_for(runner, 10) == 0
+
+
+async def test_the_session_starts_once_the_station_listens(
+    bus: Bus, station: StationConfig
+) -> None:
+    """After the welcome the rest baseline waits for the services named in wait_for (their
+    health tokens), not for a fixed delay: it starts the moment the last one is alive."""
+    config = msgspec.structs.replace(station, service={"scenario_bridge": {
+        "port": 0, "wait_for": ["ghost"], "start_timeout_s": 60, "rest_s": 5}})  # fmt: skip
+    k = config.keys()
+    events = bus.subscribe(k.game_events(), m.GameEvent)
+    watch = bus.watch_alive(k.health("scenario_bridge"))
+    stop = asyncio.Event()
+    runner = asyncio.create_task(
+        run_service(ScenarioBridge, config, stop=stop, install_signals=False)
+    )
+    try:
+        assert (await watch.next(15))[1] is True
+        r = await bus.query(k.control("scenario_bridge"), m.ControlReply, timeout=3)
+        async with connect(f"ws://127.0.0.1:{r[0].message.settings['port']}") as ws:
+            await ws.send(p.encode(p.Hello(game="test", protocol=1, levels=(1, 7))))
+            await _recv(ws, p.Welcome)
+            with pytest.raises(TimeoutError):  # nobody called ghost is alive: no period yet
+                await _event(events, m.PeriodStart, timeout=1.5)
+            bus.token(k.health("ghost"))  # the service the bridge waits for comes up
+            start = await _event(events, m.PeriodStart, timeout=5)
+            assert (start.period, start.kind, start.level_min, start.level_max) == (
+                0, "rest", 1, 7)  # fmt: skip
+            assert (await _recv(ws, p.StartPeriod)).kind == "rest"
     finally:
         stop.set()
         assert await asyncio.wait_for(runner, 10) == 0

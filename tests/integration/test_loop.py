@@ -230,7 +230,7 @@ def test_the_monitor_saw_the_station(run: Run) -> None:
     time may skip a few of its states, never most."""
     from services.monitor.rerun_log import read_rrd
 
-    entities = read_rrd(run.rrd)
+    entities = read_rrd(run.rrd, {"sim/subject/heart_rate_bpm", "raw/physio/ECG"})
     shown = len(entities.get("sim/subject/heart_rate_bpm", []))
     assert shown >= 0.95 * len(run.by_key["sim/subject"])
     assert "raw/physio/ECG" in entities  # channel names from the info/physio queryable

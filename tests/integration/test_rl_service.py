@@ -6,6 +6,7 @@ import asyncio
 import math
 
 import msgspec
+import pytest
 
 from common import messages as m
 from common.bus import Bus
@@ -146,3 +147,40 @@ async def test_preference_task_waits_for_the_answer_and_calibrates(
     finally:
         stop.set()
         assert await asyncio.wait_for(runner, 10) == 0
+
+
+async def test_the_agent_follows_the_session_the_bridge_announces(
+    bus: Bus, station: StationConfig
+) -> None:
+    """A PeriodStart announcing levels 2..9 and four 30 s periods replaces the settings'
+    1..7 and six 120 s periods: a state at level 9 (outside the settings) is decided."""
+    config = msgspec.structs.replace(station, service={"rl_agent": {"task": "performance"}})
+    k = config.keys()
+    commands = bus.subscribe(k.command_difficulty(), m.DifficultyCommand)
+    watch = bus.watch_alive(k.health("rl_agent"))
+    stop = asyncio.Event()
+    runner = asyncio.create_task(run_service(RlAgent, config, stop=stop, install_signals=False))
+    try:
+        assert (await watch.next(15))[1] is True
+
+        async def session() -> str:
+            r = await bus.query(k.control("rl_agent"), m.ControlReply, timeout=3)
+            return r[0].message.settings["session"]
+
+        assert await session() == "levels 1..7, 6 periods of 120 s"
+        events = bus.publisher(k.game_events(), m.GameEvent, congestion="block")
+        states = bus.publisher(k.state_compact(), m.CompactState, congestion="block")
+        assert await events.wait_matched(5) and await states.wait_matched(5)
+        events.put(m.PeriodStart(period=1, kind="task", difficulty=9, duration_s=30.0,
+                                 level_min=2, level_max=9, n_periods=4))  # fmt: skip
+        for _ in range(50):
+            if await session() == "levels 2..9, 4 periods of 30 s":
+                break
+        else:
+            pytest.fail(f"the agent did not follow the session: {await session()}")
+        states.put(_compact(1, perf=90.0, level=9))
+        cmd = await commands.next(5)
+        assert cmd.period == 1 and 8 <= cmd.level <= 9  # clipped to the session's 9, not 7
+    finally:
+        stop.set()
+        assert await runner == 0

@@ -47,8 +47,12 @@ def _model(tmp_path, method: str, vote: bool):  # type: ignore[no-untyped-def]
 
 
 async def _period(events, physio, haptic, trials, *, period: int, ce: float,  # type: ignore[no-untyped-def]
-                  with_haptic: bool = True) -> None:  # fmt: skip
-    events.put(m.PeriodStart(period=period, kind="task", difficulty=5, duration_s=60.0))
+                  with_haptic: bool = True, levels: tuple[int, int] = (0, 0),
+                  families_first: bool = False) -> None:  # fmt: skip
+    start = m.PeriodStart(period=period, kind="task", difficulty=5, duration_s=60.0,
+                          level_min=levels[0], level_max=levels[1])  # fmt: skip
+    if not families_first:
+        events.put(start)
     physio.put(_fv("physio", PHYSIO_NAMES, [1.0] * 20, "period", period))
     if with_haptic:
         haptic.put(_fv("haptic", HAPTIC_NAMES, [0.5] * 8, "period", period))
@@ -56,6 +60,8 @@ async def _period(events, physio, haptic, trials, *, period: int, ce: float,  # 
     agg[0], agg[1] = ce, 1.0
     trials.put(m.TrialParameters(trial=-1, period=period, t_start_ns=T0, t_end_ns=T0 + 1,
                                  success=False, names=list(PERIOD_NAMES), values=agg))  # fmt: skip
+    if families_first:  # they overtook the PeriodStart (other keys, other routes)
+        events.put(start)
     events.put(m.PeriodEnd(period=period, kind="task", difficulty=5))
 
 
@@ -109,6 +115,21 @@ async def test_estimator_classifies_commands_learns_and_says_unknown(
         settings = reply[0].message.settings
         assert settings["classified"] == "2" and settings["unknown"] == "1"
         assert settings["learned"] == "1"  # the answer of period 2
+        assert settings["levels"] == "1..7"  # the settings', until a session says otherwise
+
+        # the bridge announces the session's levels 1..5: commands are bound by them
+        commands = bus.subscribe(k.command_difficulty(), m.DifficultyCommand)  # (a new one:
+        # take_pending ended the last; declared before the events, so routed before them)
+        await _period(events, physio, haptic, trials, period=4, ce=0.95, levels=(1, 5))
+        assert (await states.next(5)).difficulty_delta == 1
+        assert (await commands.next(5)).level == 5  # 5 + 1, within the session's 1..5
+        reply = await bus.query(k.control("state_estimator"), m.ControlReply, timeout=3)
+        assert reply[0].message.settings["levels"] == "1..5"
+
+        # families that arrive before their period's start are kept for it
+        await _period(events, physio, haptic, trials, period=5, ce=0.05, families_first=True)
+        st = await states.next(5)
+        assert (st.period, st.label) == (5, "too_hard"), st.reason
     finally:
         stop.set()
         assert await asyncio.wait_for(runner, 10) == 0

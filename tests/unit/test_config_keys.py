@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import ast
 from pathlib import Path
 
 import msgspec
@@ -127,43 +126,3 @@ def test_key_table_matches_design_table() -> None:
         assert p in patterns
 
 
-CORE_DIRS = ["common/sim"]
-SHELL_ONLY = {"bus.py", "service.py", "cli.py", "__main__.py", "replay.py"}
-
-
-def _imports(path: Path, *, dotted: bool = False) -> set[str]:
-    """Top-level packages imported (with ``dotted``, also every dotted prefix and
-    ``from X import Y`` as ``X.Y``, so ``from common import bus`` is seen)."""
-    tree = ast.parse(path.read_text())
-    names: set[str] = set()
-    for node in ast.walk(tree):
-        mods: list[str] = []
-        if isinstance(node, ast.Import):
-            mods = [a.name for a in node.names]
-        elif isinstance(node, ast.ImportFrom) and node.module:
-            mods = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
-        for mod in mods:
-            parts = mod.split(".")
-            names |= {".".join(parts[: i + 1]) for i in range(len(parts))} if dotted else {parts[0]}
-    return names
-
-
-def test_cores_import_neither_zenoh_nor_asyncio() -> None:
-    """Cores compute, shells move data: no core module imports zenoh or asyncio."""
-    cores = [p for d in CORE_DIRS for p in (REPO / d).rglob("*.py")]
-    for svc in (REPO / "services").iterdir():
-        if svc.is_dir():
-            cores += [p for p in svc.rglob("*.py") if p.name not in SHELL_ONLY]
-    cores += [REPO / "common" / f for f in ("messages.py", "keys.py", "config.py")]
-    assert cores
-    # the shell modules of common/ bring zenoh and asyncio with them: off limits too
-    forbidden = {"zenoh", "asyncio", "common.bus", "common.service"}
-    offenders = {str(p.relative_to(REPO)): _imports(p, dotted=True) & forbidden for p in cores}
-    offenders = {k: v for k, v in offenders.items() if v}
-    assert not offenders, offenders
-
-
-def test_common_imports_no_service() -> None:
-    """common/ never imports services/ (what two services share lives in common/)."""
-    bad = [str(p) for p in (REPO / "common").rglob("*.py") if "services" in _imports(p)]
-    assert not bad

@@ -494,16 +494,20 @@ MARGIN = 25.0  # λ = 0 is this many steps per episode worse (measured: ~50)
 def test_published_mountain_car_result(dynamics: str) -> None:
     """Sutton & Barto Figure 12.10: Sarsa(λ), replacing traces, 8 tilings of 8×8, ε = 0,
     α·8 = 1: steps per episode over the first 50 episodes ≈ 180–190 at λ = 0.9 (10 runs
-    here, 100 in the book); one-step Sarsa (λ = 0) is clearly worse."""
+    here, 4 on gymnasium's env, 100 in the book); one-step Sarsa (λ = 0) is clearly worse."""
+
+    # gymnasium's env steps ~4x slower; its dynamics equal ours bit for bit (the test
+    # above), so 4 runs on it check the same figure as 10 runs here
+    seeds = SEEDS if dynamics == "ours" else SEEDS[:4]
 
     def figure(lam: float) -> np.ndarray:
         env = (lambda s: _Gym(s)) if dynamics == "gymnasium" else (lambda s: None)
-        return np.array([np.mean(mountain_car_run(lam, 1.0, FIRST, s, env=env(s))) for s in SEEDS])
+        return np.array([np.mean(mountain_car_run(lam, 1.0, FIRST, s, env=env(s))) for s in seeds])
 
     lam9, lam0 = figure(0.9), figure(0.0)
     print(
         f"{dynamics}: λ=0.9 {lam9.mean():.1f} ± {lam9.std(ddof=1):.1f}, "
-        f"λ=0 {lam0.mean():.1f} ± {lam0.std(ddof=1):.1f} (mean ± SD over {len(SEEDS)} runs)"
+        f"λ=0 {lam0.mean():.1f} ± {lam0.std(ddof=1):.1f} (mean ± SD over {len(seeds)} runs)"
     )
     assert 165.0 <= lam9.mean() <= 215.0
     assert lam0.mean() >= lam9.mean() + MARGIN
