@@ -1,10 +1,11 @@
 """The acquisition shell: a biosignal amplifier onto ``raw/physio``, features onto
 ``features/physio``.
 
-It owns no algorithm: the device (simulated or a file) yields chunks against its
-own target clock; each chunk is published and fed to the pure feature extractor;
-windows are cut for the rest baseline and each task period (boundaries from
-``game/events``) and over a sliding window. The simulated amplifier expresses the
+It owns no algorithm: the device (simulated, a CSV file, an LSL inlet or a
+recording) yields chunks against its own target clock (the station's); each chunk
+is published and fed to the pure feature extractor; windows are cut for the rest
+baseline and each task period (boundaries from ``game/events``) and over a sliding
+window. The simulated amplifier expresses the
 virtual subject on ``sim/subject``.
 """
 

@@ -10,7 +10,7 @@ person, and the real feature cores
 :class:`~services.haptics.trials.TrialAssembler`,
 :func:`~services.haptics.variables.haptic_features`). Both offline workflows that
 need the loop's measurements use it: ``mimics simulate-dataset``
-(:func:`services.state_estimator.dataset.simulate_subject`) and ``mimics
+(:func:`services.offline.simulate_dataset.simulate_subject`) and ``mimics
 evaluate-loop`` (:mod:`services.offline.evaluate_loop`). What the
 controller does between periods is theirs; the station only plays periods.
 

@@ -5,7 +5,7 @@ unchanged, FIFO, nothing dropped locally) and go to :class:`McapRecorder`; a
 periodic task closes the chunk when traffic stops, so that a killed recorder loses
 at most its last ``flush_interval_s`` (plus one tick). A write failure is never
 carried on from: it is logged as critical and the service exits with code 1,
-leaving a file that :func:`services.recorder.mcap_reader.repair` can salvage.
+leaving a file that :func:`services.recorder.repair.repair` can salvage.
 """
 
 from __future__ import annotations

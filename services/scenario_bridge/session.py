@@ -14,7 +14,7 @@ own: the arbiter (``arbitration.py``) owns that, so one set of safety rules
 applies whoever the controller is.
 
 The protocol's own controller (``protocol`` mode, as in the data-collection
-protocol of ``services/state_estimator/dataset.py``): after an answer, the
+protocol of ``services/offline/simulate_dataset.py``): after an answer, the
 proposed next level (:attr:`~ExperimentSession.proposed_level_`) is 1 or 2 levels
 (equally likely) in the answered direction, clipped to the game's levels. There is
 no "stay": a "same" answer picks the direction at random (50/50) so that the
@@ -31,7 +31,8 @@ session restored from :meth:`~ExperimentSession.snapshot` continues exactly as t
 original would have.
 
 Times are seconds on the shell's clock (one clock for the whole session, e.g. the
-bridge's monotonic clock: a game that reconnects does not reset it). When
+station's monotonic clock of :mod:`common.clock`: a game that reconnects does not
+reset it). When
 ``step`` is called late, the transitions it missed are all returned at once,
 stamped with the times they were due, so the timeline does not depend on how
 often ``step`` runs.

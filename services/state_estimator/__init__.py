@@ -11,7 +11,11 @@ Modules (pure cores unless said otherwise):
   ``max(0, 2·acc − 1)``.
 - ``variables.py``: the 33 variables of a period (5 performance, 20
   psychophysiological relative to rest, 8 haptic) and the five input groups.
-- ``dataset.py``: datasets (npz, no pickle) and ``simulate-dataset``.
+- ``dataset.py``: datasets (npz, no pickle) and the rows of recorded sessions
+  (simulated datasets: :mod:`services.offline.simulate_dataset`).
+- ``verdict.py``: the hold-or-step rule of the ``ada`` controller.
+- ``methods.py``: method names to estimators, npz models; ``settings.py``: the
+  service's settings and the packaged model, without the shell.
 - ``evaluate.py``: leave-one-subject-out evaluation and the study's tables.
 - ``service.py``: the online shell.
 """

@@ -77,7 +77,7 @@ def _is_number(text: str) -> bool:
 
 
 class CsvFileDevice(ClockedDevice):
-    """Replays the columns of a CSV file in real time (``info.source == "file"``).
+    """Replays the columns of a CSV file on its clock, the station's (``info.source == "file"``).
 
     Parameters
     ----------
