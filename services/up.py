@@ -176,43 +176,61 @@ async def _up(config: StationConfig, args: argparse.Namespace, duration: float |
     observers, producers, files = plan(config, args)
     everyone = observers + producers
     alive: set[str] = set()
-    code = 0
     health: asyncio.Task[None] | None = None
     try:
         watch = bus.watch_alive(config.keys().health_all())
-        for c in observers:
-            await _start(c)
-        await _wait_alive(watch, observers, config, alive, stop)
-        if not stop.is_set():
-            for c in producers:
-                await _start(c)
-            await _wait_alive(watch, everyone, config, alive, stop)
+        await _start_in_order(watch, observers, producers, config, alive, stop)
         started = [c for c in everyone if c.waiter is not None]
         if not stop.is_set():
             names = ", ".join(c.name for c in started) or "nothing"
             say(f"running: {names}" + (f" for {duration:g} s" if duration else "; Ctrl-C stops"))
         health = asyncio.create_task(_report_health(watch, alive))
-        waiters = {c.waiter: c for c in started}
-        stopper = asyncio.create_task(stop.wait())
-        # the duration is in station seconds (a scaled clock runs it faster)
-        wall_s = config.station_clock().real_s(duration) if duration else 1e9
-        timer = asyncio.create_task(asyncio.sleep(wall_s))
-        done, _ = await asyncio.wait(
-            {stopper, timer, *waiters}, return_when=asyncio.FIRST_COMPLETED
-        )
-        for t in done:
-            if t in waiters:
-                c = waiters[t]
-                c.exited_early = True
-                say(f"{c.name} exited on its own with code {t.result()}: stopping the station")
-        stopper.cancel()
-        timer.cancel()
+        await _run_until(started, stop, config.station_clock().real_s(duration or 0.0) or None)
     finally:
         if health is not None:
             health.cancel()
         await _stop(producers)
         await _stop(observers)
         await bus.close()
+    return _summary(everyone, files)
+
+
+async def _start_in_order(
+    watch: AliveWatch,
+    observers: list[Child],
+    producers: list[Child],
+    config: StationConfig,
+    alive: set[str],
+    stop: asyncio.Event,
+) -> None:
+    """The recorder and monitor first (alive before anything publishes), then the rest."""
+    for c in observers:
+        await _start(c)
+    await _wait_alive(watch, observers, config, alive, stop)
+    if not stop.is_set():
+        for c in producers:
+            await _start(c)
+        await _wait_alive(watch, observers + producers, config, alive, stop)
+
+
+async def _run_until(started: list[Child], stop: asyncio.Event, wall_s: float | None) -> None:
+    """Until a stop, the duration (in wall seconds: the station's, scaled), or a child's exit."""
+    waiters = {c.waiter: c for c in started}
+    stopper = asyncio.create_task(stop.wait())
+    timer = asyncio.create_task(asyncio.sleep(wall_s if wall_s else 1e9))
+    done, _ = await asyncio.wait({stopper, timer, *waiters}, return_when=asyncio.FIRST_COMPLETED)
+    for t in done:
+        if t in waiters:
+            c = waiters[t]
+            c.exited_early = True
+            say(f"{c.name} exited on its own with code {t.result()}: stopping the station")
+    stopper.cancel()
+    timer.cancel()
+
+
+def _summary(everyone: list[Child], files: dict[str, str]) -> int:
+    """Say how every child ended and where the files are; the exit code of `up`."""
+    code = 0
     for c in everyone:
         # a child we stopped may end by its KeyboardInterrupt path (130) if the signal
         # came before its handlers were installed: that is still a clean stop

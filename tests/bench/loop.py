@@ -93,6 +93,8 @@ def service_sets(controller: str, n_periods: int, period_s: float) -> dict[str, 
             f"{b}.n_periods={n_periods}", f"{b}.period_s={period_s}",
             f"{b}.answer_timeout_s={ANSWER_TIMEOUT_S}", f"{b}.deadline_s={DEADLINE_S}",
             f"{b}.seed=1", f"{b}.start_level=5",
+            # the session starts once the services of this run are alive
+            f"{b}.wait_for={list(SERVICES[controller][1:])}".replace("'", '"'),
         ],
         "state_estimator": [
             f'service.state_estimator.controller="{"ada" if controller == "ada" else "none"}"',
