@@ -19,10 +19,12 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	$(BIN)/mimics up --duration $(DURATION) --short-protocol
 
-## test: lint, then unit, conformance and integration tests
+## test: lint, then unit, conformance and integration tests: two workers for everything
+## but the shared end-to-end station, which then runs alone (at 4x it needs the cores)
 test: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 2 -m "not station"
+	$(BIN)/python -m pytest -q -m station
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

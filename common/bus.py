@@ -836,15 +836,24 @@ class Bus:
 
 
 class AliveWatch:
-    """Liveliness changes on a key expression as ``(key, alive)`` pairs."""
+    """Liveliness changes on a key expression as ``(key, alive)`` pairs.
+
+    Only changes: a token declared while the subscriber is being set up can come both
+    from the history and live (seen on a loaded machine); the repeat is not reported.
+    """
 
     def __init__(self, bus: Bus, key_expr: str) -> None:
         self._inbox: _Inbox[tuple[str, bool]] = _Inbox(bus.loop, None)
         self._pending: collections.deque[tuple[str, bool]] = collections.deque()
         inbox = self._inbox
+        state: dict[str, bool] = {}  # on the binding's one callback thread only
 
         def on_sample(sample: zenoh.Sample) -> None:
-            inbox.push((str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
+            key, alive = str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT
+            if state.get(key) is alive:
+                return
+            state[key] = alive
+            inbox.push((key, alive))
 
         self._sub = bus.session.liveliness().declare_subscriber(
             key_expr, zenoh.handlers.Callback(on_sample), history=True
