@@ -24,7 +24,7 @@ run: $(STAMP)
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q -n 2 -m "not station"
-	$(BIN)/python -m pytest -q -m station
+	$(BIN)/python -m pytest -q -m station tests/integration
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
