@@ -28,6 +28,7 @@ import contextlib
 import logging
 import math
 import secrets
+import time
 from typing import Annotated, Any, Literal
 
 import msgspec
@@ -70,8 +71,9 @@ class BridgeSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw
     deadline_s: Annotated[float, msgspec.Meta(gt=0)] = 20.0
     seed: int = 0
     # after the welcome, the session's first period waits for these services to be alive
-    # (None: the station's up.services but this one and sim_game), at most start_timeout_s,
-    # so that none misses the start of the rest baseline
+    # (None: the station's up.services but this one and sim_game), at most start_timeout_s
+    # (wall seconds: process start-up does not scale with the clock), so that none misses
+    # the start of the rest baseline
     wait_for: tuple[str, ...] | None = None
     start_timeout_s: Annotated[float, msgspec.Meta(gt=0, le=120)] = 20.0
     # after a task period's end, wait at most this long for its balls still in play
@@ -334,13 +336,14 @@ class ScenarioBridge(Service):
         s: BridgeSettings = self.settings
         wanted = self._listeners()
         keys = {self.keys.health(n) for n in wanted}
-        deadline = self.clock.monotonic() + s.start_timeout_s
+        # wall seconds, not the station's: starting processes is the machine's pace
+        deadline = time.monotonic() + s.start_timeout_s
         missing = sorted(wanted)
         while True:
             alive = set(await self.bus.alive(self.keys.health_all(), timeout=0.5))
             missing = sorted(k.rsplit("/", 1)[-1] for k in keys - alive)
-            left = deadline - self.clock.monotonic()
-            if not missing and await self.events.wait_matched(max(0.05, self.clock.real_s(left))):
+            left = deadline - time.monotonic()
+            if not missing and await self.events.wait_matched(max(0.05, left)):
                 break
             if left <= 0:
                 log.warning(
@@ -349,7 +352,7 @@ class ScenarioBridge(Service):
                     s.start_timeout_s,
                 )
                 break
-            await asyncio.sleep(self.clock.real_s(min(0.1, left)))
+            await asyncio.sleep(min(0.1, left))
         self.t0 = self.clock.monotonic()
         log.info("scenario bridge: session %s starts (%s listening)", self.session_id,
                  ", ".join(sorted(wanted)) or "game/events")  # fmt: skip

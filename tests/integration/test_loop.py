@@ -124,6 +124,7 @@ def test_the_station_ran_the_session_and_stopped_cleanly(run: Run) -> None:
     """The game ended the session; every service (monitor, recorder last) exited 0; the
     recording is finished and holds every key of the loop."""
     assert run.returncode == 0, run.stderr[-3000:]
+    assert "starting without" not in run.stderr  # the session waited for every service
     assert "session" in run.stderr and "ended" in run.stderr
     codes = {"recorder": 0, "monitor": 0, "scenario_bridge": 0, "acquisition": 0, "haptics": 0,
              "state_estimator": 0, "rl_agent": 0, "sim_game": 0}  # fmt: skip
