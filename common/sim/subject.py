@@ -184,6 +184,21 @@ class SubjectParams(msgspec.Struct, frozen=True, kw_only=True):
     answer_noise : float
         Probability in [0, 1] that a preference answer is random; also softens
         the others.
+    band : float
+        Half-width of this person's optimal-challenge band, reference levels (1).
+    hr_gain, hrv_gain, eda_gain, resp_gain, temp_gain : float
+        How strongly each signal responds to arousal and effort: 1 a typical
+        responder, 0 a non-responder (flat), negative an inverted response.
+    eda_habituation_per_min : float
+        The skin-conductance response fades as ``exp(-rate * task minutes)``.
+    answer_bias : float
+        Reference levels the person's answers are shifted by: > 0 says "easier"
+        before the band's upper edge (and "harder" only well below it).
+    perf_shift : float
+        Reference levels the performance curves are shifted by: > 0 catches and
+        places as if the task were that much harder than it feels.
+    model : str
+        The member of the family of models it was drawn from (:mod:`common.sim.family`).
     """
 
     subject: str
@@ -202,6 +217,18 @@ class SubjectParams(msgspec.Struct, frozen=True, kw_only=True):
     fatigue_rate_per_min: float
     learning_rate_per_min: float
     answer_noise: float
+    # -- structure: how this person's band, signals and answers work (common.sim.family);
+    # the defaults are the reference model, bit for bit
+    band: float = BAND
+    hr_gain: float = 1.0
+    hrv_gain: float = 1.0
+    eda_gain: float = 1.0
+    eda_habituation_per_min: float = 0.0
+    resp_gain: float = 1.0
+    temp_gain: float = 1.0
+    answer_bias: float = 0.0
+    perf_shift: float = 0.0
+    model: str = "reference"
 
     def __post_init__(self) -> None:
         check_levels(self.levels)
@@ -217,6 +244,12 @@ class SubjectParams(msgspec.Struct, frozen=True, kw_only=True):
         _check_finite("fatigue_rate_per_min", self.fatigue_rate_per_min, 0.0, 10.0)
         _check_finite("learning_rate_per_min", self.learning_rate_per_min, 0.0, 10.0)
         _check_finite("answer_noise", self.answer_noise, 0.0, 1.0)
+        _check_finite("band", self.band, 0.1, 5.0)
+        for name in ("hr_gain", "hrv_gain", "eda_gain", "resp_gain", "temp_gain"):
+            _check_finite(name, getattr(self, name), -5.0, 5.0)
+        _check_finite("eda_habituation_per_min", self.eda_habituation_per_min, 0.0, 5.0)
+        _check_finite("answer_bias", self.answer_bias, -5.0, 5.0)
+        _check_finite("perf_shift", self.perf_shift, -5.0, 5.0)
 
     @classmethod
     def sample(
@@ -308,6 +341,7 @@ class SubjectState:
     skin_temp_c: float = 33.0
     challenge_sum: float = 0.0
     challenge_weight: float = 0.0
+    task_s: float = 0.0  # time spent playing (not resting), for habituation
 
 
 class VirtualSubject:
@@ -428,6 +462,15 @@ class VirtualSubject:
         return self.state.difficulty - self.capability
 
     @property
+    def band_levels(self) -> float:
+        """This person's optimal-challenge half-band, in the game's levels."""
+        return self.params.band * self.unit
+
+    def in_band(self, challenge: float) -> bool:
+        """Whether a challenge (levels) lies in this person's optimal-challenge band."""
+        return bool(abs(challenge) <= self.band_levels)
+
+    @property
     def recent_challenge(self) -> float:
         """Challenge averaged over recent task time (tau 60 s); the current one if none yet."""
         s = self.state
@@ -438,14 +481,14 @@ class VirtualSubject:
     @property
     def p_catch(self) -> float:
         """Probability of catching a ball now, in [0, 1]."""
-        x = self.challenge / self.unit
+        x = self.challenge / self.unit + self.params.perf_shift
         f = (1.0 - 0.15 * self.params.impairment) * (1.0 - 0.2 * self.state.fatigue)
         return 0.98 * f * _sig(-(x - 1.5) / 0.8)
 
     @property
     def p_place(self) -> float:
         """Probability of placing a caught ball on target now, in [0, 1]."""
-        x = self.challenge / self.unit
+        x = self.challenge / self.unit + self.params.perf_shift
         f = (1.0 - 0.3 * self.params.impairment) * (1.0 - 0.25 * self.state.fatigue)
         return 0.97 * f * _sig(-(x - 1.0) / 0.8)
 
@@ -455,11 +498,12 @@ class VirtualSubject:
         An ordered logit around the band (temperature ``0.25 + answer_noise``),
         mixed with a uniform lapse of probability ``answer_noise``.
         """
-        x = self.recent_challenge / self.unit
+        x = self.recent_challenge / self.unit + self.params.answer_bias
         noise = self.params.answer_noise
         temp = 0.25 + noise
-        p_easier = _sig((x - BAND) / temp)
-        p_harder = _sig((-x - BAND) / temp)
+        band = self.params.band
+        p_easier = _sig((x - band) / temp)
+        p_harder = _sig((-x - band) / temp)
         p_same = max(0.0, 1.0 - p_easier - p_harder)
         total = p_easier + p_harder + p_same
         lapse = noise / 3.0
@@ -563,8 +607,11 @@ class VirtualSubject:
             s.skill += p.learning_rate_per_min / 60.0 * u * learn * s.effort * room * dt
 
         a = s.arousal - AROUSAL_REST
-        s.skin_temp_c = _relax(s.skin_temp_c, p.rest_skin_temp_c - 1.5 * a, dt, TAU_SKIN_TEMP_S)
+        target_temp = p.rest_skin_temp_c - p.temp_gain * (1.5 * a)
+        s.skin_temp_c = _relax(s.skin_temp_c, target_temp, dt, TAU_SKIN_TEMP_S)
         s.sim_time_s += dt
+        if not s.resting:
+            s.task_s += dt
 
     def _fluctuation(self, sd: float, dt: float, tau: float) -> float:
         # Ornstein-Uhlenbeck increment with stationary sd `sd` around the target.
@@ -585,6 +632,10 @@ class VirtualSubject:
         a = s.arousal - AROUSAL_REST
         a_pos = max(a, 0.0)
         e, f = s.effort, s.fatigue
+        g_hr, g_hrv, g_resp = p.hr_gain, p.hrv_gain, p.resp_gain
+        g_eda = p.eda_gain
+        if p.eda_habituation_per_min:
+            g_eda *= math.exp(-p.eda_habituation_per_min * s.task_s / 60.0)
         return SubjectLatent(
             seq=seq,
             t_ns=t_ns,
@@ -599,14 +650,17 @@ class VirtualSubject:
             fatigue=f,
             p_catch=self.p_catch,
             p_place=self.p_place,
-            heart_rate_bpm=p.rest_hr_bpm + 28.0 * a + 6.0 * e + 5.0 * f,
-            hrv_scale=p.rest_hrv_scale * math.exp(-1.2 * a_pos - 0.3 * e),
-            lf_hf_ratio=p.rest_lf_hf * math.exp(1.2 * a + 0.3 * e),
-            scl_us=p.rest_scl_us * math.exp(0.9 * a),
-            scr_rate_per_min=2.0 * math.exp(2.6 * a),
-            scr_amplitude_us=0.15 * math.sqrt(p.rest_scl_us / 6.0) * (1.0 + 2.0 * a_pos),
-            resp_rate_bpm=p.rest_resp_bpm + 6.0 * a + 5.0 * e,
-            resp_depth=1.0 + 0.5 * e + 0.2 * a,
+            # each product `g * (...)` is the reference value exactly when g == 1
+            heart_rate_bpm=p.rest_hr_bpm + g_hr * (28.0 * a) + g_hr * (6.0 * e) + 5.0 * f,
+            hrv_scale=p.rest_hrv_scale * math.exp(g_hrv * (-1.2 * a_pos - 0.3 * e)),
+            lf_hf_ratio=p.rest_lf_hf * math.exp(g_hrv * (1.2 * a + 0.3 * e)),
+            scl_us=p.rest_scl_us * math.exp(g_eda * (0.9 * a)),
+            scr_rate_per_min=2.0 * math.exp(g_eda * (2.6 * a)),
+            scr_amplitude_us=0.15
+            * math.sqrt(p.rest_scl_us / 6.0)
+            * (1.0 + g_eda * (2.0 * a_pos)),
+            resp_rate_bpm=p.rest_resp_bpm + g_resp * (6.0 * a) + g_resp * (5.0 * e),
+            resp_depth=1.0 + g_resp * (0.5 * e) + g_resp * (0.2 * a),
             skin_temp_c=s.skin_temp_c,
             impairment=p.impairment,
             sim_time_s=s.sim_time_s,

@@ -92,12 +92,13 @@ class PeriodMeasurement:
     placed: int = 0  # placed successfully
     physio: Any = None  # FeatureVector (window "period" or "rest"); None unmeasured
     haptic: Any = None  # FeatureVector of the robot's rows; None at rest or unmeasured
-    unit: float = 1.0  # the subject's level unit: the band is |challenge| <= BAND unit
+    unit: float = 1.0  # the subject's level unit
+    band: float = BAND  # the subject's half-band, levels: in band is |challenge| <= band
 
     @property
     def in_band(self) -> bool:
-        """The period's mean challenge lies in the optimal-challenge band."""
-        return bool(abs(self.challenge) <= BAND * self.unit)
+        """The period's mean challenge lies in the person's optimal-challenge band."""
+        return bool(abs(self.challenge) <= self.band)
 
     def performance(self) -> Any:
         """The period's :class:`~services.state_estimator.variables.Performance`."""
@@ -218,7 +219,7 @@ class SimStation:
         frames: list[Any] = []
         blocks: list[np.ndarray] = []
         ch_sum, inb, n = 0.0, 0, 0
-        limit = BAND * subject.unit
+        limit = subject.band_levels
         for _ in range(round(duration_s / self.dt)):
             if measure:
                 lat = subject.latent()
@@ -256,6 +257,7 @@ class SimStation:
             caught=caught,
             placed=placed,
             unit=subject.unit,
+            band=subject.band_levels,
         )
         if measure:
             self._features(m, blocks)

@@ -54,7 +54,7 @@ def pretrain_agent(
     and a summary: sessions, decisions, the in-band share over the first and the last
     fifth of the sessions, and the mean reward of each.
     """
-    from common.sim.subject import BAND, SubjectParams
+    from common.sim.subject import SubjectParams
 
     for name, v in (("sessions", sessions), ("subjects", subjects)):
         if isinstance(v, bool) or not isinstance(v, int) or v < 0 or (name == "subjects" and v < 1):
@@ -80,7 +80,7 @@ def pretrain_agent(
         inb, rew = [], []
         while not done:
             obs, reward, _, done, info = env.step(int(action))
-            inb.append(abs(info["challenge"]) <= BAND * env.subject.unit)  # type: ignore[union-attr]
+            inb.append(env.subject.in_band(info["challenge"]))  # type: ignore[union-attr]
             rew.append(float(reward))
             action = agent.step(reward, obs, done=done)
         in_band.append(inb)
