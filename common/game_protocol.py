@@ -19,6 +19,7 @@ from typing import Annotated, Any, Literal
 import msgspec
 
 __all__ = [
+    "ANSWER_OPTIONS",
     "BRIDGE_FRAMES",
     "GAME_FRAMES",
     "PROTOCOL_VERSION",
@@ -39,6 +40,7 @@ __all__ = [
     "SetDifficulty",
     "StartPeriod",
     "Welcome",
+    "check_answer_options",
     "decode_bridge",
     "decode_game",
     "encode",
@@ -49,6 +51,29 @@ PROTOCOL_VERSION = 1
 
 Seconds = Annotated[float, msgspec.Meta(ge=0)]
 Level = Annotated[int, msgspec.Meta(ge=0, le=1000)]
+
+Preference = Literal["harder", "same", "easier"]
+#: Every answer the question may offer; a session offers all three unless its settings
+#: leave out "same" (the data-collection protocol asked only "harder or easier?").
+ANSWER_OPTIONS: tuple[Preference, Preference, Preference] = ("harder", "same", "easier")
+
+
+def check_answer_options(options: object, name: str = "options") -> tuple[str, ...]:
+    """``options`` as a tuple, or a ValueError naming ``name``.
+
+    A question always offers "harder" and "easier" (without them the answer says
+    nothing about the direction); "same" is the only one that may be left out.
+    """
+    if isinstance(options, str) or not isinstance(options, tuple | list):
+        raise ValueError(f"{name} must be a list of answers, got {options!r}")
+    unknown = [o for o in options if o not in ANSWER_OPTIONS]
+    if unknown:
+        raise ValueError(f"{name}: {unknown!r} not among {list(ANSWER_OPTIONS)}")
+    if len(set(options)) != len(options):
+        raise ValueError(f"{name} must not repeat an answer, got {list(options)!r}")
+    if "harder" not in options or "easier" not in options:
+        raise ValueError(f"{name} must contain 'harder' and 'easier', got {list(options)!r}")
+    return tuple(options)
 
 
 class _Frame(msgspec.Struct, tag_field="type", forbid_unknown_fields=True, kw_only=True):
@@ -138,10 +163,35 @@ class EndPeriod(_Frame, tag="end_period"):
     period: int
 
 
-class AskPreference(_Frame, tag="ask_preference"):
-    """Ask the subject: should it be harder or easier? Answered by :class:`Answer`."""
+# what the schema can say of the options; the check itself is check_answer_options
+_Options = Annotated[
+    list[Preference],
+    msgspec.Meta(
+        min_length=2,
+        max_length=3,
+        extra_json_schema={
+            "uniqueItems": True,
+            "allOf": [{"contains": {"const": "harder"}}, {"contains": {"const": "easier"}}],
+        },
+    ),
+]
+
+
+# omit_defaults: without options the frame is exactly the one games knew before the field
+class AskPreference(_Frame, tag="ask_preference", omit_defaults=True):
+    """Ask the subject: should it be harder or easier? Answered by :class:`Answer`.
+
+    ``options`` are the answers the game may offer: "harder" and "easier", and
+    "same" unless left out; null or absent means all three. An :class:`Answer`
+    outside them is refused (``error`` ``invalid``).
+    """
 
     period: int
+    options: _Options | None = None
+
+    def __post_init__(self) -> None:
+        if self.options is not None:
+            check_answer_options(self.options)
 
 
 class SetAssistance(_Frame, tag="set_assistance"):

@@ -17,8 +17,10 @@ Publishes ``game/events`` (``PeriodStart``/``PeriodEnd``, ``Spawn``/``Catch``/
 One game at a time; a second connection gets an ``error`` frame and is closed. A game
 that disconnects can reconnect with its session id (``hello.session``) and the session
 resumes where it is (its clock kept running). A malformed or unknown frame gets an
-``error`` frame back and the connection stays open. The active controller switches
-at run time: ``control/scenario_bridge`` with ``controller = protocol|ada|rl|manual|fixed``.
+``error`` frame back and the connection stays open, and so does an answer the question
+does not offer (``answer_options``; counted in ``answers_refused``). The active
+controller switches at run time: ``control/scenario_bridge`` with
+``controller = protocol|ada|rl|manual|fixed``.
 """
 
 from __future__ import annotations
@@ -41,6 +43,7 @@ from common.config import StationConfig
 from common.service import Input, Output, Service
 from services.scenario_bridge.arbitration import Arbiter, ArbitrationSettings, Decision
 from services.scenario_bridge.session import (
+    AnswerRefused,
     AskAction,
     EndPeriodAction,
     EndSessionAction,
@@ -80,6 +83,13 @@ class BridgeSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw
     # (rolling or carried) before publishing its performance
     close_grace_s: Annotated[float, msgspec.Meta(ge=0, le=30)] = 5.0
     end_when_done: bool = False  # stop the service (exit 0) when the session has ended
+    # the answers the question offers: the data-collection protocol asked only "harder or
+    # easier?"; sent as AskPreference.options only when "same" is left out, so a game that
+    # predates the field sees the frame it knows
+    answer_options: tuple[p.Preference, ...] = p.ANSWER_OPTIONS
+
+    def __post_init__(self) -> None:
+        p.check_answer_options(self.answer_options, "answer_options")
 
 
 class ScenarioBridge(Service):
@@ -111,6 +121,7 @@ class ScenarioBridge(Service):
         self.frames_in = self.frames_bad = self.decisions = 0
         self.undelivered = 0  # frames due while no game was connected
         self.hello_refused = 0  # hellos without the running session's id
+        self.answers_refused = 0  # answers the question does not offer
         self._counts: dict[int, dict[str, int]] = {}  # per task period: balls/caught/placed
         self._ball_period: dict[int, int] = {}  # the period each ball was spawned in
         self._in_play: dict[int, int] = {}  # balls spawned, not yet missed or placed
@@ -197,7 +208,14 @@ class ScenarioBridge(Service):
             self._resolved(frame.ball)
         elif isinstance(frame, p.Answer):
             t = self._now()
-            if self.session.on_answer(frame.period, frame.answer, t):
+            try:
+                accepted = self.session.on_answer(frame.period, frame.answer, t)
+            except AnswerRefused as exc:
+                # not published and the question stays open: the subject may still answer
+                self.answers_refused += 1
+                await self._refuse("invalid", str(exc), data)
+                return
+            if accepted:
                 self.events.put(m.PreferenceAnswer(period=frame.period, answer=frame.answer))
                 proposed = self.session.proposed_level_
                 if proposed is not None and self.arbiter is not None:
@@ -289,6 +307,7 @@ class ScenarioBridge(Service):
                 levels=levels,
                 start_level=start,
                 seed=s.seed,
+                answer_options=s.answer_options,
             )
         )
         self.arbiter = Arbiter(
@@ -393,7 +412,8 @@ class ScenarioBridge(Service):
                 p.StartPeriod(period=sp.period, kind=sp.kind, duration_s=left, level=sp.level)
             )
         elif session.phase_ == "asking":
-            await self._send(p.AskPreference(period=session.period_))  # the question is open
+            # the question is open: asked again, with its options
+            await self._send(_ask(session.period_, session.ask_options))
         elif self.done:
             await self._send(p.EndSession(reason=self._end_reason))
         log.info(
@@ -507,7 +527,7 @@ class ScenarioBridge(Service):
                 self._apply(self.arbiter.period_ended(action.period, action.t_s))
             self._running = None
         elif isinstance(action, AskAction):
-            await self._send(p.AskPreference(period=action.period))
+            await self._send(_ask(action.period, action.options))
         elif isinstance(action, EndSessionAction):
             for period in list(self._closing):
                 self._close(period)
@@ -628,6 +648,7 @@ class ScenarioBridge(Service):
             "frames_refused": str(self.frames_bad),
             "frames_undelivered": str(self.undelivered),
             "hello_refused": str(self.hello_refused),
+            "answers_refused": str(self.answers_refused),
         }
         if self.session is not None:
             out.update(
@@ -659,6 +680,14 @@ class ScenarioBridge(Service):
         self.server.close()
         with contextlib.suppress(asyncio.TimeoutError):
             await asyncio.wait_for(self.server.wait_closed(), 1.0)
+
+
+def _ask(period: int, options: tuple[str, ...] | None) -> p.AskPreference:
+    """The question for ``period``; ``options`` None (all three) sends the frame as before."""
+    return p.AskPreference(
+        period=period,
+        options=None if options is None else list(options),  # type: ignore[arg-type]
+    )
 
 
 def _nan(x: float | None) -> float:

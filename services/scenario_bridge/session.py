@@ -25,6 +25,11 @@ active, so the shell does not branch on the mode. A timed-out question leaves th
 answer missing (``None`` in :attr:`~ExperimentSession.answers_`) and makes no
 proposal: the arbiter's deadline then holds the difficulty.
 
+The answers the question offers are a setting (``answer_options``): all three, or
+only "harder" and "easier" as in the data-collection protocol. An answer outside
+them is refused (:class:`AnswerRefused`) whatever the phase, because it is the
+game that is wrong, not the timing; the question stays open for a valid answer.
+
 The random draws for period ``k`` come from a generator seeded with
 ``(seed, k)``, so they depend on neither the timing nor earlier draws, and a
 session restored from :meth:`~ExperimentSession.snapshot` continues exactly as the
@@ -48,10 +53,12 @@ from typing import Any, Literal
 import numpy as np
 
 from common.ball_game import GAME_LEVELS
+from common.game_protocol import ANSWER_OPTIONS, check_answer_options
 
 __all__ = [
     "ANSWERS",
     "Action",
+    "AnswerRefused",
     "AskAction",
     "EndPeriodAction",
     "EndSessionAction",
@@ -62,6 +69,11 @@ __all__ = [
 ]
 
 ANSWERS: tuple[str, ...] = ("harder", "easier", "same")
+
+
+class AnswerRefused(ValueError):
+    """An answer the session's question does not offer (the shell answers ``invalid``)."""
+
 
 #: ``idle`` before the first step, ``rest``/``task`` during a period, ``asking`` while
 #: waiting for the preference answer, ``between`` once answered and the next period
@@ -100,7 +112,9 @@ class SessionSettings:
     """The protocol's timing and levels.
 
     ``levels`` are the game's (from its Hello). ``seed=None`` draws one at random
-    when the session is made (kept in ``seed_`` and in snapshots).
+    when the session is made (kept in ``seed_`` and in snapshots). ``answer_options``
+    are the answers the question offers: "harder" and "easier", and "same" unless
+    left out.
     """
 
     rest_s: float = 120.0
@@ -110,6 +124,7 @@ class SessionSettings:
     levels: tuple[int, int] = GAME_LEVELS
     start_level: int = 4
     seed: int | None = None
+    answer_options: tuple[str, ...] = ANSWER_OPTIONS
 
     def __post_init__(self) -> None:
         _check_number("rest_s", self.rest_s, positive=False)
@@ -127,6 +142,8 @@ class SessionSettings:
             _check_int("seed", self.seed)
             if self.seed < 0:
                 raise ValueError(f"seed must be >= 0, got {self.seed}")
+        options = check_answer_options(self.answer_options, "answer_options")
+        object.__setattr__(self, "answer_options", options)
 
 
 # -- actions: what the shell must do (frames to the game, events on the bus) ----------
@@ -153,6 +170,7 @@ class EndPeriodAction:
 class AskAction:
     period: int
     t_s: float = 0.0
+    options: tuple[str, ...] | None = None  # None: all three (ExperimentSession.ask_options)
 
 
 @dataclass(frozen=True, slots=True)
@@ -205,7 +223,7 @@ class ExperimentSession:
             elif self.phase_ == "task" and t_s >= self._t_mark + s.period_s:
                 t_end = self._t_mark + s.period_s
                 actions.append(EndPeriodAction(self.period_, "task", self.level_, t_end))
-                actions.append(AskAction(self.period_, t_end))
+                actions.append(AskAction(self.period_, t_end, self.ask_options))
                 self.phase_ = "asking"
                 self.proposed_level_ = None
                 self._t_mark = t_end
@@ -218,15 +236,29 @@ class ExperimentSession:
             else:
                 return actions
 
+    @property
+    def ask_options(self) -> tuple[str, ...] | None:
+        """The options to send with the question; None when all three are offered, so a
+        game that predates ``AskPreference.options`` gets the frame it knows."""
+        options = self.settings.answer_options
+        return None if set(options) == set(ANSWER_OPTIONS) else options
+
     def on_answer(self, period: int, answer: str, t_s: float) -> bool:
         """Take the answer for ``period``; ``False`` (ignored) unless it is the one awaited.
 
         A late answer (after the timeout), a second answer, or one for another
         period is ignored rather than refused: the game may resend after a
-        reconnect, and that must not break the session.
+        reconnect, and that must not break the session. An answer the question
+        does not offer raises :class:`AnswerRefused` and changes nothing, so the
+        question stays open.
         """
         if answer not in ANSWERS:
             raise ValueError(f"answer must be one of {ANSWERS}, got {answer!r}")
+        offered = self.settings.answer_options
+        if answer not in offered:
+            raise AnswerRefused(
+                f"answer {answer!r} is not offered: the options are {', '.join(offered)}"
+            )
         _check_number("t_s", t_s, positive=False)
         if self.phase_ != "asking" or period != self.period_:
             return False
@@ -283,6 +315,7 @@ class ExperimentSession:
         """The whole state as a plain (JSON-able) dict, for :meth:`restore`."""
         settings = asdict(self.settings)
         settings["levels"] = list(self.settings.levels)
+        settings["answer_options"] = list(self.settings.answer_options)
         return {
             "version": _SNAPSHOT_VERSION,
             "settings": settings,
@@ -306,6 +339,8 @@ class ExperimentSession:
             theirs = dict(snapshot["settings"])
             ours = asdict(self.settings)
             theirs["levels"] = tuple(theirs["levels"])
+            # a snapshot from before the setting offered all three
+            theirs["answer_options"] = tuple(theirs.get("answer_options", ANSWER_OPTIONS))
             theirs.pop("seed")
             our_seed = ours.pop("seed")
             if theirs != ours:
@@ -317,7 +352,7 @@ class ExperimentSession:
             if phase not in ("idle", "rest", "task", "asking", "between", "done"):
                 raise ValueError(f"unknown phase {phase!r}")
             answers = list(snapshot["answers"])
-            if any(a is not None and a not in ANSWERS for a in answers):
+            if any(a is not None and a not in self.settings.answer_options for a in answers):
                 raise ValueError(f"invalid answers {answers!r}")
             period, level = int(snapshot["period"]), int(snapshot["level"])
             proposed = snapshot["proposed_level"]

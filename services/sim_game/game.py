@@ -2,7 +2,8 @@
 
 :class:`SimGame` is what a real game does between the WebSocket frames: balls roll
 toward the player, the player catches them (or not) and places them in a basket
-(or not), and answers "should it be harder or easier?". The player is a
+(or not), and answers "should it be harder or easier?" (or "same", when the
+question offers it; without, :func:`binary_answer`). The player is a
 :class:`~common.sim.subject.VirtualSubject`, so its catching and placing follow its
 skill, the difficulty and its fatigue (``p_catch``, ``p_place``), and its answers
 follow how challenged it has felt over the last minute (``VirtualSubject.answer``).
@@ -45,7 +46,8 @@ from __future__ import annotations
 import heapq
 import logging
 import math
-from typing import Any
+from collections.abc import Mapping
+from typing import Any, Literal
 
 import numpy as np
 
@@ -68,7 +70,7 @@ from common.game_protocol import (
 from common.messages import SubjectLatent
 from common.sim.subject import SubjectParams, VirtualSubject, check_levels
 
-__all__ = ["GAME_NAME", "SimGame"]
+__all__ = ["GAME_NAME", "SimGame", "binary_answer"]
 
 log = logging.getLogger("mimics.sim_game")
 
@@ -80,6 +82,23 @@ REACTION_S = 0.35  # median reaction time of a rested, unimpaired player
 STEP_S = 0.1  # the virtual subject's integration step
 
 GameFrame = BallSpawned | BallCaught | BallPlaced | BallMissed | Answer
+
+
+def binary_answer(
+    probs: Mapping[str, float], rng: np.random.Generator
+) -> Literal["harder", "easier"]:
+    """The answer to a question without "same", from the answer probabilities ``probs``.
+
+    "harder" with ``p_h / (p_h + p_e)``, else "easier": the probabilities conditioned on
+    not "same", what re-drawing until not "same" gives and what
+    ``services/offline/simulate_dataset.py`` draws for its datasets, from one uniform of
+    ``rng``.
+    """
+    p_h, p_e = probs["harder"], probs["easier"]
+    u = float(rng.random())
+    if not p_h + p_e > 0.0:  # only "same" was possible: no direction to prefer
+        return "harder" if u < 0.5 else "easier"
+    return "harder" if u * (p_h + p_e) < p_h else "easier"
 
 
 class SimGame:
@@ -217,7 +236,8 @@ class SimGame:
             else:
                 log.warning("end_period %d, but period %d runs", frame.period, self.period)
         elif isinstance(frame, AskPreference):
-            self._push(t + self.answer_delay_s, "answer", {"period": frame.period})
+            data = {"period": frame.period, "options": frame.options}
+            self._push(t + self.answer_delay_s, "answer", data)
             out.extend(self.step(t_s))  # a zero delay answers now
         elif isinstance(frame, SetAssistance):
             self.assistance[frame.mode] = (frame.enabled, dict(frame.params))
@@ -328,6 +348,10 @@ class SimGame:
             self._resolved(t)
             return [BallPlaced(ball=data["ball"], t=t, success=ok, error_m=err)]
         if kind == "answer":
-            answer = self.subject.answer(self.rng)
+            options = data["options"]
+            if options is None or "same" in options:
+                answer = self.subject.answer(self.rng)  # as before the options: same draws
+            else:
+                answer = binary_answer(self.subject.answer_probabilities(), self.rng)
             return [Answer(period=data["period"], answer=answer)]
         raise AssertionError(kind)

@@ -261,3 +261,60 @@ async def test_the_session_starts_once_the_station_listens(
     finally:
         stop.set()
         assert await asyncio.wait_for(runner, 10) == 0
+
+
+async def test_a_question_without_same(bus: Bus, station: StationConfig) -> None:
+    """answer_options = ["harder", "easier"]: the question carries them, a "same" is refused
+    (``invalid``, counted, not published) and the question stays open, also across a
+    reconnect, until a valid answer is taken and published."""
+    config = msgspec.structs.replace(station, service={"scenario_bridge": {
+        "port": 0, "wait_for": [], "rest_s": 0, "n_periods": 1, "period_s": 0.5,
+        "answer_timeout_s": 6.0, "deadline_s": 8.0, "seed": 1,
+        "answer_options": ["harder", "easier"]}})  # fmt: skip
+    k = config.keys()
+    events = bus.subscribe(k.game_events(), m.GameEvent)
+    watch = bus.watch_alive(k.health("scenario_bridge"))
+    stop = asyncio.Event()
+    runner = asyncio.create_task(
+        run_service(ScenarioBridge, config, stop=stop, install_signals=False)
+    )
+    try:
+        assert (await watch.next(15))[1] is True
+
+        async def control() -> dict[str, str]:
+            r = await bus.query(k.control("scenario_bridge"), m.ControlReply, timeout=3,
+                                payload=m.ControlRequest())  # fmt: skip
+            return r[0].message.settings
+
+        url = f"ws://127.0.0.1:{(await control())['port']}"
+        async with connect(url) as ws:
+            await ws.send(p.encode(p.Hello(game="test", protocol=1, levels=(1, 7))))
+            welcome = await _recv(ws, p.Welcome)
+            ask = await _recv(ws, p.AskPreference)
+            assert (ask.period, ask.options) == (1, ["harder", "easier"])
+            same = p.encode(p.Answer(period=1, answer="same"))
+            await ws.send(same)
+            err = await _recv(ws, p.Error)
+            assert err.code == "invalid" and err.frame == same
+            assert "'same' is not offered" in err.message and "harder, easier" in err.message
+        got = await control()
+        assert (got["answers_refused"], got["frames_refused"], got["phase"]) == ("1", "1", "asking")
+        # the game drops and resumes: the open question comes again, with its options
+        async with connect(url) as ws:
+            await ws.send(p.encode(p.Hello(game="test", protocol=1, levels=(1, 7),
+                                           session=welcome.session)))  # fmt: skip
+            assert (await _recv(ws, p.Welcome)).resumed
+            again = await _recv(ws, p.AskPreference)
+            assert (again.period, again.options) == (1, ["harder", "easier"])
+            await ws.send(p.encode(p.Answer(period=1, answer="harder")))
+            # the first answer on the bus is the valid one: the refused "same" never went out
+            answer = await _event(events, m.PreferenceAnswer)
+            assert (answer.period, answer.answer) == (1, "harder")
+            applied = await _event(events, m.DifficultyApplied)
+            assert applied.source == "protocol" and applied.level - applied.previous in (1, 2)
+            assert (await _recv(ws, p.EndSession, timeout=10)).reason == "completed"
+        got = await control()
+        assert got["answers_refused"] == "1" and got["phase"] == "done"
+    finally:
+        stop.set()
+        assert await asyncio.wait_for(runner, 10) == 0

@@ -155,6 +155,36 @@ async def test_malformed_frames_from_the_bridge_are_logged_and_survived(
     assert any(isinstance(f, Answer) and f.period == 2 for f in got)
 
 
+async def test_a_question_without_same_gets_harder_or_easier() -> None:
+    """``ask_preference`` with ``options = ["harder", "easier"]`` over the wire: the player,
+    at the level where it would most often say "same", answers only harder or easier."""
+    levels = range(1, 8)
+    probe = SimGame(seed=0)
+    p_same = []
+    for lv in levels:
+        probe.on_frame(Welcome(protocol=1, session="probe", level=lv), 0.0)
+        p_same.append(probe.subject.answer_probabilities()["same"])
+    level = levels[p_same.index(max(p_same))]
+    assert max(p_same) > 0.3  # with "same" offered, the player would often choose it
+    answers: list[Answer] = []
+
+    async def handler(ws: ServerConnection) -> None:
+        await recv(ws)
+        await ws.send(encode(Welcome(protocol=1, session="S3", level=level)))
+        for k in range(1, 13):
+            await ws.send(encode(AskPreference(period=k, options=["harder", "easier"])))
+            answers.append(await recv_until(ws, Answer, []))
+        await ws.send(encode(EndSession(reason="done")))
+        with contextlib.suppress(Exception):
+            await asyncio.wait_for(ws.wait_closed(), 2)
+
+    async with bridge(handler) as url:
+        client = client_for(url)
+        assert await asyncio.wait_for(client.run(), 10) == "done"
+    assert [a.period for a in answers] == list(range(1, 13)) and client.bad_frames == 0
+    assert {a.answer for a in answers} <= {"harder", "easier"}
+
+
 async def test_a_version_refusal_ends_the_client() -> None:
     async def handler(ws: ServerConnection) -> None:
         await recv(ws)

@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 
 import pytest
 
+from common.config import ConfigError, load
 from services.scenario_bridge.arbitration import Arbiter, ArbitrationSettings, Decision
+from services.scenario_bridge.service import BridgeSettings
 from services.scenario_bridge.session import (
+    AnswerRefused,
     AskAction,
     EndPeriodAction,
     EndSessionAction,
@@ -244,6 +248,109 @@ def test_stop_closes_the_period() -> None:
         EndSessionAction("operator", 12.0),
     ]
     assert s.phase_ == "done" and s.step(100.0) == [] and s.stop("again", 13.0) == []
+
+
+# -- the question's options -----------------------------------------------------------
+
+BINARY = SessionSettings(
+    rest_s=0, n_periods=2, period_s=20, answer_timeout_s=5, seed=1,
+    answer_options=("harder", "easier"),
+)  # fmt: skip
+
+
+def test_binary_question_refuses_same_and_stays_open() -> None:
+    s = ExperimentSession(BINARY)
+    s.step(0.0)
+    ask = s.step(20.0)[-1]
+    assert ask == AskAction(1, 20.0, ("harder", "easier"))  # the options go with the question
+    refused = "'same' is not offered: the options are harder, easier"
+    with pytest.raises(AnswerRefused, match=refused):
+        s.on_answer(1, "same", 21.0)
+    # nothing moved: still asking, no answer recorded, no proposal, no timeout restarted
+    assert (s.phase_, s.answers_, s.proposed_level_) == ("asking", [], None)
+    assert s.step(24.5) == []
+    assert s.on_answer(1, "harder", 24.5)  # a valid answer before the timeout is taken
+    assert s.answers_ == ["harder"] and s.proposed_level_ in (5, 6)
+    # refused whatever the phase: the game offered what the question does not
+    with pytest.raises(AnswerRefused):
+        s.on_answer(1, "same", 24.5)
+    assert isinstance(AnswerRefused("x"), ValueError)
+
+
+def test_binary_question_times_out_like_any_other() -> None:
+    s = ExperimentSession(BINARY)
+    s.step(0.0)
+    s.step(20.0)
+    with pytest.raises(AnswerRefused):
+        s.on_answer(1, "same", 21.0)
+    assert s.step(25.0) == [StartPeriodAction(2, "task", 20.0, 4, 25.0)]
+    assert s.answers_ == [None]
+
+
+@pytest.mark.parametrize(
+    "options", [("harder", "same", "easier"), ("easier", "harder", "same")]
+)  # fmt: skip
+def test_all_three_options_ask_as_before(options: tuple[str, ...]) -> None:
+    s = ExperimentSession(
+        SessionSettings(rest_s=0, n_periods=1, period_s=5, answer_options=options)
+    )
+    assert s.ask_options is None
+    s.step(0.0)
+    assert s.step(5.0)[-1] == AskAction(1, 5.0)  # no options: the frame an old game knows
+    assert s.on_answer(1, "same", 6.0)
+
+
+def test_answer_options_are_checked() -> None:
+    assert SessionSettings(answer_options=["easier", "harder"]).answer_options == (  # type: ignore[arg-type]
+        "easier", "harder")  # fmt: skip
+    for bad, why in (
+        (("harder",), "must contain 'harder' and 'easier'"),
+        (("same", "easier"), "must contain 'harder' and 'easier'"),
+        (("harder", "easier", "harder"), "must not repeat"),
+        (("harder", "easier", "maybe"), "not among"),
+        ("harder", "must be a list"),
+    ):
+        with pytest.raises(ValueError, match=f"answer_options.*{why}"):
+            SessionSettings(answer_options=bad)  # type: ignore[arg-type]
+
+
+def test_snapshot_keeps_the_options() -> None:
+    s = ExperimentSession(BINARY)
+    s.step(0.0)
+    s.step(20.0)
+    snap = json.loads(json.dumps(s.snapshot()))
+    assert snap["settings"]["answer_options"] == ["harder", "easier"]
+    resumed = ExperimentSession(BINARY)
+    resumed.restore(snap)
+    assert resumed.ask_options == ("harder", "easier") and resumed.phase_ == "asking"
+    with pytest.raises(AnswerRefused):
+        resumed.on_answer(1, "same", 21.0)
+    with pytest.raises(ValueError, match="settings"):  # another question, another session
+        three = dataclasses.replace(BINARY, answer_options=("harder", "same", "easier"))
+        ExperimentSession(three).restore(snap)
+    # a snapshot from before the setting offered all three
+    old = ExperimentSession(SHORT).snapshot()
+    del old["settings"]["answer_options"]
+    fresh = ExperimentSession(SHORT)
+    fresh.restore(old)
+    assert fresh.settings.answer_options == ("harder", "same", "easier")
+
+
+def test_bridge_setting_answer_options() -> None:
+    def section(value: str) -> BridgeSettings:
+        config = load(None, [f"service.scenario_bridge.answer_options={value}"])
+        return config.section("scenario_bridge", BridgeSettings)
+
+    assert BridgeSettings().answer_options == ("harder", "same", "easier")
+    assert section('["harder", "easier"]').answer_options == ("harder", "easier")
+    for value, why in (
+        ('["harder", "same"]', "answer_options must contain 'harder' and 'easier'"),
+        ('["harder", "easier", "easier"]', "answer_options must not repeat"),
+        ('["harder", "easier", "maybe"]', r"answer_options\[2\]: invalid enum value 'maybe'"),
+    ):
+        with pytest.raises(ConfigError, match=f"service.scenario_bridge.*{why}") as exc:
+            section(value)
+        assert "\n" not in str(exc.value)  # one line
 
 
 # -- arbitration --------------------------------------------------------------------
