@@ -86,5 +86,63 @@ def add_evaluate_loop_arguments(parser: argparse.ArgumentParser) -> argparse.Arg
         default=200,
         help="DifficultyEnv sessions to pre-train rl on (other subjects; 0 = none; 200)",
     )
+    parser.add_argument(
+        "--models",
+        type=_models,
+        default=("reference",),
+        help="members of the family of simulated people (common/sim/family.py), "
+        "comma-separated, or held-out, training, all (default reference)",
+    )
+    parser.add_argument(
+        "--start-levels",
+        type=_levels,
+        default=(4,),
+        help="comma-separated start levels; fixed holds each (default 4)",
+    )
+    parser.add_argument(
+        "--answers",
+        choices=("ternary", "binary"),
+        default="ternary",
+        help="harder/same/easier, or the study's harder/easier (default ternary)",
+    )
+    parser.add_argument(
+        "--no-haptics", action="store_true", help="no robot: the estimator has no haptic family"
+    )
+    parser.add_argument(
+        "--family",
+        action="store_true",
+        help="the held-out models from start levels 2, 4, 6 with binary answers "
+        "(overrides --models, --start-levels, --answers)",
+    )
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
     return parser
+
+
+def _models(text: str) -> tuple[str, ...]:
+    from common.sim.family import HELD_OUT_MODELS, MODELS, TRAINING_MODELS
+
+    groups = {"held-out": HELD_OUT_MODELS, "training": TRAINING_MODELS, "all": tuple(MODELS)}
+    items = [x.strip() for x in text.split(",") if x.strip()]
+    out: list[str] = []
+    for x in items:
+        if x in groups:
+            out += groups[x]
+        elif x in MODELS:
+            out.append(x)
+        else:
+            raise argparse.ArgumentTypeError(
+                f"unknown model {x!r}; known: {', '.join(MODELS)}, or held-out, training, all"
+            )
+    if not out:
+        raise argparse.ArgumentTypeError("give at least one model")
+    return tuple(dict.fromkeys(out))
+
+
+def _levels(text: str) -> tuple[int, ...]:
+    try:
+        out = tuple(int(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated levels, got {text!r}") from None
+    if not out:
+        raise argparse.ArgumentTypeError("give at least one start level")
+    return out

@@ -138,6 +138,10 @@ _PRETRAIN_SUBJECTS = 20
 RL_TASK = "preference"  # the RL service's default task
 
 Progress = Callable[[int, int, str, float], None]
+#: the start levels of ``--family``: across the range
+FAMILY_STARTS: tuple[int, ...] = (2, 4, 6)
+#: the answer options a session offers: the bridge's default, or the study's protocol
+ANSWER_OPTIONS: dict[str, list[str] | None] = {"ternary": None, "binary": ["harder", "easier"]}
 
 
 @dataclass(frozen=True)
@@ -155,8 +159,27 @@ class LoopConfig:
     robot_rate: float = 200.0
     amp_rate: float = 256.0
     step_s: float = 0.125
+    models: tuple[str, ...] = ("reference",)  # members of common.sim.family
+    start_levels: tuple[int, ...] = (START_LEVEL,)
+    answers: str = "ternary"  # "binary": the study's harder/easier, never "same"
+    haptics: bool = True  # False: no robot, so no haptic family
 
     def __post_init__(self) -> None:
+        from common.sim.family import MODELS
+
+        bad_models = [m for m in self.models if m not in MODELS]
+        if bad_models or not self.models:
+            raise ValueError(f"models must be among {', '.join(MODELS)}, got {self.models}")
+        object.__setattr__(self, "models", tuple(dict.fromkeys(self.models)))
+        lo, hi = GAME_LEVELS
+        starts = tuple(dict.fromkeys(self.start_levels))
+        if not starts or any(isinstance(k, bool) or not isinstance(k, int) for k in starts):
+            raise ValueError(f"start_levels must be integers, got {self.start_levels}")
+        if any(not lo <= k <= hi for k in starts):
+            raise ValueError(f"start_levels must lie in {lo}..{hi}, got {self.start_levels}")
+        object.__setattr__(self, "start_levels", starts)
+        if self.answers not in ANSWER_OPTIONS:
+            raise ValueError(f"answers must be one of {', '.join(ANSWER_OPTIONS)}")
         pops = []
         for p in self.populations:
             if p not in POPULATION_ALIASES:
@@ -193,18 +216,27 @@ class LoopConfig:
 # ---------------------------------------------------------------------- seeds, subject
 
 
-def _seeds(seed: int, population: str, index: int) -> list[np.random.SeedSequence]:
+def _seeds(
+    seed: int, population: str, index: int, model: str = "reference"
+) -> list[np.random.SeedSequence]:
+    from common.sim.family import MODELS
+
     pop_id = POPULATIONS.index(population)
-    return np.random.SeedSequence(int(seed), spawn_key=(pop_id, int(index))).spawn(5)
+    # the reference model keeps the keys it always had: its people are the same people
+    key: tuple[int, ...] = (pop_id, int(index))
+    if model != "reference":
+        key = (*key, 1 + list(MODELS).index(model))
+    return np.random.SeedSequence(int(seed), spawn_key=key).spawn(5)
 
 
-def _subject_params(population: str, seed: int, index: int) -> Any:
-    from common.sim.subject import SubjectParams
+def _subject_params(population: str, seed: int, index: int, model: str = "reference") -> Any:
+    from common.sim.family import sample_person
 
-    ss = _seeds(seed, population, index)[0]
-    name = f"{short_name(population)}-{seed}-{index:03d}"
-    return SubjectParams.sample(
-        population, seed=int(ss.generate_state(1)[0]), levels=GAME_LEVELS, subject=name
+    ss = _seeds(seed, population, index, model)[0]
+    tag = "" if model == "reference" else f"{model}-"
+    name = f"{short_name(population)}-{tag}{seed}-{index:03d}"
+    return sample_person(
+        model, population, int(ss.generate_state(1)[0]), levels=GAME_LEVELS, subject=name
     )
 
 
@@ -336,13 +368,22 @@ class _Rl:
 # ---------------------------------------------------------------------- one session
 
 
-def run_session(population: str, index: int, controller: str, cfg: LoopConfig) -> dict[str, Any]:
+def run_session(
+    population: str,
+    index: int,
+    controller: str,
+    cfg: LoopConfig,
+    model: str = "reference",
+    start_level: int = START_LEVEL,
+) -> dict[str, Any]:
     """One subject, one controller: the session's levels, decisions and in-band truth."""
     t_wall = time.perf_counter()
-    run = _SessionRun(POPULATION_ALIASES[population], index, controller, cfg)
+    run = _SessionRun(POPULATION_ALIASES[population], index, controller, cfg, model, start_level)
     periods = run.play()
     out: dict[str, Any] = {
         "population": run.population,
+        "model": model,
+        "start_level": start_level,
         "subject": run.params.subject,
         "index": index,
         "controller": controller,
@@ -365,14 +406,22 @@ class _SessionRun:
     every proposal goes through an ``Arbiter`` (the module docstring).
     """
 
-    def __init__(self, population: str, index: int, controller: str, cfg: LoopConfig) -> None:
+    def __init__(
+        self,
+        population: str,
+        index: int,
+        controller: str,
+        cfg: LoopConfig,
+        model: str = "reference",
+        start_level: int = START_LEVEL,
+    ) -> None:
         from common import game_protocol as fr
         from services.offline.station import SimStation, StationSettings
         from services.sim_game.game import SimGame
 
         self.population, self.controller, self.cfg = population, controller, cfg
-        self.params = _subject_params(population, cfg.seed, index)
-        _, ss_amp, ss_robot, ss_proto, ss_table = _seeds(cfg.seed, population, index)
+        self.params = _subject_params(population, cfg.seed, index, model)
+        _, ss_amp, ss_robot, ss_proto, ss_table = _seeds(cfg.seed, population, index, model)
         # the player: the simulated game's own virtual subject (its balls, its answers)
         game = SimGame(
             GAME_LEVELS,
@@ -380,7 +429,7 @@ class _SessionRun:
             params=self.params,
             answer_delay_s=0.0,
         )
-        game.on_frame(fr.SetDifficulty(level=START_LEVEL), 0.0)
+        game.on_frame(fr.SetDifficulty(level=start_level), 0.0)
         self.capability_start = float(game.subject.capability)
         self.measured = controller in ("ada", "rl")
         self.station = SimStation(
@@ -392,12 +441,15 @@ class _SessionRun:
                 amp_rate=cfg.amp_rate,
                 step_s=cfg.step_s,
                 measure=self.measured,
+                robot=cfg.haptics,
             ),
         )
         self.ada = _Ada() if controller == "ada" else None
         self.rl = _Rl(cfg, population, cfg.seed) if controller == "rl" else None
-        self.session = _experiment_session(cfg, int(ss_proto.generate_state(1)[0] >> 1))
-        self.arbiter = _arbiter(controller)
+        self.session = _experiment_session(
+            cfg, int(ss_proto.generate_state(1)[0] >> 1), start_level
+        )
+        self.arbiter = _arbiter(controller, start_level)
         self.first_task_t: float | None = None
 
     def play(self) -> list[dict[str, Any]]:
@@ -445,7 +497,13 @@ class _SessionRun:
     def _ask(self, period: int, t: float) -> str | None:
         from common import game_protocol as fr
 
-        replies = self.station.send(fr.AskPreference(period=period))
+        options = ANSWER_OPTIONS[self.cfg.answers]
+        ask = (
+            fr.AskPreference(period=period, options=options)
+            if options
+            else fr.AskPreference(period=period)
+        )
+        replies = self.station.send(ask)
         answer = next((f.answer for f in replies if isinstance(f, fr.Answer)), None)
         if answer is not None:
             self.session.on_answer(period, answer, t)
@@ -482,7 +540,7 @@ class _SessionRun:
         return decision
 
 
-def _experiment_session(cfg: LoopConfig, seed: int) -> ExperimentSession:
+def _experiment_session(cfg: LoopConfig, seed: int, start_level: int) -> ExperimentSession:
     from services.scenario_bridge.session import ExperimentSession, SessionSettings
 
     return ExperimentSession(
@@ -491,13 +549,13 @@ def _experiment_session(cfg: LoopConfig, seed: int) -> ExperimentSession:
             n_periods=cfg.n_periods,
             period_s=float(cfg.period_s),
             levels=GAME_LEVELS,
-            start_level=START_LEVEL,
+            start_level=start_level,
             seed=seed,
         )
     )
 
 
-def _arbiter(controller: str) -> Arbiter:
+def _arbiter(controller: str, start_level: int) -> Arbiter:
     from services.scenario_bridge.arbitration import Arbiter, ArbitrationSettings
 
     return Arbiter(
@@ -506,8 +564,8 @@ def _arbiter(controller: str) -> Arbiter:
             levels=GAME_LEVELS,
             max_step=MAX_STEP,
             deadline_s=_DEADLINE_S,
-            fixed_level=START_LEVEL,
-            start_level=START_LEVEL,
+            fixed_level=start_level,  # "fixed" holds the session's start level
+            start_level=start_level,
         )
     )
 
@@ -541,7 +599,7 @@ def _period_record(
     return rec
 
 
-def _worker(task: tuple[str, int, str, LoopConfig]) -> dict[str, Any]:
+def _worker(task: tuple[str, int, str, LoopConfig, str, int]) -> dict[str, Any]:
     return run_session(*task)
 
 
@@ -550,6 +608,28 @@ def _worker(task: tuple[str, int, str, LoopConfig]) -> dict[str, Any]:
 
 def _share(values: list[bool]) -> float | None:
     return float(np.mean(values)) if values else None
+
+
+def _cell(sessions: list[dict[str, Any]]) -> dict[str, Any]:
+    """One summary cell: shares in band, time in band, moves, and the worst decile (the
+    mean from-period-3 share of the worst tenth of the sessions, at least one)."""
+    per = [r for s in sessions for r in s["periods"]]
+    late = [r for r in per if r["period"] >= FROM_PERIOD]
+    shares = sorted(
+        v for s in sessions
+        if (v := _share([r["in_band"] for r in s["periods"] if r["period"] >= FROM_PERIOD]))
+        is not None
+    )  # fmt: skip
+    worst = shares[: max(1, len(shares) // 10)] if shares else []
+    return {
+        "sessions": len(sessions),
+        "periods": len(per),
+        "in_band": _share([r["in_band"] for r in per]),
+        "in_band_from_3": _share([r["in_band"] for r in late]),
+        "worst_decile_from_3": float(np.mean(worst)) if worst else None,
+        "time_in_band": _share([r["time_in_band"] for r in per]),
+        "mean_abs_move": _share([abs(r["next_level"] - r["level"]) for r in per]),  # type: ignore[misc]
+    }
 
 
 @dataclass
@@ -566,31 +646,30 @@ class LoopResult:
         if not self.summary:
             self.summary = self._summarise()
 
+    def columns(self) -> list[tuple[str, Callable[[dict[str, Any]], bool]]]:
+        """The summary's columns: each population, each model and start level (when
+        there are several), and all; each with the sessions it holds."""
+        cfg = self.config
+        cols: list[tuple[str, Callable[[dict[str, Any]], bool]]] = [
+            (p, lambda s, p=p: s["population"] == p) for p in cfg.populations
+        ]
+        if len(cfg.models) > 1:
+            cols += [(m, lambda s, m=m: s.get("model", "reference") == m) for m in cfg.models]
+        if len(cfg.start_levels) > 1:
+            cols += [
+                (f"start {k}", lambda s, k=k: s.get("start_level", START_LEVEL) == k)
+                for k in cfg.start_levels
+            ]
+        return [*cols, ("all", lambda s: True)]
+
     def _summarise(self) -> dict[str, dict[str, dict[str, Any]]]:
         out: dict[str, dict[str, dict[str, Any]]] = {}
-        cols = [*self.config.populations, "all"]
         for c in self.config.controllers:
             out[c] = {}
-            for col in cols:
-                ss = [
-                    s
-                    for s in self.sessions
-                    if s["controller"] == c and (col == "all" or s["population"] == col)
-                ]
-                per = [r for s in ss for r in s["periods"]]
-                late = [r for r in per if r["period"] >= FROM_PERIOD]
-                out[c][col] = {
-                    "sessions": len(ss),
-                    "periods": len(per),
-                    "in_band": _share([r["in_band"] for r in per]),
-                    "in_band_from_3": _share([r["in_band"] for r in late]),
-                    "time_in_band": _share([r["time_in_band"] for r in per]),
-                    "mean_abs_move": _share(
-                        [abs(r["next_level"] - r["level"]) for r in per]  # type: ignore[misc]
-                    ),
-                }
+            for col, holds in self.columns():
+                ss = [s for s in self.sessions if s["controller"] == c and holds(s)]
+                out[c][col] = _cell(ss)
         return out
-
     def goal(self) -> dict[str, Any]:
         """PASS/MISS per adaptive controller: >= 80 % from period 3 on and >= fixed + 10 pp."""
         fixed = self.summary.get("fixed", {}).get("all", {}).get("in_band_from_3")
@@ -608,11 +687,11 @@ class LoopResult:
         return res
 
     def table(self) -> str:
-        cols = [*self.config.populations, "all"]
+        cols = [c for c, _ in self.columns()]
         heads = [short_name(c) for c in cols]
         lines = [
-            "Share of task periods in the optimal-challenge band "
-            f"(|mean challenge| <= BAND unit), overall / from period {FROM_PERIOD} on",
+            "Share of task periods in the person's optimal-challenge band "
+            f"(|mean challenge| <= their band), overall / from period {FROM_PERIOD} on",
             f"{'controller':<17}" + "".join(f"{h:>18}" for h in heads),
         ]
 
@@ -625,12 +704,20 @@ class LoopResult:
                 s = self.summary[c][col]
                 cells.append(f"{pct(s['in_band']):>5} % / {pct(s['in_band_from_3']):>3} %")
             lines.append(f"{_ROW_LABELS.get(c, c):<17}" + "".join(f"{x:>18}" for x in cells))
-        n = self.summary[self.config.controllers[0]]["all"]["sessions"]
+        worst = "  ".join(
+            f"{c} {pct(self.summary[c]['all']['worst_decile_from_3']).strip()} %"
+            for c in self.config.controllers
+        )
+        lines.append(f"worst decile of sessions, from period {FROM_PERIOD} on: {worst}")
+        cfg = self.config
+        n = self.summary[cfg.controllers[0]]["all"]["sessions"]
         lines.append(
-            f"({n} subjects per controller, {self.config.n_periods} periods of "
-            f"{self.config.period_s:g} s after {self.config.rest_s:g} s rest, seed "
-            f"{self.config.seed}; rl pre-trained on {self.config.rl_pretrain} DifficultyEnv "
-            f"sessions; {self.wall_s:.0f} s wall, {self.workers} workers)"
+            f"({n} sessions per controller: models {', '.join(cfg.models)}; start levels "
+            f"{', '.join(map(str, cfg.start_levels))}; {cfg.answers} answers; "
+            f"{'with' if cfg.haptics else 'without'} the haptic family; {cfg.n_periods} "
+            f"periods of {cfg.period_s:g} s after {cfg.rest_s:g} s rest, seed {cfg.seed}; "
+            f"rl pre-trained on {cfg.rl_pretrain} DifficultyEnv sessions; "
+            f"{self.wall_s:.0f} s wall, {self.workers} workers)"
         )
         g = self.goal()
         for c in ("ada", "rl"):
@@ -690,6 +777,10 @@ def evaluate_loop(
     workers: int | None = None,
     progress: Progress | None = None,
     rl_pretrain: int = 200,
+    models: Sequence[str] = ("reference",),
+    start_levels: Sequence[int] = (START_LEVEL,),
+    answers: str = "ternary",
+    haptics: bool = True,
 ) -> LoopResult:
     """Every seeded subject of every population under every controller (module docstring).
 
@@ -706,6 +797,10 @@ def evaluate_loop(
         period_s=float(period_s),
         seed=seed,
         rl_pretrain=rl_pretrain,
+        models=tuple(models),
+        start_levels=tuple(int(k) for k in start_levels),
+        answers=answers,
+        haptics=bool(haptics),
     )
     if workers is None:
         workers = os.cpu_count() or 1
@@ -713,9 +808,11 @@ def evaluate_loop(
         raise ValueError(f"workers must be a positive integer, got {workers!r}")
     # the expensive (measured) sessions first, so that the pool stays busy
     tasks = [
-        (pop, i, c, cfg)
+        (pop, i, c, cfg, model, start)
         for c in sorted(cfg.controllers, key=lambda c: c not in ("ada", "rl"))
         for pop in cfg.populations
+        for model in cfg.models
+        for start in cfg.start_levels
         for i in range(cfg.n_subjects)
     ]
     workers = min(workers, len(tasks))
@@ -725,7 +822,7 @@ def evaluate_loop(
     def done(res: dict[str, Any]) -> None:
         results.append(res)
         if progress is not None:
-            label = f"{res['controller']} {res['subject']}"
+            label = f"{res['controller']} {res['subject']} from {res['start_level']}"
             progress(len(results), len(tasks), label, float(res["elapsed_s"]))
 
     if workers == 1:
@@ -737,7 +834,13 @@ def evaluate_loop(
                 done(res)
     rank = {c: k for k, c in enumerate(cfg.controllers)}
     pops = {p: k for k, p in enumerate(cfg.populations)}
-    results.sort(key=lambda r: (rank[r["controller"]], pops[r["population"]], r["index"]))
+    mods = {m: k for k, m in enumerate(cfg.models)}
+    results.sort(
+        key=lambda r: (
+            rank[r["controller"]], pops[r["population"]], mods[r["model"]], r["start_level"],
+            r["index"],
+        )
+    )  # fmt: skip
     return LoopResult(cfg, results, wall_s=time.perf_counter() - t0, workers=workers)
 
 
@@ -757,6 +860,10 @@ def evaluate_loop_main(args: Sequence[str] | argparse.Namespace | None = None) -
         ns = parser.parse_args(list(sys.argv[1:] if args is None else args))
     if ns.workers is not None and ns.workers < 1:
         raise ValueError(f"--workers must be >= 1, got {ns.workers}")
+    if getattr(ns, "family", False):
+        from common.sim.family import HELD_OUT_MODELS
+
+        ns.models, ns.start_levels, ns.answers = HELD_OUT_MODELS, FAMILY_STARTS, "binary"
     t0 = time.perf_counter()
 
     def progress(done: int, total: int, label: str, elapsed: float) -> None:
@@ -778,6 +885,10 @@ def evaluate_loop_main(args: Sequence[str] | argparse.Namespace | None = None) -
         workers=ns.workers,
         progress=progress,
         rl_pretrain=getattr(ns, "rl_pretrain", 200),
+        models=ns.models,
+        start_levels=ns.start_levels,
+        answers=ns.answers,
+        haptics=not ns.no_haptics,
     )
     if getattr(ns, "json", False):
         print(res.to_json(indent=2))

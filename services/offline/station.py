@@ -36,7 +36,9 @@ robot's aggregate): balls spawned, caught, and placed successfully during the
 period. A ball still rolling at the period's end is not counted.
 
 ``measure=False`` runs the game and its player alone (no devices, no cores):
-the levels, answers and latent truth of a session in milliseconds.
+the levels, answers and latent truth of a session in milliseconds. ``robot=False``
+measures without the robot (a station with an amplifier and a game only): a task
+period then has no haptic family.
 """
 
 from __future__ import annotations
@@ -63,6 +65,7 @@ class StationSettings:
     step_s: float = 0.125
     adaptive: bool = False  # the robot's adaptive assistance mode
     measure: bool = True  # False: the game and its player only
+    robot: bool = True  # False: no robot, so no haptic family (a station without one)
 
     def __post_init__(self) -> None:
         if not self.step_s > 0:
@@ -211,7 +214,7 @@ class SimStation:
         )
         lv = game.level  # clipped to the game's levels
         measure = self.settings.measure
-        with_robot = measure and kind == "task"
+        with_robot = measure and kind == "task" and self.settings.robot
         if with_robot:
             self.robot.set_level(float(level_spec(lv, game.levels).task_level))
             self.asm.new_period(period)
@@ -302,6 +305,8 @@ class SimStation:
         )
         if m.kind == "rest":
             self.rest_features = m.physio
+            return
+        if not blocks:  # no robot: no haptic family
             return
         from services.haptics.variables import haptic_features
 
