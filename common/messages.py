@@ -280,7 +280,10 @@ class UserState(Message, kw_only=True):
     the estimator does not produce them. ``decision`` is the classifier's decision
     value (its sign picks the class), ``votes`` the weighted votes ``kᵢCᵢ`` of a
     weighted-vote fusion, one per name in ``vote_names``; ``reason`` says why a
-    state is ``unknown`` (missing families, invalid features).
+    state is ``unknown`` (missing families, invalid features). An adaptive estimator
+    says how far it has adapted to this person in this session: ``updates`` (answers
+    learnt from), ``answered`` (verdicts compared with the person's answer) and
+    ``agreement`` (the share of those that agreed; NaN before the first).
     """
 
     estimator: str
@@ -297,6 +300,9 @@ class UserState(Message, kw_only=True):
     votes: list[float] = []
     vote_names: list[str] = []
     reason: str = ""
+    updates: int = 0
+    answered: int = 0
+    agreement: float = math.nan
 
     def __post_init__(self) -> None:
         if len(self.votes) != len(self.vote_names):
@@ -413,10 +419,14 @@ class Miss(Message, kw_only=True):
 
 
 class PreferenceAnswer(Message, kw_only=True):
-    """The player's answer to "should it be harder or easier?"."""
+    """The player's answer to "should it be harder or easier?".
+
+    ``options`` are the answers the question offered (empty: all three); without
+    "same", "harder" means only "not easier", which the estimators need to know."""
 
     period: int
     answer: Literal["harder", "easier", "same"]
+    options: list[Literal["harder", "easier", "same"]] = []
 
 
 class DifficultyApplied(Message, kw_only=True):
@@ -471,6 +481,8 @@ class SubjectLatent(Message, kw_only=True):
     skin_temp_c: float
     impairment: float = 0.0
     sim_time_s: float = 0.0
+    band: float = math.nan  # the person's optimal-challenge half-band, levels (the truth)
+    model: str = ""  # the member of the family of simulated people it was drawn from
 
 
 # ---------------------------------------------------------------------------

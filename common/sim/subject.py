@@ -664,6 +664,8 @@ class VirtualSubject:
             skin_temp_c=s.skin_temp_c,
             impairment=p.impairment,
             sim_time_s=s.sim_time_s,
+            band=self.band_levels,
+            model=p.model,
         )
 
     def snapshot(self) -> SubjectState:

@@ -244,48 +244,38 @@ def _subject_params(population: str, seed: int, index: int, model: str = "refere
 
 
 class _Ada:
-    """The online estimator's verdict (``verdict``) and learning (StateEstimator._learn)."""
+    """The estimator service's ``ada`` controller (its :class:`AdaController`), no bus."""
 
-    def __init__(self) -> None:
+    def __init__(self, start_level: int, options: Sequence[str]) -> None:
+        from services.state_estimator.ada import AdaController
         from services.state_estimator.settings import DEFAULT_MODEL
-        from services.state_estimator.verdict import is_vote
 
         loaded = _packaged_model(str(DEFAULT_MODEL))
-        self.model = copy.deepcopy(loaded.estimator)
+        self.ctl = AdaController(
+            loaded.estimator, GAME_LEVELS, start=start_level, max_step=MAX_STEP
+        )
         self.names = list(loaded.variables or ())
-        self.vote = is_vote(self.model)
-        self.x: np.ndarray | None = None
-        self.learned = 0
+        self.options = tuple(options)
 
-    def decide(self, row: Any, level: int) -> tuple[int | None, float, float]:
-        """The proposed level (None: no verdict), the decision and the soft vote."""
-        from services.state_estimator.verdict import verdict
+    @property
+    def learned(self) -> int:
+        return self.ctl.updates
 
+    def decide(self, row: Any, level: int, answer: str | None) -> tuple[int, dict[str, Any]]:
+        """The proposed level and what the period's record keeps of the decision."""
         idx = [row.names.index(n) for n in self.names]
         x = row.values[idx]
         ok = row.valid[idx] & np.isfinite(x)
-        self.x = None
-        if not (ok.all() or (self.vote and ok.any())):
-            return None, math.nan, math.nan
-        try:
-            v = verdict(self.model, x, None if ok.all() else ok)
-        except ValueError:
-            return None, math.nan, math.nan
-        if not v.decided:
-            return None, v.decision, v.soft
-        self.x = np.where(ok, x, np.nan)
-        return int(min(GAME_LEVELS[1], max(GAME_LEVELS[0], level + v.delta))), v.decision, v.soft
-
-    def learn(self, answer: str | None) -> None:
-        if answer not in ("harder", "easier") or self.x is None:
-            return
-        if not hasattr(self.model, "partial_fit") or not np.isfinite(self.x).all():
-            return
-        try:
-            self.model.partial_fit(self.x[None, :], np.array([answer]))
-            self.learned += 1
-        except ValueError:
-            pass
+        v = self.ctl.classify(x, ok)
+        move = self.ctl.period(level, v, answer, np.where(ok, x, np.nan), self.options)
+        return move.level, {
+            "decision": v.decision if v is not None else math.nan,
+            "soft_decision": v.soft if v is not None else math.nan,
+            "strength": move.strength,
+            "band_mean": move.band_mean,
+            "band_sd": move.band_sd,
+            "reliability": move.reliability,
+        }
 
 
 @lru_cache(maxsize=2)
@@ -444,7 +434,8 @@ class _SessionRun:
                 robot=cfg.haptics,
             ),
         )
-        self.ada = _Ada() if controller == "ada" else None
+        options = ANSWER_OPTIONS[cfg.answers] or ("harder", "same", "easier")
+        self.ada = _Ada(start_level, options) if controller == "ada" else None
         self.rl = _Rl(cfg, population, cfg.seed) if controller == "rl" else None
         self.session = _experiment_session(
             cfg, int(ss_proto.generate_state(1)[0] >> 1), start_level
@@ -517,8 +508,7 @@ class _SessionRun:
         if self.controller == "protocol":
             return self.session.proposed_level_, extra
         if self.ada is not None and row is not None:
-            proposed, extra["decision"], extra["soft_decision"] = self.ada.decide(row, level)
-            self.ada.learn(answer)
+            proposed, extra = self.ada.decide(row, level, answer)
             return proposed, extra
         if self.rl is not None and row is not None:
             proposed = self.rl.decide(row, level, session_t, answer)

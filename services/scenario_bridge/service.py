@@ -216,7 +216,15 @@ class ScenarioBridge(Service):
                 await self._refuse("invalid", str(exc), data)
                 return
             if accepted:
-                self.events.put(m.PreferenceAnswer(period=frame.period, answer=frame.answer))
+                options = self.session.settings.answer_options
+                self.events.put(
+                    m.PreferenceAnswer(
+                        period=frame.period,
+                        answer=frame.answer,
+                        # said only when the question left "same" out
+                        options=[] if "same" in options else list(options),
+                    )
+                )
                 proposed = self.session.proposed_level_
                 if proposed is not None and self.arbiter is not None:
                     self._apply(

@@ -46,6 +46,7 @@ from common.game_protocol import (
     encode,
 )
 from common.service import Output, Service
+from common.sim.family import get_model, sample_person
 from services.sim_game.game import GAME_NAME, SimGame
 from services.sim_game.script import Script
 
@@ -273,6 +274,7 @@ class SimGameSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, k
     url: str = "ws://127.0.0.1:8765"
     seed: int = 0
     population: Literal["healthy", "subacute_stroke", "chronic_stroke"] = "healthy"
+    model: str = "reference"  # a member of the family of simulated people (common.sim.family)
     levels: tuple[int, int] = GAME_LEVELS
     rate_hz: Annotated[float, msgspec.Meta(gt=0, le=1000)] = 10.0
     rest_s: Annotated[float, msgspec.Meta(ge=0)] = 30.0
@@ -284,6 +286,7 @@ class SimGameSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, k
         lo, hi = self.levels
         if not lo < hi:
             raise ValueError(f"levels must be (lowest, highest), got {self.levels}")
+        get_model(self.model)  # an unknown model is a one-line config error
         outside = [x for x in self.schedule if not lo <= x <= hi]
         if outside:
             raise ValueError(f"schedule levels {outside} are outside levels {self.levels}")
@@ -300,7 +303,8 @@ class SimGameService(Service):
 
     async def start(self) -> None:
         s: SimGameSettings = self.settings
-        self.game = SimGame(s.levels, seed=s.seed, population=s.population)
+        params = sample_person(s.model, s.population, s.seed, levels=s.levels)
+        self.game = SimGame(s.levels, seed=s.seed, params=params)
         self.client = SimGameClient(s.url, self.game, speed=self.clock.scale)
         self.script = (
             Script(rest_s=s.rest_s, period_s=s.period_s, schedule=s.schedule)

@@ -17,9 +17,12 @@ Decision
     does for a zero decision.
 ``partial_fit``
     Present only when the base classifier has it; it forwards each sample's
-    column ``i`` to ``Cᵢ``. The weights stay those of training: re-estimating an
-    accuracy online would need the very labels whose scarcity is the reason to
-    adapt, and a weight moving with the latest samples would amplify their noise.
+    column ``i`` to ``Cᵢ``, when that value is finite: each voter learns from its
+    own variable, so a period with a family missing (no robot: no haptic
+    variables) still teaches the voters it has. The weights stay those of
+    training: re-estimating an accuracy online would need the very labels whose
+    scarcity is the reason to adapt, and a weight moving with the latest samples
+    would amplify their noise.
 """
 
 from __future__ import annotations
@@ -64,11 +67,30 @@ class WeightedVote:
 
     @available_if_base_partial_fit
     def partial_fit(self, X: np.ndarray, y: np.ndarray) -> WeightedVote:
-        """Forward column i of each sample to classifier i; the weights do not change."""
-        X = check_X(X, self.n_features_in_)
+        """Forward column i of each sample to classifier i where it is finite (NaN: that
+        voter does not learn from that sample); the weights do not change.
+
+        ``voter_updates_`` counts, per voter, the samples it has learnt from.
+        """
+        X = np.asarray(X, dtype=np.float64)
+        if X.ndim != 2 or X.shape[1] != self.n_features_in_:
+            raise ValueError(
+                f"X must be (n_samples, {self.n_features_in_}), got shape {X.shape}"
+            )
+        if np.isinf(X).any():
+            raise ValueError("X contains Inf; missing values are NaN")
+        y = np.asarray(y)
         encode_binary(y, self.classes_, len(X))  # rejects unknown labels before any update
+        ok = np.isfinite(X)
+        if not hasattr(self, "voter_updates_"):
+            self.voter_updates_ = np.zeros(self.n_features_in_, dtype=np.int64)
         for i, est in enumerate(self.estimators_):
-            est.partial_fit(X[:, i : i + 1], y)
+            rows = ok[:, i]
+            if rows.all():
+                est.partial_fit(X[:, i : i + 1], y)
+            elif rows.any():
+                est.partial_fit(X[rows, i : i + 1], y[rows])
+            self.voter_updates_[i] += int(rows.sum())
         return self
 
     def decisions(self, X: np.ndarray) -> np.ndarray:

@@ -14,16 +14,19 @@ model's variables with the loaded model:
   votes of a vote model, and ``difficulty_delta`` ±1 (0 when a vote is too close to
   call: :func:`~services.state_estimator.verdict.hold_or_step`); ``unknown`` with the reason when
   it cannot classify;
-- ``state/compact``: the few numbers the RL agent observes;
-- ``command/difficulty`` (when ``controller = "ada"``): one level harder or easier,
-  never from an ``unknown`` state.
+- ``state/compact``: the few numbers the RL agent observes, with the person's band
+  estimate (``band_mean``, ``band_sd``, ``p_in_band``);
+- ``command/difficulty`` (when ``controller = "ada"``): the next level.
 
 It classifies as soon as every family the model needs has arrived, or at the deadline
 (``deadline_s`` after ``PeriodEnd``) with what is there: a weighted-vote model votes
 with the variables that are valid; a multivariate model needs all of its variables.
-When the subject's answer for the period arrives (``PreferenceAnswer``), an adaptive
-model (KALDA, ADIM, or a vote of them) learns from it (``partial_fit``) — never from a
-period it could not classify.
+Then it waits for the person's answer to the period (``PreferenceAnswer``, at most
+``answer_wait_s``) and the session's :class:`~services.state_estimator.ada.AdaController`
+fuses verdict and answer into the person's band estimate, learns from the answer (an
+adaptive model: KALDA, ADIM, or a vote of them, each voter from its own valid
+variable) and chooses the next level. A period with neither a verdict nor an answer
+gives no command. A new session (the rest period 0) starts a new person.
 """
 
 from __future__ import annotations
@@ -40,6 +43,7 @@ import numpy as np
 from common import messages as m
 from common.config import ConfigError
 from common.service import Input, Output, Service
+from services.state_estimator.ada import AdaController
 from services.state_estimator.settings import DEFAULT_MODEL, EstimatorSettings
 from services.state_estimator.variables import (
     HAPTIC_NAMES,
@@ -49,16 +53,14 @@ from services.state_estimator.variables import (
     PeriodRow,
     period_variables,
 )
-from services.state_estimator.verdict import is_vote, verdict
+from services.state_estimator.verdict import Verdict, is_vote, verdict
 
 log = logging.getLogger("mimics.state_estimator")
 
 CLASSES = ["too_hard", "too_easy"]
-#: what the subject's answer means for the task: "harder" = it is too easy
-ANSWER_TO_STATE = {"harder": "too_easy", "easier": "too_hard"}
 COMPACT_NAMES = [
     "decision", "state", "difficulty", "caught_pct", "caught_placed_pct",
-    "d_mean_hr_bpm", "d_scl_mean_us",
+    "d_mean_hr_bpm", "d_scl_mean_us", "band_mean", "band_sd", "p_in_band",
 ]  # fmt: skip
 
 
@@ -88,9 +90,14 @@ class _Period:
     haptic: m.FeatureVector | None = None
     aggregate: m.TrialParameters | None = None  # the robot's period aggregate
     game: m.FeatureVector | None = None  # the game's performance (the bridge), preferred
-    done: bool = False
-    x: np.ndarray | None = field(default=None, repr=False)  # the classified row, for learning
-    answer: str | None = None  # an answer that came before the verdict
+    done: bool = False  # classified (or found unknown)
+    x: np.ndarray | None = field(default=None, repr=False)  # the model's row, NaN invalid
+    row: PeriodRow | None = field(default=None, repr=False)
+    verdict: Verdict | None = None
+    classified_at: float | None = None  # monotonic
+    answer: str | None = None
+    options: tuple[str, ...] = ("harder", "same", "easier")
+    decided: bool = False
 
 
 class StateEstimator(Service):
@@ -133,6 +140,8 @@ class StateEstimator(Service):
         self.periods: dict[int, _Period] = {}
         self.rest: m.FeatureVector | None = None
         self.classified = self.unknown = self.learned = 0
+        self.ada: AdaController | None = None  # this session's (this person's)
+        self.decided = 0
         log.info(
             "state estimator: %s (%s, %d variables%s) from %s, publishing %s",
             self.method,
@@ -148,6 +157,8 @@ class StateEstimator(Service):
     async def on_events(self, event: m.GameEvent) -> None:
         if isinstance(event, m.PeriodStart):
             self._follow(event)
+            if self.ada is None or (event.kind == "rest" and event.period == 0):
+                self._new_session(event)
             if event.kind == "task":
                 p = self.periods[event.period] = _Period(event.period, event.difficulty)
                 for family, msg in self.early.pop(event.period, {}).items():
@@ -160,7 +171,25 @@ class StateEstimator(Service):
                 p.ended_at = self.clock.monotonic()
                 self._try(p)
         elif isinstance(event, m.PreferenceAnswer):
-            self._learn(event.period, event.answer)
+            p = self.periods.get(event.period)
+            if p is not None and not p.decided:
+                p.answer = event.answer
+                if event.options:
+                    p.options = tuple(event.options)
+                self._maybe_decide(p)
+
+    def _new_session(self, start: m.PeriodStart) -> None:
+        """A new session is a new person: a fresh copy of the model and band estimate."""
+        s: EstimatorSettings = self.settings
+        self.ada = AdaController(
+            self.model,
+            self.levels,
+            adapt=s.adapt,
+            start=start.difficulty,
+            max_step=s.max_step,
+        )
+        self.learned = 0
+        log.info("state estimator: a new session from level %d", start.difficulty)
 
     def _follow(self, start: m.PeriodStart) -> None:
         """The running session's levels, when the bridge announces them, bound commands."""
@@ -202,12 +231,16 @@ class StateEstimator(Service):
         self._try(p)
 
     async def run(self) -> None:
-        while True:  # deadlines
+        s: EstimatorSettings = self.settings
+        while True:  # deadlines, and answers that did not come
             now = self.clock.monotonic()
             for p in list(self.periods.values()):
-                due = p.ended_at is not None and now - p.ended_at >= self.settings.deadline_s
+                due = p.ended_at is not None and now - p.ended_at >= s.deadline_s
                 if not p.done and due:
                     self._classify(p, at_deadline=True)
+                waited = p.classified_at is not None and now - p.classified_at >= s.answer_wait_s
+                if p.done and not p.decided and waited:
+                    self._decide(p)
             await asyncio.sleep(self.clock.real_s(0.2))
 
     # -- the verdict ----------------------------------------------------------------
@@ -250,7 +283,8 @@ class StateEstimator(Service):
 
     def _classify(self, p: _Period, *, at_deadline: bool) -> None:
         p.done = True
-        row = self._row(p)
+        p.classified_at = self.clock.monotonic()
+        row = p.row = self._row(p)
         idx = [row.names.index(n) for n in self.names]
         x = row.values[idx]
         ok = row.valid[idx] & np.isfinite(x)
@@ -269,9 +303,11 @@ class StateEstimator(Service):
             reason = f"model refused the row: {exc}"
         if missing:
             reason = ("missing " + ",".join(missing) + "; " + reason).rstrip("; ")
+        p.x = np.where(ok, x, np.nan)
         if v is None or not v.decided:
             reason = reason or "undecided (no variable voted)"
             self._publish_unknown(p, reason)
+            self._maybe_decide(p)  # the answer alone may still move the level
             return
         if at_deadline and missing:
             log.info(
@@ -295,25 +331,62 @@ class StateEstimator(Service):
                 votes=vote_values,
                 vote_names=list(names) if vote_values else [],
                 reason=reason,
+                **self._adapted(),
             )
         )
         self.classified += 1
-        p.x = np.where(ok, x, np.nan)
-        self._publish_compact(p, row, decision, delta)
-        if self.settings.controller == "ada":
-            lo, hi = self.levels
-            level = int(min(hi, max(lo, p.difficulty + delta)))
-            self.command.put(
-                m.DifficultyCommand(
-                    source="ada",
-                    level=level,
-                    period=p.period,
-                    reason=f"{self.estimator_name}: {label.replace('_', ' ')} ({decision:+.3g})"
-                    + ("" if delta else ", too close to call: hold"),
-                )
+        p.verdict = v
+        self._maybe_decide(p)
+
+    def _adapted(self) -> dict[str, Any]:
+        """How far this session's model has adapted to the person (for UserState)."""
+        ada = self.ada
+        if ada is None:
+            return {}
+        return {"updates": ada.updates, "answered": ada.band.compared_, "agreement": ada.agreement}
+
+    # -- the decision -------------------------------------------------------------------
+
+    def _maybe_decide(self, p: _Period) -> None:
+        """Decide once the period is classified and its answer is in (or not coming)."""
+        if p.decided or not p.done:
+            return
+        if p.answer is None and self.settings.answer_wait_s > 0:
+            return  # the run loop decides without it after answer_wait_s
+        self._decide(p)
+
+    def _decide(self, p: _Period) -> None:
+        p.decided = True
+        if self.ada is None:
+            self._new_session(m.PeriodStart(period=p.period, kind="task",
+                                            difficulty=p.difficulty, duration_s=0.0))  # fmt: skip
+        ada = self.ada
+        assert ada is not None
+        v = p.verdict
+        if v is None and p.answer is None:
+            log.info("state estimator: period %d: no verdict and no answer: no decision", p.period)
+            return
+        move = ada.period(p.difficulty, v, p.answer, p.x, p.options)
+        self.learned = ada.updates
+        self.decided += 1
+        if p.row is not None:
+            self._publish_compact(p, p.row, v, move)
+        if self.settings.controller != "ada":
+            return
+        lo, hi = self.levels
+        level = int(min(hi, max(lo, move.level)))
+        said = "no verdict" if v is None else (
+            f"{'too easy' if v.decision > 0 else 'too hard'} ({move.strength:+.2f})"
+        )  # fmt: skip
+        self.command.put(
+            m.DifficultyCommand(
+                source="ada",
+                level=level,
+                period=p.period,
+                reason=f"{self.estimator_name}: {said}, answer {p.answer or 'none'}; band "
+                f"{move.band_mean:.1f} ± {move.band_sd:.1f}, P(in band) {move.p_in_band:.2f}",
             )
-        if p.answer is not None:  # it came before the verdict
-            self._learn(p.period, p.answer)
+        )
 
     def _publish_unknown(self, p: _Period, reason: str) -> None:
         self.unknown += 1
@@ -328,33 +401,16 @@ class StateEstimator(Service):
             )
         )
 
-    def _publish_compact(self, p: _Period, row: PeriodRow, decision: float, delta: int) -> None:
+    def _publish_compact(self, p: _Period, row: PeriodRow, v: Verdict | None, move: Any) -> None:
+        decision = v.decision if v is not None else math.nan
+        delta = v.delta if v is not None else 0
         values = [
             float(decision), float(delta), float(p.difficulty),
             row["caught_pct"], row["caught_placed_pct"],
             row["d_mean_hr_bpm"], row["d_scl_mean_us"],
+            move.band_mean, move.band_sd, move.p_in_band,
         ]  # fmt: skip
         self.compact.put(m.CompactState(period=p.period, names=list(COMPACT_NAMES), values=values))
-
-    def _learn(self, period: int, answer: str) -> None:
-        p = self.periods.get(period)
-        if p is None or answer not in ANSWER_TO_STATE:
-            return
-        if not p.done:
-            p.answer = answer  # learn once the period is classified
-            return
-        p.answer = None
-        if not (self.adaptive and self.settings.adapt) or p.x is None:
-            return
-        if not np.isfinite(p.x).all():
-            return  # an incomplete row teaches nothing
-        try:
-            self.model.partial_fit(p.x[None, :], np.array([answer]))
-        except ValueError as exc:
-            log.warning("state estimator: period %d answer not learnt: %s", period, exc)
-            return
-        self.learned += 1
-        log.info("state estimator: learnt period %d (%s)", period, answer)
 
     def control_get(self) -> dict[str, str]:
         return {
@@ -364,4 +420,20 @@ class StateEstimator(Service):
             "unknown": str(self.unknown),
             "learned": str(self.learned),
             "levels": f"{self.levels[0]}..{self.levels[1]}",  # the session's, once announced
+            **self._session_figures(),
+        }
+
+    def _session_figures(self) -> dict[str, str]:
+        ada = self.ada
+        if ada is None:
+            return {}
+        agreement = ada.agreement
+        return {
+            "updates": str(ada.updates),
+            "voter_updates": str(ada.voter_updates),
+            "answered": str(ada.band.compared_),
+            "agreement": "-" if math.isnan(agreement) else f"{agreement:.2f}",
+            "reliability": f"{ada.band.reliability_:.2f}",
+            "band": f"{ada.band.mean_:.2f} ± {ada.band.sd_:.2f}",
+            "decided": str(self.decided),
         }

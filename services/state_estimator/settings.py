@@ -29,6 +29,10 @@ class EstimatorSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True,
     deadline_s: Annotated[float, msgspec.Meta(gt=0, le=120)] = 10.0
     controller: Literal["ada", "none"] = "ada"
     levels: tuple[int, int] = GAME_LEVELS  # the range commands are clipped to: the game's
+    # after a period's verdict, wait this long for the person's answer to fuse it with;
+    # then decide without it
+    answer_wait_s: Annotated[float, msgspec.Meta(ge=0, le=60)] = 8.0
+    max_step: Annotated[int, msgspec.Meta(ge=1, le=5)] = 2  # the bridge's rule
 
     def __post_init__(self) -> None:
         lo, hi = self.levels

@@ -49,7 +49,8 @@ def is_vote(model: Any) -> bool:
 @dataclass(frozen=True)
 class Verdict:
     """``decision`` D (> 0: too easy), ``votes`` kᵢCᵢ (empty for a multivariate model),
-    the soft vote and ``confidence = min(1, |soft|/Σkᵢ)`` (NaN multivariate), the step."""
+    the soft vote and ``confidence = min(1, |soft|/Σkᵢ)`` over the voters that can vote
+    (NaN multivariate), the step."""
 
     decision: float
     votes: np.ndarray
@@ -72,7 +73,10 @@ def verdict(model: Any, x: np.ndarray, valid: np.ndarray | None = None) -> Verdi
         d = float(np.ravel(model.decision_function(x[None, :]))[0])
         delta = hold_or_step(d, math.nan) if math.isfinite(d) and d != 0.0 else 0
         return Verdict(d, np.zeros(0), math.nan, math.nan, delta)
-    total = float(np.sum(np.abs(model.weights_)))
+    # the weights of the voters that can vote: a missing family neither votes nor
+    # counts towards "too close to call"
+    k = np.abs(model.weights_)
+    total = float(np.sum(k if valid is None else k[np.asarray(valid, dtype=bool)]))
     vote = weighted_decision(model, x, valid)
     d = vote.decision
     delta = hold_or_step(d, total, soft=vote.soft) if math.isfinite(d) and d != 0.0 else 0

@@ -65,15 +65,97 @@ async def _period(events, physio, haptic, trials, *, period: int, ce: float,  # 
     events.put(m.PeriodEnd(period=period, kind="task", difficulty=5))
 
 
-async def test_estimator_classifies_commands_learns_and_says_unknown(
+async def test_estimator_classifies_fuses_the_answer_learns_and_says_unknown(
     bus: Bus, station: StationConfig, tmp_path
 ) -> None:  # type: ignore[no-untyped-def]
+    """Verdict, then the person's answer: ada fuses both into the band estimate and
+    commands once both are in; the model learns from the answer; UserState and control
+    report the updates and the agreement; unknown without an answer commands nothing."""
     path = _model(tmp_path, "kalda", vote=False)
     config = msgspec.structs.replace(station, service={"state_estimator": {
-        "model_path": str(path), "deadline_s": 2.5, "estimator": "kalda"}})  # fmt: skip
+        "model_path": str(path), "deadline_s": 2.5, "estimator": "kalda",
+        "answer_wait_s": 2.0}})  # fmt: skip
     k = config.keys()
     states = bus.subscribe(k.state("kalda"), m.UserState)
     compact = bus.subscribe(k.state_compact(), m.CompactState)
+    commands = bus.subscribe(k.command_difficulty(), m.DifficultyCommand)
+    watch = bus.watch_alive(k.health("state_estimator"))
+    stop = asyncio.Event()
+    runner = asyncio.create_task(
+        run_service(StateEstimator, config, stop=stop, install_signals=False)
+    )
+
+    async def control() -> dict[str, str]:
+        reply = await bus.query(k.control("state_estimator"), m.ControlReply, timeout=3)
+        return reply[0].message.settings
+
+    try:
+        assert (await watch.next(15))[1] is True
+        events = bus.publisher(k.game_events(), m.GameEvent, congestion="block")
+        physio = bus.publisher(k.features("physio"), m.FeatureVector, congestion="block")
+        haptic = bus.publisher(k.features("haptic"), m.FeatureVector, congestion="block")
+        trials = bus.publisher(k.haptics_trial(), m.TrialParameters, congestion="block")
+        for pub in (events, physio, haptic, trials):
+            assert await pub.wait_matched(5)
+        physio.put(_fv("physio", PHYSIO_NAMES, [0.0] * 20, "rest", 0))
+
+        # caught a lot, and the person says "harder": both readings say the band is above 5
+        await _period(events, physio, haptic, trials, period=1, ce=0.95)
+        st = await states.next(5)
+        assert (st.period, st.label, st.difficulty_delta) == (1, "too_easy", 1)
+        assert st.decision > 0 and st.classes == ["too_hard", "too_easy"]
+        assert (st.updates, st.answered) == (0, 0) and math.isnan(st.agreement)
+        events.put(m.PreferenceAnswer(period=1, answer="harder"))
+        cmd = await commands.next(5)
+        assert (cmd.source, cmd.period) == ("ada", 1) and 6 <= cmd.level <= 7, cmd
+        assert "answer harder" in cmd.reason and "band" in cmd.reason
+        cs = await compact.next(5)
+        assert cs.period == 1 and cs.values[cs.names.index("caught_pct")] == 95.0
+        assert cs.values[cs.names.index("band_mean")] > 5.0
+
+        # caught little, "easier": the band is around 5 after both periods, not above it
+        await _period(events, physio, haptic, trials, period=2, ce=0.05)
+        st = await states.next(5)
+        assert (st.label, st.difficulty_delta) == ("too_hard", -1)
+        assert (st.updates, st.answered, st.agreement) == (1, 1, 1.0)  # period 1 learnt, agreed
+        events.put(m.PreferenceAnswer(period=2, answer="easier"))
+        assert (await commands.next(5)).level <= 5
+
+        # no haptic family: a multivariate model cannot classify; no answer either: no command
+        await _period(events, physio, haptic, trials, period=3, ce=0.9, with_haptic=False)
+        st = await states.next(5)  # after the 2.5 s deadline (a margin for a busy machine)
+        assert st.label == "unknown" and "missing haptic" in st.reason
+
+        # the bridge announces the session's levels 1..5: commands are bound by them
+        await _period(events, physio, haptic, trials, period=4, ce=0.95, levels=(1, 5))
+        assert (await states.next(5)).difficulty_delta == 1
+        events.put(m.PreferenceAnswer(period=4, answer="harder"))
+        cmd = await commands.next(8)
+        assert (cmd.period, cmd.level) == (4, 5), cmd  # none came for period 3
+        settings = await control()
+        assert settings["classified"] == "3" and settings["unknown"] == "1"
+        assert settings["learned"] == settings["updates"] == "3"  # periods 1, 2 and 4
+        assert settings["agreement"] == "1.00" and settings["answered"] == "3"
+        assert settings["levels"] == "1..5"
+
+        # families that arrive before their period's start are kept for it
+        await _period(events, physio, haptic, trials, period=5, ce=0.05, families_first=True)
+        st = await states.next(5)
+        assert (st.period, st.label) == (5, "too_hard"), st.reason
+    finally:
+        stop.set()
+        assert await asyncio.wait_for(runner, 10) == 0
+
+
+async def test_a_vote_learns_from_the_variables_a_period_has(
+    bus: Bus, station: StationConfig, tmp_path
+) -> None:  # type: ignore[no-untyped-def]
+    """Without the haptic family a vote of KALDAs still learns from the answer: each voter
+    from its own variable, the haptic voters not at all."""
+    path = _model(tmp_path, "kalda", vote=True)
+    config = msgspec.structs.replace(station, service={"state_estimator": {
+        "model_path": str(path), "deadline_s": 1.0, "estimator": "fusion"}})  # fmt: skip
+    k = config.keys()
     commands = bus.subscribe(k.command_difficulty(), m.DifficultyCommand)
     watch = bus.watch_alive(k.health("state_estimator"))
     stop = asyncio.Event()
@@ -88,48 +170,14 @@ async def test_estimator_classifies_commands_learns_and_says_unknown(
         trials = bus.publisher(k.haptics_trial(), m.TrialParameters, congestion="block")
         for pub in (events, physio, haptic, trials):
             assert await pub.wait_matched(5)
-        physio.put(_fv("physio", PHYSIO_NAMES, [0.0] * 20, "rest", 0))
-
-        await _period(events, physio, haptic, trials, period=1, ce=0.95)  # caught a lot
-        st = await states.next(5)
-        assert (st.period, st.label, st.difficulty_delta) == (1, "too_easy", 1)
-        assert st.decision > 0 and st.classes == ["too_hard", "too_easy"]
-        cmd = await commands.next(5)
-        assert (cmd.source, cmd.level, cmd.period) == ("ada", 6, 1)
-        cs = await compact.next(5)
-        assert cs.period == 1 and cs.values[cs.names.index("caught_pct")] == 95.0
-
-        await _period(events, physio, haptic, trials, period=2, ce=0.05)  # caught little
-        st = await states.next(5)
-        assert (st.label, st.difficulty_delta) == ("too_hard", -1)
-        assert (await commands.next(5)).level == 4
-        events.put(m.PreferenceAnswer(period=2, answer="easier"))
-
-        # no haptic family: a multivariate model cannot classify → unknown, no command
-        await _period(events, physio, haptic, trials, period=3, ce=0.9, with_haptic=False)
-        st = await states.next(5)  # after the 2.5 s deadline (a margin for a busy machine)
-        assert st.label == "unknown" and "missing haptic" in st.reason
-        await asyncio.sleep(0.5)
-        assert commands.take_pending() == []
+        await _period(events, physio, haptic, trials, period=1, ce=0.95, with_haptic=False)
+        events.put(m.PreferenceAnswer(period=1, answer="harder", options=["harder", "easier"]))
+        assert (await commands.next(8)).period == 1
         reply = await bus.query(k.control("state_estimator"), m.ControlReply, timeout=3)
         settings = reply[0].message.settings
-        assert settings["classified"] == "2" and settings["unknown"] == "1"
-        assert settings["learned"] == "1"  # the answer of period 2
-        assert settings["levels"] == "1..7"  # the settings', until a session says otherwise
-
-        # the bridge announces the session's levels 1..5: commands are bound by them
-        commands = bus.subscribe(k.command_difficulty(), m.DifficultyCommand)  # (a new one:
-        # take_pending ended the last; declared before the events, so routed before them)
-        await _period(events, physio, haptic, trials, period=4, ce=0.95, levels=(1, 5))
-        assert (await states.next(5)).difficulty_delta == 1
-        assert (await commands.next(5)).level == 5  # 5 + 1, within the session's 1..5
-        reply = await bus.query(k.control("state_estimator"), m.ControlReply, timeout=3)
-        assert reply[0].message.settings["levels"] == "1..5"
-
-        # families that arrive before their period's start are kept for it
-        await _period(events, physio, haptic, trials, period=5, ce=0.05, families_first=True)
-        st = await states.next(5)
-        assert (st.period, st.label) == (5, "too_hard"), st.reason
+        n_valid = len(GROUPS["performance+haptics"]) - len(HAPTIC_NAMES)
+        assert settings["updates"] == "1"
+        assert 0 < int(settings["voter_updates"]) <= n_valid
     finally:
         stop.set()
         assert await asyncio.wait_for(runner, 10) == 0

@@ -218,7 +218,8 @@ def test_observation_from_compact_is_what_the_service_builds() -> None:
     from services.state_estimator.service import COMPACT_NAMES
 
     s = EnvSettings()
-    values = [0.7, 1.0, 6.0, 80.0, 60.0, 5.0, 1.8]  # decision, state, difficulty, ... d_scl
+    # decision, state, difficulty, caught, caught-placed, d_hr, d_scl, and the band estimate
+    values = [0.7, 1.0, 6.0, 80.0, 60.0, 5.0, 1.8, 5.5, 0.8, 0.6]
     obs = observation_from_compact(COMPACT_NAMES, values, reference=1.0, t_session_s=200.0,
                                    settings=s)  # fmt: skip
     assert obs is not None
@@ -233,16 +234,18 @@ def test_observation_from_compact_is_what_the_service_builds() -> None:
     assert (
         observation_from_compact(COMPACT_NAMES, [*values[:4], math.nan, *values[5:]], **kw) is None
     )
-    assert observation_from_compact(COMPACT_NAMES, [*values[:6], math.nan], **kw) is None
+    no_scl = [*values[:6], math.nan, *values[7:]]
+    assert observation_from_compact(COMPACT_NAMES, no_scl, **kw) is None
     assert observation_from_compact(COMPACT_NAMES, [*values[:4], 120.0, *values[5:]], **kw) is None
     assert observation_from_compact(COMPACT_NAMES, [0, 0, 11.0, *values[3:]], **kw) is None
-    assert observation_from_compact(COMPACT_NAMES[:-1], values[:-1], **kw) is None
+    without_scl = [n for n in COMPACT_NAMES if n != "d_scl_mean_us"]
+    assert observation_from_compact(without_scl, values[:6] + values[7:], **kw) is None
     assert observation_from_compact(COMPACT_NAMES, values[:-1], **kw) is None  # misaligned
     assert observation_from_compact(COMPACT_NAMES, values, reference=math.nan,
                                     t_session_s=0.0, settings=s) is None  # fmt: skip
     # the SCL error and the time are clipped into the box
-    big = observation_from_compact(COMPACT_NAMES, [*values[:6], 50.0], reference=0.0,
-                                   t_session_s=1e6, settings=s)  # fmt: skip
+    big = observation_from_compact(COMPACT_NAMES, [*values[:6], 50.0, *values[7:]],
+                                   reference=0.0, t_session_s=1e6, settings=s)  # fmt: skip
     assert big is not None and big[1] == s.scl_clip_us and big[3] == 1.0
     assert DifficultyEnv(MID).observation_space.contains(big)
 

@@ -1,0 +1,173 @@
+"""The ``ada`` controller's period: verdict, the person's answer, learning, the next level (pure).
+
+One :class:`AdaController` per session (per person). After each task period it takes
+the estimator's verdict on the period's variables (:func:`~.verdict.verdict`) and the
+person's answer, and
+
+1. **fuses** them into the person's band estimate (:class:`~.band.BandEstimate`):
+   the answer and the verdict are readings of where this person's optimal
+   challenge lies; how far the verdicts are trusted is learnt from how often they
+   agreed with this person's answers;
+2. **learns** from the answer when the model is adaptive: each voter of a weighted
+   vote from its own variable when that variable was valid (a period without the
+   haptic family still teaches the physiological and performance voters), a
+   multivariate model from a complete row only;
+3. **chooses** the next level: the one within ``max_step`` most likely to lie in the
+   band (a move sized by the estimate's confidence).
+
+The estimator service (:mod:`.service`) and ``mimics evaluate-loop`` both run it, so
+the loop is evaluated with the service's controller.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from services.state_estimator.band import BandEstimate, BandSettings
+from services.state_estimator.verdict import Verdict, is_vote, verdict
+
+__all__ = ["AdaController", "AdaMove", "signed_strength"]
+
+ALL_ANSWERS: tuple[str, ...] = ("harder", "same", "easier")
+
+
+def signed_strength(v: Verdict) -> float:
+    """The verdict per unit of voting weight, in [-1, 1] (> 0: too easy): a vote's soft
+    vote over the weights that voted; a multivariate model's decision, clipped."""
+    if not math.isfinite(v.decision):
+        return math.nan
+    if math.isfinite(v.confidence):
+        return math.copysign(v.confidence, v.soft) if v.soft != 0 else 0.0
+    return max(-1.0, min(1.0, v.decision))
+
+
+@dataclass(frozen=True, slots=True)
+class AdaMove:
+    """One period's outcome: the next level and what it was made from."""
+
+    level: int  # the level proposed for the next period
+    strength: float  # the verdict per unit weight (NaN: no verdict)
+    learned: bool  # the model learnt from this period's answer
+    band_mean: float  # the band estimate after the period, levels
+    band_sd: float
+    p_in_band: float  # P(the proposed level lies in the band)
+    reliability: float  # the verdicts' reliability for this person so far
+
+
+class AdaController:
+    """The ``ada`` controller of one session (see the module docstring).
+
+    Parameters
+    ----------
+    model : estimator
+        The fitted model (a copy is kept: learning changes it for this person only).
+    levels : (int, int)
+        The game's levels.
+    adapt : bool
+        Learn from the answers (when the model can).
+    start : float, optional
+        The session's start level, the band estimate's first guess.
+    max_step : int
+        The most levels one decision may move (the bridge's rule).
+    band : BandSettings, optional
+    """
+
+    def __init__(
+        self,
+        model: Any,
+        levels: tuple[int, int],
+        *,
+        adapt: bool = True,
+        start: float | None = None,
+        max_step: int = 2,
+        band: BandSettings | None = None,
+    ) -> None:
+        self.model = copy.deepcopy(model)
+        self.levels = (int(levels[0]), int(levels[1]))
+        self.vote = is_vote(self.model)
+        self.adapt = bool(adapt) and hasattr(self.model, "partial_fit")
+        self.max_step = int(max_step)
+        self.band = BandEstimate(self.levels, band, start=start)
+        self.periods = 0
+        self.updates = 0  # answers the model learnt from
+        self.voter_updates = 0  # voter-samples learnt (a vote: one per valid variable)
+
+    # -- the period ---------------------------------------------------------------------
+
+    def classify(self, x: np.ndarray, valid: np.ndarray | None = None) -> Verdict | None:
+        """The verdict on one row of the model's variables (None: the model cannot say).
+
+        A vote classifies with the variables that are valid; a multivariate model
+        needs them all.
+        """
+        x = np.asarray(x, dtype=float)
+        ok = np.isfinite(x) if valid is None else (np.asarray(valid, bool) & np.isfinite(x))
+        if not (ok.all() or (self.vote and ok.any())):
+            return None
+        try:
+            v = verdict(self.model, np.where(ok, x, 0.0), None if ok.all() else ok)
+        except ValueError:
+            return None
+        return v if math.isfinite(v.decision) else None
+
+    def period(
+        self,
+        level: int,
+        v: Verdict | None,
+        answer: str | None,
+        x: np.ndarray | None = None,
+        options: Sequence[str] = ALL_ANSWERS,
+    ) -> AdaMove:
+        """The period at ``level`` is over: fuse its verdict and answer, learn, choose."""
+        b = self.band
+        if self.periods:
+            b.next_period()  # the band may have moved since the last period
+        self.periods += 1
+        strength = signed_strength(v) if v is not None else math.nan
+        if answer is not None:
+            b.observe_answer(level, answer, options)
+            b.agree(strength, answer)
+        if math.isfinite(strength):
+            b.observe_verdict(level, strength)
+        learned = self.learn(x, answer) if x is not None else False
+        nxt = b.best_level(int(level), self.max_step)
+        return AdaMove(
+            level=nxt,
+            strength=strength,
+            learned=learned,
+            band_mean=b.mean_,
+            band_sd=b.sd_,
+            p_in_band=b.p_in_band(nxt),
+            reliability=b.reliability_,
+        )
+
+    def learn(self, x: np.ndarray, answer: str | None) -> bool:
+        """Learn the period's row from the answer ("harder": it was too easy); False when
+        there is nothing to learn (no answer, "same", not adaptive, nothing valid)."""
+        if not self.adapt or answer not in ("harder", "easier"):
+            return False
+        row = np.asarray(x, dtype=float)[None, :]
+        finite = np.isfinite(row)
+        if not finite.any() or (not self.vote and not finite.all()):
+            return False  # a multivariate model learns from complete rows only
+        try:
+            self.model.partial_fit(row, np.array([answer]))
+        except ValueError:
+            return False
+        self.updates += 1
+        self.voter_updates += int(finite.sum()) if self.vote else 1
+        return True
+
+    # -- what it says ------------------------------------------------------------------
+
+    @property
+    def agreement(self) -> float:
+        """Share of the answered, decisive periods whose verdict agreed with the answer."""
+        b = self.band
+        return b.agreements_ / b.compared_ if b.compared_ else math.nan

@@ -1,0 +1,71 @@
+"""The ada controller's period: it learns this person from the first answer (a vote from
+each valid variable), fuses verdict and answer into one band estimate, trusts verdicts as
+far as they agreed with the person, and moves within the bridge's rule."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from services.state_estimator.ada import AdaController, signed_strength
+from services.state_estimator.methods import make
+
+LEVELS = (1, 7)
+
+
+def _fitted(method: str = "kalda", vote: bool = True):  # type: ignore[no-untyped-def]
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(200, 4))
+    y = np.where(X[:, 0] + 0.5 * X[:, 1] > 0, "harder", "easier")
+    return make(method, vote=vote).fit(X, y)
+
+
+def test_a_vote_learns_from_the_valid_variables_of_a_partial_row() -> None:
+    ctl = AdaController(_fitted(), LEVELS, start=4)
+    x = np.array([1.5, 0.2, np.nan, np.nan])
+    assert ctl.learn(x, "harder") and ctl.updates == 1 and ctl.voter_updates == 2
+    assert list(ctl.model.voter_updates_) == [1, 1, 0, 0]
+    assert not ctl.learn(x, "same") and not ctl.learn(np.full(4, np.nan), "easier")
+    multi = AdaController(_fitted(vote=False), LEVELS)
+    assert not multi.learn(x, "harder")  # a multivariate model: complete rows only
+    assert multi.learn(np.array([1.5, 0.2, 0.1, 0.0]), "harder") and multi.updates == 1
+
+
+def test_learning_changes_this_persons_copy_only() -> None:
+    base = _fitted()
+    before = [e.weights_.copy() for e in base.estimators_]
+    ctl = AdaController(base, LEVELS)
+    for _ in range(5):
+        ctl.learn(np.array([-2.0, -1.0, 0.0, 0.0]), "harder")  # against the training rule
+    assert all(np.array_equal(b, e.weights_) for b, e in zip(before, base.estimators_, strict=True))
+    changed = [not np.array_equal(b, e.weights_)
+               for b, e in zip(before, ctl.model.estimators_, strict=True)]  # fmt: skip
+    assert changed[0] and changed[1]
+
+
+def test_verdicts_that_contradict_the_person_lose_their_pull() -> None:
+    """A person whose answers always contradict the physiology: agreement 0, the
+    reliability drops below chance-level trust, and the answers decide the level."""
+    ctl = AdaController(_fitted(), LEVELS, start=4)
+    level = 4
+    too_easy = np.array([2.0, 1.0, 0.0, 0.0])  # the model says "too easy"
+    for _ in range(5):
+        v = ctl.classify(too_easy)
+        assert v is not None and signed_strength(v) > 0
+        move = ctl.period(level, v, "easier", too_easy, options=("harder", "easier"))
+        assert abs(move.level - level) <= 2 and LEVELS[0] <= move.level <= LEVELS[1]
+        level = move.level
+    assert ctl.agreement == 0.0 and ctl.band.reliability_ < 0.5
+    assert level <= 2  # the person's "easier", five times, not the verdicts, decided
+
+
+def test_no_verdict_still_uses_the_answer_and_a_vote_classifies_what_it_has() -> None:
+    ctl = AdaController(_fitted(), LEVELS, start=4)
+    assert ctl.classify(np.full(4, np.nan)) is None
+    v = ctl.classify(np.array([2.0, np.nan, np.nan, np.nan]))
+    assert v is not None and v.decision > 0
+    move = ctl.period(4, None, "harder")
+    assert move.level >= 4 and math.isnan(move.strength)
+    multi = AdaController(_fitted(vote=False), LEVELS)
+    assert multi.classify(np.array([1.0, np.nan, 0, 0])) is None
