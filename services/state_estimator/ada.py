@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from services.state_estimator.band import BandEstimate, BandSettings
+from common.band import BandEstimate, BandSettings
 from services.state_estimator.verdict import Verdict, is_vote, verdict
 
 __all__ = ["AdaController", "AdaMove", "signed_strength"]

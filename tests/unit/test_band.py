@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from services.state_estimator.band import BandEstimate, BandSettings
+from common.band import BandEstimate, BandSettings
 
 LEVELS = (1, 7)
 BINARY = ("harder", "easier")
@@ -69,9 +69,9 @@ def test_unreliable_verdicts_stop_pulling_and_reliable_ones_help() -> None:
         good.agree(+0.8, "harder")
     assert bad.reliability_ < 0.5 < 0.7 < good.reliability_
     flat = BandEstimate(LEVELS)
-    assert flat.observe_verdict(4, 0.1)  # too close to call: "in the band" at 4
-    assert flat.p_in_band(4) > BandEstimate(LEVELS).p_in_band(4)
-    assert not flat.observe_verdict(4, math.nan) and flat.verdicts_ == 1
+    assert not flat.observe_verdict(4, 0.1)  # too close to call: no evidence
+    assert not flat.observe_verdict(4, math.nan) and flat.verdicts_ == 0
+    assert np.array_equal(flat.post, BandEstimate(LEVELS).post)
     g0 = BandEstimate(LEVELS)
     g0.agreements_, g0.compared_ = good.agreements_, good.compared_
     g0.observe_verdict(4, +0.9)  # too easy: the band is above 4
@@ -83,14 +83,15 @@ def test_unreliable_verdicts_stop_pulling_and_reliable_ones_help() -> None:
 
 
 def test_moves_are_sized_by_confidence() -> None:
-    """One answer moves at most one level; a run of the same answer moves two."""
+    """One answer moves at most one level; evidence that the band is far above moves two
+    (and no further than the bridge's rule)."""
     one = BandEstimate(LEVELS, start=4)
     one.observe_answer(4, "harder", BINARY)
     assert one.best_level(4) - 4 in (0, 1)
     many = BandEstimate(LEVELS, start=4)
-    for _ in range(4):
-        many.observe_answer(4, "harder", BINARY)
-    assert many.best_level(4) == 6
+    for level in (4, 5, 6):
+        many.observe_answer(level, "harder", BINARY)
+    assert many.best_level(4) == 6 and many.best_level(4, max_step=1) == 5
     assert many.p_in_band(6) > many.p_in_band(4)
 
 

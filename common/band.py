@@ -1,6 +1,10 @@
 """Where this person's optimal-challenge band lies, in levels: one estimate from all the
 evidence (pure numpy).
 
+Shared by the state estimator's ``ada`` controller (which fuses the person's answers with
+its verdicts) and the RL agent (whose observation and reward it can give): what two
+services share lives in ``common/``.
+
 The person's answer after a period ("harder" / "easier", or "same") and the
 estimator's verdict on that period ("too easy" / "too hard" from the physiology,
 the performance and the movements) are two noisy readings of one thing: where the
@@ -16,16 +20,15 @@ updates it with each reading, so neither overrides the other:
   is ``harder`` with ``P(harder) / (P(harder) + P(easier))``, which is what a
   person forced to choose does: inside the band the two are about equally
   likely, so a binary answer near the band says little and far from it a lot.
-- **A verdict** at level ``ℓ`` with soft vote ``v`` (> 0: too easy) is a reading
-  of the same three kinds: too easy (``v > hold``: "harder"), too hard, or too
-  close to call (``|v| < hold``: in the band, as "same" is). With the verdicts'
-  reliability ``r`` for this person it follows the band's model (edges softer:
-  ``verdict_edge``), otherwise it is any of the three:
-  ``P = r P_band + (1 - r)/3``. ``r`` is learnt from how often this person's
+- **A verdict** at level ``ℓ`` with soft vote ``v`` (> 0: too easy) is right
+  with the verdicts' reliability ``r`` for this person: ``P(too easy) =
+  r σ((L - ℓ)/s_v) + (1 - r)(1 - σ((L - ℓ)/s_v))`` (``s_v``: ``verdict_edge``,
+  softer than the answers'). ``r`` is learnt from how often this person's
   decisive verdicts agreed with their own answers (a Beta posterior from a
   prior of ``verdict_prior`` agreements in ``verdict_prior_n`` periods): a
   physiology that does not follow this person's challenge stops pulling the
-  estimate.
+  estimate. A verdict too close to call (``|v| < hold``) is no evidence: a vote
+  is weak inside the band, but also when a person's signals do not respond.
 - **Between periods** the band drifts (the person learns, tires): the posterior
   is blurred by a Gaussian of ``drift`` levels, a Kalman filter's process noise.
 
@@ -54,9 +57,12 @@ def _sig(z: np.ndarray) -> np.ndarray:
 class BandSettings:
     """The model of the evidence (see the module docstring); levels are the game's."""
 
-    half_width: float = 0.67  # w: one reference level of the 1..7 game
-    edge: float = 0.35  # s: how sharp the band's edges are
-    lapse: float = 0.1  # ε: random answers
+    # w, s, ε: the reference person's answers (common.sim.subject: a band of one reference
+    # level, 0.67 of the 1..7 game's; edges of temperature 0.25 + noise ~ 0.37 reference
+    # levels, 0.25 game levels; lapses ~ 0.12, a third of them "same")
+    half_width: float = 0.67
+    edge: float = 0.25
+    lapse: float = 0.15
     drift: float = 0.3  # levels the band moves between two periods (SD)
     verdict_edge: float = 0.8  # the verdicts' psychometric slope is softer than answers'
     verdict_prior: float = 0.7  # prior reliability of a verdict for a new person
@@ -158,24 +164,15 @@ class BandEstimate:
 
     def observe_verdict(self, level: float, soft: float) -> bool:
         """The estimator's soft vote (> 0: too easy) on a period at ``level``, per unit of
-        voting weight (in [-1, 1]); False when it is not a number (no evidence).
-
-        A vote too close to call (``|soft| < hold``) is a reading too: "in the band",
-        as a person's "same" is; with reliability ``r`` the reading follows the band's
-        model, otherwise it is any of the three.
-        """
-        if not math.isfinite(soft):
+        voting weight (in [-1, 1]); False when too close to call (``|soft| < hold``: a
+        vote is weak inside the band, but also when this person's signals do not respond
+        at all, so a weak vote is no evidence) or not a number."""
+        if not math.isfinite(soft) or abs(soft) < self.settings.hold:
             return False
-        s = self.settings
-        reading = "same" if abs(soft) < s.hold else ("harder" if soft > 0 else "easier")
-        w, e = s.half_width, s.verdict_edge
-        harder = _sig((self.grid - float(level) - w) / e)
-        easier = _sig((float(level) - self.grid - w) / e)
-        model = {"harder": harder, "easier": easier}.get(reading)
-        if model is None:
-            model = np.clip(1.0 - harder - easier, 1e-6, None)
         r = min(0.99, max(0.5, self.reliability_))
-        self._update(r * model + (1 - r) / 3.0)
+        easy = _sig((self.grid - float(level)) / self.settings.verdict_edge)
+        like = r * easy + (1 - r) * (1 - easy) if soft > 0 else r * (1 - easy) + (1 - r) * easy
+        self._update(like)
         self.verdicts_ += 1
         return True
 
