@@ -223,11 +223,21 @@ class BandEstimate:
         inside = np.abs(self.grid - float(level)) <= self.settings.half_width
         return float(self.post[inside].sum())
 
-    def best_level(self, current: int, max_step: int = 2) -> int:
+    def best_level(
+        self, current: int, max_step: int = 2, prefer: int = 0, tie: float = 0.01
+    ) -> int:
         """The level within ``max_step`` of ``current`` (and the game's) most likely in
-        band; the one nearest ``current`` on a tie (within 1 %)."""
+        band. Levels within ``tie`` of the best are ties: the one nearest ``current`` in
+        the direction ``prefer`` (+1 harder, -1 easier: where the person asked to go), or
+        nearest ``current`` when ``prefer`` is 0. Staying where the person asked to
+        leave tells nothing new: their next answer there is the same."""
         lo, hi = self.levels
         candidates = range(max(lo, current - max_step), min(hi, current + max_step) + 1)
-        scored = [(self.p_in_band(k), -abs(k - current), k) for k in candidates]
-        top = max(p for p, _, _ in scored)
-        return max((d, k) for p, d, k in scored if p >= top - 0.01)[1]
+        scored = [(self.p_in_band(k), k) for k in candidates]
+        top = max(p for p, _ in scored)
+        tied = [k for p, k in scored if p >= top - tie]
+        if prefer:
+            ahead = [k for k in tied if (k - current) * prefer > 0]
+            if ahead:
+                return min(ahead, key=lambda k: abs(k - current))
+        return min(tied, key=lambda k: (abs(k - current), -k * prefer))

@@ -32,19 +32,22 @@ Controllers
     else one easier; no verdict (NaN or 0) ⇒ no command (held); after the answer
     ("harder"/"easier" only) it learns with ``partial_fit`` from a complete row.
 ``rl``
-    ``make_difficulty_agent(task="preference")`` with the service's default
-    settings (``levels = (1, 7)``, ``decision_s = period_s``, ``decisions =
-    n_periods``): it observes ``observation_from_compact`` of the period's
-    ``difficulty``, ``caught_placed_pct`` (rescaled to the subject's own target,
-    which the period's answer calibrates first) and ``d_scl_mean_us``, and the
-    period's answer, and learns online within the session exactly as
-    ``RlAgent._decide`` does (``start`` on the first state, ``reward_from`` +
-    ``step`` after). By default the agent is **pre-trained** on
+    ``make_difficulty_agent(task="band")``, the service's default task, with the
+    service's default settings (``levels = (1, 7)``, ``decision_s = period_s``,
+    ``decisions = n_periods``) and the session's answer options: the period's
+    answer updates the agent's own band estimate (answers only), it observes
+    ``observation_from_band`` of the period's ``difficulty`` and is rewarded
+    ``2 P(in band) - 1`` at the level played, and it learns online within the
+    session exactly as ``RlAgent._decide`` does (the same ``Decider``: ``start``
+    on the first state, ``step`` after), its move sized by the estimate. By
+    default the agent is **pre-trained** on
     :class:`~services.rl_agent.env.DifficultyEnv` (``rl_pretrain`` sessions,
-    default 200 of ``n_periods`` decisions, same interval, levels and reward,
-    start level 4) on *other* subjects drawn from the same population (20 of
-    them, seeds disjoint from the evaluated ones): a population prior, never the
-    evaluated person. ``rl_pretrain = 0`` evaluates the agent from scratch (it
+    default 200 of ``n_periods`` decisions, same interval, levels, answer options
+    and reward, from start levels 2, 4 and 6 in turn) on *other* subjects of the
+    same population drawn from the family's training models
+    (:data:`~common.sim.family.TRAINING_MODELS`; 20 of them, seeds disjoint from
+    the evaluated ones): a population prior, never the evaluated person nor a
+    held-out model. ``rl_pretrain = 0`` evaluates the agent from scratch (it
     cannot learn much in 6 decisions).
 
 The player is a :class:`~services.sim_game.game.SimGame` (levels 1..7) driven with
@@ -135,7 +138,10 @@ GOAL_MARGIN = 0.10  # "clearly above fixed": at least 10 percentage points
 FROM_PERIOD = 3
 _DEADLINE_S = 20.0
 _PRETRAIN_SUBJECTS = 20
-RL_TASK = "preference"  # the RL service's default task
+RL_TASK = "band"  # the RL service's default task
+#: the start levels the rl prior is pre-trained from: across the range, whatever the
+#: evaluation's (a session may start anywhere)
+RL_PRETRAIN_STARTS: tuple[int, ...] = (2, 4, 6)
 
 Progress = Callable[[int, int, str, float], None]
 #: the start levels of ``--family``: across the range
@@ -285,32 +291,42 @@ def _packaged_model(path: str) -> Any:
     return load_model(path)
 
 
+def _rl_options(answers: str) -> tuple[str, ...]:
+    return tuple(ANSWER_OPTIONS[answers] or ("harder", "same", "easier"))
+
+
 def _rl_env_settings(cfg: LoopConfig) -> Any:
+    from dataclasses import replace
+
     from services.rl_agent.settings import RlSettings
 
     settings = RlSettings(
-        levels=GAME_LEVELS, decision_s=float(cfg.period_s), decisions=cfg.n_periods
+        task=RL_TASK, levels=GAME_LEVELS, decision_s=float(cfg.period_s), decisions=cfg.n_periods
     )
-    return settings.env()
+    return replace(settings.env(), answer_options=_rl_options(cfg.answers))
 
 
 @lru_cache(maxsize=8)
 def _pretrained_agent(
-    population: str, seed: int, n_sessions: int, period_s: float, n_periods: int
+    population: str,
+    seed: int,
+    n_sessions: int,
+    period_s: float,
+    n_periods: int,
+    answers: str = "ternary",
 ) -> Any:
-    """An agent pre-trained on DifficultyEnv with other subjects of ``population``."""
-    from dataclasses import replace
-
+    """An agent pre-trained on DifficultyEnv with other subjects of ``population``, drawn
+    from the family's training models, asked as the evaluation asks (``answers``)."""
+    from common.sim.family import TRAINING_MODELS
     from services.rl_agent.policies import make_difficulty_agent
     from services.rl_agent.pretrain import pretrain_agent
 
     if n_sessions == 0:
         return make_difficulty_agent(seed, task=RL_TASK)
-    settings = replace(
-        _rl_env_settings(
-            LoopConfig(populations=(population,), period_s=period_s, n_periods=n_periods)
-        ),
-        start_level=START_LEVEL,
+    settings = _rl_env_settings(
+        LoopConfig(
+            populations=(population,), period_s=period_s, n_periods=n_periods, answers=answers
+        )
     )
     root = np.random.SeedSequence(int(seed), spawn_key=(POPULATIONS.index(population), 10**6))
     agent, _ = pretrain_agent(
@@ -321,6 +337,8 @@ def _pretrained_agent(
         subjects=_PRETRAIN_SUBJECTS,
         seed=root,
         agent_seed=seed,
+        models=TRAINING_MODELS,
+        start_levels=RL_PRETRAIN_STARTS,
     )
     return agent
 
@@ -332,23 +350,29 @@ class _Rl:
         from services.rl_agent.decider import Decider
 
         self.env = _rl_env_settings(cfg)
+        self.options = _rl_options(cfg.answers)
         agent = copy.deepcopy(
-            _pretrained_agent(population, seed, cfg.rl_pretrain, float(cfg.period_s), cfg.n_periods)
+            _pretrained_agent(
+                population, seed, cfg.rl_pretrain, float(cfg.period_s), cfg.n_periods, cfg.answers
+            )
         )
         agent.learning = True
         self.decider = Decider(agent, self.env)
         self.rewards: list[float] = []
 
     def decide(self, row: Any, level: int, t_session_s: float, answer: str | None) -> int | None:
+        """The proposed level: the period's answer (with the options its question offered)
+        goes into the agent's band estimate first, as in the service."""
         names = ("difficulty", "caught_placed_pct", "d_scl_mean_us")
         values = (float(level), float(row["caught_placed_pct"]), float(row["d_scl_mean_us"]))
-        move = self.decider.decide(names, values, answer=answer, t_session_s=t_session_s)
+        move = self.decider.decide(
+            names, values, answer=answer, t_session_s=t_session_s, options=self.options
+        )
         if move is None:
             return None
         if not move.new_episode:
             self.rewards.append(move.reward)
-        lo, hi = self.env.levels
-        return int(min(hi, max(lo, level + move.action - 1)))
+        return move.level
 
     @property
     def target_subject(self) -> float:

@@ -40,5 +40,54 @@ def add_rl_train_arguments(parser: argparse.ArgumentParser) -> argparse.Argument
     parser.add_argument("--sessions", type=int, default=200, help="training sessions (200)")
     parser.add_argument("--subjects", type=int, default=20, help="virtual subjects (20)")
     parser.add_argument("--seed", type=int, default=0, help="draws the subjects (0)")
+    parser.add_argument(
+        "--models",
+        type=_models,
+        default=None,
+        help="members of the family of simulated people (common/sim/family.py) to draw "
+        "the subjects from, comma-separated, or 'training' (default: the training models)",
+    )
+    parser.add_argument(
+        "--answers",
+        choices=("binary", "ternary"),
+        default="ternary",
+        help="the question's answers: harder/easier (the study's) or harder/same/easier "
+        "(default ternary)",
+    )
+    parser.add_argument(
+        "--start-levels",
+        type=_levels,
+        default=None,
+        help="comma-separated start levels, taken in turn (default: the middle level)",
+    )
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     return parser
+
+
+def _models(text: str) -> tuple[str, ...]:
+    # imported here: the family pulls in the virtual subject, which the parser must not
+    from common.sim.family import MODELS, TRAINING_MODELS
+
+    out: list[str] = []
+    for x in (x.strip() for x in text.split(",")):
+        if x == "training":
+            out += TRAINING_MODELS
+        elif x in MODELS:
+            out.append(x)
+        elif x:
+            raise argparse.ArgumentTypeError(
+                f"unknown model {x!r}; known: training, {', '.join(MODELS)}"
+            )
+    if not out:
+        raise argparse.ArgumentTypeError("--models needs at least one model")
+    return tuple(dict.fromkeys(out))
+
+
+def _levels(text: str) -> tuple[int, ...]:
+    try:
+        out = tuple(int(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated levels, got {text!r}") from None
+    if not out:
+        raise argparse.ArgumentTypeError("--start-levels needs at least one level")
+    return out

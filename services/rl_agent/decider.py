@@ -2,21 +2,37 @@
 
 :class:`Decider` is what the RL agent does with one period's state and answer, in the
 service (:class:`~services.rl_agent.service.RlAgent`) and in ``mimics evaluate-loop``
-alike: calibrate the subject's own performance target with the answer, rescale the
+alike. With the compact feedback (tasks ``preference``, ``performance``, ``scl``):
+calibrate the subject's own performance target with the answer, rescale the
 performance, build the observation, reward the previous action, learn (or only act
-when learning is off) and choose the next move. The shell only moves data: it
+when learning is off) and choose the next move, one level. With the band feedback
+(task ``band``): blur the session's band estimate (:class:`~services.rl_agent.env.BandFeedback`)
+by its drift and update it with the answer (given with the options the question
+offered), observe it, reward the previous action with ``2 P(in band) - 1`` at the
+level just played, learn or act, and size the move by the estimate. The environment
+does the same, so what is learnt there transfers. The shell only moves data: it
 decides *when* (state and answer in, or the wait over) and publishes the command.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+
+import numpy as np
 
 from services.rl_agent.agent import LambdaAgent
 from services.rl_agent.calibration import TargetCalibration
-from services.rl_agent.env import EnvSettings, observation_from_compact, reference_at, reward_from
+from services.rl_agent.env import (
+    ALL_ANSWERS,
+    BandFeedback,
+    EnvSettings,
+    observation_from_band,
+    observation_from_compact,
+    reference_at,
+    reward_from,
+)
 
 __all__ = ["Decider", "Move"]
 
@@ -31,6 +47,9 @@ class Move:
     perf: float  # the caught-and-placed fraction measured (before rescaling)
     target_before: float  # the subject's calibrated target before this answer (NaN: off)
     target_after: float
+    level: int  # the next level: the move from the level played, within the levels
+    band_mean: float = math.nan  # the band estimate after the answer (NaN: compact feedback)
+    band_sd: float = math.nan
 
 
 class Decider:
@@ -42,16 +61,34 @@ class Decider:
         Its ``learning`` flag says whether decisions learn (``start``/``step``) or only
         act greedily. Replace it with :attr:`agent`; the next decision starts an episode.
     settings : EnvSettings
-        Reward, reference, levels and, with ``calibrate``, the subject's own target.
+        Reward, reference, levels and, with ``calibrate``, the subject's own target;
+        ``feedback = "band"``: the band estimate instead.
     """
 
     def __init__(self, agent: LambdaAgent, settings: EnvSettings) -> None:
-        self.settings = settings
+        self._settings = settings
         self.calibration = TargetCalibration(settings.target) if settings.calibrate else None
+        self.feedback = BandFeedback(settings) if settings.feedback == "band" else None
         self._agent = agent
         self.in_episode = False
         self.learning_episode = False  # the episode was started by agent.start (it can learn)
         self.prev_ref = 0.0
+
+    @property
+    def settings(self) -> EnvSettings:
+        return self._settings
+
+    @settings.setter
+    def settings(self, settings: EnvSettings) -> None:
+        """The session's settings (the service follows what the bridge announces): other
+        levels are another grid, so the band estimate starts again; another period
+        length or count only rescales the time input."""
+        old, self._settings = self._settings, settings
+        if self.feedback is not None:
+            if settings.levels != old.levels or settings.max_step != old.max_step:
+                self.feedback = BandFeedback(settings)
+            else:
+                self.feedback.settings = settings
 
     @property
     def agent(self) -> LambdaAgent:
@@ -68,17 +105,23 @@ class Decider:
         return math.nan if self.calibration is None else self.calibration.target_
 
     def new_session(self, *, forget_subject: bool = False) -> None:
-        """The next decision starts an episode (traces zeroed); optionally a new person."""
+        """The next decision starts an episode (traces zeroed) and the band estimate
+        starts again; optionally a new person (the calibrated target forgotten)."""
         self.in_episode = False
         self._agent.reset_traces()
+        if self.feedback is not None:
+            self.feedback.reset()
         if forget_subject and self.calibration is not None:
             self.calibration.reset()
 
     def observable(self, names: Sequence[str], values: Sequence[float]) -> bool:
         """Whether a state can be observed at all (what the service checks on arrival)."""
-        probe = observation_from_compact(
-            names, values, reference=0.0, t_session_s=0.0, settings=self.settings
-        )
+        if self.feedback is not None:
+            probe = observation_from_band(names, values, feedback=self.feedback, t_session_s=0.0)
+        else:
+            probe = observation_from_compact(
+                names, values, reference=0.0, t_session_s=0.0, settings=self.settings
+            )
         return probe is not None
 
     def decide(
@@ -88,11 +131,15 @@ class Decider:
         *,
         answer: str | None,
         t_session_s: float,
+        options: Sequence[str] = ALL_ANSWERS,
     ) -> Move | None:
-        """The move after one period's state (``names``/``values``) and its ``answer``.
+        """The move after one period's state (``names``/``values``) and its ``answer``
+        (one of ``options``, the answers the question offered).
 
         None when the state is not observable (nothing learnt, nothing changed).
         """
+        if self.feedback is not None:
+            return self._decide_band(names, values, answer, t_session_s, tuple(options))
         s = self.settings
         ref = reference_at(s.reference, t_session_s)
         names, values = list(names), [float(v) for v in values]
@@ -109,6 +156,45 @@ class Decider:
         )
         if obs is None:
             return None
+        d_scl = values[names.index("d_scl_mean_us")]
+        action, reward, new_episode = self._learn(
+            obs, lambda: reward_from(float(obs[0]), d_scl, self.prev_ref, s, answer)
+        )
+        self.prev_ref = ref
+        lo, hi = s.levels
+        played = round(values[names.index("difficulty")])
+        level = int(min(hi, max(lo, played + action - 1)))
+        return Move(action, reward, new_episode, perf, before, after, level)
+
+    def _decide_band(
+        self,
+        names: Sequence[str],
+        values: Sequence[float],
+        answer: str | None,
+        t_session_s: float,
+        options: tuple[str, ...],
+    ) -> Move | None:
+        fb = self.feedback
+        assert fb is not None
+        # checked before the estimate moves: a state that cannot be observed changes nothing
+        probe = observation_from_band(
+            names, values, feedback=fb, t_session_s=t_session_s, answer=answer, options=options
+        )
+        if probe is None:
+            return None
+        row = dict(zip(names, values, strict=True))
+        played = float(row["difficulty"])
+        perf = float(row.get("caught_placed_pct", math.nan)) / 100.0
+        fb.observe(played, answer, options)
+        obs = fb.vector(played, float(t_session_s), answer)
+        action, reward, new_episode = self._learn(obs, lambda: fb.reward(played))
+        level = fb.next_level(round(played), action)
+        e = fb.estimate
+        nan = math.nan
+        return Move(action, reward, new_episode, perf, nan, nan, level, e.mean_, e.sd_)
+
+    def _learn(self, obs: np.ndarray, reward_of: Callable[[], float]) -> tuple[int, float, bool]:
+        """Start an episode or reward the previous action, learn or only act: the action."""
         agent = self._agent
         reward = math.nan
         new_episode = not self.in_episode or (agent.learning and not self.learning_episode)
@@ -116,12 +202,10 @@ class Decider:
             action = agent.start(obs) if agent.learning else agent.act(obs, greedy=True)
             self.in_episode, self.learning_episode = True, agent.learning
         else:
-            d_scl = values[names.index("d_scl_mean_us")]
-            reward = reward_from(float(obs[0]), d_scl, self.prev_ref, s, answer)
+            reward = float(reward_of())
             if agent.learning:
                 action = agent.step(reward, obs)
             else:
                 action = agent.act(obs, greedy=True)
                 self.learning_episode = False  # its trace history is stale now
-        self.prev_ref = ref
-        return Move(int(action), reward, new_episode, perf, before, after)
+        return int(action), reward, new_episode

@@ -82,6 +82,47 @@ latent truth (``perf_expected``, the mean of ``p_catch * p_place`` over the
 interval's balls; ``in_band`` for it; ``scl_rel_true``; the challenge; the latent
 message) for evaluation.
 
+The band feedback (``EnvSettings.feedback = "band"``, the ``band`` task): the
+agent keeps its own estimate of where this person's optimal-challenge band lies,
+from their answers alone (:class:`BandFeedback`, a
+:class:`~common.band.BandEstimate` per session: blurred by its drift between
+periods, then updated with the period's answer at the level just played), and it
+observes and is rewarded on that estimate instead of the compact state. The
+subject is asked after every interval. Observation (``Box`` of shape ``(5,)``,
+float32, every entry in [0, 1]), :data:`BAND_OBSERVATION_NAMES`:
+
+=====  ==============  ==========  ===================================================
+index  name            bounds      what
+=====  ==============  ==========  ===================================================
+0      band_level      [0, 1]      the level just played relative to the estimate:
+                                   ``clip(0.5 + (level - mean) / (hi - lo), 0, 1)``
+                                   (0.5: at the band's estimated centre; below: too
+                                   easy)
+1      band_sd         [0, 1]      the estimate's SD over that of a new person's
+                                   (flat) estimate, clipped: 1 knows nothing, ~0.15
+                                   after a few consistent answers
+2      p_in_band       [0, 1]      ``P(level just played in the band)``
+3      time            [0, 1]      as above
+4      answer          {0, .5, 1}  as above (0.5: "same" or none)
+=====  ==============  ==========  ===================================================
+
+:func:`observation_from_band` builds it (in the environment and online alike); it
+reads only ``difficulty`` from the compact state. Reward (:meth:`BandFeedback.reward`),
+in [-1, 1], on the posterior *after* the period's answer::
+
+    r = 2 * P(the level just played lies in the band) - 1
+
+so a binary answer (the study's "harder or easier?", no "same") is signal too:
+"harder" after a level moves the estimate above it, "easier" below, and answers
+that alternate around a level concentrate it there. With ``answer_options``
+without "same" the subject answers "harder" with ``p_h / (p_h + p_e)`` of
+:meth:`VirtualSubject.answer_probabilities`, one uniform of the environment's
+generator (what the simulated game does). An action moves the level in its
+direction by one level, or by ``k`` levels (up to ``max_step``) when the estimate's
+mean lies at least ``k`` levels that way (:meth:`BandFeedback.next_level`): the agent
+chooses the direction, the estimate sizes the step (the bridge moves at most 2
+levels a decision; one level a period is too slow from a start three levels off).
+
 Defaults, and why
     ``interval_s`` 40 s: 7–11 balls an interval (a ball every 3.7 s at level 10,
     5.7 s at level 1); at 20 s only 3–5, and the measured performance's sd
@@ -101,21 +142,28 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
-from common.ball_game import TaskGeometry, ball_speed
+from common.ball_game import GAME_LEVELS, TaskGeometry, ball_speed
+from common.band import BandEstimate, BandSettings
 from common.sim.subject import AROUSAL_REST, SubjectParams, VirtualSubject, check_levels
 from services.rl_agent.calibration import TargetCalibration
 from services.rl_agent.spaces import Box, Discrete
 
 __all__ = [
+    "ALL_ANSWERS",
     "ANSWER_CODES",
+    "BAND_OBSERVATION_NAMES",
     "OBSERVATION_NAMES",
+    "BandFeedback",
     "DifficultyEnv",
     "EnvSettings",
     "ball_period_s",
+    "band_settings",
+    "forced_choice",
+    "observation_from_band",
     "observation_from_compact",
     "reference_at",
     "reward_from",
@@ -123,6 +171,12 @@ __all__ = [
 
 #: The observation vector's entries, in order (see the module docstring).
 OBSERVATION_NAMES: tuple[str, ...] = ("perf", "scl_err_us", "difficulty", "time", "answer")
+
+#: The band feedback's observation entries, in order (see the module docstring).
+BAND_OBSERVATION_NAMES: tuple[str, ...] = ("band_level", "band_sd", "p_in_band", "time", "answer")
+
+#: The answers a question may offer; all three unless the protocol leaves "same" out.
+ALL_ANSWERS: tuple[str, ...] = ("harder", "same", "easier")
 
 #: The observation's encoding of an answer (none: as "same").
 ANSWER_CODES: dict[str | None, float] = {"easier": 0.0, "same": 0.5, "harder": 1.0, None: 0.5}
@@ -184,6 +238,17 @@ class EnvSettings:
         and rewarded performance is then rescaled to it. Off: the raw performance.
     answer_weight : float
         Cost of an answer other than "same" (>= 0).
+    feedback : {"compact", "band"}
+        What the agent observes and is rewarded on: the compact state (performance,
+        SCL, level, time, answer) or its own band estimate from the answers (the
+        ``band`` task; the subject is then always asked).
+    answer_options : tuple of str
+        The answers the question offers: all three, or without "same" (the study's
+        protocol); "harder" and "easier" are always offered.
+    max_step : int
+        Band feedback only: the most levels one action moves (as far as the band
+        estimate's best level lies in its direction, at least one); the compact
+        feedback always moves one.
     """
 
     levels: tuple[int, int] = (1, 10)
@@ -204,9 +269,28 @@ class EnvSettings:
     noise: float = 1.0
     calibrate: bool = False
     answer_weight: float = 0.0
+    feedback: Literal["compact", "band"] = "compact"
+    answer_options: tuple[str, ...] = ALL_ANSWERS
+    max_step: int = 1
 
     def __post_init__(self) -> None:
         lo, hi = check_levels(self.levels)
+        if self.feedback not in ("compact", "band"):
+            raise ValueError(f"feedback must be 'compact' or 'band', got {self.feedback!r}")
+        options = tuple(self.answer_options)
+        if (
+            len(set(options)) != len(options)
+            or any(o not in ALL_ANSWERS for o in options)
+            or not {"harder", "easier"} <= set(options)
+        ):
+            raise ValueError(
+                f"answer_options must hold 'harder' and 'easier' (and maybe 'same'), "
+                f"got {self.answer_options!r}"
+            )
+        object.__setattr__(self, "answer_options", options)
+        k = self.max_step
+        if isinstance(k, bool) or not isinstance(k, int) or not 1 <= k <= hi - lo:
+            raise ValueError(f"max_step must be an integer in [1, {hi - lo}], got {k!r}")
         object.__setattr__(self, "levels", (lo, hi))
         if not callable(self.reference) and not isinstance(self.reference, int | float):
             steps = tuple((float(t), float(v)) for t, v in self.reference)
@@ -251,14 +335,23 @@ class EnvSettings:
 
     @property
     def asks(self) -> bool:
-        """The subject is asked after every interval (``calibrate`` or ``answer_weight``)."""
-        return self.calibrate or self.answer_weight > 0
+        """The subject is asked after every interval (``calibrate``, ``answer_weight`` or
+        the band feedback)."""
+        return self.calibrate or self.answer_weight > 0 or self.feedback == "band"
 
     @property
     def reward_range(self) -> tuple[float, float]:
+        if self.feedback == "band":
+            return (-1.0, 1.0)
         return (-(self.perf_weight + self.scl_weight) * self.clip - self.answer_weight, 0.0)
 
+    @property
+    def observation_names(self) -> tuple[str, ...]:
+        return BAND_OBSERVATION_NAMES if self.feedback == "band" else OBSERVATION_NAMES
+
     def observation_space(self) -> Box:
+        if self.feedback == "band":
+            return Box(low=np.zeros(5, dtype=np.float32), high=np.ones(5, dtype=np.float32))
         c = self.scl_clip_us
         return Box(
             low=np.array([0.0, -c, 0.0, 0.0, 0.0], dtype=np.float32),
@@ -352,6 +445,152 @@ def observation_from_compact(
     )
 
 
+def band_settings(levels: tuple[int, int]) -> BandSettings:
+    """The answers' model (:class:`~common.band.BandSettings`) for a game of ``levels``.
+
+    Its defaults are the 1..7 game's (a band of one reference level, 2/3 of a level);
+    every length scales with the span, so a 1..10 game's band is one level.
+    """
+    lo, hi = check_levels(levels)
+    k = (hi - lo) / (GAME_LEVELS[1] - GAME_LEVELS[0])
+    d = BandSettings()
+    return BandSettings(
+        half_width=d.half_width * k,
+        edge=d.edge * k,
+        lapse=d.lapse,
+        drift=d.drift * k,
+        verdict_edge=d.verdict_edge * k,
+        margin=d.margin * k,
+        resolution=d.resolution * k,
+    )
+
+
+class BandFeedback:
+    """The agent's own band estimate of one session, from the answers alone (pure).
+
+    The same in training (:class:`DifficultyEnv`), in ``mimics evaluate-loop`` and in
+    the service (:class:`~services.rl_agent.decider.Decider`), so that a prior learnt
+    on it transfers. A new session (person) needs :meth:`reset`.
+
+    Parameters
+    ----------
+    settings : EnvSettings
+        Its levels and ``max_step``.
+
+    Attributes
+    ----------
+    estimate : BandEstimate
+        Flat over the levels at the start: the agent assumes nothing of the person.
+    periods : int
+        Periods observed this session.
+    """
+
+    def __init__(self, settings: EnvSettings) -> None:
+        self.settings = settings
+        self.band = band_settings(settings.levels)
+        # the SD a new person's estimate has: the observation's scale
+        self.sd0 = BandEstimate(settings.levels, self.band).sd_
+        self.reset()
+
+    def reset(self) -> BandFeedback:
+        """Forget the person: a flat estimate."""
+        self.estimate = BandEstimate(self.settings.levels, self.band)
+        self.periods = 0
+        return self
+
+    def observe(
+        self, level: float, answer: str | None, options: Sequence[str] = ALL_ANSWERS
+    ) -> None:
+        """A period at ``level`` is over: the band may have moved since the last one
+        (drift), then its answer (None: not answered) is evidence."""
+        if self.periods:
+            self.estimate.next_period()
+        self.periods += 1
+        if answer is not None:
+            self.estimate.observe_answer(float(level), answer, tuple(options))
+
+    def reward(self, level: float) -> float:
+        """``2 P(level in band) - 1`` on the estimate as it is now (after the answer)."""
+        return 2.0 * self.estimate.p_in_band(float(level)) - 1.0
+
+    def next_level(self, level: int, action: int) -> int:
+        """Where ``action`` (0 easier, 1 same, 2 harder) takes the game from ``level``:
+        one level in its direction, or ``k`` levels (up to ``max_step``) when the
+        estimate's mean lies at least ``k`` levels that way; clipped to the levels.
+
+        Why not further: near the band a binary answer is close to a coin flip, and a
+        move to the mean after every answer (two levels at 1.5 away) bounced persons out
+        of a band they were in (0.60 of periods 3-6 in band for a hand rule on the
+        training models, against 0.62-0.64 with this rule; one level only: 0.57-0.59).
+        """
+        lo, hi = self.settings.levels
+        d = int(action) - 1
+        far = (self.estimate.mean_ - int(level)) * d  # levels to the mean that way
+        step = d * min(self.settings.max_step, max(1, math.floor(far)))
+        return min(hi, max(lo, int(level) + step))
+
+    def vector(self, level: float, t_session_s: float, answer: str | None) -> np.ndarray:
+        """The observation at ``level`` (see the module docstring), unchecked."""
+        s, e = self.settings, self.estimate
+        lo, hi = s.levels
+        return np.array(
+            [
+                min(1.0, max(0.0, 0.5 + (float(level) - e.mean_) / (hi - lo))),
+                min(1.0, e.sd_ / self.sd0),
+                min(1.0, max(0.0, e.p_in_band(float(level)))),
+                min(1.0, max(0.0, t_session_s / s.session_s)),
+                ANSWER_CODES[answer],
+            ],
+            dtype=np.float32,
+        )
+
+
+def observation_from_band(
+    names: Sequence[str],
+    values: Sequence[float],
+    *,
+    feedback: BandFeedback,
+    t_session_s: float,
+    answer: str | None = None,
+    options: Sequence[str] = ALL_ANSWERS,
+) -> np.ndarray | None:
+    """The band feedback's observation from a ``state/compact`` message.
+
+    Reads only ``difficulty`` (the level played) by name; ``feedback`` holds the
+    estimate *after* this period's answer (:meth:`BandFeedback.observe`).
+
+    Returns
+    -------
+    numpy.ndarray of shape (5,), float32, or None
+        None when ``difficulty`` is missing, not finite or outside the levels, the
+        names and values are misaligned, the time is negative or not finite, or the
+        answer is not one of ``options``.
+    """
+    try:
+        row = dict(zip(names, values, strict=True))
+        level = float(row["difficulty"])
+        t = float(t_session_s)
+    except (KeyError, TypeError, ValueError):
+        return None
+    lo, hi = feedback.settings.levels
+    if not (math.isfinite(level) and math.isfinite(t) and lo <= level <= hi and t >= 0.0):
+        return None
+    if answer is not None and (answer not in options or answer not in ANSWER_CODES):
+        return None
+    return feedback.vector(level, t, answer)
+
+
+def forced_choice(probs: dict[str, float], rng: np.random.Generator) -> str:
+    """The answer to a question without "same": "harder" with ``p_h / (p_h + p_e)``, from
+    one uniform of ``rng`` (the simulated game's rule, so the environment's person
+    answers as the game's does)."""
+    p_h, p_e = float(probs["harder"]), float(probs["easier"])
+    u = float(rng.random())
+    if not p_h + p_e > 0.0:  # only "same" was possible: no direction to prefer
+        return "harder" if u < 0.5 else "easier"
+    return "harder" if u * (p_h + p_e) < p_h else "easier"
+
+
 #: Names of the compact values the environment fills (a subset of ``COMPACT_NAMES``).
 _ENV_COMPACT = ("difficulty", "caught_placed_pct", "d_scl_mean_us")
 
@@ -377,7 +616,7 @@ class DifficultyEnv:
         self.levels = s.levels
         self.action_space = Discrete(3)
         self.observation_space = s.observation_space()
-        self.observation_names = OBSERVATION_NAMES
+        self.observation_names = s.observation_names
         self.reward_range = s.reward_range
         self.steps_per_interval = round(s.interval_s / s.dt)
         self.np_random = np.random.default_rng()
@@ -387,6 +626,7 @@ class DifficultyEnv:
         self.baseline_us = 0.0
         self._next_ball_s = 0.0
         self.calibration = TargetCalibration(s.target) if s.calibrate else None
+        self.feedback = BandFeedback(s) if s.feedback == "band" else None
 
     def reference(self, t_s: float) -> float:
         """The SCL reference in force at session time ``t_s``."""
@@ -426,13 +666,18 @@ class DifficultyEnv:
         self._next_ball_s = float(rng.uniform(0.0, ball_period_s(start, s.handling_s)))
         if self.calibration is not None:
             self.calibration.reset()
-        obs = observation_from_compact(
-            _ENV_COMPACT,
-            (start, 100.0 * s.target, 0.0),
-            reference=self.reference(0.0),
-            t_session_s=0.0,
-            settings=s,
-        )
+        if self.feedback is not None:
+            obs = observation_from_band(
+                ("difficulty",), (start,), feedback=self.feedback.reset(), t_session_s=0.0
+            )
+        else:
+            obs = observation_from_compact(
+                _ENV_COMPACT,
+                (start, 100.0 * s.target, 0.0),
+                reference=self.reference(0.0),
+                t_session_s=0.0,
+                settings=s,
+            )
         assert obs is not None
         return np.clip(obs, self.observation_space.low, self.observation_space.high), {
             "latent": latent,
@@ -451,7 +696,10 @@ class DifficultyEnv:
             raise RuntimeError("the session is over; call reset()")
         lo, hi = s.levels
         t0 = self.t_session_s
-        level = min(hi, max(lo, self.level + int(action) - 1))
+        if self.feedback is not None:
+            level = self.feedback.next_level(self.level, int(action))
+        else:
+            level = min(hi, max(lo, self.level + int(action) - 1))
         self.level = level
         subject.set_difficulty(level)
         subject.set_resting(False)
@@ -485,22 +733,34 @@ class DifficultyEnv:
         ref_played = self.reference(t0)
         seen, answer, target_subject = perf, None, s.target
         if s.asks:
-            answer = subject.answer(rng)
+            if "same" in s.answer_options:
+                answer = subject.answer(rng)  # as before the options: the same draws
+            else:
+                answer = forced_choice(subject.answer_probabilities(), rng)
         if self.calibration is not None:
             self.calibration.update(perf, answer)
             seen = self.calibration.normalise(perf)
             target_subject = self.calibration.target_
-        reward = reward_from(seen, scl_rel, ref_played, s, answer)
         self.decision += 1
         t1 = self.t_session_s
-        obs = observation_from_compact(
-            _ENV_COMPACT,
-            (level, 100.0 * seen, scl_rel),
-            reference=self.reference(t1),
-            t_session_s=t1,
-            settings=s,
-            answer=answer,
-        )
+        fb = self.feedback
+        if fb is not None:
+            fb.observe(level, answer, s.answer_options)
+            reward = fb.reward(level)
+            obs = observation_from_band(
+                ("difficulty",), (level,), feedback=fb, t_session_s=t1, answer=answer,
+                options=s.answer_options,
+            )  # fmt: skip
+        else:
+            reward = reward_from(seen, scl_rel, ref_played, s, answer)
+            obs = observation_from_compact(
+                _ENV_COMPACT,
+                (level, 100.0 * seen, scl_rel),
+                reference=self.reference(t1),
+                t_session_s=t1,
+                settings=s,
+                answer=answer,
+            )
         assert obs is not None  # interval_s >= one ball period: balls >= 1
         info = {
             "decision": self.decision - 1,
@@ -520,4 +780,10 @@ class DifficultyEnv:
             "challenge": challenge_sum / n,
             "latent": subject.latent(),
         }
+        if fb is not None:  # the agent's estimate after this interval's answer
+            info.update(
+                band_mean=fb.estimate.mean_,
+                band_sd=fb.estimate.sd_,
+                p_in_band=fb.estimate.p_in_band(level),
+            )
         return obs, float(reward), False, self.decision >= s.n_decisions, info

@@ -69,13 +69,20 @@ from services.rl_agent.agent import AgentSettings, LambdaAgent
 from services.rl_agent.tiles import TileCoder
 
 __all__ = [
+    "BAND_TILE_HIGH",
+    "BAND_TILE_LOW",
     "DEFAULTS",
     "PRESETS",
+    "TASKS",
     "TASK_REWARDS",
     "TILE_HIGH",
     "TILE_LOW",
+    "Task",
     "make_difficulty_agent",
 ]
+
+Task = Literal["band", "preference", "performance", "scl"]
+TASKS: tuple[str, ...] = ("band", "preference", "performance", "scl")
 
 N_TILINGS = 8
 TABLE_SIZE = 8192
@@ -83,6 +90,10 @@ TABLE_SIZE = 8192
 #: box of :class:`~services.rl_agent.env.EnvSettings` with its default ``scl_clip_us``.
 TILE_LOW = np.array([0.0, -4.0, 0.0, 0.0, 0.0])
 TILE_HIGH = np.array([1.0, 4.0, 1.0, 1.0, 1.0])
+#: The band task's box over (band_level, band_sd, p_in_band, time, answer): its
+#: observation box (:data:`~services.rl_agent.env.BAND_OBSERVATION_NAMES`).
+BAND_TILE_LOW = np.zeros(5)
+BAND_TILE_HIGH = np.ones(5)
 
 #: The agent settings common to both presets.
 DEFAULTS: dict[str, Any] = {
@@ -98,6 +109,7 @@ DEFAULTS: dict[str, Any] = {
 #: Per task: tiles per dimension of (perf, scl_err_us, difficulty, time, answer),
 #: ``initial_q`` and any other setting that differs from :data:`DEFAULTS`.
 PRESETS: dict[str, dict[str, Any]] = {
+    "band": {"tiles_per_dim": (6, 2, 2, 1, 3), "initial_q": 0.0, "gamma": 0.5},
     "preference": {"tiles_per_dim": (4, 1, 1, 1, 3), "initial_q": -2.0, "gamma": 0.5},
     "performance": {"tiles_per_dim": (3, 1, 9, 1, 1), "initial_q": -5.0},
     "scl": {"tiles_per_dim": (1, 8, 1, 1, 1), "initial_q": 0.0},
@@ -105,7 +117,16 @@ PRESETS: dict[str, dict[str, Any]] = {
 
 #: The reward settings each task is meant for (``EnvSettings``/``RlSettings`` fields).
 #: Task "scl" needs an explicit ``scl_weight`` (its scale is the user's; RlSettings refuses 0).
+#: ``feedback`` and ``max_step`` are the task's own (not overridable in RlSettings).
 TASK_REWARDS: dict[str, dict[str, Any]] = {
+    "band": {
+        "perf_weight": 0.0,
+        "scl_weight": 0.0,
+        "answer_weight": 0.0,
+        "calibrate": False,
+        "feedback": "band",
+        "max_step": 2,
+    },
     "preference": {"perf_weight": 0.5, "scl_weight": 0.0, "answer_weight": 1.0, "calibrate": True},
     "performance": {
         "perf_weight": 1.0,
@@ -120,7 +141,7 @@ TASK_REWARDS: dict[str, dict[str, Any]] = {
 def make_difficulty_agent(
     seed: int = 0,
     *,
-    task: Literal["preference", "performance", "scl"] = "performance",
+    task: Task = "performance",
     tiles_per_dim: tuple[int, ...] | None = None,
     **overrides: Any,
 ) -> LambdaAgent:
@@ -131,10 +152,11 @@ def make_difficulty_agent(
     seed : int
         Seeds the agent's exploration (and the tile coder's hashing, unused here:
         the tables are dense).
-    task : {"preference", "performance", "scl"}
-        The preset (see the module docstring): keep the subject optimally
-        challenged by their answers, keep performance in the band, or make the SCL
-        follow a reference.
+    task : {"band", "preference", "performance", "scl"}
+        The preset (see the module docstring): keep the subject in the band their
+        answers place (the agent's own band estimate), keep them optimally
+        challenged by their answers and performance, keep performance in the band,
+        or make the SCL follow a reference.
     tiles_per_dim : tuple of int, optional
         Replaces the preset's tiling.
     **overrides
@@ -151,8 +173,7 @@ def make_difficulty_agent(
         raise ValueError(f"task must be one of {sorted(PRESETS)}, got {task!r}") from None
     preset_tiles = preset.pop("tiles_per_dim")
     tiles = preset_tiles if tiles_per_dim is None else tiles_per_dim
-    coder = TileCoder(
-        TILE_LOW, TILE_HIGH, tiles, n_tilings=N_TILINGS, table_size=TABLE_SIZE, seed=seed
-    )
+    low, high = (BAND_TILE_LOW, BAND_TILE_HIGH) if task == "band" else (TILE_LOW, TILE_HIGH)
+    coder = TileCoder(low, high, tiles, n_tilings=N_TILINGS, table_size=TABLE_SIZE, seed=seed)
     settings = AgentSettings(**{**DEFAULTS, **preset, **overrides})
     return LambdaAgent(3, coder, settings, seed)

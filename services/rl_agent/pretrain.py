@@ -4,6 +4,12 @@ Six decisions are too few for an agent to learn a person from scratch, so the ag
 the station runs can start from a *population prior*: sessions of
 :class:`~services.rl_agent.env.DifficultyEnv` with other subjects drawn from the same
 population (``subjects`` of them, taken in turn), never the person it will meet.
+The subjects come from a *family* of simulated people
+(:func:`common.sim.family.sample_person`): subject ``i`` is drawn from
+``models[i % len(models)]``, by default :data:`~common.sim.family.TRAINING_MODELS`
+(never the held-out models, on which the closed loop is evaluated), so that the
+prior is not that of one model of a person. Sessions may start from several levels
+(``start_levels``, taken in turn for each subject), as the protocol's sessions do.
 ``mimics evaluate-loop`` pre-trains its ``rl`` agents this way; ``mimics rl-train``
 does it once and saves the agent for the service (``[service.rl_agent] model_path``).
 
@@ -18,12 +24,13 @@ import argparse
 import json
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
+from common.sim.family import TRAINING_MODELS, sample_person
 from common.sim.populations import POPULATION_ALIASES
 from services.rl_agent.agent import LambdaAgent
 from services.rl_agent.cli_args import add_rl_train_arguments
@@ -39,42 +46,57 @@ def pretrain_agent(
     population: str,
     settings: EnvSettings,
     *,
-    task: str = "preference",
+    task: str = "band",
     sessions: int = 200,
     subjects: int = 20,
     seed: int | np.random.SeedSequence = 0,
     agent_seed: int = 0,
     progress: Progress | None = None,
+    models: Sequence[str] = TRAINING_MODELS,
+    start_levels: Sequence[int] | None = None,
 ) -> tuple[LambdaAgent, dict[str, Any]]:
     """A ``task`` agent trained on ``sessions`` sessions of ``subjects`` drawn from ``population``.
 
     ``seed`` (an int or a SeedSequence) draws the subjects and seeds the sessions;
-    ``progress(done, total, in_band)`` is called every 10 sessions with the share of
-    decisions in the optimal-challenge band so far. Returns the agent (learning on)
-    and a summary: sessions, decisions, the in-band share over the first and the last
-    fifth of the sessions, and the mean reward of each.
+    subject ``i`` is of ``models[i % len(models)]`` (members of
+    :mod:`common.sim.family`); session ``k`` plays subject ``k % subjects`` from
+    ``start_levels[(k // subjects) % len(start_levels)]`` (None: the settings' start
+    level). ``progress(done, total, in_band)`` is called every 10 sessions with the
+    share of decisions in the optimal-challenge band so far. Returns the agent
+    (learning on) and a summary: sessions, decisions, the in-band share over the first
+    and the last fifth of the sessions, and the mean reward of each.
     """
-    from common.sim.subject import SubjectParams
-
     for name, v in (("sessions", sessions), ("subjects", subjects)):
         if isinstance(v, bool) or not isinstance(v, int) or v < 0 or (name == "subjects" and v < 1):
             raise ValueError(f"{name} must be a positive integer, got {v!r}")
+    models = tuple(models)
+    if not models:
+        raise ValueError("models must name at least one member of the family")
+    starts: tuple[int | None, ...] = (None,) if start_levels is None else tuple(start_levels)
+    lo, hi = settings.levels
+    if not starts or any(k is not None and not lo <= int(k) <= hi for k in starts):
+        raise ValueError(f"start_levels must lie in {lo}..{hi}, got {start_levels!r}")
     root = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(int(seed))
     agent = make_difficulty_agent(agent_seed, task=task)  # type: ignore[arg-type]
     envs = [
         DifficultyEnv(
-            SubjectParams.sample(
-                population, seed=int(s.generate_state(1)[0]), levels=settings.levels
+            sample_person(
+                models[i % len(models)],
+                population,
+                int(s.generate_state(1)[0]),
+                levels=settings.levels,
             ),
             settings,
         )
-        for s in root.spawn(subjects)
+        for i, s in enumerate(root.spawn(subjects))
     ]
     in_band: list[list[bool]] = []
     rewards: list[list[float]] = []
     for k in range(sessions):
         env = envs[k % len(envs)]
-        obs, _ = env.reset(seed=int(root.generate_state(1)[0]) + k)
+        start = starts[(k // len(envs)) % len(starts)]
+        options = None if start is None else {"start_level": int(start)}
+        obs, _ = env.reset(seed=int(root.generate_state(1)[0]) + k, options=options)
         action = agent.start(obs)
         done = False
         inb, rew = [], []
@@ -96,6 +118,8 @@ def pretrain_agent(
     summary = {
         "population": population,
         "task": task,
+        "models": list(models),
+        "answer_options": list(settings.answer_options),
         "sessions": sessions,
         "subjects": subjects,
         "decisions": sum(len(r) for r in rewards),
@@ -121,7 +145,9 @@ def rl_train_main(args: argparse.Namespace, rl: Any = None) -> int:
 
         rl = RlSettings()
     population = POPULATION_ALIASES[args.population]
-    env = replace(rl.env(), start_level=None)
+    answers = getattr(args, "answers", "ternary")
+    options = ("harder", "easier") if answers == "binary" else ("harder", "same", "easier")
+    env = replace(rl.env(), start_level=None, answer_options=options)
     t0 = time.perf_counter()
 
     def progress(done: int, total: int, in_band: float) -> None:
@@ -141,6 +167,8 @@ def rl_train_main(args: argparse.Namespace, rl: Any = None) -> int:
         seed=args.seed,
         agent_seed=rl.seed,
         progress=progress,
+        models=getattr(args, "models", None) or TRAINING_MODELS,
+        start_levels=getattr(args, "start_levels", None),
     )
     try:
         agent.save(args.out)
@@ -156,7 +184,8 @@ def rl_train_main(args: argparse.Namespace, rl: Any = None) -> int:
 
         print(
             f"rl-train: {rl.task} agent, {summary['sessions']} sessions "
-            f"({summary['decisions']} decisions) on {summary['subjects']} {population} subjects; "
+            f"({summary['decisions']} decisions) on {summary['subjects']} {population} subjects "
+            f"of {', '.join(summary['models'])}, {answers} answers; "
             f"in band {pct(summary['in_band_first'])} (first fifth) -> "
             f"{pct(summary['in_band_last'])} (last fifth); saved to {args.out}\n"
             f'use it: --set service.rl_agent.model_path="{args.out}"'

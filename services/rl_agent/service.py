@@ -15,17 +15,22 @@ logged and gives neither learning nor a command. Only this station's
 ``state/compact`` is subscribed (the key carries the station), so another station's
 states never reach it.
 
-**The subject's answers** (the default task, ``preference``): the answer to the
-preference question after each period (``PreferenceAnswer`` on ``game/events``) is
-part of the observation and of the reward ("same" costs nothing, "harder" or
-"easier" costs ``answer_weight``), and it calibrates the subject's own performance
-target (:class:`~services.rl_agent.calibration.TargetCalibration`), to which the
-observed and rewarded performance is rescaled, so that ``target`` means this
-person's optimal challenge whatever their impairment. A period's state therefore
-waits for its answer, at most ``answer_wait_s`` (then it is decided without one:
-counted as ``decided_without_answer``); an answer that comes first waits for its
-state. A new session (``max_gap_s``) or ``reset = weights`` forgets the subject.
-The bridge's deadline (20 s after the period's end) leaves room for both.
+**The subject's answers.** With the default task, ``band``, the answer to the
+preference question after each period (``PreferenceAnswer`` on ``game/events``, with
+the ``options`` the question offered: without "same", the study's protocol, it is a
+forced choice) updates the agent's own estimate of this person's band
+(:class:`~services.rl_agent.env.BandFeedback`), which the agent observes and is
+rewarded on (``2 P(in band) - 1`` at the level just played), so binary answers are
+signal; the estimate also sizes the move (up to 2 levels). With ``preference`` the
+answer is part of the observation and of the reward ("same" costs nothing, "harder"
+or "easier" costs ``answer_weight``), and it calibrates the subject's own
+performance target (:class:`~services.rl_agent.calibration.TargetCalibration`). A
+period's state therefore waits for its answer, at most ``answer_wait_s`` (then it is
+decided without one: counted as ``decided_without_answer``); an answer that comes
+first waits for its state. A new session (the rest period 0's ``PeriodStart``, or a
+``max_gap_s`` silence) or ``reset = weights`` forgets the subject: the band estimate,
+the calibrated target. The bridge's deadline (20 s after the period's end) leaves
+room for both.
 
 ``control/rl_agent`` (a zenoh query carrying a ``ControlRequest``) shows the statistics, a
 policy snapshot and the calibrated ``target_subject``, and takes ``learning = on|off``,
@@ -37,6 +42,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -46,6 +52,7 @@ from common.config import ConfigError
 from common.service import Input, Output, Service
 from services.rl_agent.agent import LambdaAgent
 from services.rl_agent.decider import Decider
+from services.rl_agent.env import ALL_ANSWERS
 from services.rl_agent.policies import make_difficulty_agent
 from services.rl_agent.settings import RlSettings
 
@@ -61,7 +68,6 @@ class _Pending:
 
     state: m.CompactState
     received: float  # monotonic
-    answer: str | None = None
 
 
 class RlAgent(Service):
@@ -92,7 +98,8 @@ class RlAgent(Service):
         self.last_reward = math.nan
         self.waits_for_answer = self.env_settings.asks and s.answer_wait_s > 0
         self.pending: dict[int, _Pending] = {}  # states waiting for their answer
-        self.answers: dict[int, str] = {}  # answers that came before their state
+        # answers that came before their state, with the options their question offered
+        self.answers: dict[int, tuple[str, tuple[str, ...]]] = {}
         self.decided_without_answer = 0
         log.info(
             "rl agent: Sarsa(λ) for %s, target %.2f ± %.2f%s, learning %s",
@@ -110,8 +117,7 @@ class RlAgent(Service):
         if self.last_at is not None and now - self.last_at > self.settings.max_gap_s:
             # a long silence: a new session and person, no learning across it; its clock
             # (time input, reference schedule) starts again
-            self.decider.new_session(forget_subject=True)
-            self.answers.clear()
+            self._new_session()
             self.t0 = now
         if not self.decider.observable(cs.names, cs.values):
             self.rejected += 1
@@ -124,25 +130,46 @@ class RlAgent(Service):
                 )
             return
         self.last_at = now
-        answer = self.answers.pop(cs.period, None)
-        if not self.waits_for_answer or answer is not None:
-            self._decide(cs, answer)
+        answered = self.answers.pop(cs.period, None)
+        if answered is not None:
+            self._decide(cs, *answered)
+        elif not self.waits_for_answer:
+            self._decide(cs, None)
         else:
             self.pending[cs.period] = _Pending(cs, now)
 
     async def on_events(self, event: m.GameEvent) -> None:
         if isinstance(event, m.PeriodStart):
+            if event.kind == "rest" and event.period == 0 and self.last_at is not None:
+                # the bridge starts a session with its rest: a new person, a new clock
+                self._new_session()
+                self.t0 = self.last_at = None
+                log.info("rl agent: a new session: the subject is forgotten")
             self._follow(event)
             return
         if not isinstance(event, m.PreferenceAnswer) or not self.env_settings.asks:
             return
+        # no options: the question offered all three
+        options = tuple(event.options) if event.options else ALL_ANSWERS
+        if event.answer not in options:  # the bridge refuses these: a foreign publisher
+            self.bus.count_rejected(self.keys.game_events(), "answer not among its options")
+            log.warning("rl agent: period %d: answer %r not among %s: ignored",
+                        event.period, event.answer, options)  # fmt: skip
+            return
         p = self.pending.pop(event.period, None)
         if p is not None:
-            self._decide(p.state, event.answer)
+            self._decide(p.state, event.answer, options)
             return
-        self.answers[event.period] = event.answer
+        self.answers[event.period] = (event.answer, options)
         for old in [k for k in self.answers if k < event.period - 10]:
             del self.answers[old]  # answers whose state never came
+
+    def _new_session(self) -> None:
+        """A new person: the traces, the band estimate, the calibrated target and any
+        state or answer of the last session are dropped."""
+        self.decider.new_session(forget_subject=True)
+        self.answers.clear()
+        self.pending.clear()
 
     def _follow(self, start: m.PeriodStart) -> None:
         """The session the bridge announces sets the levels and the time input's scale
@@ -182,12 +209,16 @@ class RlAgent(Service):
     def agent(self) -> LambdaAgent:
         return self.decider.agent
 
-    def _decide(self, cs: m.CompactState, answer: str | None) -> None:
+    def _decide(
+        self, cs: m.CompactState, answer: str | None, options: Sequence[str] = ALL_ANSWERS
+    ) -> None:
         """The decider's move for the period, as a command."""
         now = self.clock.monotonic()
         t_session = now - (self.t0 if self.t0 is not None else now)
-        move = self.decider.decide(cs.names, cs.values, answer=answer, t_session_s=t_session)
-        if move is None:  # checked on arrival; an answer outside the schema cannot come
+        move = self.decider.decide(
+            cs.names, cs.values, answer=answer, t_session_s=t_session, options=options
+        )
+        if move is None:  # checked on arrival (the state and the answer's options)
             return
         if answer is not None and self.decider.calibration is not None:
             log.info(
@@ -199,18 +230,23 @@ class RlAgent(Service):
                 move.target_after,
             )
         self.last_reward = move.reward
+        if answer is not None and self.decider.feedback is not None:
+            log.info(
+                "rl agent: period %d answered %s: band %.2f ± %.2f",
+                cs.period,
+                answer,
+                move.band_mean,
+                move.band_sd,
+            )
         if move.new_episode:
             self.episodes += 1
         else:
             self.reward_sum += move.reward
             self.rewards += 1
-        row = dict(zip(cs.names, cs.values, strict=True))
-        lo, hi = self.env_settings.levels
-        level = int(min(hi, max(lo, round(row["difficulty"]) + move.action - 1)))
         self.command.put(
             m.DifficultyCommand(
                 source="rl",
-                level=level,
+                level=move.level,
                 period=cs.period,
                 reason=f"rl: {ACTIONS[move.action]}"
                 + ("" if math.isnan(move.reward) else f" (reward {move.reward:+.2f})"),
@@ -237,6 +273,7 @@ class RlAgent(Service):
                 if self.decider.calibration is None
                 else f"{self.decider.target_subject:.3f}"
             ),
+            "band": self._band_summary(),
             "waiting": str(len(self.pending)),
             "decided_without_answer": str(self.decided_without_answer),
             # what it follows: the session's once the bridge announced it, else the settings
@@ -247,12 +284,24 @@ class RlAgent(Service):
             ),
         }
 
+    def _band_summary(self) -> str:
+        fb = self.decider.feedback
+        if fb is None:
+            return "off"
+        e = fb.estimate
+        return f"mean {e.mean_:.2f} sd {e.sd_:.2f}, {fb.periods} periods"
+
     def _policy_snapshot(self) -> str:
-        """The greedy choice at a few performances (SCL on reference, mid level, mid session)."""
+        """The greedy choice at a few performances (SCL on reference, mid level, mid
+        session), or with the band feedback at a few levels relative to the band."""
+        if self.decider.feedback is not None:
+            points = [(x, _band_obs(x)) for x in (0.2, 0.4, 0.5, 0.6, 0.8)]
+        else:
+            points = [(x, _obs(x)) for x in (0.2, 0.4, self.settings.target, 0.85, 1.0)]
         out = []
-        for perf in (0.2, 0.4, self.settings.target, 0.85, 1.0):
-            action = self.agent.act(_obs(perf), greedy=True)
-            out.append(f"{perf:.2f}:{ACTIONS[int(action)]}")
+        for x, obs in points:
+            action = self.agent.act(obs, greedy=True)
+            out.append(f"{x:.2f}:{ACTIONS[int(action)]}")
         return " ".join(out)
 
     def control_set(self, name: str, value: str) -> None:
@@ -314,3 +363,8 @@ class RlAgent(Service):
 
 def _obs(perf: float) -> np.ndarray:
     return np.array([perf, 0.0, 0.5, 0.5, 0.5], dtype=np.float32)
+
+
+def _band_obs(band_level: float) -> np.ndarray:
+    # half the SD of a new person's estimate, a middling P(in band), mid session, no answer
+    return np.array([band_level, 0.5, 0.5, 0.5, 0.5], dtype=np.float32)

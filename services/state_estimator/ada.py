@@ -13,7 +13,8 @@ person's answer, and
    haptic family still teaches the physiological and performance voters), a
    multivariate model from a complete row only;
 3. **chooses** the next level: the one within ``max_step`` most likely to lie in the
-   band (a move sized by the estimate's confidence).
+   band (a move sized by the estimate's confidence); between levels about as likely,
+   the one the person asked for.
 
 The estimator service (:mod:`.service`) and ``mimics evaluate-loop`` both run it, so
 the loop is evaluated with the service's controller.
@@ -76,6 +77,9 @@ class AdaController:
     max_step : int
         The most levels one decision may move (the bridge's rule).
     band : BandSettings, optional
+    tie : float
+        Levels whose P(in band) is within ``tie`` of the best are ties, broken towards
+        where the person asked to go (:meth:`~common.band.BandEstimate.best_level`).
     """
 
     def __init__(
@@ -87,8 +91,10 @@ class AdaController:
         start: float | None = None,
         max_step: int = 2,
         band: BandSettings | None = None,
+        tie: float = 0.05,
     ) -> None:
         self.model = copy.deepcopy(model)
+        self.tie = float(tie)
         self.levels = (int(levels[0]), int(levels[1]))
         self.vote = is_vote(self.model)
         self.adapt = bool(adapt) and hasattr(self.model, "partial_fit")
@@ -136,7 +142,8 @@ class AdaController:
         if math.isfinite(strength):
             b.observe_verdict(level, strength)
         learned = self.learn(x, answer) if x is not None else False
-        nxt = b.best_level(int(level), self.max_step)
+        prefer = {"harder": 1, "easier": -1}.get(answer or "", 0)
+        nxt = b.best_level(int(level), self.max_step, prefer=prefer, tie=self.tie)
         return AdaMove(
             level=nxt,
             strength=strength,

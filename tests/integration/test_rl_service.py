@@ -17,9 +17,11 @@ from services.state_estimator.service import COMPACT_NAMES
 
 
 def _compact(period: int, *, perf: float, level: int, scl: float = 0.0) -> m.CompactState:
+    # the estimator's own band estimate (band_mean, band_sd, p_in_band) is not read
     row = {
         "decision": 0.5, "state": 1.0, "difficulty": float(level), "caught_pct": perf,
         "caught_placed_pct": perf, "d_mean_hr_bpm": 2.0, "d_scl_mean_us": scl,
+        "band_mean": 4.0, "band_sd": 1.0, "p_in_band": 0.3,
     }  # fmt: skip
     return m.CompactState(period=period, names=list(COMPACT_NAMES),
                           values=[row[n] for n in COMPACT_NAMES])  # fmt: skip
@@ -98,10 +100,10 @@ async def test_rl_agent_decides_learns_and_obeys_control(
 async def test_preference_task_waits_for_the_answer_and_calibrates(
     bus: Bus, station: StationConfig
 ) -> None:
-    """The default task decides a period once its answer is in (either order), or
+    """The preference task decides a period once its answer is in (either order), or
     answer_wait_s after its state; the answer calibrates the subject's own target."""
     config = msgspec.structs.replace(
-        station, service={"rl_agent": {"seed": 1, "answer_wait_s": 1.0}}
+        station, service={"rl_agent": {"seed": 1, "answer_wait_s": 1.0, "task": "preference"}}
     )
     k = config.keys()
     commands = bus.subscribe(k.command_difficulty(), m.DifficultyCommand)
@@ -184,3 +186,99 @@ async def test_the_agent_follows_the_session_the_bridge_announces(
     finally:
         stop.set()
         assert await runner == 0
+
+
+def _person(level: int, centre: float = 5.6) -> str:
+    """A binary answer of a person whose band is centred at ``centre``."""
+    return "harder" if level < centre else "easier"
+
+
+async def test_band_task_decides_on_binary_answers_and_starts_sessions_anew(
+    bus: Bus, station: StationConfig, tmp_path
+) -> None:  # type: ignore[no-untyped-def]
+    """The default task, band, with the study's binary question (PreferenceAnswer.options):
+    each period's answer moves the agent's own band estimate, the level follows it up from
+    2, the agent learns; the rest period 0 of the next session forgets the person."""
+    from dataclasses import replace
+
+    from services.rl_agent.pretrain import pretrain_agent
+    from services.rl_agent.settings import RlSettings
+
+    env = replace(RlSettings().env(), answer_options=("harder", "easier"))
+    prior, _ = pretrain_agent("healthy", env, sessions=60, subjects=6, seed=1,
+                              start_levels=(2, 4, 6))  # fmt: skip
+    prior.save(tmp_path / "prior.npz")
+    config = msgspec.structs.replace(
+        station,
+        service={"rl_agent": {"seed": 2, "answer_wait_s": 2.0,
+                              "model_path": str(tmp_path / "prior.npz")}},
+    )  # fmt: skip
+    k = config.keys()
+    commands = bus.subscribe(k.command_difficulty(), m.DifficultyCommand)
+    watch = bus.watch_alive(k.health("rl_agent"))
+    stop = asyncio.Event()
+    runner = asyncio.create_task(run_service(RlAgent, config, stop=stop, install_signals=False))
+    try:
+        assert (await watch.next(15))[1] is True
+        states = bus.publisher(k.state_compact(), m.CompactState, congestion="block")
+        events = bus.publisher(k.game_events(), m.GameEvent, congestion="block")
+        assert await states.wait_matched(5) and await events.wait_matched(5)
+
+        async def settings() -> dict[str, str]:
+            replies = await bus.query(
+                k.control("rl_agent"), m.ControlReply, timeout=3, payload=m.ControlRequest()
+            )
+            return replies[0].message.settings
+
+        got = await settings()
+        assert got["band"].endswith("0 periods") and got["target_subject"] == "off"
+
+        def start(period: int, kind: m.PeriodKind, level: int) -> m.PeriodStart:
+            return m.PeriodStart(period=period, kind=kind, difficulty=level, duration_s=120.0,
+                                 level_min=1, level_max=7, n_periods=6)  # fmt: skip
+
+        binary = ["harder", "easier"]
+        events.put(start(0, "rest", 2))
+        level, levels, reasons = 2, [], []
+        for period in range(1, 7):
+            events.put(start(period, "task", level))
+            states.put(_compact(period, perf=float("nan"), level=level))  # the level is all
+            if period == 3:  # "same" was not offered: ignored, the state waits on
+                events.put(m.PreferenceAnswer(period=3, answer="same", options=binary))
+                await asyncio.sleep(0.3)
+                assert commands.take_pending() == []
+                commands = bus.subscribe(k.command_difficulty(), m.DifficultyCommand)
+            events.put(m.PreferenceAnswer(period=period, answer=_person(level), options=binary))
+            cmd = await commands.next(5)
+            assert cmd.source == "rl" and cmd.period == period
+            assert abs(cmd.level - level) <= 2 and 1 <= cmd.level <= 7
+            reasons.append(cmd.reason)
+            level = cmd.level
+            levels.append(level)
+        got = await settings()
+        mean = float(got["band"].split()[1])
+        assert 4.6 <= mean <= 6.6, got["band"]  # the person's band: between 5 and 6
+        assert max(levels[2:]) >= 5 and levels[-1] in (5, 6), levels  # up from 2, into it
+        assert got["decisions"] == "6" and got["episodes"] == "1" and got["waiting"] == "0"
+        assert got["decided_without_answer"] == "0" and int(got["updates"]) >= 5
+        assert all("reward" in r for r in reasons[1:]) and math.isfinite(float(got["mean_reward"]))
+        assert len(got["policy"].split()) == 5
+        # the next session: the rest period 0 forgets the person, a new episode starts
+        events.put(start(0, "rest", 4))
+        for _ in range(50):
+            if (await settings())["band"].endswith("0 periods"):
+                break
+            await asyncio.sleep(0.05)
+        else:
+            pytest.fail("the band estimate was not reset by the new session")
+        events.put(m.PreferenceAnswer(period=1, answer="easier", options=binary))  # answer first
+        await asyncio.sleep(0.2)
+        states.put(_compact(1, perf=50.0, level=4))
+        cmd = await commands.next(5)
+        assert cmd.period == 1 and cmd.level <= 4 and "reward" not in cmd.reason
+        got = await settings()
+        assert got["episodes"] == "2" and got["band"].endswith("1 periods")
+        assert float(got["band"].split()[1]) < 4.0  # "easier" at 4, nothing else known
+    finally:
+        stop.set()
+        assert await asyncio.wait_for(runner, 10) == 0

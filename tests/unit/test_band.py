@@ -102,3 +102,15 @@ def test_settings_are_checked() -> None:
         BandSettings(lapse=1.0)
     with pytest.raises(ValueError, match="levels"):
         BandEstimate((4, 4))
+
+
+def test_a_tie_follows_the_persons_answer() -> None:
+    """Two levels about as likely in band: the person's "easier" picks the lower one
+    (staying where they asked to leave would only bring the same answer again)."""
+    b = BandEstimate(LEVELS, start=4)
+    b.observe_answer(5, "harder", BINARY)  # the band is above ~4.8 ...
+    b.observe_answer(6, "easier", BINARY)  # ... and below ~6.2
+    assert abs(b.p_in_band(5) - b.p_in_band(6)) < 0.05
+    assert b.best_level(6, prefer=-1, tie=0.05) == 5
+    assert b.best_level(5, prefer=+1, tie=0.05) == 6
+    assert b.best_level(6, prefer=0, tie=0.05) == 6  # no request: stay

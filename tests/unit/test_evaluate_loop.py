@@ -65,8 +65,8 @@ def test_moves_follow_the_rules(tiny):
             assert nxt["level"] == r["next_level"]
         if s["controller"] == "fixed":
             assert set(levels) == {4}
-        if s["controller"] == "rl":  # one level a decision
-            assert all(abs(r["next_level"] - r["level"]) <= 1 for r in s["periods"])
+        if s["controller"] == "rl":  # the band task's step: at most max_step (2) levels
+            assert all(abs(r["next_level"] - r["level"]) <= 2 for r in s["periods"])
         if s["controller"] == "ada":  # the band estimate after every period
             assert all(math.isfinite(r["band_mean"]) and r["band_sd"] > 0 for r in s["periods"])
         if s["controller"] in ("ada", "rl"):

@@ -16,7 +16,7 @@ NAMES = ("difficulty", "caught_placed_pct", "d_scl_mean_us")
 
 
 def _decider(learning: bool = True) -> Decider:
-    settings = RlSettings().env()  # the preference task: calibrate, answer_weight 1
+    settings = RlSettings(task="preference").env()  # calibrate, answer_weight 1
     agent = make_difficulty_agent(2, task="preference")
     agent.learning = learning
     return Decider(agent, settings)
@@ -51,3 +51,73 @@ def test_learning_off_only_acts_and_a_new_session_forgets() -> None:
     d.agent = make_difficulty_agent(3, task="preference")
     move = d.decide(NAMES, (4.0, 50.0, 0.0), answer=None, t_session_s=0.0)
     assert move is not None and move.new_episode  # a replaced agent starts an episode
+
+
+BINARY = ("harder", "easier")
+
+
+def _band_decider(seed: int = 4) -> Decider:
+    settings = RlSettings().env()  # the default task: band
+    assert settings.feedback == "band" and settings.max_step == 2
+    return Decider(make_difficulty_agent(seed, task="band"), settings)
+
+
+def test_band_decisions_feed_the_answer_into_the_estimate() -> None:
+    """Each period's answer (with its options) updates the agent's own band estimate; the
+    reward is 2 P(in band) - 1 at the level just played, after that answer; the move is
+    sized by the estimate; a state that cannot be observed changes nothing."""
+    from services.rl_agent.env import BandFeedback
+
+    d = _band_decider()
+    replay = BandFeedback(d.settings)
+    played = [(2, "harder"), (4, "harder"), (6, "easier"), (5, "easier"), (5, "harder")]
+    for k, (level, answer) in enumerate(played):
+        # only the level is read: the performance and the SCL may be missing
+        move = d.decide(NAMES, (level, math.nan, math.nan), answer=answer,
+                        t_session_s=120.0 * k, options=BINARY)  # fmt: skip
+        replay.observe(level, answer, BINARY)
+        assert move is not None and move.new_episode == (k == 0)
+        assert move.band_mean == pytest.approx(replay.estimate.mean_)
+        if k:
+            assert move.reward == pytest.approx(2 * replay.estimate.p_in_band(level) - 1)
+        assert move.level == replay.next_level(level, move.action)
+        assert abs(move.level - level) <= 2 and 1 <= move.level <= 7
+        assert math.isnan(move.target_after)  # no performance target in this task
+    assert 4.5 < d.feedback.estimate.mean_ < 6.0 and d.agent.stats()["updates"] == 4
+    before = d.feedback.estimate.post.copy()
+    bad = [
+        ((9.0, 50.0, 0.0), "harder", BINARY),  # outside the levels
+        ((math.nan, 50.0, 0.0), "harder", BINARY),
+        ((5.0, 50.0, 0.0), "same", BINARY),  # not offered
+    ]
+    for values, answer, options in bad:
+        assert d.decide(NAMES, values, answer=answer, t_session_s=600.0, options=options) is None
+    assert not d.observable(NAMES, (9.0, 50.0, 0.0)) and d.observable(["difficulty"], [3.0])
+    np.testing.assert_array_equal(d.feedback.estimate.post, before)
+    assert d.feedback.periods == len(played)
+    # ternary: "same" is an answer too; None (no answer) only blurs the estimate
+    move = d.decide(NAMES, (5.0, 50.0, 0.0), answer="same", t_session_s=600.0)
+    assert move is not None and d.feedback.estimate.answers_ == len(played) + 1
+    assert d.decide(NAMES, (5.0, 50.0, 0.0), answer=None, t_session_s=720.0) is not None
+    assert d.feedback.estimate.answers_ == len(played) + 1
+    # a new session: a new person, a flat estimate, a new episode
+    d.new_session()
+    assert d.feedback.periods == 0 and d.feedback.estimate.sd_ == pytest.approx(d.feedback.sd0)
+    move = d.decide(NAMES, (3.0, 50.0, 0.0), answer="easier", t_session_s=0.0, options=BINARY)
+    assert move is not None and move.new_episode and math.isnan(move.reward)
+
+
+def test_band_estimate_follows_the_sessions_levels() -> None:
+    """Other levels are another grid: the estimate starts again; another period length only
+    rescales the time input."""
+    from dataclasses import replace
+
+    d = _band_decider()
+    d.decide(NAMES, (4.0, 50.0, 0.0), answer="harder", t_session_s=0.0, options=BINARY)
+    fb = d.feedback
+    d.settings = replace(d.settings, interval_s=60.0)
+    assert d.feedback is fb and fb.periods == 1 and fb.settings.interval_s == 60.0
+    d.settings = replace(d.settings, levels=(2, 9))
+    assert d.feedback is not fb and d.feedback.periods == 0
+    move = d.decide(NAMES, (9.0, 50.0, 0.0), answer="easier", t_session_s=0.0, options=BINARY)
+    assert move is not None and 7 <= move.level <= 9

@@ -25,6 +25,7 @@ Control, in-process and seeded (plain loops, a few seconds):
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -35,6 +36,7 @@ from services.rl_agent.env import (
     DifficultyEnv,
     EnvSettings,
     ball_period_s,
+    observation_from_band,
     observation_from_compact,
     reference_at,
     reward_from,
@@ -392,3 +394,144 @@ def test_scl_follows_a_stepped_reference() -> None:
     t = (np.arange(s.n_decisions) + 0.5) * s.interval_s
     assert levels[(t > 900) & (t < 1200)].mean() > levels[(t > 300) & (t < 600)].mean()
     assert levels[t > 1500].mean() < levels[(t > 900) & (t < 1200)].mean()
+
+
+# --- the band task: the agent's own band estimate from the answers -----------------
+
+BINARY = ("harder", "easier")
+#: the band task as the service runs it: the game's 1..7, six 120 s periods, binary answers
+BAND = EnvSettings(
+    levels=(1, 7), interval_s=120.0, n_decisions=6, feedback="band", max_step=2,
+    answer_options=BINARY,
+)  # fmt: skip
+
+
+def test_band_observation_and_reward_follow_the_estimate() -> None:
+    """band_level, band_sd, p_in_band, time and answer are the documented functions of
+    the estimate after the period's answer; the reward is 2 P(in band) - 1 there."""
+    from services.rl_agent.env import BAND_OBSERVATION_NAMES, BandFeedback, band_settings
+
+    fb = BandFeedback(BAND)
+    assert BAND.observation_names == BAND_OBSERVATION_NAMES
+    assert band_settings((1, 7)) == fb.band and fb.band.half_width == pytest.approx(0.67)
+    assert band_settings((1, 10)).half_width == pytest.approx(0.67 * 1.5)  # scales with the span
+    fresh = observation_from_band(["difficulty"], [4.0], feedback=fb, t_session_s=0.0)
+    assert fresh is not None
+    # a new person: flat, centred on the middle level, the SD at its scale
+    np.testing.assert_allclose(fresh[:2], [0.5, 1.0], atol=1e-6)
+    for level, answer in ((2, "harder"), (5, "easier"), (4, "harder"), (4, "easier")):
+        fb.observe(level, answer, BINARY)
+    e = fb.estimate
+    # between the "harder" at 2 and the "easier" at 5, near the 4 answered both ways
+    assert fb.periods == 4 and e.answers_ == 4 and 3.0 < e.mean_ < 4.5 and e.sd_ < fb.sd0
+    names = ("decision", "difficulty", "caught_placed_pct")
+    obs = observation_from_band(names, [0.3, 6.0, math.nan], feedback=fb, t_session_s=360.0,
+                                answer="easier", options=BINARY)  # fmt: skip
+    assert obs is not None and obs.dtype == np.float32  # NaN performance: not read
+    want = [0.5 + (6 - e.mean_) / 6, e.sd_ / fb.sd0, e.p_in_band(6), 360 / 720, 0.0]
+    np.testing.assert_allclose(obs, want, rtol=1e-5, atol=1e-6)
+    assert DifficultyEnv(MID, BAND).observation_space.contains(obs)
+    assert fb.reward(4) == pytest.approx(2 * e.p_in_band(4) - 1)
+    assert fb.reward(4) > fb.reward(6) and -1.0 <= fb.reward(1) < fb.reward(4) <= 1.0
+    # far from the estimate the level is clipped into the box; the time too
+    high = BandFeedback(BAND)
+    for _ in range(3):
+        high.observe(6, "harder", BINARY)
+    assert high.estimate.mean_ > 6.5
+    low = observation_from_band(["difficulty"], [1.0], feedback=high, t_session_s=1e6)
+    assert low is not None and low[0] == 0.0 and low[3] == 1.0
+    kw = {"feedback": fb, "t_session_s": 0.0}
+    assert observation_from_band(["difficulty"], [8.0], **kw) is None  # outside the levels
+    assert observation_from_band(["difficulty"], [math.nan], **kw) is None
+    assert observation_from_band(["caught_placed_pct"], [50.0], **kw) is None  # no level
+    assert observation_from_band(["difficulty"], [4.0, 1.0], **kw) is None  # misaligned
+    assert observation_from_band(["difficulty"], [4.0], feedback=fb, t_session_s=-1.0) is None
+    # an answer the question did not offer
+    assert observation_from_band(["difficulty"], [4.0], answer="same", options=BINARY, **kw) is None
+    fb.reset()
+    assert fb.periods == 0 and fb.estimate.sd_ == pytest.approx(fb.sd0)
+
+
+def test_band_moves_are_sized_by_the_estimate() -> None:
+    """An action gives the direction; two levels only when the mean lies two away."""
+    from services.rl_agent.env import BandFeedback
+
+    fb = BandFeedback(BAND)  # a flat estimate: mean 4
+    assert [fb.next_level(2, a) for a in (0, 1, 2)] == [1, 2, 4]  # 2 below the mean: +2
+    assert [fb.next_level(4, a) for a in (0, 1, 2)] == [3, 4, 5]  # at the mean: one level
+    assert [fb.next_level(7, a) for a in (0, 1, 2)] == [5, 7, 7]  # clipped to the levels
+    compact = EnvSettings(levels=(1, 7), feedback="band")  # max_step 1: one level only
+    assert BandFeedback(compact).next_level(2, 2) == 3
+
+
+def test_forced_choice_is_harder_with_p_h_over_p_h_plus_p_e() -> None:
+    from services.rl_agent.env import forced_choice
+
+    rng = np.random.default_rng(0)
+    probs = {"harder": 0.3, "same": 0.6, "easier": 0.1}
+    draws = [forced_choice(probs, rng) for _ in range(20_000)]
+    assert set(draws) == {"harder", "easier"}
+    assert np.mean([d == "harder" for d in draws]) == pytest.approx(0.75, abs=0.01)
+    only_same = [
+        forced_choice({"harder": 0.0, "same": 1.0, "easier": 0.0}, rng) for _ in range(400)
+    ]
+    assert 0.4 < np.mean([d == "harder" for d in only_same]) < 0.6
+
+
+def test_band_env_asks_binary_questions_and_observes_its_estimate() -> None:
+    """With binary options the subject answers harder/easier only, in the direction of
+    its band; the observation and reward are those of a band estimate fed the same
+    answers (the online mapping), and the episode is seeded."""
+    from services.rl_agent.env import BandFeedback
+
+    env = DifficultyEnv(HIGH, replace(BAND, levels=(1, 10)))  # capability 8.5 of 1..10
+    obs, _ = env.reset(seed=3, options={"start_level": 2})
+    assert env.observation_space.contains(obs) and env.reward_range == (-1.0, 1.0)
+    replay = BandFeedback(env.settings)
+    answers = []
+    for k in range(6):
+        obs, reward, terminated, truncated, info = env.step(2)
+        answers.append(info["answer"])
+        replay.observe(info["difficulty"], info["answer"], BINARY)
+        again = observation_from_band(["difficulty"], [info["difficulty"]], feedback=replay,
+                                      t_session_s=env.t_session_s, answer=info["answer"],
+                                      options=BINARY)  # fmt: skip
+        np.testing.assert_array_equal(obs, again)
+        assert reward == pytest.approx(replay.reward(info["difficulty"]))
+        assert info["band_mean"] == pytest.approx(replay.estimate.mean_)
+        assert truncated == (k == 5) and not terminated
+    assert set(answers) <= set(BINARY) and answers[0] == "harder"  # from level 4, far below
+    # "harder" every time, sized by the estimate: 2 -> 4 -> 6 -> ... -> 10
+    assert info["difficulty"] == 10
+
+    def episode(seed: int) -> list[tuple[object, ...]]:
+        e = DifficultyEnv(LOW, BAND)
+        o, _ = e.reset(seed=seed, options={"start_level": 6})
+        out: list[tuple[object, ...]] = [o.tobytes()]
+        for a in (0, 0, 1, 2, 1, 0):
+            o, r, _, _, i = e.step(a)
+            out.append((o.tobytes(), r, i["answer"], i["difficulty"], i["placed"]))
+        return out
+
+    assert episode(5) == episode(5) and episode(5) != episode(6)
+    # the ternary question still offers "same" (the subject's own three-way answer)
+    ternary = DifficultyEnv(MID, replace(BAND, answer_options=("harder", "same", "easier")))
+    ternary.reset(seed=1, options={"start_level": 4})
+    said = {ternary.step(1)[4]["answer"] for _ in range(6)}
+    assert "same" in said
+
+
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {"feedback": "answers"},
+        {"answer_options": ("harder", "same")},
+        {"answer_options": ("harder", "easier", "easier")},
+        {"answer_options": ("harder", "easier", "maybe")},
+        {"max_step": 0},
+        {"max_step": 10},
+    ],
+)
+def test_bad_band_settings(kw: dict) -> None:
+    with pytest.raises(ValueError):
+        EnvSettings(**kw)
