@@ -592,6 +592,12 @@ def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
         # open() waits scouting/delay (500 ms for a router) for peers that scouting may
         # find; with multicast off there is nothing to wait for: a router opens in ~2 ms
         conf.insert_json5("scouting/delay", "0")
+    tx = "transport/link/tx/queue"
+    conf.insert_json5(
+        f"{tx}/congestion_control/drop/wait_before_drop", str(round(settings.drop_wait_ms * 1000))
+    )
+    # two batches (zenoh's default) fill in one scheduling stall at a few hundred msg/s
+    conf.insert_json5(f"{tx}/size/data", "4")
     return conf
 
 

@@ -17,7 +17,7 @@ import math
 import re
 import tomllib
 from pathlib import Path
-from typing import Any, Literal, TypeVar
+from typing import Annotated, Any, Literal, TypeVar
 
 import msgspec
 
@@ -40,6 +40,11 @@ class ZenohSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_
     ``config_file`` (json5) is read first for anything else (TLS, access control)
     and the fields here override it. ``wait_for_router`` makes a client retry every
     second until its router answers, instead of failing at start.
+    ``drop_wait_ms`` is how long a sample stream (congestion control DROP) may wait
+    for room in a full transmission queue before zenoh drops it: zenoh's 1 ms lost
+    recorded samples whenever a busy 2-core machine did not schedule a router's
+    sender for a millisecond; 20 ms rides out such a stall and still drops on a link
+    that stays congested.
     """
 
     mode: Literal["peer", "client", "router"] = "client"
@@ -48,6 +53,7 @@ class ZenohSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_
     multicast: bool = False
     config_file: str = ""
     wait_for_router: bool = False
+    drop_wait_ms: Annotated[float, msgspec.Meta(gt=0, le=1000)] = 20.0
 
 
 class UpSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):

@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 
+import msgspec
 import numpy as np
 
 from common import messages as m
-from common.bus import Bus
-from common.config import StationConfig
+from common.bus import Bus, zenoh_config
+from common.config import StationConfig, ZenohSettings
 
 
 def chunk(i: int) -> m.SampleChunk:
@@ -205,3 +207,20 @@ async def _alive_soon(bus: Bus, key_expr: str, expected: list[str], within_s: fl
         if asyncio.get_running_loop().time() > deadline:
             return False
         await asyncio.sleep(0.05)
+
+
+def test_sample_streams_ride_out_a_scheduling_stall() -> None:
+    """A DROP stream waits drop_wait_ms (not zenoh's 1 ms) for room in four batches."""
+    q = json.loads(zenoh_config(ZenohSettings()).get_json("transport/link/tx/queue"))
+    assert q["congestion_control"]["drop"]["wait_before_drop"] == 20_000  # µs
+    assert q["size"]["data"] == 4
+    tx = zenoh_config(ZenohSettings(drop_wait_ms=2.5)).get_json("transport/link/tx/queue")
+    q = json.loads(tx)
+    assert q["congestion_control"]["drop"]["wait_before_drop"] == 2_500
+    for bad in (0.0, -1.0, 5000.0):
+        try:
+            msgspec.convert({"drop_wait_ms": bad}, ZenohSettings)
+        except msgspec.ValidationError as e:
+            assert "drop_wait_ms" in str(e)
+        else:
+            raise AssertionError(f"drop_wait_ms={bad} accepted")
