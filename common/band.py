@@ -63,11 +63,15 @@ class BandSettings:
     half_width: float = 0.67
     edge: float = 0.25
     lapse: float = 0.15
-    drift: float = 0.3  # levels the band moves between two periods (SD)
+    drift: float = 0.15  # levels the band moves between two periods (SD)
     verdict_edge: float = 0.8  # the verdicts' psychometric slope is softer than answers'
     verdict_prior: float = 0.7  # prior reliability of a verdict for a new person
     verdict_prior_n: float = 4.0  # ... worth this many periods of agreement
-    hold: float = 0.2  # a verdict with |soft vote| below this (per unit weight) says nothing
+    hold: float = 0.1  # a verdict with |soft vote| below this (per unit weight) says nothing
+    # a verdict of |soft vote| v counts as (v / verdict_full) of a full reading (its
+    # likelihood raised to that power, at most 1): a vote that barely leans says less
+    # than one that is sure; 0: every decisive verdict counts fully
+    verdict_full: float = 0.0
     margin: float = 1.0  # the grid extends this far beyond the levels
     resolution: float = 0.05  # grid step, levels
 
@@ -76,6 +80,8 @@ class BandSettings:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a positive number, got {v!r}")
+        if not (math.isfinite(self.verdict_full) and self.verdict_full >= 0):
+            raise ValueError(f"verdict_full must be >= 0, got {self.verdict_full!r}")
         for name in ("lapse", "hold"):
             v = getattr(self, name)
             if not (math.isfinite(v) and 0 <= v < 1):
@@ -172,6 +178,9 @@ class BandEstimate:
         r = min(0.99, max(0.5, self.reliability_))
         easy = _sig((self.grid - float(level)) / self.settings.verdict_edge)
         like = r * easy + (1 - r) * (1 - easy) if soft > 0 else r * (1 - easy) + (1 - r) * easy
+        full = self.settings.verdict_full
+        if full > 0:
+            like = like ** min(1.0, abs(soft) / full)
         self._update(like)
         self.verdicts_ += 1
         return True
