@@ -22,6 +22,7 @@ NEEDED = {
     "nk_bio_resting_5min_100hz.csv": 1_784_368,
     "nk_bio_eventrelated_100hz.csv": 874_067,
     "nk_ecg_1000hz.csv": 625_379,
+    "gdd_exergame/features_all.csv": 137_431,
 }
 
 
