@@ -72,6 +72,12 @@ class BandSettings:
     # likelihood raised to that power, at most 1): a vote that barely leans says less
     # than one that is sure; 0: every decisive verdict counts fully
     verdict_full: float = 0.0
+    # a person's answers may lean to one side whatever the level (some always want it
+    # harder): with a prior SD > 0 the estimate is joint over the band centre L and that
+    # lean b in levels, answers read at L - b and verdicts at L, so verdicts that
+    # disagree with the answers *the same way* every period are read as a lean rather
+    # than as unreliable verdicts; 0: no lean (answers are taken at their word)
+    answer_bias_sd: float = 0.0
     margin: float = 1.0  # the grid extends this far beyond the levels
     resolution: float = 0.05  # grid step, levels
 
@@ -80,6 +86,8 @@ class BandSettings:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a positive number, got {v!r}")
+        if not (math.isfinite(self.answer_bias_sd) and 0 <= self.answer_bias_sd <= 3):
+            raise ValueError(f"answer_bias_sd must lie in [0, 3], got {self.answer_bias_sd!r}")
         if not (math.isfinite(self.verdict_full) and self.verdict_full >= 0):
             raise ValueError(f"verdict_full must be >= 0, got {self.verdict_full!r}")
         for name in ("lapse", "hold"):
@@ -129,7 +137,13 @@ class BandEstimate:
         else:
             sd = (hi - lo) / 2.0
             prior = np.exp(-0.5 * ((self.grid - float(start)) / sd) ** 2)
-        self.post = prior / prior.sum()
+        if s.answer_bias_sd > 0:
+            self.bias = np.linspace(-2.5, 2.5, 21) * s.answer_bias_sd
+            lean = np.exp(-0.5 * (self.bias / s.answer_bias_sd) ** 2)
+        else:
+            self.bias, lean = np.zeros(1), np.ones(1)
+        joint = lean[:, None] * prior[None, :]
+        self.joint = joint / joint.sum()  # over (lean b, centre L)
         self.answers_ = self.verdicts_ = 0
         self.agreements_ = 0
         self.compared_ = 0
@@ -138,8 +152,9 @@ class BandEstimate:
 
     def _answer_likelihood(self, level: float, answer: str, options: Sequence[str]) -> np.ndarray:
         s = self.settings
-        harder = s.lapse / 2 + (1 - s.lapse) * _sig((self.grid - level - s.half_width) / s.edge)
-        easier = s.lapse / 2 + (1 - s.lapse) * _sig((level - self.grid - s.half_width) / s.edge)
+        felt = self.grid[None, :] - self.bias[:, None]  # the centre the answers show
+        harder = s.lapse / 2 + (1 - s.lapse) * _sig((felt - level - s.half_width) / s.edge)
+        easier = s.lapse / 2 + (1 - s.lapse) * _sig((level - felt - s.half_width) / s.edge)
         if "same" not in options:
             total = harder + easier
             return harder / total if answer == "harder" else easier / total
@@ -201,19 +216,37 @@ class BandEstimate:
         sd = self.settings.drift / self.settings.resolution
         if sd <= 0:
             return
-        half = min(math.ceil(4 * sd), len(self.post) - 1)
+        half = min(math.ceil(4 * sd), self.grid.size - 1)
         k = np.exp(-0.5 * (np.arange(-half, half + 1) / sd) ** 2)
-        # reflected at the grid's ends, so that no probability leaks out of it
-        padded = np.pad(self.post, half, mode="reflect")
-        blurred = np.convolve(padded, k / k.sum(), mode="valid")
-        self.post = blurred / blurred.sum()
+        k /= k.sum()
+        # reflected at the grid's ends, so that no probability leaks out of it; the lean
+        # is the person's and does not drift
+        padded = np.pad(self.joint, ((0, 0), (half, half)), mode="reflect")
+        blurred = np.stack([np.convolve(row, k, mode="valid") for row in padded])
+        self.joint = blurred / blurred.sum()
 
     def _update(self, likelihood: np.ndarray) -> None:
-        post = self.post * likelihood
-        total = float(post.sum())
+        joint = self.joint * likelihood  # (L,) or (b, L): broadcast over the lean
+        total = float(joint.sum())
         if not (math.isfinite(total) and total > 0):
             return  # evidence that contradicts everything: keep what we had
-        self.post = post / total
+        self.joint = joint / total
+
+    @property
+    def post(self) -> np.ndarray:
+        """The posterior over the band centre ``L`` (the lean summed out)."""
+        return self.joint.sum(axis=0)
+
+    @post.setter
+    def post(self, post: np.ndarray) -> None:
+        if self.bias.size != 1:
+            raise ValueError("the posterior over L alone cannot be set with a lean")
+        self.joint = np.asarray(post, dtype=float)[None, :]
+
+    @property
+    def bias_(self) -> float:
+        """The posterior mean of the answers' lean, levels (> 0: they ask for easier)."""
+        return float(self.bias @ self.joint.sum(axis=1))
 
     # -- what it says -------------------------------------------------------------------
 

@@ -20,7 +20,7 @@ def _person(L: float, level: float, rng: np.random.Generator, w: float = 0.67) -
     est = BandEstimate(LEVELS)
     est.grid = np.array([L])
     est.post = np.array([1.0])
-    p_h = float(est._answer_likelihood(level, "harder", BINARY)[0])
+    p_h = float(est._answer_likelihood(level, "harder", BINARY).ravel()[0])
     return "harder" if rng.random() < p_h else "easier"
 
 
@@ -144,3 +144,34 @@ def test_a_sure_verdict_says_more_than_one_that_barely_leans() -> None:
     np.testing.assert_allclose(ratio, 0.2 * ratio_ref, atol=1e-9)
     with pytest.raises(ValueError, match="verdict_full"):
         BandSettings(verdict_full=-1)
+
+
+def test_a_lean_in_the_answers_is_told_from_unreliable_verdicts() -> None:
+    """A person who asks for harder half a level too eagerly, with verdicts that tell the
+    truth: with answer_bias_sd the estimate learns the lean and stays on the verdicts'
+    band; without, it is pulled up by the answers."""
+    L, lean = 4.0, -0.5  # answers as if the level were 0.5 lower: "harder" too often
+    rng = np.random.default_rng(3)
+    est = {sd: BandEstimate(LEVELS, BandSettings(answer_bias_sd=sd)) for sd in (0.0, 0.6)}
+    for _ in range(10):
+        for level in (3, 4, 5):
+            answer = _person(L - lean, level, rng)
+            for b in est.values():
+                b.observe_answer(level, answer, BINARY)
+                b.agree(0.5, "harder")  # the verdicts have agreed so far: trusted
+                # verdicts either side of the true centre
+                b.observe_verdict(L - 0.5, +0.5)
+                b.observe_verdict(L + 0.5, -0.5)
+    assert abs(est[0.6].mean_ - L) < abs(est[0.0].mean_ - L)
+    assert est[0.6].bias_ < -0.2  # it found the lean's sign
+    plain = BandEstimate(LEVELS)
+    same = BandEstimate(LEVELS, BandSettings(answer_bias_sd=0.0))
+    for b in (plain, same):
+        b.observe_answer(4, "harder", BINARY)
+        b.next_period()
+    np.testing.assert_array_equal(plain.post, same.post)
+    assert plain.bias_ == 0.0 and same.joint.shape == (1, plain.grid.size)
+    with pytest.raises(ValueError, match="answer_bias_sd"):
+        BandSettings(answer_bias_sd=-0.1)
+    with pytest.raises(ValueError, match="lean"):
+        est[0.6].post = plain.post
