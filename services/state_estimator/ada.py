@@ -12,9 +12,11 @@ person's answer, and
    vote from its own variable when that variable was valid (a period without the
    haptic family still teaches the physiological and performance voters), a
    multivariate model from a complete row only;
-3. **chooses** the next level: the one within ``max_step`` most likely to lie in the
-   band (a move sized by the estimate's confidence); between levels about as likely,
-   the one the person asked for.
+3. **chooses** the next level: while this person's verdicts are trusted, the verdict's
+   own step (one level; a verdict too close to call holds unless the band estimate is
+   clearly surer of another level); otherwise the one within ``max_step`` most likely
+   to lie in the band (a move sized by the estimate's confidence), between levels
+   about as likely the one the person asked for.
 
 The estimator service (:mod:`.service`) and ``mimics evaluate-loop`` both run it, so
 the loop is evaluated with the service's controller.
@@ -33,9 +35,20 @@ import numpy as np
 from common.band import BandEstimate, BandSettings
 from services.state_estimator.verdict import Verdict, is_vote, verdict
 
-__all__ = ["AdaController", "AdaMove", "signed_strength"]
+__all__ = ["ADA_BAND", "AdaController", "AdaMove", "signed_strength"]
 
 ALL_ANSWERS: tuple[str, ...] = ("harder", "same", "easier")
+
+#: ada's fusion: the verdicts trusted more than the answers' model alone would (a sharp
+#: verdict edge, a prior reliability of 0.9 worth 6 periods: three periods of verdicts
+#: that contradict the person's answers lose the verdicts their lead), binary answers
+#: given a lapse of 0.3 and a possible lean (SD 0.5 levels). Chosen on the family's
+#: training models only (binary answers, no robot; 77.8 % of periods 3-6 in band,
+#: against 71.1 % with the answers' model's own settings and 80.6 % for the verdict
+#: alone, whose worst decile was 0 where this one's is 25 %; worth 20 periods: 78.9 %).
+ADA_BAND = BandSettings(
+    lapse=0.3, verdict_edge=0.25, verdict_prior=0.9, verdict_prior_n=6.0, answer_bias_sd=0.5
+)
 
 
 def signed_strength(v: Verdict) -> float:
@@ -77,9 +90,19 @@ class AdaController:
     max_step : int
         The most levels one decision may move (the bridge's rule).
     band : BandSettings, optional
+        The fusion's model (default :data:`ADA_BAND`).
     tie : float
         Levels whose P(in band) is within ``tie`` of the best are ties, broken towards
         where the person asked to go (:meth:`~common.band.BandEstimate.best_level`).
+    verdict_first : bool
+        While this person's verdicts are trusted (reliability >= ``trust``), a decisive
+        verdict steps as the verdict says (``Verdict.delta``) and one too close to call
+        holds, unless the band estimate finds another level more likely in band by at
+        least ``hold_margin``; otherwise (or False) the band estimate's best level. Why:
+        on the training models the verdict alone held 80.6 % of periods in band and
+        the band estimate's best level 71-76 %, but the verdict alone never moved a
+        person whose signals do not respond (worst decile 0); both together 77.8 %,
+        worst decile 25 %.
     """
 
     def __init__(
@@ -92,14 +115,20 @@ class AdaController:
         max_step: int = 2,
         band: BandSettings | None = None,
         tie: float = 0.05,
+        verdict_first: bool = True,
+        trust: float = 0.6,
+        hold_margin: float = 0.15,
     ) -> None:
         self.model = copy.deepcopy(model)
         self.tie = float(tie)
+        self.verdict_first = bool(verdict_first)
+        self.trust = float(trust)
+        self.hold_margin = float(hold_margin)
         self.levels = (int(levels[0]), int(levels[1]))
         self.vote = is_vote(self.model)
         self.adapt = bool(adapt) and hasattr(self.model, "partial_fit")
         self.max_step = int(max_step)
-        self.band = BandEstimate(self.levels, band, start=start)
+        self.band = BandEstimate(self.levels, ADA_BAND if band is None else band, start=start)
         self.periods = 0
         self.updates = 0  # answers the model learnt from
         self.voter_updates = 0  # voter-samples learnt (a vote: one per valid variable)
@@ -144,6 +173,8 @@ class AdaController:
         learned = self.learn(x, answer) if x is not None else False
         prefer = {"harder": 1, "easier": -1}.get(answer or "", 0)
         nxt = b.best_level(int(level), self.max_step, prefer=prefer, tie=self.tie)
+        if self.verdict_first and v is not None and b.reliability_ >= self.trust:
+            nxt = self._verdict_move(int(level), v, nxt)
         return AdaMove(
             level=nxt,
             strength=strength,
@@ -153,6 +184,18 @@ class AdaController:
             p_in_band=b.p_in_band(nxt),
             reliability=b.reliability_,
         )
+
+    def _verdict_move(self, level: int, v: Verdict, best: int) -> int:
+        """A trusted verdict's own rule: its step when decisive; when too close to call,
+        hold unless the band estimate is clearly surer of another level (a person whose
+        signals do not respond keeps sending weak verdicts; their answers still move)."""
+        lo, hi = self.levels
+        if v.delta != 0:
+            return min(hi, max(lo, level + v.delta))
+        b = self.band
+        if b.p_in_band(best) - b.p_in_band(level) < self.hold_margin:
+            return level
+        return best
 
     def learn(self, x: np.ndarray, answer: str | None) -> bool:
         """Learn the period's row from the answer ("harder": it was too easy); False when

@@ -155,9 +155,12 @@ def main() -> int:
     starts = [int(x) for x in args.starts.split(",")]
     controllers = args.controllers.split(",")
     rng = np.random.default_rng(args.seed)
+    # the models in turn over all the people, so that one person per start level still
+    # meets as many models as there are people
+    slots = [s for s in starts for _ in range(n)]
     people = [
-        (models[i % len(models)], pops[int(rng.integers(len(pops)))], int(rng.integers(2**31)), s)
-        for s in starts for i in range(n)
+        (models[j % len(models)], pops[int(rng.integers(len(pops)))], int(rng.integers(2**31)), s)
+        for j, s in enumerate(slots)
     ]  # fmt: skip
     haptics = "with" if args.haptics else "without"
     print(f"live loop: {len(people)} people x {len(controllers)} controllers, clock "

@@ -46,18 +46,21 @@ def test_learning_changes_this_persons_copy_only() -> None:
 
 def test_verdicts_that_contradict_the_person_lose_their_pull() -> None:
     """A person whose answers always contradict the physiology: agreement 0, the
-    reliability drops below chance-level trust, and the answers decide the level."""
+    reliability drops below the trust the verdicts need to lead (after three periods),
+    and from then on the answers decide the level."""
     ctl = AdaController(_fitted(), LEVELS, start=4)
-    level = 4
+    level, levels = 4, []
     too_easy = np.array([2.0, 1.0, 0.0, 0.0])  # the model says "too easy"
-    for _ in range(5):
+    for _ in range(7):
         v = ctl.classify(too_easy)
         assert v is not None and signed_strength(v) > 0
         move = ctl.period(level, v, "easier", too_easy, options=("harder", "easier"))
         assert abs(move.level - level) <= 2 and LEVELS[0] <= move.level <= LEVELS[1]
         level = move.level
+        levels.append(level)
     assert ctl.agreement == 0.0 and ctl.band.reliability_ < 0.5
-    assert level <= 2  # the person's "easier", five times, not the verdicts, decided
+    assert levels[:3] == [5, 6, 7]  # trusted at first: the verdict's steps
+    assert levels[3] < levels[2] and level <= 2  # then the person's "easier" decided
 
 
 def test_no_verdict_still_uses_the_answer_and_a_vote_classifies_what_it_has() -> None:
@@ -69,3 +72,19 @@ def test_no_verdict_still_uses_the_answer_and_a_vote_classifies_what_it_has() ->
     assert move.level >= 4 and math.isnan(move.strength)
     multi = AdaController(_fitted(vote=False), LEVELS)
     assert multi.classify(np.array([1.0, np.nan, 0, 0])) is None
+
+
+def test_a_weak_trusted_verdict_holds_unless_the_answers_clearly_say_otherwise() -> None:
+    """Verdict first: too close to call (delta 0) holds the level; after answers that put
+    the band clearly elsewhere, the band estimate's best level is taken instead."""
+    from services.state_estimator.verdict import Verdict
+
+    weak = Verdict(decision=1.0, votes=np.zeros(0), soft=0.02, confidence=0.02, delta=0)
+    ctl = AdaController(_fitted(), LEVELS, start=4)
+    assert ctl.period(4, weak, None).level == 4  # nothing says move: hold
+    ctl = AdaController(_fitted(), LEVELS, start=4)
+    for _ in range(3):
+        move = ctl.period(4, weak, "harder", options=("harder", "easier"))
+    assert move.level > 4  # three "harder" at 4 and no strong verdict: up
+    band_only = AdaController(_fitted(), LEVELS, start=4, verdict_first=False)
+    assert band_only.period(4, weak, None).level == 4  # no evidence either way: stay
