@@ -26,11 +26,13 @@ Controllers
 ``ada``
     the packaged estimator model (``services/state_estimator/models/default.npz``,
     a weighted vote of KALDAs over the 33 variables), a fresh copy per session,
-    on the period's 33 variables computed by the real cores. As the online
-    service (``StateEstimator._classify``/``_decide``/``_learn``): it votes with
-    the valid variables only; ``decision > 0`` ⇒ too easy ⇒ one level harder,
-    else one easier; no verdict (NaN or 0) ⇒ no command (held); after the answer
-    ("harder"/"easier" only) it learns with ``partial_fit`` from a complete row.
+    on the period's 33 variables computed by the real cores, through the
+    service's own :class:`~services.state_estimator.ada.AdaController` (one per
+    session, started at the start level): it votes with the valid variables only,
+    fuses the verdict and the period's answer into the person's band estimate,
+    learns from the answer with ``partial_fit`` (each voter from its own valid
+    variable), and proposes the verdict's step while this person's verdicts are
+    trusted, else the band estimate's best level within ``max_step``.
 ``rl``
     ``make_difficulty_agent(task="band")``, the service's default task, with the
     service's default settings (``levels = (1, 7)``, ``decision_s = period_s``,
