@@ -34,14 +34,16 @@ Controllers
     variable), and proposes the verdict's step while this person's verdicts are
     trusted, else the band estimate's best level within ``max_step``.
 ``rl``
-    ``make_difficulty_agent(task="band")``, the service's default task, with the
-    service's default settings (``levels = (1, 7)``, ``decision_s = period_s``,
-    ``decisions = n_periods``) and the session's answer options: the period's
-    answer updates the agent's own band estimate (answers only), it observes
-    ``observation_from_band`` of the period's ``difficulty`` and is rewarded
-    ``2 P(in band) - 1`` at the level played, and it learns online within the
-    session exactly as ``RlAgent._decide`` does (the same ``Decider``: ``start``
-    on the first state, ``step`` after), its move sized by the estimate. By
+    ``make_difficulty_agent(task="preference")``, the service's default task (the
+    ``band`` task, the agent's own band estimate from the answers, measured worse
+    here: see ``services/rl_agent/README.md``), with the service's default
+    settings (``levels = (1, 7)``, ``decision_s = period_s``, ``decisions =
+    n_periods``) and the session's answer options: it observes
+    ``observation_from_compact`` of the period's ``difficulty``,
+    ``caught_placed_pct`` (rescaled to the subject's own target, which the period's
+    answer calibrates first) and ``d_scl_mean_us``, and the period's answer, and
+    learns online within the session exactly as ``RlAgent._decide`` does (the same
+    ``Decider``: ``start`` on the first state, ``step`` after). By
     default the agent is **pre-trained** on
     :class:`~services.rl_agent.env.DifficultyEnv` (``rl_pretrain`` sessions,
     default 200 of ``n_periods`` decisions, same interval, levels, answer options
@@ -140,7 +142,7 @@ GOAL_MARGIN = 0.10  # "clearly above fixed": at least 10 percentage points
 FROM_PERIOD = 3
 _DEADLINE_S = 20.0
 _PRETRAIN_SUBJECTS = 20
-RL_TASK = "band"  # the RL service's default task
+RL_TASK = "preference"  # the RL service's default task
 #: the start levels the rl prior is pre-trained from: across the range, whatever the
 #: evaluation's (a session may start anywhere)
 RL_PRETRAIN_STARTS: tuple[int, ...] = (2, 4, 6)

@@ -72,6 +72,8 @@ def session(
         }
         if args.rl_model:
             sets["service.rl_agent.model_path"] = json.dumps(args.rl_model)
+        if args.rl_task:  # the task the model was trained for (rl-train --set ...task)
+            sets["service.rl_agent.task"] = json.dumps(args.rl_task)
         argv = [sys.executable, "-m", "services.cli", "up", "--controller", controller,
                 "--duration", "3000"]  # fmt: skip
         for k, v in sets.items():
@@ -146,6 +148,7 @@ def main() -> int:
     ap.add_argument("--scale", type=float, default=4.0)
     ap.add_argument("--haptics", action="store_true", help="with the robot (the haptic family)")
     ap.add_argument("--rl-model", default="", help="an agent from `mimics rl-train` for rl")
+    ap.add_argument("--rl-task", default="", help="the rl agent's task (default: the service's)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="")
     args = ap.parse_args()

@@ -196,7 +196,7 @@ def _person(level: int, centre: float = 5.6) -> str:
 async def test_band_task_decides_on_binary_answers_and_starts_sessions_anew(
     bus: Bus, station: StationConfig, tmp_path
 ) -> None:  # type: ignore[no-untyped-def]
-    """The default task, band, with the study's binary question (PreferenceAnswer.options):
+    """The band task, with the study's binary question (PreferenceAnswer.options):
     each period's answer moves the agent's own band estimate, the level follows it up from
     2, the agent learns; the rest period 0 of the next session forgets the person."""
     from dataclasses import replace
@@ -204,13 +204,13 @@ async def test_band_task_decides_on_binary_answers_and_starts_sessions_anew(
     from services.rl_agent.pretrain import pretrain_agent
     from services.rl_agent.settings import RlSettings
 
-    env = replace(RlSettings().env(), answer_options=("harder", "easier"))
+    env = replace(RlSettings(task="band").env(), answer_options=("harder", "easier"))
     prior, _ = pretrain_agent("healthy", env, sessions=60, subjects=6, seed=1,
                               start_levels=(2, 4, 6))  # fmt: skip
     prior.save(tmp_path / "prior.npz")
     config = msgspec.structs.replace(
         station,
-        service={"rl_agent": {"seed": 2, "answer_wait_s": 2.0,
+        service={"rl_agent": {"seed": 2, "answer_wait_s": 2.0, "task": "band",
                               "model_path": str(tmp_path / "prior.npz")}},
     )  # fmt: skip
     k = config.keys()

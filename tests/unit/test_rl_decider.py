@@ -57,7 +57,7 @@ BINARY = ("harder", "easier")
 
 
 def _band_decider(seed: int = 4) -> Decider:
-    settings = RlSettings().env()  # the default task: band
+    settings = RlSettings(task="band").env()
     assert settings.feedback == "band" and settings.max_step == 2
     return Decider(make_difficulty_agent(seed, task="band"), settings)
 

@@ -98,9 +98,10 @@ def test_evaluate_loop_prior_is_this_pretraining() -> None:
 
     prior = _pretrained_agent("healthy", 0, 8, 120.0, 6, "binary")
     root = np.random.SeedSequence(0, spawn_key=(POPULATIONS.index("healthy"), 10**6))
-    settings = replace(_settings(), answer_options=BINARY)
-    again, _ = pretrain_agent("healthy", settings, sessions=8, subjects=20, seed=root,
-                              models=TRAINING_MODELS, start_levels=(2, 4, 6))  # fmt: skip
+    settings = replace(_settings("preference"), answer_options=BINARY)
+    again, _ = pretrain_agent("healthy", settings, task="preference", sessions=8,
+                              subjects=20, seed=root, models=TRAINING_MODELS,
+                              start_levels=(2, 4, 6))  # fmt: skip
     np.testing.assert_array_equal(prior.weights, again.weights)
     assert not np.array_equal(prior.weights, _pretrained_agent("healthy", 0, 8, 120.0, 6).weights)
 
@@ -111,7 +112,7 @@ def test_main_saves_an_agent_the_service_loads(tmp_path, capsys) -> None:  # typ
     args = parser.parse_args(["--population", "subacute", "--out", str(out), "--sessions", "4",
                               "--subjects", "2", "--json", "--answers", "binary", "--models",
                               "reference,wide_band", "--start-levels", "2,6"])  # fmt: skip
-    assert rl_train_main(args, RlSettings(decisions=6)) == 0
+    assert rl_train_main(args, RlSettings(task="band", decisions=6)) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["population"] == "subacute_stroke" and summary["decisions"] == 24
     assert summary["models"] == ["reference", "wide_band"] and summary["task"] == "band"
