@@ -143,6 +143,10 @@ FROM_PERIOD = 3
 _DEADLINE_S = 20.0
 _PRETRAIN_SUBJECTS = 20
 RL_TASK = "preference"  # the RL service's default task
+# The preference prior is pre-trained with "same" among the answers whatever the session
+# asks: its answer reward is -1 for every other answer, so a prior trained on binary
+# answers learns nothing (held-out models, binary answers online: 42.4 % of periods 3-6 in
+# band against PREF_TERNARY with the ternary prior). The band task trains as it is asked.
 #: the start levels the rl prior is pre-trained from: across the range, whatever the
 #: evaluation's (a session may start anywhere)
 RL_PRETRAIN_STARTS: tuple[int, ...] = (2, 4, 6)
@@ -357,7 +361,8 @@ class _Rl:
         self.options = _rl_options(cfg.answers)
         agent = copy.deepcopy(
             _pretrained_agent(
-                population, seed, cfg.rl_pretrain, float(cfg.period_s), cfg.n_periods, cfg.answers
+                population, seed, cfg.rl_pretrain, float(cfg.period_s), cfg.n_periods,
+                cfg.answers if RL_TASK == "band" else "ternary",
             )
         )
         agent.learning = True
