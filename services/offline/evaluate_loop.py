@@ -46,8 +46,10 @@ Controllers
     ``Decider``: ``start`` on the first state, ``step`` after). By
     default the agent is **pre-trained** on
     :class:`~services.rl_agent.env.DifficultyEnv` (``rl_pretrain`` sessions,
-    default 200 of ``n_periods`` decisions, same interval, levels, answer options
-    and reward, from start levels 2, 4 and 6 in turn) on *other* subjects of the
+    default 200 of ``n_periods`` decisions, same interval, levels and reward,
+    answers with "same" for ``preference`` (with binary answers its prior learns
+    nothing) and the session's options for ``band``, from start levels 2, 4 and 6
+    in turn) on *other* subjects of the
     same population drawn from the family's training models
     (:data:`~common.sim.family.TRAINING_MODELS`; 20 of them, seeds disjoint from
     the evaluated ones): a population prior, never the evaluated person nor a
@@ -146,7 +148,7 @@ RL_TASK = "preference"  # the RL service's default task
 # The preference prior is pre-trained with "same" among the answers whatever the session
 # asks: its answer reward is -1 for every other answer, so a prior trained on binary
 # answers learns nothing (held-out models, binary answers online: 42.4 % of periods 3-6 in
-# band against PREF_TERNARY with the ternary prior). The band task trains as it is asked.
+# band against 66.7 % with the ternary prior). The band task trains as it is asked.
 #: the start levels the rl prior is pre-trained from: across the range, whatever the
 #: evaluation's (a session may start anywhere)
 RL_PRETRAIN_STARTS: tuple[int, ...] = (2, 4, 6)
