@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import argparse
 
-__all__ = ["ArgumentError", "RaisingParser"]
+__all__ = ["ArgumentError", "RaisingParser", "family_models", "level_list"]
 
 
 class ArgumentError(ValueError):
@@ -29,3 +29,37 @@ class RaisingParser(argparse.ArgumentParser):
 
     def error(self, message: str) -> None:  # type: ignore[override]
         raise ArgumentError(f"{self.command}: {message}")
+
+
+def family_models(text: str) -> tuple[str, ...]:
+    """``--models``: comma-separated members of the family of simulated people
+    (``common/sim/family.py``) or the groups ``training``, ``held-out`` and ``all``;
+    in order, without repeats."""
+    # imported here: the family pulls in the virtual subject, which a parser must not
+    from common.sim.family import HELD_OUT_MODELS, MODELS, TRAINING_MODELS
+
+    groups = {"held-out": HELD_OUT_MODELS, "training": TRAINING_MODELS, "all": tuple(MODELS)}
+    out: list[str] = []
+    for x in (x.strip() for x in text.split(",")):
+        if x in groups:
+            out += groups[x]
+        elif x in MODELS:
+            out.append(x)
+        elif x:
+            raise argparse.ArgumentTypeError(
+                f"unknown model {x!r}; known: {', '.join(MODELS)}, or held-out, training, all"
+            )
+    if not out:
+        raise argparse.ArgumentTypeError("give at least one model")
+    return tuple(dict.fromkeys(out))
+
+
+def level_list(text: str) -> tuple[int, ...]:
+    """``--start-levels``: comma-separated integer levels."""
+    try:
+        out = tuple(int(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated levels, got {text!r}") from None
+    if not out:
+        raise argparse.ArgumentTypeError("give at least one level")
+    return out

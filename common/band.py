@@ -31,9 +31,13 @@ updates it with each reading, so neither overrides the other:
   is weak inside the band, but also when a person's signals do not respond.
 - **Between periods** the band drifts (the person learns, tires): the posterior
   is blurred by a Gaussian of ``drift`` levels, a Kalman filter's process noise.
+- **A lean** (``answer_bias_sd`` > 0): the posterior is joint over ``L`` and a lean
+  ``b`` of this person's answers (read at ``L - b``; verdicts at ``L``), so answers
+  that disagree with trusted verdicts the same way every period become a lean.
 
 The next level is the one, within ``max_step`` of the current, most likely to be
-in the band: ``argmax_ℓ P(|ℓ - L| ≤ w)``, the nearer one on a tie. A confident
+in the band: ``argmax_ℓ P(|ℓ - L| ≤ w)``; levels within ``tie`` of the best are ties,
+broken towards where the person asked to go, else the nearer one. A confident
 estimate moves the level far; an uncertain one little or not at all: the move is
 sized by the confidence.
 """
@@ -68,10 +72,6 @@ class BandSettings:
     verdict_prior: float = 0.7  # prior reliability of a verdict for a new person
     verdict_prior_n: float = 4.0  # ... worth this many periods of agreement
     hold: float = 0.1  # a verdict with |soft vote| below this (per unit weight) says nothing
-    # a verdict of |soft vote| v counts as (v / verdict_full) of a full reading (its
-    # likelihood raised to that power, at most 1): a vote that barely leans says less
-    # than one that is sure; 0: every decisive verdict counts fully
-    verdict_full: float = 0.0
     # a person's answers may lean to one side whatever the level (some always want it
     # harder): with a prior SD > 0 the estimate is joint over the band centre L and that
     # lean b in levels, answers read at L - b and verdicts at L, so verdicts that
@@ -88,8 +88,6 @@ class BandSettings:
                 raise ValueError(f"{name} must be a positive number, got {v!r}")
         if not (math.isfinite(self.answer_bias_sd) and 0 <= self.answer_bias_sd <= 3):
             raise ValueError(f"answer_bias_sd must lie in [0, 3], got {self.answer_bias_sd!r}")
-        if not (math.isfinite(self.verdict_full) and self.verdict_full >= 0):
-            raise ValueError(f"verdict_full must be >= 0, got {self.verdict_full!r}")
         for name in ("lapse", "hold"):
             v = getattr(self, name)
             if not (math.isfinite(v) and 0 <= v < 1):
@@ -193,9 +191,6 @@ class BandEstimate:
         r = min(0.99, max(0.5, self.reliability_))
         easy = _sig((self.grid - float(level)) / self.settings.verdict_edge)
         like = r * easy + (1 - r) * (1 - easy) if soft > 0 else r * (1 - easy) + (1 - r) * easy
-        full = self.settings.verdict_full
-        if full > 0:
-            like = like ** min(1.0, abs(soft) / full)
         self._update(like)
         self.verdicts_ += 1
         return True

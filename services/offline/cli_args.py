@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 from collections.abc import Callable, Sequence
 
+from common.argparsing import family_models, level_list
 from common.sim.populations import POPULATION_ALIASES
 
 __all__ = [
@@ -88,14 +89,14 @@ def add_evaluate_loop_arguments(parser: argparse.ArgumentParser) -> argparse.Arg
     )
     parser.add_argument(
         "--models",
-        type=_models,
+        type=family_models,
         default=("reference",),
         help="members of the family of simulated people (common/sim/family.py), "
         "comma-separated, or held-out, training, all (default reference)",
     )
     parser.add_argument(
         "--start-levels",
-        type=_levels,
+        type=level_list,
         default=(4,),
         help="comma-separated start levels; fixed holds each (default 4)",
     )
@@ -117,32 +118,3 @@ def add_evaluate_loop_arguments(parser: argparse.ArgumentParser) -> argparse.Arg
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
     return parser
 
-
-def _models(text: str) -> tuple[str, ...]:
-    from common.sim.family import HELD_OUT_MODELS, MODELS, TRAINING_MODELS
-
-    groups = {"held-out": HELD_OUT_MODELS, "training": TRAINING_MODELS, "all": tuple(MODELS)}
-    items = [x.strip() for x in text.split(",") if x.strip()]
-    out: list[str] = []
-    for x in items:
-        if x in groups:
-            out += groups[x]
-        elif x in MODELS:
-            out.append(x)
-        else:
-            raise argparse.ArgumentTypeError(
-                f"unknown model {x!r}; known: {', '.join(MODELS)}, or held-out, training, all"
-            )
-    if not out:
-        raise argparse.ArgumentTypeError("give at least one model")
-    return tuple(dict.fromkeys(out))
-
-
-def _levels(text: str) -> tuple[int, ...]:
-    try:
-        out = tuple(int(x) for x in text.split(",") if x.strip())
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated levels, got {text!r}") from None
-    if not out:
-        raise argparse.ArgumentTypeError("give at least one start level")
-    return out

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 
+from common.argparsing import family_models, level_list
 from common.sim.populations import POPULATION_ALIASES
 
 __all__ = ["add_rl_bench_arguments", "add_rl_train_arguments"]
@@ -42,10 +43,10 @@ def add_rl_train_arguments(parser: argparse.ArgumentParser) -> argparse.Argument
     parser.add_argument("--seed", type=int, default=0, help="draws the subjects (0)")
     parser.add_argument(
         "--models",
-        type=_models,
+        type=family_models,
         default=None,
         help="members of the family of simulated people (common/sim/family.py) to draw "
-        "the subjects from, comma-separated, or 'training' (default: the training models)",
+        "the subjects from, comma-separated, or training, held-out, all (default: training)",
     )
     parser.add_argument(
         "--answers",
@@ -56,38 +57,10 @@ def add_rl_train_arguments(parser: argparse.ArgumentParser) -> argparse.Argument
     )
     parser.add_argument(
         "--start-levels",
-        type=_levels,
+        type=level_list,
         default=None,
         help="comma-separated start levels, taken in turn (default: the middle level)",
     )
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     return parser
 
-
-def _models(text: str) -> tuple[str, ...]:
-    # imported here: the family pulls in the virtual subject, which the parser must not
-    from common.sim.family import MODELS, TRAINING_MODELS
-
-    out: list[str] = []
-    for x in (x.strip() for x in text.split(",")):
-        if x == "training":
-            out += TRAINING_MODELS
-        elif x in MODELS:
-            out.append(x)
-        elif x:
-            raise argparse.ArgumentTypeError(
-                f"unknown model {x!r}; known: training, {', '.join(MODELS)}"
-            )
-    if not out:
-        raise argparse.ArgumentTypeError("--models needs at least one model")
-    return tuple(dict.fromkeys(out))
-
-
-def _levels(text: str) -> tuple[int, ...]:
-    try:
-        out = tuple(int(x) for x in text.split(",") if x.strip())
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated levels, got {text!r}") from None
-    if not out:
-        raise argparse.ArgumentTypeError("--start-levels needs at least one level")
-    return out

@@ -116,36 +116,6 @@ def test_a_tie_follows_the_persons_answer() -> None:
     assert b.best_level(6, prefer=0, tie=0.05) == 6  # no request: stay
 
 
-def test_a_sure_verdict_says_more_than_one_that_barely_leans() -> None:
-    """With verdict_full, a verdict's likelihood is raised to |v| / verdict_full (at most
-    1): the posterior moves in proportion to how sure the vote is; without, it is the
-    same reading whatever its size."""
-    graded = BandSettings(verdict_full=0.5, hold=0.05)
-
-    def moved(soft: float, settings: BandSettings) -> float:
-        b = BandEstimate(LEVELS, settings, start=4)
-        before = b.mean_
-        assert b.observe_verdict(4, soft)
-        return b.mean_ - before
-
-    weak, sure, surer = (moved(v, graded) for v in (0.1, 0.5, 0.9))
-    assert 0 < weak < sure and sure == pytest.approx(surer)  # capped at a full reading
-    assert moved(-0.5, graded) == pytest.approx(-sure)  # "too hard": down as far
-    full = BandSettings(hold=0.05)
-    assert moved(0.1, full) == pytest.approx(moved(0.9, full)) == pytest.approx(sure)
-    # the exponent is the only difference: the likelihood ratio of the weak reading
-    b = BandEstimate(LEVELS, graded, start=4)
-    ref = BandEstimate(LEVELS, full, start=4)
-    b.observe_verdict(4, 0.1)
-    ref.observe_verdict(4, 0.1)
-    prior = BandEstimate(LEVELS, start=4).post
-    ratio = np.log(b.post / prior) - np.log(b.post / prior).mean()
-    ratio_ref = np.log(ref.post / prior) - np.log(ref.post / prior).mean()
-    np.testing.assert_allclose(ratio, 0.2 * ratio_ref, atol=1e-9)
-    with pytest.raises(ValueError, match="verdict_full"):
-        BandSettings(verdict_full=-1)
-
-
 def test_a_lean_in_the_answers_is_told_from_unreliable_verdicts() -> None:
     """A person who asks for harder half a level too eagerly, with verdicts that tell the
     truth: with answer_bias_sd the estimate learns the lean and stays on the verdicts'

@@ -99,3 +99,23 @@ def test_band_width_decides_in_band() -> None:
     c = 0.9 * s_n.unit  # inside the reference band of one reference level
     assert not s_n.in_band(c) and s_w.in_band(c) and s_w.in_band(-c)
     assert s_n.band_levels < s_n.unit < s_w.band_levels
+
+
+def test_the_models_option_takes_names_and_groups() -> None:
+    """One parser for rl-train's and evaluate-loop's --models and --start-levels."""
+    import argparse
+
+    from common.argparsing import family_models, level_list
+    from common.sim.family import HELD_OUT_MODELS, TRAINING_MODELS
+
+    assert family_models("training") == TRAINING_MODELS
+    rest = tuple(m for m in HELD_OUT_MODELS if m != "flat")
+    assert family_models("flat, held-out") == ("flat", *rest)  # in order, no repeat
+    assert family_models("reference,wide_band,reference") == ("reference", "wide_band")
+    for bad in ("nobody", " , "):
+        with pytest.raises(argparse.ArgumentTypeError):
+            family_models(bad)
+    assert level_list("2, 4,6") == (2, 4, 6)
+    for bad in ("2,x", ""):
+        with pytest.raises(argparse.ArgumentTypeError):
+            level_list(bad)
