@@ -34,6 +34,18 @@ updates it with each reading, so neither overrides the other:
 - **A lean** (``answer_bias_sd`` > 0): the posterior is joint over ``L`` and a lean
   ``b`` of this person's answers (read at ``L - b``; verdicts at ``L``), so answers
   that disagree with trusted verdicts the same way every period become a lean.
+- **The performance** of a period at level ``ℓ`` (``balls`` played, ``caught``,
+  ``placed``) is graded evidence of how far ``ℓ`` lies from ``L``, where answers and
+  verdicts only say on which side: each ball is caught with ``P(catch | Δ)`` and a
+  caught ball placed with ``P(place | Δ)``, both ``a σ(-(Δ - m)/s)`` in the challenge
+  ``Δ = ℓ - L + d`` (:class:`PerformanceCurve`, a population's curve), a binomial
+  likelihood per period. ``d`` is this person's own offset (their performance at a
+  level is not the population's): with ``perf_offset_sd`` > 0 the posterior is also
+  joint over ``d``, so performance that disagrees with the answers the same way
+  every period becomes an offset rather than a wrong band. Why it matters: answers
+  and verdicts at whole levels are comparators, which cannot tell a centre of 4.2
+  from one of 4.8 (both "harder" at 4, "easier" at 5) although only one of 4 and 5
+  is in the band; the share of balls caught and placed can.
 
 The next level is the one, within ``max_step`` of the current, most likely to be
 in the band: ``argmax_ℓ P(|ℓ - L| ≤ w)``; levels within ``tie`` of the best are ties,
@@ -50,11 +62,71 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["BandEstimate", "BandSettings"]
+__all__ = ["BandEstimate", "BandSettings", "PerformanceCurve", "performance_counts"]
 
 
 def _sig(z: np.ndarray) -> np.ndarray:
     return 0.5 * (1.0 + np.tanh(0.5 * z))  # the logistic, without overflow
+
+
+def _axis(sd: float) -> tuple[np.ndarray, np.ndarray]:
+    """A nuisance axis of the joint (values, Gaussian prior weights); one point at 0."""
+    if sd <= 0:
+        return np.zeros(1), np.ones(1)
+    values = np.linspace(-2.5, 2.5, 21) * sd
+    return values, np.exp(-0.5 * (values / sd) ** 2)
+
+
+@dataclass(frozen=True, slots=True)
+class PerformanceCurve:
+    """How a population's performance falls with the challenge ``Δ = level - L`` (levels):
+    ``P(catch) = a σ(-(Δ - m)/s)`` and ``P(place | caught)`` the same, ``(a, m, s)`` each.
+
+    The defaults are a maximum-likelihood fit (binomial, per ball) to 1260 periods of
+    the family's *training* models (``common.sim.family.TRAINING_MODELS``, subacute,
+    seed 101, levels drawn at random) played in the simulated ball game; their
+    dispersion about the fit is binomial (variance of the z-scores 1.00 and 1.12).
+    A lab fits its own from its game's log with :meth:`fit`."""
+
+    catch: tuple[float, float, float] = (0.88, 0.975, 0.532)
+    place: tuple[float, float, float] = (0.782, 0.642, 0.557)
+
+    def __post_init__(self) -> None:
+        for name in ("catch", "place"):
+            a, m, s = (float(v) for v in getattr(self, name))
+            if not (0 < a <= 1 and math.isfinite(m) and math.isfinite(s) and s > 0):
+                got = getattr(self, name)
+                raise ValueError(f"{name} must be (a in (0, 1], m, s > 0), got {got!r}")
+
+    @staticmethod
+    def probability(params: tuple[float, float, float], delta: np.ndarray) -> np.ndarray:
+        a, m, s = params
+        return np.clip(a * _sig(-(delta - m) / s), 1e-4, 1 - 1e-4)
+
+    @classmethod
+    def fit(
+        cls, challenge: Sequence[float], balls: Sequence[int], caught: Sequence[int],
+        placed: Sequence[int],
+    ) -> PerformanceCurve:
+        """The maximum-likelihood curve from periods of known challenge (levels)."""
+        from scipy.optimize import minimize
+
+        d = np.asarray(challenge, float)
+        n, c, p = (np.asarray(v, float) for v in (balls, caught, placed))
+        if not (d.size == n.size == c.size == p.size) or d.size < 3:
+            raise ValueError("need at least 3 periods, every array of the same length")
+        if not (np.all(np.isfinite(d)) and np.all((p >= 0) & (p <= c) & (c <= n))):
+            raise ValueError("need finite challenges and 0 <= placed <= caught <= balls")
+
+        def one(k: np.ndarray, of: np.ndarray, x0: list[float]) -> tuple[float, float, float]:
+            def nll(th: np.ndarray) -> float:
+                q = cls.probability((float(_sig(th[0])), th[1], math.exp(th[2])), d)
+                return -float(np.sum(k * np.log(q) + (of - k) * np.log(1 - q)))
+
+            th = minimize(nll, x0, method="Nelder-Mead", options={"maxiter": 4000}).x
+            return (float(_sig(th[0])), float(th[1]), float(math.exp(th[2])))
+
+        return cls(catch=one(c, n, [2.0, 1.0, -0.5]), place=one(p, c, [1.0, 0.5, -0.5]))
 
 
 @dataclass(frozen=True, slots=True)
@@ -78,6 +150,10 @@ class BandSettings:
     # disagree with the answers *the same way* every period are read as a lean rather
     # than as unreliable verdicts; 0: no lean (answers are taken at their word)
     answer_bias_sd: float = 0.0
+    performance: PerformanceCurve = PerformanceCurve()
+    # this person's performance offset d (levels, prior SD): their balls may be caught as
+    # if the level were d harder than the population's curve says; 0: taken at its word
+    perf_offset_sd: float = 0.0
     margin: float = 1.0  # the grid extends this far beyond the levels
     resolution: float = 0.05  # grid step, levels
 
@@ -86,8 +162,10 @@ class BandSettings:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a positive number, got {v!r}")
-        if not (math.isfinite(self.answer_bias_sd) and 0 <= self.answer_bias_sd <= 3):
-            raise ValueError(f"answer_bias_sd must lie in [0, 3], got {self.answer_bias_sd!r}")
+        for name in ("answer_bias_sd", "perf_offset_sd"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and 0 <= v <= 3):
+                raise ValueError(f"{name} must lie in [0, 3], got {v!r}")
         for name in ("lapse", "hold"):
             v = getattr(self, name)
             if not (math.isfinite(v) and 0 <= v < 1):
@@ -135,14 +213,11 @@ class BandEstimate:
         else:
             sd = (hi - lo) / 2.0
             prior = np.exp(-0.5 * ((self.grid - float(start)) / sd) ** 2)
-        if s.answer_bias_sd > 0:
-            self.bias = np.linspace(-2.5, 2.5, 21) * s.answer_bias_sd
-            lean = np.exp(-0.5 * (self.bias / s.answer_bias_sd) ** 2)
-        else:
-            self.bias, lean = np.zeros(1), np.ones(1)
-        joint = lean[:, None] * prior[None, :]
-        self.joint = joint / joint.sum()  # over (lean b, centre L)
-        self.answers_ = self.verdicts_ = 0
+        self.bias, lean = _axis(s.answer_bias_sd)
+        self.offset, off = _axis(s.perf_offset_sd)
+        joint = lean[:, None, None] * off[None, :, None] * prior[None, None, :]
+        self.joint = joint / joint.sum()  # over (lean b, performance offset d, centre L)
+        self.answers_ = self.verdicts_ = self.performances_ = 0
         self.agreements_ = 0
         self.compared_ = 0
 
@@ -150,7 +225,7 @@ class BandEstimate:
 
     def _answer_likelihood(self, level: float, answer: str, options: Sequence[str]) -> np.ndarray:
         s = self.settings
-        felt = self.grid[None, :] - self.bias[:, None]  # the centre the answers show
+        felt = self.grid[None, None, :] - self.bias[:, None, None]  # the centre they show
         harder = s.lapse / 2 + (1 - s.lapse) * _sig((felt - level - s.half_width) / s.edge)
         easier = s.lapse / 2 + (1 - s.lapse) * _sig((level - felt - s.half_width) / s.edge)
         if "same" not in options:
@@ -206,6 +281,28 @@ class BandEstimate:
         self.compared_ += 1
         self.agreements_ += int((soft > 0) == (answer == "harder"))
 
+    def observe_performance(self, level: float, balls: int, caught: int, placed: int) -> bool:
+        """The period's balls at ``level``: ``balls`` played, ``caught``, ``placed`` (of the
+        caught). False when there were no balls (no evidence); ValueError on counts that
+        are not ``0 <= placed <= caught <= balls``."""
+        for name, v in (("balls", balls), ("caught", caught), ("placed", placed)):
+            if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < 0:
+                raise ValueError(f"{name} must be a non-negative integer, got {v!r}")
+        if not placed <= caught <= balls:
+            raise ValueError(f"need placed <= caught <= balls, got {placed}, {caught}, {balls}")
+        if balls == 0 or not math.isfinite(level):
+            return False
+        curve = self.settings.performance
+        delta = float(level) - self.grid[None, None, :] + self.offset[None, :, None]
+        pc = curve.probability(curve.catch, delta)
+        ll = caught * np.log(pc) + (balls - caught) * np.log1p(-pc)
+        if caught:
+            pp = curve.probability(curve.place, delta)
+            ll = ll + placed * np.log(pp) + (caught - placed) * np.log1p(-pp)
+        self._update(np.exp(ll - ll.max()))
+        self.performances_ += 1
+        return True
+
     def next_period(self) -> None:
         """The band may have moved since the last period: blur the posterior by ``drift``."""
         sd = self.settings.drift / self.settings.resolution
@@ -216,12 +313,13 @@ class BandEstimate:
         k /= k.sum()
         # reflected at the grid's ends, so that no probability leaks out of it; the lean
         # is the person's and does not drift
-        padded = np.pad(self.joint, ((0, 0), (half, half)), mode="reflect")
+        flat = self.joint.reshape(-1, self.grid.size)
+        padded = np.pad(flat, ((0, 0), (half, half)), mode="reflect")
         blurred = np.stack([np.convolve(row, k, mode="valid") for row in padded])
-        self.joint = blurred / blurred.sum()
+        self.joint = (blurred / blurred.sum()).reshape(self.joint.shape)
 
     def _update(self, likelihood: np.ndarray) -> None:
-        joint = self.joint * likelihood  # (L,) or (b, L): broadcast over the lean
+        joint = self.joint * likelihood  # (L,), (b, 1, L) or (1, d, L): broadcast
         total = float(joint.sum())
         if not (math.isfinite(total) and total > 0):
             return  # evidence that contradicts everything: keep what we had
@@ -230,18 +328,24 @@ class BandEstimate:
     @property
     def post(self) -> np.ndarray:
         """The posterior over the band centre ``L`` (the lean summed out)."""
-        return self.joint.sum(axis=0)
+        return self.joint.sum(axis=(0, 1))
 
     @post.setter
     def post(self, post: np.ndarray) -> None:
-        if self.bias.size != 1:
-            raise ValueError("the posterior over L alone cannot be set with a lean")
-        self.joint = np.asarray(post, dtype=float)[None, :]
+        if self.bias.size != 1 or self.offset.size != 1:
+            raise ValueError("the posterior over L alone cannot be set with a lean or offset")
+        self.joint = np.asarray(post, dtype=float)[None, None, :]
 
     @property
     def bias_(self) -> float:
         """The posterior mean of the answers' lean, levels (> 0: they ask for easier)."""
-        return float(self.bias @ self.joint.sum(axis=1))
+        return float(self.bias @ self.joint.sum(axis=(1, 2)))
+
+    @property
+    def offset_(self) -> float:
+        """The posterior mean of the performance offset, levels (> 0: this person plays
+        as if the level were harder than the population's curve says)."""
+        return float(self.offset @ self.joint.sum(axis=(0, 2)))
 
     # -- what it says -------------------------------------------------------------------
 
@@ -278,3 +382,21 @@ class BandEstimate:
             if ahead:
                 return min(ahead, key=lambda k: abs(k - current))
         return min(tied, key=lambda k: (abs(k - current), -k * prefer))
+
+
+def performance_counts(
+    balls: float, caught_pct: float, caught_placed_pct: float
+) -> tuple[int, int, int] | None:
+    """``(balls, caught, placed)`` from a period's ball count and percentages (the
+    bridge's ``features/performance``, the estimator's compact state); None when they
+    are missing, not numbers or inconsistent (no evidence rather than wrong evidence)."""
+    vals = (balls, caught_pct, caught_placed_pct)
+    if not all(isinstance(v, int | float | np.number) and math.isfinite(v) for v in vals):
+        return None
+    n = round(float(balls))
+    if n < 1 or abs(n - float(balls)) > 1e-6:
+        return None
+    caught, placed = round(n * caught_pct / 100.0), round(n * caught_placed_pct / 100.0)
+    if not 0 <= placed <= caught <= n:
+        return None
+    return n, caught, placed

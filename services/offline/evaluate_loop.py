@@ -29,20 +29,19 @@ Controllers
     on the period's 33 variables computed by the real cores, through the
     service's own :class:`~services.state_estimator.ada.AdaController` (one per
     session, started at the start level): it votes with the valid variables only,
-    fuses the verdict and the period's answer into the person's band estimate,
-    learns from the answer with ``partial_fit`` (each voter from its own valid
-    variable), and proposes the verdict's step while this person's verdicts are
-    trusted, else the band estimate's best level within ``max_step``.
+    fuses the verdict, the period's answer and its balls (played, caught, placed)
+    into the person's band estimate, learns from the answer with ``partial_fit``
+    (each voter from its own valid variable), and proposes the level within
+    ``max_step`` the estimate finds most likely in band.
 ``rl``
-    ``make_difficulty_agent(task="preference")``, the service's default task (the
-    ``band`` task, the agent's own band estimate from the answers, measured worse
-    here: see ``services/rl_agent/README.md``), with the service's default
-    settings (``levels = (1, 7)``, ``decision_s = period_s``, ``decisions =
-    n_periods``) and the session's answer options: it observes
-    ``observation_from_compact`` of the period's ``difficulty``,
-    ``caught_placed_pct`` (rescaled to the subject's own target, which the period's
-    answer calibrates first) and ``d_scl_mean_us``, and the period's answer, and
-    learns online within the session exactly as ``RlAgent._decide`` does (the same
+    ``make_difficulty_agent(task="band")``, the service's default task (its own band
+    estimate from the answers and the balls, :class:`~services.rl_agent.env.BandFeedback`;
+    ``RL_TASK``), with the service's default settings (``levels = (1, 7)``,
+    ``decision_s = period_s``, ``decisions = n_periods``) and the session's answer
+    options: it observes the period's ``difficulty``, ``balls``, ``caught_pct`` and
+    ``caught_placed_pct`` (and ``d_scl_mean_us``, which ``band`` does not read) and
+    the period's answer, and learns online within the session exactly as
+    ``RlAgent._decide`` does (the same
     ``Decider``: ``start`` on the first state, ``step`` after). By
     default the agent is **pre-trained** on
     :class:`~services.rl_agent.env.DifficultyEnv` (``rl_pretrain`` sessions,
@@ -144,7 +143,7 @@ GOAL_MARGIN = 0.10  # "clearly above fixed": at least 10 percentage points
 FROM_PERIOD = 3
 _DEADLINE_S = 20.0
 _PRETRAIN_SUBJECTS = 20
-RL_TASK = "preference"  # the RL service's default task
+RL_TASK = "band"  # the RL service's default task
 # The preference prior is pre-trained with "same" among the answers whatever the session
 # asks: its answer reward is -1 for every other answer, so a prior trained on binary
 # answers learns nothing (held-out models, binary answers online: 42.4 % of periods 3-6 in
@@ -277,13 +276,17 @@ class _Ada:
     def learned(self) -> int:
         return self.ctl.updates
 
-    def decide(self, row: Any, level: int, answer: str | None) -> tuple[int, dict[str, Any]]:
+    def decide(
+        self, row: Any, level: int, answer: str | None, counts: tuple[int, int, int] | None
+    ) -> tuple[int, dict[str, Any]]:
         """The proposed level and what the period's record keeps of the decision."""
         idx = [row.names.index(n) for n in self.names]
         x = row.values[idx]
         ok = row.valid[idx] & np.isfinite(x)
         v = self.ctl.classify(x, ok)
-        move = self.ctl.period(level, v, answer, np.where(ok, x, np.nan), self.options)
+        move = self.ctl.period(
+            level, v, answer, np.where(ok, x, np.nan), self.options, performance=counts
+        )
         return move.level, {
             "decision": v.decision if v is not None else math.nan,
             "soft_decision": v.soft if v is not None else math.nan,
@@ -371,11 +374,21 @@ class _Rl:
         self.decider = Decider(agent, self.env)
         self.rewards: list[float] = []
 
-    def decide(self, row: Any, level: int, t_session_s: float, answer: str | None) -> int | None:
+    def decide(
+        self,
+        row: Any,
+        level: int,
+        t_session_s: float,
+        answer: str | None,
+        counts: tuple[int, int, int] | None = None,
+    ) -> int | None:
         """The proposed level: the period's answer (with the options its question offered)
-        goes into the agent's band estimate first, as in the service."""
-        names = ("difficulty", "caught_placed_pct", "d_scl_mean_us")
-        values = (float(level), float(row["caught_placed_pct"]), float(row["d_scl_mean_us"]))
+        and balls go into the agent's band estimate first, as in the service."""
+        names = ("difficulty", "caught_placed_pct", "d_scl_mean_us", "balls", "caught_pct")
+        values = (
+            float(level), float(row["caught_placed_pct"]), float(row["d_scl_mean_us"]),
+            float(counts[0]) if counts else math.nan, float(row["caught_pct"]),
+        )  # fmt: skip
         move = self.decider.decide(
             names, values, answer=answer, t_session_s=t_session_s, options=self.options
         )
@@ -514,7 +527,8 @@ class _SessionRun:
         if self.measured:
             row = period_variables(m.physio, self.station.rest_features, m.haptic, m.performance())
         session_t = t - self.cfg.period_s - self.first_task_t
-        proposed, extra = self._propose(level, row, answer, session_t)
+        counts = (m.balls, m.caught, m.placed)
+        proposed, extra = self._propose(level, row, answer, session_t, counts)
         decision = self._settle(decision, proposed, p, t)
         self.session.set_level(decision.level)
         self.station.send(fr.SetDifficulty(level=decision.level, source=self.controller))
@@ -536,17 +550,22 @@ class _SessionRun:
         return answer
 
     def _propose(
-        self, level: int, row: PeriodRow | None, answer: str | None, session_t: float
+        self,
+        level: int,
+        row: PeriodRow | None,
+        answer: str | None,
+        session_t: float,
+        counts: tuple[int, int, int] | None = None,
     ) -> tuple[int | None, dict[str, Any]]:
         """The controller's proposal (None: none) and what it adds to the period's record."""
         extra: dict[str, Any] = {}
         if self.controller == "protocol":
             return self.session.proposed_level_, extra
         if self.ada is not None and row is not None:
-            proposed, extra = self.ada.decide(row, level, answer)
+            proposed, extra = self.ada.decide(row, level, answer, counts)
             return proposed, extra
         if self.rl is not None and row is not None:
-            proposed = self.rl.decide(row, level, session_t, answer)
+            proposed = self.rl.decide(row, level, session_t, answer, counts)
             extra["target_subject"] = self.rl.target_subject
             return proposed, extra
         return None, extra

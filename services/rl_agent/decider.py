@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from common.band import performance_counts
 from services.rl_agent.agent import LambdaAgent
 from services.rl_agent.calibration import TargetCalibration
 from services.rl_agent.env import (
@@ -185,7 +186,12 @@ class Decider:
         row = dict(zip(names, values, strict=True))
         played = float(row["difficulty"])
         perf = float(row.get("caught_placed_pct", math.nan)) / 100.0
-        fb.observe(played, answer, options)
+        counts = performance_counts(
+            row.get("balls", math.nan),
+            row.get("caught_pct", math.nan),
+            row.get("caught_placed_pct", math.nan),
+        )
+        fb.observe(played, answer, options, counts)
         obs = fb.vector(played, float(t_session_s), answer)
         action, reward, new_episode = self._learn(obs, lambda: fb.reward(played))
         level = fb.next_level(round(played), action)

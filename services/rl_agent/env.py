@@ -147,7 +147,7 @@ from typing import Any, Literal
 import numpy as np
 
 from common.ball_game import GAME_LEVELS, TaskGeometry, ball_speed
-from common.band import BandEstimate, BandSettings
+from common.band import BandEstimate, BandSettings, PerformanceCurve
 from common.sim.subject import AROUSAL_REST, SubjectParams, VirtualSubject, check_levels
 from services.rl_agent.calibration import TargetCalibration
 from services.rl_agent.spaces import Box, Discrete
@@ -445,16 +445,27 @@ def observation_from_compact(
     )
 
 
+#: the prior SD of a person's performance offset (levels of the 1..7 game), as ada's
+PERF_OFFSET_SD = 0.4
+
+
 def band_settings(levels: tuple[int, int]) -> BandSettings:
     """The answers' model (:class:`~common.band.BandSettings`) for a game of ``levels``.
 
-    Its defaults are the 1..7 game's (a band of one reference level, 2/3 of a level);
-    every length scales with the span, so a 1..10 game's band is one level.
+    Its defaults are the 1..7 game's (a band of one reference level, 2/3 of a level;
+    the performance curve of :class:`~common.band.PerformanceCurve`); every length
+    scales with the span, so a 1..10 game's band is one level.
     """
     lo, hi = check_levels(levels)
     k = (hi - lo) / (GAME_LEVELS[1] - GAME_LEVELS[0])
     d = BandSettings()
+    curve = PerformanceCurve()
     return BandSettings(
+        performance=PerformanceCurve(
+            catch=(curve.catch[0], curve.catch[1] * k, curve.catch[2] * k),
+            place=(curve.place[0], curve.place[1] * k, curve.place[2] * k),
+        ),
+        perf_offset_sd=PERF_OFFSET_SD * k,
         half_width=d.half_width * k,
         edge=d.edge * k,
         lapse=d.lapse,
@@ -499,15 +510,22 @@ class BandFeedback:
         return self
 
     def observe(
-        self, level: float, answer: str | None, options: Sequence[str] = ALL_ANSWERS
+        self,
+        level: float,
+        answer: str | None,
+        options: Sequence[str] = ALL_ANSWERS,
+        performance: tuple[int, int, int] | None = None,
     ) -> None:
         """A period at ``level`` is over: the band may have moved since the last one
-        (drift), then its answer (None: not answered) is evidence."""
+        (drift), then its answer (None: not answered) and its balls ``(balls, caught,
+        placed)`` (None: not measured) are evidence."""
         if self.periods:
             self.estimate.next_period()
         self.periods += 1
         if answer is not None:
             self.estimate.observe_answer(float(level), answer, tuple(options))
+        if performance is not None:
+            self.estimate.observe_performance(float(level), *performance)
 
     def reward(self, level: float) -> float:
         """``2 P(level in band) - 1`` on the estimate as it is now (after the answer)."""
@@ -526,7 +544,8 @@ class BandFeedback:
         lo, hi = self.settings.levels
         d = int(action) - 1
         far = (self.estimate.mean_ - int(level)) * d  # levels to the mean that way
-        step = d * min(self.settings.max_step, max(1, math.floor(far)))
+        # a hair of slack: a sum over the joint's axes is not exact to the last bit
+        step = d * min(self.settings.max_step, max(1, math.floor(far + 1e-9)))
         return min(hi, max(lo, int(level) + step))
 
     def vector(self, level: float, t_session_s: float, answer: str | None) -> np.ndarray:
@@ -745,7 +764,7 @@ class DifficultyEnv:
         t1 = self.t_session_s
         fb = self.feedback
         if fb is not None:
-            fb.observe(level, answer, s.answer_options)
+            fb.observe(level, answer, s.answer_options, (balls, caught, placed))
             reward = fb.reward(level)
             obs = observation_from_band(
                 ("difficulty",), (level,), feedback=fb, t_session_s=t1, answer=answer,

@@ -8,8 +8,8 @@
 for, so there are three presets (``task``); the tiles are given per dimension in
 that order:
 
-``"preference"`` (the service's default: reward on the subject's answer and, half
-as much, on the performance rescaled to the subject's own target; ``calibrate``,
+``"preference"`` (the default before ``"band"``: reward on the subject's answer and, half as
+much, on the performance rescaled to the subject's own target; ``calibrate``,
 ``answer_weight = 1``, ``perf_weight = 0.5``)
     tiles ``(4, 1, 1, 1, 3)``: a quarter of the (rescaled) performance range and
     each answer; difficulty, SCL error and time coarse. With the performance

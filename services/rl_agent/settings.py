@@ -29,7 +29,7 @@ class RlSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_onl
     ``scl_weight``).
     """
 
-    task: Literal["band", "preference", "performance", "scl"] = "preference"
+    task: Literal["band", "preference", "performance", "scl"] = "band"
     target: Annotated[float, msgspec.Meta(gt=0, le=1)] = 0.65  # caught-and-placed fraction
     band: Annotated[float, msgspec.Meta(gt=0, le=1)] = 0.2
     # the SCL reference above rest, µS: a constant, or [[t_s, value], …] steps in session time

@@ -4,19 +4,20 @@ One :class:`AdaController` per session (per person). After each task period it t
 the estimator's verdict on the period's variables (:func:`~.verdict.verdict`) and the
 person's answer, and
 
-1. **fuses** them into the person's band estimate (:class:`~.band.BandEstimate`):
-   the answer and the verdict are readings of where this person's optimal
-   challenge lies; how far the verdicts are trusted is learnt from how often they
-   agreed with this person's answers;
+1. **fuses** them and the period's balls (played, caught, placed: the game's
+   counts) into the person's band estimate (:class:`~common.band.BandEstimate`):
+   the answer, the verdict and the performance are readings of where this person's
+   optimal challenge lies; how far the verdicts are trusted is learnt from how often
+   they agreed with this person's answers, and how far this person's performance
+   differs from the population's is learnt as an offset;
 2. **learns** from the answer when the model is adaptive: each voter of a weighted
    vote from its own variable when that variable was valid (a period without the
    haptic family still teaches the physiological and performance voters), a
    multivariate model from a complete row only;
-3. **chooses** the next level: while this person's verdicts are trusted, the verdict's
-   own step (one level; a verdict too close to call holds unless the band estimate is
-   clearly surer of another level); otherwise the one within ``max_step`` most likely
-   to lie in the band (a move sized by the estimate's confidence), between levels
-   about as likely the one the person asked for.
+3. **chooses** the next level: the one within ``max_step`` most likely to lie in the
+   band (a move sized by the estimate's confidence), between levels about as likely
+   the one the person asked for. (``verdict_first``, the rule before the performance
+   reading, steps as a trusted verdict says instead.)
 
 The estimator service (:mod:`.service`) and ``mimics evaluate-loop`` both run it, so
 the loop is evaluated with the service's controller.
@@ -42,12 +43,20 @@ ALL_ANSWERS: tuple[str, ...] = ("harder", "same", "easier")
 #: ada's fusion: the verdicts trusted more than the answers' model alone would (a sharp
 #: verdict edge, a prior reliability of 0.9 worth 6 periods: three periods of verdicts
 #: that contradict the person's answers lose the verdicts their lead), binary answers
-#: given a lapse of 0.3 and a possible lean (SD 0.5 levels). Chosen on the family's
-#: training models only (binary answers, no robot; 77.8 % of periods 3-6 in band,
-#: against 71.1 % with the answers' model's own settings and 80.6 % for the verdict
-#: alone, whose worst decile was 0 where this one's is 25 %; worth 20 periods: 78.9 %).
+#: given a lapse of 0.3 and a possible lean (SD 0.5 levels), the performance read on
+#: the population's curve with a personal offset (SD 0.4 levels). Chosen on the
+#: family's training models only (binary answers, no robot, 45 sessions, seed 5):
+#: 91.7 % of periods 3-6 in band (worst decile 75 %) with the performance, against
+#: 77.8 % (25 %) without it; with the performance, stepping as a trusted verdict says
+#: (``verdict_first``) fell to 79.4 % (31 %), and the answers and balls without the
+#: verdicts gave 90.6 % (62 %).
 ADA_BAND = BandSettings(
-    lapse=0.3, verdict_edge=0.25, verdict_prior=0.9, verdict_prior_n=6.0, answer_bias_sd=0.5
+    lapse=0.3,
+    verdict_edge=0.25,
+    verdict_prior=0.9,
+    verdict_prior_n=6.0,
+    answer_bias_sd=0.5,
+    perf_offset_sd=0.4,
 )
 
 
@@ -98,11 +107,11 @@ class AdaController:
         While this person's verdicts are trusted (reliability >= ``trust``), a decisive
         verdict steps as the verdict says (``Verdict.delta``) and one too close to call
         holds, unless the band estimate finds another level more likely in band by at
-        least ``hold_margin``; otherwise (or False) the band estimate's best level. Why:
-        on the training models the verdict alone held 80.6 % of periods in band and
-        the band estimate's best level 71-76 %, but the verdict alone never moved a
-        person whose signals do not respond (worst decile 0); both together 77.8 %,
-        worst decile 25 %.
+        least ``hold_margin``; otherwise (or False, the default) the band estimate's
+        best level. Without the performance reading this rule was the better one
+        (77.8 % against 71-76 % on the training models); with it, it is worse (79.4 %
+        against 91.7 %): the verdict's one-level steps are a comparator's, the balls
+        locate the band between two levels.
     """
 
     def __init__(
@@ -115,7 +124,7 @@ class AdaController:
         max_step: int = 2,
         band: BandSettings | None = None,
         tie: float = 0.05,
-        verdict_first: bool = True,
+        verdict_first: bool = False,
         trust: float = 0.6,
         hold_margin: float = 0.15,
     ) -> None:
@@ -158,8 +167,10 @@ class AdaController:
         answer: str | None,
         x: np.ndarray | None = None,
         options: Sequence[str] = ALL_ANSWERS,
+        performance: tuple[int, int, int] | None = None,
     ) -> AdaMove:
-        """The period at ``level`` is over: fuse its verdict and answer, learn, choose."""
+        """The period at ``level`` is over: fuse its verdict, answer and performance
+        (``(balls, caught, placed)``, the game's counts), learn, choose."""
         b = self.band
         if self.periods:
             b.next_period()  # the band may have moved since the last period
@@ -170,6 +181,8 @@ class AdaController:
             b.agree(strength, answer)
         if math.isfinite(strength):
             b.observe_verdict(level, strength)
+        if performance is not None:
+            b.observe_performance(level, *performance)
         learned = self.learn(x, answer) if x is not None else False
         prefer = {"harder": 1, "easier": -1}.get(answer or "", 0)
         nxt = b.best_level(int(level), self.max_step, prefer=prefer, tie=self.tie)

@@ -41,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from common import messages as m
+from common.band import performance_counts
 from common.config import ConfigError
 from common.service import Input, Output, Service
 from services.state_estimator.ada import AdaController
@@ -60,7 +61,7 @@ log = logging.getLogger("mimics.state_estimator")
 CLASSES = ["too_hard", "too_easy"]
 COMPACT_NAMES = [
     "decision", "state", "difficulty", "caught_pct", "caught_placed_pct",
-    "d_mean_hr_bpm", "d_scl_mean_us", "band_mean", "band_sd", "p_in_band",
+    "d_mean_hr_bpm", "d_scl_mean_us", "band_mean", "band_sd", "p_in_band", "balls",
 ]  # fmt: skip
 
 
@@ -98,6 +99,28 @@ class _Period:
     answer: str | None = None
     options: tuple[str, ...] = ("harder", "same", "easier")
     decided: bool = False
+
+
+def _game_values(p: _Period) -> dict[str, float]:
+    g = p.game
+    if g is None:
+        return {}
+    return {n: v for n, v, ok in zip(g.names, g.values, g.valid, strict=True) if ok}
+
+
+def _balls(p: _Period) -> float:
+    """The period's ball count from the game (NaN: no game performance)."""
+    return float(_game_values(p).get("balls", math.nan))
+
+
+def _counts(p: _Period) -> tuple[int, int, int] | None:
+    """The period's ``(balls, caught, placed)`` from the game's performance, for the
+    band estimate (None: no game performance; the robot's aggregate has no counts)."""
+    g = _game_values(p)
+    nan = math.nan
+    return performance_counts(
+        g.get("balls", nan), g.get("caught_pct", nan), g.get("caught_placed_pct", nan)
+    )
 
 
 class StateEstimator(Service):
@@ -366,7 +389,7 @@ class StateEstimator(Service):
         if v is None and p.answer is None:
             log.info("state estimator: period %d: no verdict and no answer: no decision", p.period)
             return
-        move = ada.period(p.difficulty, v, p.answer, p.x, p.options)
+        move = ada.period(p.difficulty, v, p.answer, p.x, p.options, _counts(p))
         self.learned = ada.updates
         self.decided += 1
         if p.row is not None:
@@ -408,7 +431,7 @@ class StateEstimator(Service):
             float(decision), float(delta), float(p.difficulty),
             row["caught_pct"], row["caught_placed_pct"],
             row["d_mean_hr_bpm"], row["d_scl_mean_us"],
-            move.band_mean, move.band_sd, move.p_in_band,
+            move.band_mean, move.band_sd, move.p_in_band, _balls(p),
         ]  # fmt: skip
         self.compact.put(m.CompactState(period=p.period, names=list(COMPACT_NAMES), values=values))
 

@@ -5,6 +5,7 @@ sizes its moves by its confidence."""
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -140,8 +141,104 @@ def test_a_lean_in_the_answers_is_told_from_unreliable_verdicts() -> None:
         b.observe_answer(4, "harder", BINARY)
         b.next_period()
     np.testing.assert_array_equal(plain.post, same.post)
-    assert plain.bias_ == 0.0 and same.joint.shape == (1, plain.grid.size)
+    assert plain.bias_ == 0.0 and same.joint.shape == (1, 1, plain.grid.size)
     with pytest.raises(ValueError, match="answer_bias_sd"):
         BandSettings(answer_bias_sd=-0.1)
     with pytest.raises(ValueError, match="lean"):
         est[0.6].post = plain.post
+
+
+# -- the performance reading ------------------------------------------------------------
+
+
+def _balls(curve: Any, delta: float, n: int, rng: np.random.Generator) -> tuple[int, int, int]:
+    from common.band import PerformanceCurve
+
+    pc = float(PerformanceCurve.probability(curve.catch, np.array([delta]))[0])
+    pp = float(PerformanceCurve.probability(curve.place, np.array([delta]))[0])
+    caught = int(rng.binomial(n, pc))
+    return n, caught, int(rng.binomial(caught, pp))
+
+
+def test_performance_likelihood_is_the_binomial_of_catching_then_placing() -> None:
+    """The reading's log-likelihood over the grid equals scipy's binomial pmfs: caught of
+    the balls, placed of the caught (an outside reference for the per-ball model)."""
+    from scipy.stats import binom
+
+    from common.band import PerformanceCurve
+
+    b = BandEstimate(LEVELS)
+    prior = b.post.copy()
+    assert b.observe_performance(4, 30, 21, 12)
+    curve = b.settings.performance
+    delta = 4 - b.grid
+    pc = PerformanceCurve.probability(curve.catch, delta)
+    pp = PerformanceCurve.probability(curve.place, delta)
+    like = binom.pmf(21, 30, pc) * binom.pmf(12, 21, pp)
+    want = prior * like / (prior * like).sum()
+    np.testing.assert_allclose(b.post, want, rtol=1e-9, atol=1e-12)
+    assert b.performances_ == 1
+
+
+def test_performance_locates_the_centre_between_two_levels_where_answers_cannot() -> None:
+    """Centres 4.2 and 4.8 give the same answers at 4 and 5; their balls at 5 differ, and
+    the estimate's best level follows the centre (4 for 4.2, 5 for 4.8) in most draws."""
+    right = {4.2: 0, 4.8: 0}
+    for centre, want in ((4.2, 4), (4.8, 5)):
+        for seed in range(40):
+            rng = np.random.default_rng(seed)
+            b = BandEstimate(LEVELS, start=4)
+            for level in (4, 5):
+                b.observe_answer(level, "harder" if level < centre else "easier", BINARY)
+                counts = _balls(b.settings.performance, level - centre, 32, rng)
+                b.observe_performance(level, *counts)
+            right[centre] += int(b.best_level(5) == want)
+    assert right[4.2] >= 32 and right[4.8] >= 32, right
+
+
+def test_a_persons_performance_offset_is_learnt_from_their_answers() -> None:
+    """A person who plays as if every level were 0.8 harder, and whose answers say where
+    their band is: with an offset axis the estimate's centre follows the answers (and
+    finds the offset's sign); taken at its word, the performance drags it away."""
+    centre, shift = 4.5, 0.8
+    with_off = BandEstimate(LEVELS, BandSettings(perf_offset_sd=0.4), start=4)
+    plain = BandEstimate(LEVELS, start=4)
+    rng = np.random.default_rng(3)
+    for level in (4, 5, 4, 5, 4, 5, 4, 5):
+        counts = _balls(plain.settings.performance, level - centre + shift, 32, rng)
+        ans = "harder" if level < centre else "easier"
+        for est in (with_off, plain):
+            est.observe_answer(level, ans, BINARY)
+            est.observe_performance(level, *counts)
+    assert with_off.offset_ > 0.3
+    assert abs(with_off.mean_ - centre) < abs(plain.mean_ - centre)
+    assert abs(with_off.mean_ - centre) < 0.35
+
+
+def test_performance_counts_are_checked() -> None:
+    from common.band import performance_counts
+
+    b = BandEstimate(LEVELS)
+    assert not b.observe_performance(4, 0, 0, 0)  # no balls: no evidence
+    for bad in ((10, 11, 0), (10, 5, 6), (-1, 0, 0), (10.0, 5, 2), (True, 0, 0)):
+        with pytest.raises(ValueError):
+            b.observe_performance(4, *bad)  # type: ignore[arg-type]
+    assert performance_counts(32, 75.0, 50.0) == (32, 24, 16)
+    assert performance_counts(math.nan, 75.0, 50.0) is None
+    assert performance_counts(0, math.nan, math.nan) is None
+    assert performance_counts(10, 50.0, 60.0) is None  # more placed than caught
+
+
+def test_the_performance_curve_is_recovered_from_simulated_balls() -> None:
+    """PerformanceCurve.fit on balls drawn from a known curve gives that curve back."""
+    from common.band import PerformanceCurve
+
+    true = PerformanceCurve(catch=(0.9, 1.1, 0.5), place=(0.75, 0.6, 0.45))
+    rng = np.random.default_rng(0)
+    delta = rng.uniform(-2.5, 2.5, 600)
+    counts = [_balls(true, d, 30, rng) for d in delta]
+    fit = PerformanceCurve.fit(delta, *zip(*counts, strict=True))
+    np.testing.assert_allclose(fit.catch, true.catch, atol=0.06)
+    np.testing.assert_allclose(fit.place, true.place, atol=0.08)
+    with pytest.raises(ValueError, match="placed <= caught"):
+        PerformanceCurve.fit([0, 1, 2], [10, 10, 10], [5, 5, 5], [6, 1, 1])

@@ -47,8 +47,16 @@ def test_learning_changes_this_persons_copy_only() -> None:
 def test_verdicts_that_contradict_the_person_lose_their_pull() -> None:
     """A person whose answers always contradict the physiology: agreement 0, the
     reliability drops below the trust the verdicts need to lead (after three periods),
-    and from then on the answers decide the level."""
-    ctl = AdaController(_fitted(), LEVELS, start=4)
+    and from then on the answers decide the level (verdict first: the verdict's steps
+    until then; the default band rule: the answers pull at once)."""
+    default = AdaController(_fitted(), LEVELS, start=4)
+    level = 4
+    too_easy = np.array([2.0, 1.0, 0.0, 0.0])
+    for _ in range(7):
+        level = default.period(level, default.classify(too_easy), "easier", too_easy,
+                               options=("harder", "easier")).level  # fmt: skip
+    assert default.band.reliability_ < 0.5 and level <= 2
+    ctl = AdaController(_fitted(), LEVELS, start=4, verdict_first=True)
     level, levels = 4, []
     too_easy = np.array([2.0, 1.0, 0.0, 0.0])  # the model says "too easy"
     for _ in range(7):
@@ -80,11 +88,47 @@ def test_a_weak_trusted_verdict_holds_unless_the_answers_clearly_say_otherwise()
     from services.state_estimator.verdict import Verdict
 
     weak = Verdict(decision=1.0, votes=np.zeros(0), soft=0.02, confidence=0.02, delta=0)
-    ctl = AdaController(_fitted(), LEVELS, start=4)
+    ctl = AdaController(_fitted(), LEVELS, start=4, verdict_first=True)
     assert ctl.period(4, weak, None).level == 4  # nothing says move: hold
-    ctl = AdaController(_fitted(), LEVELS, start=4)
+    ctl = AdaController(_fitted(), LEVELS, start=4, verdict_first=True)
     for _ in range(3):
         move = ctl.period(4, weak, "harder", options=("harder", "easier"))
     assert move.level > 4  # three "harder" at 4 and no strong verdict: up
-    band_only = AdaController(_fitted(), LEVELS, start=4, verdict_first=False)
+    band_only = AdaController(_fitted(), LEVELS, start=4)
     assert band_only.period(4, weak, None).level == 4  # no evidence either way: stay
+
+
+def test_the_balls_locate_the_band_between_two_levels() -> None:
+    """With no verdict and the same answers ("harder" at 4, "easier" at 5), a person who
+    placed most balls at 5 is kept at 5 and one who placed few is taken back to 4: the
+    performance reading decides what the answers cannot."""
+    options = ("harder", "easier")
+    kept = {}
+    for name, at5 in (("strong", (32, 24, 16)), ("weak", (32, 14, 4))):
+        ctl = AdaController(_fitted(), LEVELS, start=4)
+        ctl.period(4, None, "harder", options=options, performance=(32, 30, 24))
+        kept[name] = ctl.period(5, None, "easier", options=options, performance=at5).level
+    assert kept == {"strong": 5, "weak": 4}
+
+
+def test_the_service_hands_ada_the_games_counts() -> None:
+    """features/performance (the bridge's balls and percentages) → (balls, caught, placed);
+    none without a game performance or with an inconsistent one."""
+    from common import messages as m
+    from services.state_estimator.service import COMPACT_NAMES, _balls, _counts, _Period
+
+    names = ["level", "balls", "caught_pct", "placed_of_caught_pct", "caught_placed_pct"]
+
+    def period(values: list[float], valid: list[bool] | None = None) -> _Period:
+        fv = m.FeatureVector(
+            family="performance", window="period", period=1, t_start_ns=0, t_end_ns=1,
+            names=names, values=values, valid=valid or [True] * 5,
+        )  # fmt: skip
+        return _Period(period=1, difficulty=4, game=fv)
+
+    p = period([4.0, 32.0, 75.0, 66.6667, 50.0])
+    assert _counts(p) == (32, 24, 16) and _balls(p) == 32.0
+    assert _counts(_Period(period=1, difficulty=4)) is None
+    assert _counts(period([4.0, 32.0, 75.0, 0.0, 80.0])) is None  # placed > caught
+    assert _counts(period([4.0, 32.0, 75.0, 66.0, 50.0], [True, False, True, True, True])) is None
+    assert "balls" in COMPACT_NAMES

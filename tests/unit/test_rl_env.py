@@ -220,8 +220,8 @@ def test_observation_from_compact_is_what_the_service_builds() -> None:
     from services.state_estimator.service import COMPACT_NAMES
 
     s = EnvSettings()
-    # decision, state, difficulty, caught, caught-placed, d_hr, d_scl, and the band estimate
-    values = [0.7, 1.0, 6.0, 80.0, 60.0, 5.0, 1.8, 5.5, 0.8, 0.6]
+    # decision, state, difficulty, caught, caught-placed, d_hr, d_scl, the band estimate, balls
+    values = [0.7, 1.0, 6.0, 80.0, 60.0, 5.0, 1.8, 5.5, 0.8, 0.6, 32.0]
     obs = observation_from_compact(COMPACT_NAMES, values, reference=1.0, t_session_s=200.0,
                                    settings=s)  # fmt: skip
     assert obs is not None
@@ -492,7 +492,8 @@ def test_band_env_asks_binary_questions_and_observes_its_estimate() -> None:
     for k in range(6):
         obs, reward, terminated, truncated, info = env.step(2)
         answers.append(info["answer"])
-        replay.observe(info["difficulty"], info["answer"], BINARY)
+        counts = (info["balls"], info["caught"], info["placed"])
+        replay.observe(info["difficulty"], info["answer"], BINARY, counts)
         again = observation_from_band(["difficulty"], [info["difficulty"]], feedback=replay,
                                       t_session_s=env.t_session_s, answer=info["answer"],
                                       options=BINARY)  # fmt: skip

@@ -94,12 +94,12 @@ def test_pretraining_on_the_family_with_binary_answers_learns() -> None:
 def test_evaluate_loop_prior_is_this_pretraining() -> None:
     """evaluate-loop's rl prior is pretrain_agent with its own seeding, on the family's
     training models, from levels 2, 4 and 6, asked as the evaluation asks."""
-    from services.offline.evaluate_loop import POPULATIONS, _pretrained_agent
+    from services.offline.evaluate_loop import POPULATIONS, RL_TASK, _pretrained_agent
 
     prior = _pretrained_agent("healthy", 0, 8, 120.0, 6, "binary")
     root = np.random.SeedSequence(0, spawn_key=(POPULATIONS.index("healthy"), 10**6))
-    settings = replace(_settings("preference"), answer_options=BINARY)
-    again, _ = pretrain_agent("healthy", settings, task="preference", sessions=8,
+    settings = replace(_settings(RL_TASK), answer_options=BINARY)
+    again, _ = pretrain_agent("healthy", settings, task=RL_TASK, sessions=8,
                               subjects=20, seed=root, models=TRAINING_MODELS,
                               start_levels=(2, 4, 6))  # fmt: skip
     np.testing.assert_array_equal(prior.weights, again.weights)
