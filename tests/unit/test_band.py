@@ -242,3 +242,42 @@ def test_the_performance_curve_is_recovered_from_simulated_balls() -> None:
     np.testing.assert_allclose(fit.place, true.place, atol=0.08)
     with pytest.raises(ValueError, match="placed <= caught"):
         PerformanceCurve.fit([0, 1, 2], [10, 10, 10], [5, 5, 5], [6, 1, 1])
+
+
+def test_the_shipped_performance_curve_is_the_simulated_games() -> None:
+    """PerformanceCurve's defaults are a fit to the family's training models in the
+    simulated ball game: a fresh sample of them (other people, the protocol's random
+    moves, 120 periods) fits a curve whose P(placed) at the band's edges and centre lies
+    within 0.06 of the shipped one's (about 0.17 levels at the curve's slope; the
+    sample's own noise is about half that)."""
+    from common.band import PerformanceCurve
+    from common.sim.family import TRAINING_MODELS
+    from services.offline import evaluate_loop as el
+
+    cfg = el.LoopConfig(populations=("subacute",), n_subjects=2, controllers=("protocol",),
+                        seed=77, models=TRAINING_MODELS, start_levels=(2, 5))  # fmt: skip
+    rows: list[tuple[float, int, int, int]] = []
+    for model in TRAINING_MODELS:
+        for start in (2, 5):
+            for i in range(2):
+                run = el._SessionRun("subacute_stroke", i, "protocol", cfg, model, start)
+                task = run.station.task
+
+                def measured(p: int, level: int, d: float, _task: Any = task) -> Any:
+                    m = _task(p, level, d)
+                    rows.append((m.challenge, m.balls, m.caught, m.placed))
+                    return m
+
+                run.station.task = measured  # type: ignore[method-assign]
+                run.play()
+    fit = PerformanceCurve.fit(*zip(*rows, strict=True))
+    shipped = PerformanceCurve()
+    delta = np.array([-0.67, 0.0, 0.67])
+
+    def placed(c: PerformanceCurve) -> np.ndarray:
+        return c.probability(c.catch, delta) * c.probability(c.place, delta)
+
+    assert len(rows) == 120
+    np.testing.assert_allclose(placed(fit), placed(shipped), atol=0.06)
+    off = PerformanceCurve(catch=shipped.catch, place=(0.782, 0.642 + 0.5, 0.557))
+    assert np.abs(placed(fit) - placed(off)).max() > 0.06  # half a level off is caught

@@ -121,3 +121,22 @@ def test_band_estimate_follows_the_sessions_levels() -> None:
     assert d.feedback is not fb and d.feedback.periods == 0
     move = d.decide(NAMES, (9.0, 50.0, 0.0), answer="easier", t_session_s=0.0, options=BINARY)
     assert move is not None and 7 <= move.level <= 9
+
+
+def test_band_decisions_read_the_balls_when_the_state_has_them() -> None:
+    """With ``balls`` and the percentages in the state (the estimator's compact state),
+    the period's counts are a reading of the agent's band estimate, as in DifficultyEnv;
+    inconsistent counts are no evidence rather than wrong evidence."""
+    from services.rl_agent.env import BandFeedback
+
+    names = ("difficulty", "caught_placed_pct", "d_scl_mean_us", "balls", "caught_pct")
+    d = _band_decider()
+    replay = BandFeedback(d.settings)
+    move = d.decide(names, (4.0, 50.0, 0.0, 32.0, 75.0), answer="harder",
+                    t_session_s=0.0, options=BINARY)  # fmt: skip
+    replay.observe(4, "harder", BINARY, (32, 24, 16))
+    assert move is not None and d.feedback.estimate.performances_ == 1
+    assert move.band_mean == pytest.approx(replay.estimate.mean_)
+    move = d.decide(names, (4.0, 90.0, 0.0, 32.0, 75.0), answer="harder",
+                    t_session_s=120.0, options=BINARY)  # fmt: skip
+    assert move is not None and d.feedback.estimate.performances_ == 1  # placed > caught
