@@ -84,8 +84,8 @@ def add_evaluate_loop_arguments(parser: argparse.ArgumentParser) -> argparse.Arg
     parser.add_argument(
         "--rl-pretrain",
         type=int,
-        default=200,
-        help="DifficultyEnv sessions to pre-train rl on (other subjects; 0 = none; 200)",
+        default=1000,
+        help="DifficultyEnv sessions to pre-train rl on (other subjects; 0 = none; 1000)",
     )
     parser.add_argument(
         "--models",

@@ -40,12 +40,13 @@ Controllers
     ``decision_s = period_s``, ``decisions = n_periods``) and the session's answer
     options: it observes the period's ``difficulty``, ``balls``, ``caught_pct`` and
     ``caught_placed_pct`` (and ``d_scl_mean_us``, which ``band`` does not read) and
-    the period's answer, and learns online within the session exactly as
-    ``RlAgent._decide`` does (the same
-    ``Decider``: ``start`` on the first state, ``step`` after). By
+    the period's answer, and decides (and, for a task that learns online, learns
+    within the session: ``ONLINE_LEARNING``, off for ``band``) exactly as
+    ``RlAgent._decide`` does (the same ``Decider``: ``start`` on the first state,
+    ``step`` after). By
     default the agent is **pre-trained** on
     :class:`~services.rl_agent.env.DifficultyEnv` (``rl_pretrain`` sessions,
-    default 200 of ``n_periods`` decisions, same interval, levels and reward,
+    default 1000 of ``n_periods`` decisions, same interval, levels and reward,
     answers with "same" for ``preference`` (with binary answers its prior learns
     nothing) and the session's options for ``band``, from start levels 2, 4 and 6
     in turn) on *other* subjects of the
@@ -170,7 +171,7 @@ class LoopConfig:
     rest_s: float = 120.0
     period_s: float = 120.0
     seed: int = 0
-    rl_pretrain: int = 200
+    rl_pretrain: int = 1000
     robot_rate: float = 200.0
     amp_rate: float = 256.0
     step_s: float = 0.125
@@ -361,6 +362,7 @@ class _Rl:
 
     def __init__(self, cfg: LoopConfig, population: str, seed: int) -> None:
         from services.rl_agent.decider import Decider
+        from services.rl_agent.policies import ONLINE_LEARNING
 
         self.env = _rl_env_settings(cfg)
         self.options = _rl_options(cfg.answers)
@@ -370,7 +372,7 @@ class _Rl:
                 cfg.answers if RL_TASK == "band" else "ternary",
             )
         )
-        agent.learning = True
+        agent.learning = ONLINE_LEARNING[RL_TASK]  # as the service: the task's default
         self.decider = Decider(agent, self.env)
         self.rewards: list[float] = []
 
@@ -820,7 +822,7 @@ def evaluate_loop(
     seed: int = 0,
     workers: int | None = None,
     progress: Progress | None = None,
-    rl_pretrain: int = 200,
+    rl_pretrain: int = 1000,
     models: Sequence[str] = ("reference",),
     start_levels: Sequence[int] = (START_LEVEL,),
     answers: str = "ternary",
@@ -928,7 +930,7 @@ def evaluate_loop_main(args: Sequence[str] | argparse.Namespace | None = None) -
         seed=ns.seed,
         workers=ns.workers,
         progress=progress,
-        rl_pretrain=getattr(ns, "rl_pretrain", 200),
+        rl_pretrain=getattr(ns, "rl_pretrain", 1000),
         models=ns.models,
         start_levels=ns.start_levels,
         answers=ns.answers,

@@ -38,7 +38,7 @@ def add_rl_train_arguments(parser: argparse.ArgumentParser) -> argparse.Argument
         "--population", required=True, choices=sorted(POPULATION_ALIASES), help="who to train on"
     )
     parser.add_argument("--out", required=True, help="the agent file to write (.npz)")
-    parser.add_argument("--sessions", type=int, default=200, help="training sessions (200)")
+    parser.add_argument("--sessions", type=int, default=1000, help="training sessions (1000)")
     parser.add_argument("--subjects", type=int, default=20, help="virtual subjects (20)")
     parser.add_argument("--seed", type=int, default=0, help="draws the subjects (0)")
     parser.add_argument(

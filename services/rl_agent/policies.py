@@ -72,6 +72,7 @@ __all__ = [
     "BAND_TILE_HIGH",
     "BAND_TILE_LOW",
     "DEFAULTS",
+    "ONLINE_LEARNING",
     "PRESETS",
     "TASKS",
     "TASK_REWARDS",
@@ -114,6 +115,16 @@ PRESETS: dict[str, dict[str, Any]] = {
     "performance": {"tiles_per_dim": (3, 1, 9, 1, 1), "initial_q": -5.0},
     "scl": {"tiles_per_dim": (1, 8, 1, 1, 1), "initial_q": 0.0},
 }
+
+#: Whether a task's agent keeps learning online, within a session, by default. ``band``
+#: does not: what differs between people is in its band estimate, not in its policy over
+#: that estimate, and six online Sarsa updates with ε-greedy exploration cost it on the
+#: family's training models (binary answers, starts 2/4/6, 45 sessions each; prior of
+#: 1000 sessions): 90.6 → 90.6 % (subacute), 90.0 → 69.4 % (chronic), 89.4 → 89.4 %
+#: (healthy) of periods 3-6 in band, frozen → learning.
+ONLINE_LEARNING: dict[str, bool] = {
+    "band": False, "preference": True, "performance": True, "scl": True,
+}  # fmt: skip
 
 #: The reward settings each task is meant for (``EnvSettings``/``RlSettings`` fields).
 #: Task "scl" needs an explicit ``scl_weight`` (its scale is the user's; RlSettings refuses 0).

@@ -47,7 +47,7 @@ def pretrain_agent(
     settings: EnvSettings,
     *,
     task: str = "band",
-    sessions: int = 200,
+    sessions: int = 1000,
     subjects: int = 20,
     seed: int | np.random.SeedSequence = 0,
     agent_seed: int = 0,

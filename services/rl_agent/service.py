@@ -89,7 +89,7 @@ class RlAgent(Service):
         self.decider = Decider(make_difficulty_agent(s.seed, task=s.task), self.env_settings)
         if s.model_path:
             self._load(s.model_path, at_start=True)
-        self.agent.learning = s.learning
+        self.agent.learning = s.learns
         self.t0: float | None = None  # monotonic time of the session's first state
         self.last_at: float | None = None
         self.decisions = self.rejected = self.episodes = 0
@@ -349,7 +349,7 @@ class RlAgent(Service):
             if at_start:
                 raise ConfigError(f"service.rl_agent: {msg}")
             raise ValueError(msg)
-        agent.learning = bool(learning) if not at_start else self.settings.learning
+        agent.learning = bool(learning) if not at_start else self.settings.learns
         self.decider.agent = agent  # the next state starts an episode
         log.info("rl agent: loaded %s", path)
 

@@ -12,7 +12,7 @@ import msgspec
 
 from common.ball_game import GAME_LEVELS
 from services.rl_agent.env import EnvSettings
-from services.rl_agent.policies import TASK_REWARDS
+from services.rl_agent.policies import ONLINE_LEARNING, TASK_REWARDS
 
 __all__ = ["RlSettings"]
 
@@ -47,7 +47,9 @@ class RlSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_onl
     levels: tuple[int, int] = GAME_LEVELS  # the game's levels
     decision_s: Annotated[float, msgspec.Meta(gt=0)] = 120.0  # a period: for the time input
     decisions: Annotated[int, msgspec.Meta(ge=1)] = 6  # per session: for the time input
-    learning: bool = True
+    # learn online within a session (None: the task's, ONLINE_LEARNING: off for band,
+    # whose person-specific part is its band estimate, on for the others)
+    learning: bool | None = None
     seed: int = 0
     model_path: str = ""  # an agent saved by `save`; loaded at start when given
     save_path: str = ""  # saved here at stop when given
@@ -56,6 +58,11 @@ class RlSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_onl
     def __post_init__(self) -> None:
         if self.task == "scl" and not self.scl_weight:
             raise ValueError('task = "scl" needs scl_weight > 0')
+
+    @property
+    def learns(self) -> bool:
+        """Whether the agent learns online (``learning``, or the task's default)."""
+        return ONLINE_LEARNING[self.task] if self.learning is None else bool(self.learning)
 
     def env(self) -> EnvSettings:
         reference: float | tuple[tuple[float, float], ...] = (
