@@ -210,7 +210,8 @@ async def test_band_task_decides_on_binary_answers_and_starts_sessions_anew(
     prior.save(tmp_path / "prior.npz")
     config = msgspec.structs.replace(
         station,
-        service={"rl_agent": {"seed": 2, "answer_wait_s": 2.0, "task": "band",
+        # a short prior that still learns online (the band task's default does not)
+        service={"rl_agent": {"seed": 2, "answer_wait_s": 2.0, "task": "band", "learning": True,
                               "model_path": str(tmp_path / "prior.npz")}},
     )  # fmt: skip
     k = config.keys()

@@ -140,3 +140,12 @@ def test_band_decisions_read_the_balls_when_the_state_has_them() -> None:
     move = d.decide(names, (4.0, 90.0, 0.0, 32.0, 75.0), answer="harder",
                     t_session_s=120.0, options=BINARY)  # fmt: skip
     assert move is not None and d.feedback.estimate.performances_ == 1  # placed > caught
+
+
+def test_online_learning_is_the_tasks_unless_set() -> None:
+    """band acts on its prior (its person-specific part is the band estimate); the tasks
+    that calibrate or read a scale learn online; an explicit setting wins."""
+    assert RlSettings().task == "band" and not RlSettings().learns
+    assert RlSettings(task="preference").learns and RlSettings(task="performance").learns
+    assert RlSettings(task="band", learning=True).learns
+    assert not RlSettings(task="preference", learning=False).learns
