@@ -285,8 +285,7 @@ class StateEstimator(Service):
     def _row(self, p: _Period) -> PeriodRow:
         perf = None
         if p.game is not None:
-            g = {n: v for n, v, ok in zip(p.game.names, p.game.values, p.game.valid, strict=True)
-                 if ok}  # fmt: skip
+            g = _game_values(p)
             perf = Performance(
                 difficulty=p.difficulty,
                 period=p.period,
