@@ -62,7 +62,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["BandEstimate", "BandSettings", "PerformanceCurve", "performance_counts"]
+from common.checks import check_counts
+
+__all__ = [
+    "PERF_OFFSET_SD",
+    "BandEstimate",
+    "BandSettings",
+    "PerformanceCurve",
+    "performance_counts",
+]
 
 
 def _sig(z: np.ndarray) -> np.ndarray:
@@ -75,6 +83,26 @@ def _axis(sd: float) -> tuple[np.ndarray, np.ndarray]:
         return np.zeros(1), np.ones(1)
     values = np.linspace(-2.5, 2.5, 21) * sd
     return values, np.exp(-0.5 * (values / sd) ** 2)
+
+
+def _blur(rows: np.ndarray, sd: float) -> np.ndarray:
+    """Each row blurred by a Gaussian of ``sd`` grid steps, reflected at the ends so that no
+    probability leaks out: one shifted sum per tap over all rows at once (no BLAS, whose
+    threads fight a busy machine's other processes)."""
+    n = rows.shape[-1]
+    half = min(math.ceil(4 * sd), n - 1)
+    k = np.exp(-0.5 * (np.arange(-half, half + 1) / sd) ** 2)
+    k /= k.sum()
+    padded = np.pad(rows, ((0, 0), (half, half)), mode="reflect")
+    out = np.zeros_like(rows)
+    for j, w in enumerate(k[::-1]):  # np.convolve's order: the kernel reversed
+        out += w * padded[:, j : j + n]
+    return out
+
+
+#: the prior SD (levels of the 1..7 game) of a person's performance offset that ada and the
+#: RL band task assume: 0.4 levels, chosen with ada's settings on the training models
+PERF_OFFSET_SD = 0.4
 
 
 @dataclass(frozen=True, slots=True)
@@ -285,11 +313,7 @@ class BandEstimate:
         """The period's balls at ``level``: ``balls`` played, ``caught``, ``placed`` (of the
         caught). False when there were no balls (no evidence); ValueError on counts that
         are not ``0 <= placed <= caught <= balls``."""
-        for name, v in (("balls", balls), ("caught", caught), ("placed", placed)):
-            if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < 0:
-                raise ValueError(f"{name} must be a non-negative integer, got {v!r}")
-        if not placed <= caught <= balls:
-            raise ValueError(f"need placed <= caught <= balls, got {placed}, {caught}, {balls}")
+        balls, caught, placed = check_counts(balls, caught, placed)
         if balls == 0 or not math.isfinite(level):
             return False
         curve = self.settings.performance
@@ -304,18 +328,12 @@ class BandEstimate:
         return True
 
     def next_period(self) -> None:
-        """The band may have moved since the last period: blur the posterior by ``drift``."""
+        """The band may have moved since the last period: blur the posterior by ``drift``
+        (along ``L`` only: the lean and the offset are the person's and do not drift)."""
         sd = self.settings.drift / self.settings.resolution
         if sd <= 0:
             return
-        half = min(math.ceil(4 * sd), self.grid.size - 1)
-        k = np.exp(-0.5 * (np.arange(-half, half + 1) / sd) ** 2)
-        k /= k.sum()
-        # reflected at the grid's ends, so that no probability leaks out of it; the lean
-        # is the person's and does not drift
-        flat = self.joint.reshape(-1, self.grid.size)
-        padded = np.pad(flat, ((0, 0), (half, half)), mode="reflect")
-        blurred = np.stack([np.convolve(row, k, mode="valid") for row in padded])
+        blurred = _blur(self.joint.reshape(-1, self.grid.size), sd)
         self.joint = (blurred / blurred.sum()).reshape(self.joint.shape)
 
     def _update(self, likelihood: np.ndarray) -> None:
@@ -327,7 +345,7 @@ class BandEstimate:
 
     @property
     def post(self) -> np.ndarray:
-        """The posterior over the band centre ``L`` (the lean summed out)."""
+        """The posterior over the band centre ``L`` (the lean and the offset summed out)."""
         return self.joint.sum(axis=(0, 1))
 
     @post.setter

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["check_rate"]
+__all__ = ["check_counts", "check_rate"]
 
 
 def check_rate(rate: object) -> float:
@@ -18,3 +18,15 @@ def check_rate(rate: object) -> float:
     return value
 
 
+
+
+def check_counts(balls: object, caught: object, placed: object) -> tuple[int, int, int]:
+    """A period's ball counts (played, caught, placed of the caught) as ints; ValueError
+    unless each is a non-negative integer and ``placed <= caught <= balls``."""
+    for name, v in (("balls", balls), ("caught", caught), ("placed", placed)):
+        if isinstance(v, bool) or not hasattr(v, "__index__") or int(v) < 0:  # type: ignore[call-overload]
+            raise ValueError(f"{name} must be a non-negative integer, got {v!r}")
+    n, c, p = int(balls), int(caught), int(placed)  # type: ignore[call-overload]
+    if not p <= c <= n:
+        raise ValueError(f"need placed <= caught <= balls, got {p}, {c}, {n}")
+    return n, c, p

@@ -13,16 +13,20 @@ from collections.abc import Callable, Sequence
 
 from common.argparsing import family_models, level_list
 from common.sim.populations import POPULATION_ALIASES
+from services.rl_agent.cli_args import PRIOR_SESSIONS
 
 __all__ = [
     "CONTROLLERS",
     "POPULATIONS",
+    "RL_PRETRAIN_SESSIONS",
     "add_evaluate_loop_arguments",
     "add_simulate_arguments",
 ]
 
 CONTROLLERS: tuple[str, ...] = ("fixed", "protocol", "ada", "rl")
 POPULATIONS: tuple[str, ...] = ("healthy", "subacute_stroke", "chronic_stroke")
+#: DifficultyEnv sessions evaluate-loop pre-trains the rl prior on: rl-train's default
+RL_PRETRAIN_SESSIONS = PRIOR_SESSIONS
 
 
 def add_simulate_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -84,8 +88,9 @@ def add_evaluate_loop_arguments(parser: argparse.ArgumentParser) -> argparse.Arg
     parser.add_argument(
         "--rl-pretrain",
         type=int,
-        default=1000,
-        help="DifficultyEnv sessions to pre-train rl on (other subjects; 0 = none; 1000)",
+        default=RL_PRETRAIN_SESSIONS,
+        help="DifficultyEnv sessions to pre-train rl on (other subjects; 0 = none; "
+        f"{RL_PRETRAIN_SESSIONS})",
     )
     parser.add_argument(
         "--models",

@@ -116,7 +116,12 @@ import numpy as np
 from common.argparsing import RaisingParser
 from common.ball_game import GAME_LEVELS
 from common.sim.populations import POPULATION_ALIASES, short_name
-from services.offline.cli_args import CONTROLLERS, POPULATIONS, add_evaluate_loop_arguments
+from services.offline.cli_args import (
+    CONTROLLERS,
+    POPULATIONS,
+    RL_PRETRAIN_SESSIONS,
+    add_evaluate_loop_arguments,
+)
 
 if TYPE_CHECKING:
     from services.offline.station import PeriodMeasurement
@@ -171,7 +176,7 @@ class LoopConfig:
     rest_s: float = 120.0
     period_s: float = 120.0
     seed: int = 0
-    rl_pretrain: int = 1000
+    rl_pretrain: int = RL_PRETRAIN_SESSIONS
     robot_rate: float = 200.0
     amp_rate: float = 256.0
     step_s: float = 0.125
@@ -822,7 +827,7 @@ def evaluate_loop(
     seed: int = 0,
     workers: int | None = None,
     progress: Progress | None = None,
-    rl_pretrain: int = 1000,
+    rl_pretrain: int = RL_PRETRAIN_SESSIONS,
     models: Sequence[str] = ("reference",),
     start_levels: Sequence[int] = (START_LEVEL,),
     answers: str = "ternary",
@@ -930,7 +935,7 @@ def evaluate_loop_main(args: Sequence[str] | argparse.Namespace | None = None) -
         seed=ns.seed,
         workers=ns.workers,
         progress=progress,
-        rl_pretrain=getattr(ns, "rl_pretrain", 1000),
+        rl_pretrain=getattr(ns, "rl_pretrain", RL_PRETRAIN_SESSIONS),
         models=ns.models,
         start_levels=ns.start_levels,
         answers=ns.answers,

@@ -12,7 +12,11 @@ import argparse
 from common.argparsing import family_models, level_list
 from common.sim.populations import POPULATION_ALIASES
 
-__all__ = ["add_rl_bench_arguments", "add_rl_train_arguments"]
+__all__ = ["PRIOR_SESSIONS", "add_rl_bench_arguments", "add_rl_train_arguments"]
+
+#: sessions a population prior is trained on: for ``band`` on the family's training models,
+#: a 200-session prior held 73 % of a chronic set's periods 3-6 in band, a 1000-session one 90 %
+PRIOR_SESSIONS = 1000
 
 
 def add_rl_bench_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -38,7 +42,12 @@ def add_rl_train_arguments(parser: argparse.ArgumentParser) -> argparse.Argument
         "--population", required=True, choices=sorted(POPULATION_ALIASES), help="who to train on"
     )
     parser.add_argument("--out", required=True, help="the agent file to write (.npz)")
-    parser.add_argument("--sessions", type=int, default=1000, help="training sessions (1000)")
+    parser.add_argument(
+        "--sessions",
+        type=int,
+        default=PRIOR_SESSIONS,
+        help=f"training sessions ({PRIOR_SESSIONS})",
+    )
     parser.add_argument("--subjects", type=int, default=20, help="virtual subjects (20)")
     parser.add_argument("--seed", type=int, default=0, help="draws the subjects (0)")
     parser.add_argument(

@@ -147,7 +147,7 @@ from typing import Any, Literal
 import numpy as np
 
 from common.ball_game import GAME_LEVELS, TaskGeometry, ball_speed
-from common.band import BandEstimate, BandSettings, PerformanceCurve
+from common.band import PERF_OFFSET_SD, BandEstimate, BandSettings, PerformanceCurve
 from common.sim.subject import AROUSAL_REST, SubjectParams, VirtualSubject, check_levels
 from services.rl_agent.calibration import TargetCalibration
 from services.rl_agent.spaces import Box, Discrete
@@ -443,10 +443,6 @@ def observation_from_compact(
         ],
         dtype=np.float32,
     )
-
-
-#: the prior SD of a person's performance offset (levels of the 1..7 game), as ada's
-PERF_OFFSET_SD = 0.4
 
 
 def band_settings(levels: tuple[int, int]) -> BandSettings:

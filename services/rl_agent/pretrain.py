@@ -33,7 +33,7 @@ import numpy as np
 from common.sim.family import TRAINING_MODELS, sample_person
 from common.sim.populations import POPULATION_ALIASES
 from services.rl_agent.agent import LambdaAgent
-from services.rl_agent.cli_args import add_rl_train_arguments
+from services.rl_agent.cli_args import PRIOR_SESSIONS, add_rl_train_arguments
 from services.rl_agent.env import DifficultyEnv, EnvSettings
 from services.rl_agent.policies import make_difficulty_agent
 
@@ -47,7 +47,7 @@ def pretrain_agent(
     settings: EnvSettings,
     *,
     task: str = "band",
-    sessions: int = 1000,
+    sessions: int = PRIOR_SESSIONS,
     subjects: int = 20,
     seed: int | np.random.SeedSequence = 0,
     agent_seed: int = 0,

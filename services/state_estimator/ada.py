@@ -16,8 +16,8 @@ person's answer, and
    multivariate model from a complete row only;
 3. **chooses** the next level: the one within ``max_step`` most likely to lie in the
    band (a move sized by the estimate's confidence), between levels about as likely
-   the one the person asked for. (``verdict_first``, the rule before the performance
-   reading, steps as a trusted verdict says instead.)
+   the one the person asked for. (The rule before the performance reading, a trusted
+   verdict's own one-level step, measured worse with it and was removed.)
 
 The estimator service (:mod:`.service`) and ``mimics evaluate-loop`` both run it, so
 the loop is evaluated with the service's controller.
@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from common.band import BandEstimate, BandSettings
+from common.band import PERF_OFFSET_SD, BandEstimate, BandSettings
 from services.state_estimator.verdict import Verdict, is_vote, verdict
 
 __all__ = ["ADA_BAND", "AdaController", "AdaMove", "signed_strength"]
@@ -48,7 +48,7 @@ ALL_ANSWERS: tuple[str, ...] = ("harder", "same", "easier")
 #: family's training models only (binary answers, no robot, 45 sessions, seed 5):
 #: 91.7 % of periods 3-6 in band (worst decile 75 %) with the performance, against
 #: 77.8 % (25 %) without it; with the performance, stepping as a trusted verdict says
-#: (``verdict_first``) fell to 79.4 % (31 %), and the answers and balls without the
+#: (the rule before, removed) fell to 79.4 % (31 %), and the answers and balls without the
 #: verdicts gave 90.6 % (62 %).
 ADA_BAND = BandSettings(
     lapse=0.3,
@@ -56,7 +56,7 @@ ADA_BAND = BandSettings(
     verdict_prior=0.9,
     verdict_prior_n=6.0,
     answer_bias_sd=0.5,
-    perf_offset_sd=0.4,
+    perf_offset_sd=PERF_OFFSET_SD,
 )
 
 
@@ -103,15 +103,6 @@ class AdaController:
     tie : float
         Levels whose P(in band) is within ``tie`` of the best are ties, broken towards
         where the person asked to go (:meth:`~common.band.BandEstimate.best_level`).
-    verdict_first : bool
-        While this person's verdicts are trusted (reliability >= ``trust``), a decisive
-        verdict steps as the verdict says (``Verdict.delta``) and one too close to call
-        holds, unless the band estimate finds another level more likely in band by at
-        least ``hold_margin``; otherwise (or False, the default) the band estimate's
-        best level. Without the performance reading this rule was the better one
-        (77.8 % against 71-76 % on the training models); with it, it is worse (79.4 %
-        against 91.7 %): the verdict's one-level steps are a comparator's, the balls
-        locate the band between two levels.
     """
 
     def __init__(
@@ -124,15 +115,9 @@ class AdaController:
         max_step: int = 2,
         band: BandSettings | None = None,
         tie: float = 0.05,
-        verdict_first: bool = False,
-        trust: float = 0.6,
-        hold_margin: float = 0.15,
     ) -> None:
         self.model = copy.deepcopy(model)
         self.tie = float(tie)
-        self.verdict_first = bool(verdict_first)
-        self.trust = float(trust)
-        self.hold_margin = float(hold_margin)
         self.levels = (int(levels[0]), int(levels[1]))
         self.vote = is_vote(self.model)
         self.adapt = bool(adapt) and hasattr(self.model, "partial_fit")
@@ -186,8 +171,6 @@ class AdaController:
         learned = self.learn(x, answer) if x is not None else False
         prefer = {"harder": 1, "easier": -1}.get(answer or "", 0)
         nxt = b.best_level(int(level), self.max_step, prefer=prefer, tie=self.tie)
-        if self.verdict_first and v is not None and b.reliability_ >= self.trust:
-            nxt = self._verdict_move(int(level), v, nxt)
         return AdaMove(
             level=nxt,
             strength=strength,
@@ -197,18 +180,6 @@ class AdaController:
             p_in_band=b.p_in_band(nxt),
             reliability=b.reliability_,
         )
-
-    def _verdict_move(self, level: int, v: Verdict, best: int) -> int:
-        """A trusted verdict's own rule: its step when decisive; when too close to call,
-        hold unless the band estimate is clearly surer of another level (a person whose
-        signals do not respond keeps sending weak verdicts; their answers still move)."""
-        lo, hi = self.levels
-        if v.delta != 0:
-            return min(hi, max(lo, level + v.delta))
-        b = self.band
-        if b.p_in_band(best) - b.p_in_band(level) < self.hold_margin:
-            return level
-        return best
 
     def learn(self, x: np.ndarray, answer: str | None) -> bool:
         """Learn the period's row from the answer ("harder": it was too easy); False when

@@ -108,11 +108,6 @@ def _game_values(p: _Period) -> dict[str, float]:
     return {n: v for n, v, ok in zip(g.names, g.values, g.valid, strict=True) if ok}
 
 
-def _balls(p: _Period) -> float:
-    """The period's ball count from the game (NaN: no game performance)."""
-    return float(_game_values(p).get("balls", math.nan))
-
-
 def _counts(p: _Period) -> tuple[int, int, int] | None:
     """The period's ``(balls, caught, placed)`` from the game's performance, for the
     band estimate (None: no game performance; the robot's aggregate has no counts)."""
@@ -388,11 +383,13 @@ class StateEstimator(Service):
         if v is None and p.answer is None:
             log.info("state estimator: period %d: no verdict and no answer: no decision", p.period)
             return
-        move = ada.period(p.difficulty, v, p.answer, p.x, p.options, _counts(p))
+        counts = _counts(p)
+        move = ada.period(p.difficulty, v, p.answer, p.x, p.options, counts)
         self.learned = ada.updates
         self.decided += 1
         if p.row is not None:
-            self._publish_compact(p, p.row, v, move)
+            balls = float(counts[0]) if counts else math.nan
+            self._publish_compact(p, p.row, v, move, balls)
         if self.settings.controller != "ada":
             return
         lo, hi = self.levels
@@ -423,14 +420,16 @@ class StateEstimator(Service):
             )
         )
 
-    def _publish_compact(self, p: _Period, row: PeriodRow, v: Verdict | None, move: Any) -> None:
+    def _publish_compact(
+        self, p: _Period, row: PeriodRow, v: Verdict | None, move: Any, balls: float
+    ) -> None:
         decision = v.decision if v is not None else math.nan
         delta = v.delta if v is not None else 0
         values = [
             float(decision), float(delta), float(p.difficulty),
             row["caught_pct"], row["caught_placed_pct"],
             row["d_mean_hr_bpm"], row["d_scl_mean_us"],
-            move.band_mean, move.band_sd, move.p_in_band, _balls(p),
+            move.band_mean, move.band_sd, move.p_in_band, balls,
         ]  # fmt: skip
         self.compact.put(m.CompactState(period=p.period, names=list(COMPACT_NAMES), values=values))
 

@@ -36,6 +36,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from common.checks import check_counts
 from common.features import HAPTIC_NAMES, PHYSIO_NAMES, NamedValues
 from common.messages import FeatureVector
 
@@ -104,11 +105,7 @@ class Performance:
         cls, *, difficulty: float, period: int, balls: int, caught: int, placed: int
     ) -> Performance:
         """From the counts of balls spawned, caught and placed (ValueError if inconsistent)."""
-        for name, v in (("balls", balls), ("caught", caught), ("placed", placed)):
-            if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < 0:
-                raise ValueError(f"{name} must be a non-negative integer, got {v!r}")
-        if not placed <= caught <= balls:
-            raise ValueError(f"need placed <= caught <= balls, got {placed}, {caught}, {balls}")
+        balls, caught, placed = check_counts(balls, caught, placed)
         return cls(
             difficulty=float(difficulty),
             period=float(period),

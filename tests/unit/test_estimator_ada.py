@@ -46,18 +46,10 @@ def test_learning_changes_this_persons_copy_only() -> None:
 
 def test_verdicts_that_contradict_the_person_lose_their_pull() -> None:
     """A person whose answers always contradict the physiology: agreement 0, the
-    reliability drops below the trust the verdicts need to lead (after three periods),
-    and from then on the answers decide the level (verdict first: the verdict's steps
-    until then; the default band rule: the answers pull at once)."""
-    default = AdaController(_fitted(), LEVELS, start=4)
+    verdicts' reliability falls below a coin's, and the person's "easier" takes the
+    level down, never more than max_step at a time."""
+    ctl = AdaController(_fitted(), LEVELS, start=4)
     level = 4
-    too_easy = np.array([2.0, 1.0, 0.0, 0.0])
-    for _ in range(7):
-        level = default.period(level, default.classify(too_easy), "easier", too_easy,
-                               options=("harder", "easier")).level  # fmt: skip
-    assert default.band.reliability_ < 0.5 and level <= 2
-    ctl = AdaController(_fitted(), LEVELS, start=4, verdict_first=True)
-    level, levels = 4, []
     too_easy = np.array([2.0, 1.0, 0.0, 0.0])  # the model says "too easy"
     for _ in range(7):
         v = ctl.classify(too_easy)
@@ -65,10 +57,7 @@ def test_verdicts_that_contradict_the_person_lose_their_pull() -> None:
         move = ctl.period(level, v, "easier", too_easy, options=("harder", "easier"))
         assert abs(move.level - level) <= 2 and LEVELS[0] <= move.level <= LEVELS[1]
         level = move.level
-        levels.append(level)
-    assert ctl.agreement == 0.0 and ctl.band.reliability_ < 0.5
-    assert levels[:3] == [5, 6, 7]  # trusted at first: the verdict's steps
-    assert levels[3] < levels[2] and level <= 2  # then the person's "easier" decided
+    assert ctl.agreement == 0.0 and ctl.band.reliability_ < 0.5 and level <= 2
 
 
 def test_no_verdict_still_uses_the_answer_and_a_vote_classifies_what_it_has() -> None:
@@ -82,20 +71,19 @@ def test_no_verdict_still_uses_the_answer_and_a_vote_classifies_what_it_has() ->
     assert multi.classify(np.array([1.0, np.nan, 0, 0])) is None
 
 
-def test_a_weak_trusted_verdict_holds_unless_the_answers_clearly_say_otherwise() -> None:
-    """Verdict first: too close to call (delta 0) holds the level; after answers that put
-    the band clearly elsewhere, the band estimate's best level is taken instead."""
+def test_a_verdict_too_close_to_call_is_no_evidence() -> None:
+    """A weak verdict (|soft| below the hold) moves nothing on its own; three "harder" at
+    4 with it take the level up."""
     from services.state_estimator.verdict import Verdict
 
     weak = Verdict(decision=1.0, votes=np.zeros(0), soft=0.02, confidence=0.02, delta=0)
-    ctl = AdaController(_fitted(), LEVELS, start=4, verdict_first=True)
-    assert ctl.period(4, weak, None).level == 4  # nothing says move: hold
-    ctl = AdaController(_fitted(), LEVELS, start=4, verdict_first=True)
+    ctl = AdaController(_fitted(), LEVELS, start=4)
+    assert ctl.period(4, weak, None).level == 4  # no evidence either way: stay
+    assert ctl.band.verdicts_ == 0
+    ctl = AdaController(_fitted(), LEVELS, start=4)
     for _ in range(3):
         move = ctl.period(4, weak, "harder", options=("harder", "easier"))
     assert move.level > 4  # three "harder" at 4 and no strong verdict: up
-    band_only = AdaController(_fitted(), LEVELS, start=4)
-    assert band_only.period(4, weak, None).level == 4  # no evidence either way: stay
 
 
 def test_the_balls_locate_the_band_between_two_levels() -> None:
@@ -115,7 +103,7 @@ def test_the_service_hands_ada_the_games_counts() -> None:
     """features/performance (the bridge's balls and percentages) → (balls, caught, placed);
     none without a game performance or with an inconsistent one."""
     from common import messages as m
-    from services.state_estimator.service import COMPACT_NAMES, _balls, _counts, _Period
+    from services.state_estimator.service import COMPACT_NAMES, _counts, _Period
 
     names = ["level", "balls", "caught_pct", "placed_of_caught_pct", "caught_placed_pct"]
 
@@ -127,7 +115,7 @@ def test_the_service_hands_ada_the_games_counts() -> None:
         return _Period(period=1, difficulty=4, game=fv)
 
     p = period([4.0, 32.0, 75.0, 66.6667, 50.0])
-    assert _counts(p) == (32, 24, 16) and _balls(p) == 32.0
+    assert _counts(p) == (32, 24, 16)
     assert _counts(_Period(period=1, difficulty=4)) is None
     assert _counts(period([4.0, 32.0, 75.0, 0.0, 80.0])) is None  # placed > caught
     assert _counts(period([4.0, 32.0, 75.0, 66.0, 50.0], [True, False, True, True, True])) is None
