@@ -76,7 +76,7 @@ neither do the ``fixed`` and ``protocol`` decisions, so those sessions run the
 game alone (``measure=False``, milliseconds). ``ada`` and ``rl`` sessions run the
 full measurement chain (the robot is the expensive part): about 20 s per session
 in one process; the whole default evaluation (48 sessions, rl pre-training
-included) took 255 s with 2 workers.
+included, 1000 sessions per population) took 243 s with 2 workers.
 
 Outcome
 -------
