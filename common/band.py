@@ -56,9 +56,12 @@ sized by the confidence.
 
 from __future__ import annotations
 
+import json
 import math
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -114,7 +117,9 @@ class PerformanceCurve:
     the family's *training* models (``common.sim.family.TRAINING_MODELS``, subacute,
     seed 101, levels drawn at random) played in the simulated ball game; their
     dispersion about the fit is binomial (variance of the z-scores 1.00 and 1.12).
-    A lab fits its own from its game's log with :meth:`fit`."""
+    A lab fits its own from its recorded sessions, where nobody knows the band, with
+    ``mimics fit-performance`` (:func:`common.performance_fit.fit_curve`), and loads it
+    with :meth:`load`; :meth:`fit` needs each period's challenge (a simulation's)."""
 
     catch: tuple[float, float, float] = (0.88, 0.975, 0.532)
     place: tuple[float, float, float] = (0.782, 0.642, 0.557)
@@ -130,6 +135,30 @@ class PerformanceCurve:
     def probability(params: tuple[float, float, float], delta: np.ndarray) -> np.ndarray:
         a, m, s = params
         return np.clip(a * _sig(-(delta - m) / s), 1e-4, 1 - 1e-4)
+
+    def save(self, path: str | os.PathLike[str], **meta: object) -> None:
+        """Write the curve as JSON (``catch``, ``place`` and any ``meta``: what it rests on)."""
+        body = {"catch": list(self.catch), "place": list(self.place), **meta}
+        Path(path).write_text(json.dumps(body, indent=2, allow_nan=False) + "\n")
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> PerformanceCurve:
+        """A curve written by :meth:`save` (``mimics fit-performance``); ValueError naming
+        the file for a missing file, bad JSON or bad parameters."""
+        try:
+            body = json.loads(Path(path).read_text())
+            catch, place = body["catch"], body["place"]
+            if not (len(catch) == 3 and len(place) == 3):
+                raise ValueError("catch and place must each be [a, m, s]")
+            return cls(
+                catch=tuple(float(v) for v in catch),  # type: ignore[arg-type]
+                place=tuple(float(v) for v in place),  # type: ignore[arg-type]
+            )
+        except FileNotFoundError:
+            raise ValueError(f"performance curve {str(path)!r}: no such file") from None
+        except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+            why = f"missing {exc}" if isinstance(exc, KeyError) else str(exc)
+            raise ValueError(f"performance curve {str(path)!r}: {why}") from None
 
     @classmethod
     def fit(
@@ -221,6 +250,10 @@ class BandEstimate:
     answers_, verdicts_ : int
         Readings taken so far; ``agreements_`` verdicts that agreed with the answer of
         the same period (``agree``).
+    log_evidence_ : float
+        The log marginal likelihood of every reading taken so far under this model (the
+        sum of the filter's log normalisers; what :func:`fit_curve` maximises);
+        ``rejected_`` readings that contradicted everything and were left out.
     """
 
     def __init__(
@@ -248,6 +281,8 @@ class BandEstimate:
         self.answers_ = self.verdicts_ = self.performances_ = 0
         self.agreements_ = 0
         self.compared_ = 0
+        self.log_evidence_ = 0.0
+        self.rejected_ = 0
 
     # -- readings -----------------------------------------------------------------------
 
@@ -323,7 +358,8 @@ class BandEstimate:
         if caught:
             pp = curve.probability(curve.place, delta)
             ll = ll + placed * np.log(pp) + (caught - placed) * np.log1p(-pp)
-        self._update(np.exp(ll - ll.max()))
+        top = float(ll.max())
+        self._update(np.exp(ll - top), log_scale=top)
         self.performances_ += 1
         return True
 
@@ -336,12 +372,15 @@ class BandEstimate:
         blurred = _blur(self.joint.reshape(-1, self.grid.size), sd)
         self.joint = (blurred / blurred.sum()).reshape(self.joint.shape)
 
-    def _update(self, likelihood: np.ndarray) -> None:
+    def _update(self, likelihood: np.ndarray, log_scale: float = 0.0) -> None:
         joint = self.joint * likelihood  # (L,), (b, 1, L) or (1, d, L): broadcast
         total = float(joint.sum())
         if not (math.isfinite(total) and total > 0):
+            self.rejected_ += 1
             return  # evidence that contradicts everything: keep what we had
         self.joint = joint / total
+        # the normalisers of a forward filter multiply to the readings' marginal likelihood
+        self.log_evidence_ += math.log(total) + log_scale
 
     @property
     def post(self) -> np.ndarray:

@@ -252,6 +252,15 @@ def cmd_evaluate_loop(args: argparse.Namespace) -> int:
         raise ConfigError(f"evaluate-loop: {exc}") from None
 
 
+def cmd_fit_performance(args: argparse.Namespace) -> int:
+    from services.offline.fit_performance import fit_performance_main
+
+    try:
+        return fit_performance_main(args)
+    except ValueError as exc:
+        raise ConfigError(f"fit-performance: {exc}") from None
+
+
 def cmd_schema(args: argparse.Namespace) -> int:
     if args.type:
         unknown = [t for t in args.type if t not in m.BY_TAG]
@@ -467,6 +476,8 @@ COMMANDS: tuple[Command, ...] = (
             "leave-one-subject-out accuracy of the estimators"),
     Command("evaluate-loop", offline_args.add_evaluate_loop_arguments, cmd_evaluate_loop,
             "closed-loop outcome offline: share of periods in the optimal band per controller"),
+    Command("fit-performance", offline_args.add_fit_performance_arguments, cmd_fit_performance,
+            "fit the game's performance curve from recorded sessions (bands unknown)"),
     Command("rl-bench", rl_args.add_rl_bench_arguments, cmd_rl_bench,
             "the RL agent against the book's result (Mountain Car)"),
     Command("rl-train", rl_args.add_rl_train_arguments, cmd_rl_train,

@@ -1,4 +1,4 @@
-"""The options of ``mimics simulate-dataset`` and ``mimics evaluate-loop``.
+"""The options of ``mimics simulate-dataset``, ``evaluate-loop`` and ``fit-performance``.
 
 Kept apart from the simulations, which import the feature cores: every ``mimics``
 process builds the parser, including each child of ``mimics up``. The controllers
@@ -20,6 +20,7 @@ __all__ = [
     "POPULATIONS",
     "RL_PRETRAIN_SESSIONS",
     "add_evaluate_loop_arguments",
+    "add_fit_performance_arguments",
     "add_simulate_arguments",
 ]
 
@@ -115,6 +116,15 @@ def add_evaluate_loop_arguments(parser: argparse.ArgumentParser) -> argparse.Arg
         "--no-haptics", action="store_true", help="no robot: the estimator has no haptic family"
     )
     parser.add_argument(
+        "--performance-curve", default="", metavar="FILE",
+        help="ada's and rl's performance curve (mimics fit-performance; default: packaged)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--perf-shift", type=float, default=0.0, metavar="LEVELS",
+        help="every person plays as if each level were this many reference levels harder "
+        "(a game unlike the simulated one; default 0)",
+    )  # fmt: skip
+    parser.add_argument(
         "--family",
         action="store_true",
         help="the held-out models from start levels 2, 4, 6 with binary answers "
@@ -123,3 +133,23 @@ def add_evaluate_loop_arguments(parser: argparse.ArgumentParser) -> argparse.Arg
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
     return parser
 
+
+def _levels(text: str) -> tuple[int, int]:
+    try:
+        lo, hi = (int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected LOW,HIGH (e.g. 1,7), got {text!r}") from None
+    if not lo < hi:
+        raise argparse.ArgumentTypeError(f"expected LOW < HIGH, got {text!r}")
+    return lo, hi
+
+
+def add_fit_performance_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add the ``fit-performance`` options to ``parser``."""
+    parser.add_argument("files", nargs="+", help="recordings (.mcap) or period tables (.csv)")
+    parser.add_argument("--out", default="", help="write the curve here (JSON)")
+    parser.add_argument(
+        "--levels", type=_levels, default=(1, 7), help="the game's levels LOW,HIGH (1,7)"
+    )
+    parser.add_argument("--json", action="store_true", help="the result as JSON on stdout")
+    return parser

@@ -111,6 +111,7 @@ from dataclasses import asdict, dataclass, field
 from functools import lru_cache
 from typing import TYPE_CHECKING, Any
 
+import msgspec
 import numpy as np
 
 from common.argparsing import RaisingParser
@@ -184,6 +185,10 @@ class LoopConfig:
     start_levels: tuple[int, ...] = (START_LEVEL,)
     answers: str = "ternary"  # "binary": the study's harder/easier, never "same"
     haptics: bool = True  # False: no robot, so no haptic family
+    # every person plays as if each level were this many reference levels harder than the
+    # simulated game makes it (a game unlike the one the packaged curve was fitted to)
+    perf_shift: float = 0.0
+    performance_curve: str = ""  # ada's and rl's curve (fit-performance); "" = packaged
 
     def __post_init__(self) -> None:
         from common.sim.family import MODELS
@@ -228,6 +233,13 @@ class LoopConfig:
                 raise ValueError(f"{name} must be a number, got {v!r}")
         if self.rest_s < 10 or self.period_s < 10:
             raise ValueError("rest_s and period_s must be at least 10 s")
+        shift = self.perf_shift
+        if isinstance(shift, bool) or not isinstance(shift, int | float) or not abs(shift) <= 3:
+            raise ValueError(f"perf_shift must be a number in [-3, 3], got {shift!r}")
+        if self.performance_curve:
+            from common.band import PerformanceCurve
+
+            PerformanceCurve.load(self.performance_curve)  # a bad file: fail before any work
         for name, rate in (("robot_rate", self.robot_rate), ("amp_rate", self.amp_rate)):
             n = rate * self.step_s
             if abs(n - round(n)) > 1e-9:
@@ -267,13 +279,17 @@ def _subject_params(population: str, seed: int, index: int, model: str = "refere
 class _Ada:
     """The estimator service's ``ada`` controller (its :class:`AdaController`), no bus."""
 
-    def __init__(self, start_level: int, options: Sequence[str]) -> None:
-        from services.state_estimator.ada import AdaController
+    def __init__(self, start_level: int, options: Sequence[str], curve: str = "") -> None:
+        from dataclasses import replace
+
+        from common.band import PerformanceCurve
+        from services.state_estimator.ada import ADA_BAND, AdaController
         from services.state_estimator.settings import DEFAULT_MODEL
 
         loaded = _packaged_model(str(DEFAULT_MODEL))
+        band = replace(ADA_BAND, performance=PerformanceCurve.load(curve)) if curve else None
         self.ctl = AdaController(
-            loaded.estimator, GAME_LEVELS, start=start_level, max_step=MAX_STEP
+            loaded.estimator, GAME_LEVELS, start=start_level, max_step=MAX_STEP, band=band
         )
         self.names = list(loaded.variables or ())
         self.options = tuple(options)
@@ -320,8 +336,9 @@ def _rl_env_settings(cfg: LoopConfig) -> Any:
     from services.rl_agent.settings import RlSettings
 
     settings = RlSettings(
-        task=RL_TASK, levels=GAME_LEVELS, decision_s=float(cfg.period_s), decisions=cfg.n_periods
-    )
+        task=RL_TASK, levels=GAME_LEVELS, decision_s=float(cfg.period_s),
+        decisions=cfg.n_periods, performance_curve=cfg.performance_curve,
+    )  # fmt: skip
     return replace(settings.env(), answer_options=_rl_options(cfg.answers))
 
 
@@ -466,6 +483,9 @@ class _SessionRun:
 
         self.population, self.controller, self.cfg = population, controller, cfg
         self.params = _subject_params(population, cfg.seed, index, model)
+        if cfg.perf_shift:
+            shift = self.params.perf_shift + cfg.perf_shift
+            self.params = msgspec.structs.replace(self.params, perf_shift=shift)
         _, ss_amp, ss_robot, ss_proto, ss_table = _seeds(cfg.seed, population, index, model)
         # the player: the simulated game's own virtual subject (its balls, its answers)
         game = SimGame(
@@ -490,7 +510,8 @@ class _SessionRun:
             ),
         )
         options = ANSWER_OPTIONS[cfg.answers] or ("harder", "same", "easier")
-        self.ada = _Ada(start_level, options) if controller == "ada" else None
+        ada = controller == "ada"
+        self.ada = _Ada(start_level, options, cfg.performance_curve) if ada else None
         self.rl = _Rl(cfg, population, cfg.seed) if controller == "rl" else None
         self.session = _experiment_session(
             cfg, int(ss_proto.generate_state(1)[0] >> 1), start_level
@@ -641,6 +662,8 @@ def _period_record(
         "in_band": m.in_band,
         "time_in_band": m.time_in_band,
         "balls": m.balls,
+        "caught": m.caught,
+        "placed": m.placed,
         "caught_placed_pct": 100.0 * m.placed / m.balls if m.balls else None,
     }
     if row is not None:
@@ -768,8 +791,11 @@ class LoopResult:
             f"{'with' if cfg.haptics else 'without'} the haptic family; {cfg.n_periods} "
             f"periods of {cfg.period_s:g} s after {cfg.rest_s:g} s rest, seed {cfg.seed}; "
             f"rl pre-trained on {cfg.rl_pretrain} DifficultyEnv sessions; "
-            f"{self.wall_s:.0f} s wall, {self.workers} workers)"
-        )
+            + (f"people {cfg.perf_shift:+g} reference levels off the game; "
+               if cfg.perf_shift else "")
+            + (f"curve {cfg.performance_curve}; " if cfg.performance_curve else "")
+            + f"{self.wall_s:.0f} s wall, {self.workers} workers)"
+        )  # fmt: skip
         g = self.goal()
         for c in ("ada", "rl"):
             if c in g:
@@ -832,6 +858,8 @@ def evaluate_loop(
     start_levels: Sequence[int] = (START_LEVEL,),
     answers: str = "ternary",
     haptics: bool = True,
+    perf_shift: float = 0.0,
+    performance_curve: str = "",
 ) -> LoopResult:
     """Every seeded subject of every population under every controller (module docstring).
 
@@ -852,6 +880,8 @@ def evaluate_loop(
         start_levels=tuple(int(k) for k in start_levels),
         answers=answers,
         haptics=bool(haptics),
+        perf_shift=perf_shift,
+        performance_curve=str(performance_curve),
     )
     if workers is None:
         workers = os.cpu_count() or 1
@@ -940,6 +970,8 @@ def evaluate_loop_main(args: Sequence[str] | argparse.Namespace | None = None) -
         start_levels=ns.start_levels,
         answers=ns.answers,
         haptics=not ns.no_haptics,
+        perf_shift=getattr(ns, "perf_shift", 0.0),
+        performance_curve=getattr(ns, "performance_curve", ""),
     )
     if getattr(ns, "json", False):
         print(res.to_json(indent=2))

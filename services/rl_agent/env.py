@@ -249,6 +249,9 @@ class EnvSettings:
         Band feedback only: the most levels one action moves (as far as the band
         estimate's best level lies in its direction, at least one); the compact
         feedback always moves one.
+    performance : PerformanceCurve, optional
+        Band feedback only: the game's performance curve in its own levels (a lab's,
+        from ``mimics fit-performance``); None: the packaged one, scaled to ``levels``.
     """
 
     levels: tuple[int, int] = (1, 10)
@@ -272,6 +275,7 @@ class EnvSettings:
     feedback: Literal["compact", "band"] = "compact"
     answer_options: tuple[str, ...] = ALL_ANSWERS
     max_step: int = 1
+    performance: PerformanceCurve | None = None
 
     def __post_init__(self) -> None:
         lo, hi = check_levels(self.levels)
@@ -445,19 +449,23 @@ def observation_from_compact(
     )
 
 
-def band_settings(levels: tuple[int, int]) -> BandSettings:
+def band_settings(
+    levels: tuple[int, int], performance: PerformanceCurve | None = None
+) -> BandSettings:
     """The answers' model (:class:`~common.band.BandSettings`) for a game of ``levels``.
 
     Its defaults are the 1..7 game's (a band of one reference level, 2/3 of a level;
     the performance curve of :class:`~common.band.PerformanceCurve`); every length
-    scales with the span, so a 1..10 game's band is one level.
+    scales with the span, so a 1..10 game's band is one level. A ``performance`` curve
+    given (a lab's own, fitted in its game's levels) is taken as it is.
     """
     lo, hi = check_levels(levels)
     k = (hi - lo) / (GAME_LEVELS[1] - GAME_LEVELS[0])
     d = BandSettings()
     curve = PerformanceCurve()
     return BandSettings(
-        performance=PerformanceCurve(
+        performance=performance
+        or PerformanceCurve(
             catch=(curve.catch[0], curve.catch[1] * k, curve.catch[2] * k),
             place=(curve.place[0], curve.place[1] * k, curve.place[2] * k),
         ),
@@ -494,7 +502,7 @@ class BandFeedback:
 
     def __init__(self, settings: EnvSettings) -> None:
         self.settings = settings
-        self.band = band_settings(settings.levels)
+        self.band = band_settings(settings.levels, settings.performance)
         # the SD a new person's estimate has: the observation's scale
         self.sd0 = BandEstimate(settings.levels, self.band).sd_
         self.reset()

@@ -11,6 +11,7 @@ from typing import Annotated, Any, Literal
 import msgspec
 
 from common.ball_game import GAME_LEVELS
+from common.band import PerformanceCurve
 from services.rl_agent.env import EnvSettings
 from services.rl_agent.policies import ONLINE_LEARNING, TASK_REWARDS
 
@@ -53,6 +54,8 @@ class RlSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_onl
     seed: int = 0
     model_path: str = ""  # an agent saved by `save`; loaded at start when given
     save_path: str = ""  # saved here at stop when given
+    # the band task's performance curve (`mimics fit-performance`); "" = the packaged one
+    performance_curve: str = ""
     max_gap_s: Annotated[float, msgspec.Meta(gt=0)] = 900.0
 
     def __post_init__(self) -> None:
@@ -88,4 +91,7 @@ class RlSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_onl
             scl_scale_us=self.scl_scale_us,
             feedback=task.get("feedback", "compact"),
             max_step=int(task.get("max_step", 1)),
+            performance=(
+                PerformanceCurve.load(self.performance_curve) if self.performance_curve else None
+            ),
         )

@@ -33,6 +33,9 @@ class EstimatorSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True,
     # then decide without it
     answer_wait_s: Annotated[float, msgspec.Meta(ge=0, le=60)] = 8.0
     max_step: Annotated[int, msgspec.Meta(ge=1, le=5)] = 2  # the bridge's rule
+    # the game's performance curve for ada's band estimate (`mimics fit-performance`);
+    # "" = the packaged one, the simulated game's
+    performance_curve: str = ""
 
     def __post_init__(self) -> None:
         lo, hi = self.levels

@@ -5,10 +5,12 @@ from __future__ import annotations
 import asyncio
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -19,7 +21,7 @@ from tests.support import REPO, python_env, spawn
 
 SUBCOMMANDS = [
     "up", "run", "router", "status", "record", "replay", "inspect", "monitor", "schema",
-    "features",
+    "features", "fit-performance",
 ]
 
 
@@ -260,3 +262,58 @@ def test_features_cli_on_a_real_recording(tmp_path) -> None:  # type: ignore[no-
     bad = mimics("features", str(csv), "--rate", "100", "--columns", "ECG=NOPE")
     assert bad.returncode == 2
     assert bad.stderr.strip().startswith("mimics: features:") and "NOPE" in bad.stderr
+
+
+def test_fit_performance_from_a_table_writes_a_curve_the_services_read(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """`mimics fit-performance TABLE.csv --out curve.json`: a table of 40 sessions whose
+    balls fall 0.6 levels earlier than the packaged curve's gives a curve that falls
+    earlier, more likely than the packaged one, progress on stderr, a file that
+    PerformanceCurve.load reads; bad input is one line and exit 2."""
+    import csv
+    import json
+
+    from common.band import PerformanceCurve
+    from tests.unit.test_performance_fit import SHIPPED, _sessions
+
+    true = PerformanceCurve(catch=(0.88, SHIPPED.catch[1] - 0.6, 0.53),
+                            place=(0.78, SHIPPED.place[1] - 0.6, 0.56))  # fmt: skip
+
+    def write(path: Path, n: int) -> Path:
+        with path.open("w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["session", "level", "balls", "caught", "placed", "answer", "options"])
+            for i, s in enumerate(_sessions(true, n, seed=5)):
+                for r in s:
+                    w.writerow([f"p{i}", r.level, r.balls, r.caught, r.placed, r.answer,
+                                "|".join(r.options)])  # fmt: skip
+        return path
+
+    table = write(tmp_path / "periods.csv", 40)
+    out = mimics("fit-performance", str(table), "--out", str(tmp_path / "c.json"), "--json",
+                 timeout=120)  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    res = json.loads(out.stdout)
+    assert res["sessions"] == 40 and res["periods"] == 240
+    assert res["catch_shift_levels"] < -0.3 and res["place_shift_levels"] < -0.3
+    assert res["log_likelihood"] > res["start_log_likelihood"]
+    assert "evaluations" in out.stderr
+    curve = PerformanceCurve.load(tmp_path / "c.json")
+    assert list(curve.catch) == res["catch"]
+    human = mimics("fit-performance", str(write(tmp_path / "few.csv", 4)), timeout=120)
+    assert human.returncode == 0 and "4 sessions, 24 periods" in human.stdout, human.stderr
+
+    bad = tmp_path / "bad.csv"
+    for text, why in (
+        ("session,level,balls\n", r"missing column\(s\) caught, placed, answer"),
+        ("session,level,balls,caught,placed,answer\np,3,10,4,5,harder\n", "line 2: .*placed"),
+        ("session,level,balls,caught,placed,answer\np,x,10,4,2,harder\n", "line 2"),
+        ("session,level,balls,caught,placed,answer\np,3,10,4,2,\n", "no session has an answer"),
+    ):
+        bad.write_text(text)
+        res = mimics("fit-performance", str(bad))
+        lines = [x for x in res.stderr.splitlines() if x.strip()]
+        assert res.returncode == 2 and len(lines) == 1, res.stderr
+        assert re.search(why, lines[0]), (why, lines[0])
+    for path, why in ((tmp_path / "none.csv", "no such file"), (tmp_path / "c.json", ".mcap")):
+        res = mimics("fit-performance", str(path))
+        assert res.returncode == 2 and why in res.stderr, res.stderr

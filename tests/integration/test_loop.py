@@ -39,6 +39,7 @@ class Run:
     returncode: int
     stderr: str
     rrd: Path
+    mcap: Path
     by_key: dict[str, list[m.Message]] = field(default_factory=dict)
     complete: bool = False
     switches: dict[int, m.ControlReply] = field(default_factory=dict)
@@ -103,7 +104,7 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Run:
         argv += ["--set", f"{k}={v}"]
     code, stderr, switches = asyncio.run(asyncio.wait_for(_drive(argv, endpoint, tmp), 150))
     (tmp / "up.stderr").write_text(stderr)  # the whole log, for a failure's post-mortem
-    out = Run(returncode=code, stderr=stderr, rrd=rrd, switches=switches)
+    out = Run(returncode=code, stderr=stderr, rrd=rrd, mcap=mcap, switches=switches)
     if mcap.exists():
         records, report = read_records(mcap)
         out.complete = report.complete
@@ -236,3 +237,30 @@ def test_the_monitor_saw_the_station(run: Run) -> None:
     shown = len(entities.get("sim/subject/heart_rate_bpm", []))
     assert shown >= 0.95 * len(run.by_key["sim/subject"])
     assert "raw/physio/ECG" in entities  # channel names from the info/physio queryable
+
+
+def test_fit_performance_reads_the_recorded_session(run: Run) -> None:
+    """`mimics fit-performance`'s reader takes the recording's task periods: each one's
+    level, the game's balls and the person's answer with the question's options, as
+    recorded; the fit on this one session is at least as likely as the packaged curve."""
+    from common.band import performance_counts
+    from common.performance_fit import fit_curve
+    from services.offline.fit_performance import sessions_from_mcap
+
+    sessions = sessions_from_mcap(run.mcap)
+    assert len(sessions) == 1 and len(sessions[0]) == len(PLAN)
+    events = run.by_key["game/events"]
+    starts = {e.period: e for e in events if isinstance(e, m.PeriodStart) and e.kind == "task"}
+    answers = {e.period: e for e in events if isinstance(e, m.PreferenceAnswer)}
+    games = {f.period: f for f in run.by_key["features/performance"] if f.window == "period"}
+    for period, r in zip(sorted(starts), sessions[0], strict=True):
+        assert r.level == starts[period].difficulty
+        assert r.answer == answers[period].answer
+        assert r.options == tuple(answers[period].options or ("harder", "same", "easier"))
+        g = dict(zip(games[period].names, games[period].values, strict=True))
+        counts = performance_counts(g["balls"], g["caught_pct"], g["caught_placed_pct"])
+        assert (r.balls, r.caught, r.placed) == counts and r.balls > 0
+    fit = fit_curve(sessions)
+    assert fit.sessions == 1 and fit.periods == len(PLAN)
+    assert fit.log_likelihood >= fit.start_log_likelihood
+

@@ -217,3 +217,62 @@ async def test_vote_model_classifies_with_what_is_valid(
     finally:
         stop.set()
         assert await asyncio.wait_for(runner, 10) == 0
+
+
+async def _band_after_one_period(bus: Bus, config: StationConfig) -> float:
+    """The compact state's band centre after one period at level 5 with 30 balls, half
+    caught and a fifth placed, the person answering "easier"."""
+    k = config.keys()
+    compact = bus.subscribe(k.state_compact(), m.CompactState)
+    watch = bus.watch_alive(k.health("state_estimator"))
+    stop = asyncio.Event()
+    runner = asyncio.create_task(
+        run_service(StateEstimator, config, stop=stop, install_signals=False)
+    )
+    try:
+        assert (await watch.next(15))[1] is True
+        events = bus.publisher(k.game_events(), m.GameEvent, congestion="block")
+        physio = bus.publisher(k.features("physio"), m.FeatureVector, congestion="block")
+        game = bus.publisher(k.features("performance"), m.FeatureVector, congestion="block")
+        for pub in (events, physio, game):
+            assert await pub.wait_matched(5)
+        physio.put(_fv("physio", PHYSIO_NAMES, [0.0] * 20, "rest", 0))
+        events.put(m.PeriodStart(period=1, kind="task", difficulty=5, duration_s=60.0))
+        physio.put(_fv("physio", PHYSIO_NAMES, [1.0] * 20, "period", 1))
+        names = ("level", "balls", "caught_pct", "placed_of_caught_pct", "caught_placed_pct")
+        game.put(_fv("performance", names, [5.0, 30.0, 50.0, 40.0, 20.0], "period", 1))
+        events.put(m.PeriodEnd(period=1, kind="task", difficulty=5))
+        events.put(m.PreferenceAnswer(period=1, answer="easier", options=["harder", "easier"]))
+        cs = await compact.next(10)
+        assert cs.period == 1 and cs.values[cs.names.index("balls")] == 30.0
+        return float(cs.values[cs.names.index("band_mean")])
+    finally:
+        stop.set()
+        assert await asyncio.wait_for(runner, 10) == 0
+
+
+async def test_the_estimator_reads_the_labs_performance_curve(
+    bus: Bus, station: StationConfig, tmp_path, caplog
+) -> None:  # type: ignore[no-untyped-def]
+    """``performance_curve`` (a file of `mimics fit-performance`) is the curve ada reads
+    the balls on: in a game where the balls fall a level later than in the packaged one,
+    the same half-caught period puts the band a level lower (the level was harder than
+    the packaged curve made it look); a missing file stops the service at start (exit 2,
+    a configuration error) with its name."""
+    from common.band import PerformanceCurve
+
+    path = _model(tmp_path, "kalda", vote=True)
+    (a, mc, sc), (b, mp, sp) = PerformanceCurve().catch, PerformanceCurve().place
+    PerformanceCurve(catch=(a, mc + 1.0, sc), place=(b, mp + 1.0, sp)).save(tmp_path / "lab.json")
+    base = {"model_path": str(path), "deadline_s": 1.0, "estimator": "fusion",
+            "answer_wait_s": 2.0}  # fmt: skip
+    means = {}
+    lab = {"performance_curve": str(tmp_path / "lab.json")}
+    for name, extra in (("packaged", {}), ("lab", lab)):
+        config = msgspec.structs.replace(station, service={"state_estimator": {**base, **extra}})
+        means[name] = await _band_after_one_period(bus, config)
+    assert means["packaged"] - means["lab"] > 0.6, means
+    bad = msgspec.structs.replace(station, service={"state_estimator": {
+        **base, "performance_curve": str(tmp_path / "missing.json")}})  # fmt: skip
+    assert await asyncio.wait_for(run_service(StateEstimator, bad, install_signals=False), 10) == 2
+    assert "missing.json': no such file" in caplog.text

@@ -106,3 +106,29 @@ def test_bad_arguments():
         LoopConfig(controllers=("oracle",))
     with pytest.raises(ValueError):
         evaluate_loop_main(["--controllers", "oracle"])
+
+
+def test_a_game_unlike_the_simulated_one_and_a_labs_curve(tmp_path):
+    """``perf_shift`` makes every person play as if each level were harder (the same
+    people, fewer balls placed); ``performance_curve`` is the curve ada reads the balls
+    on (the same session's band estimate moves); bad values fail before any session."""
+    from common.band import PerformanceCurve
+
+    kw = dict(n_periods=2, rest_s=20.0, period_s=40.0, seed=3, workers=1, rl_pretrain=5)
+
+    def periods(controller: str, **extra):
+        res = evaluate_loop(("healthy",), 1, (controller,), **kw, **extra)
+        return res.sessions[0]["periods"]
+
+    same = [p["caught_placed_pct"] for p in periods("fixed")]
+    harder = [p["caught_placed_pct"] for p in periods("fixed", perf_shift=1.5)]
+    assert sum(harder) < sum(same) - 20, (same, harder)
+    (a, mc, sc), (b, mp, sp) = PerformanceCurve().catch, PerformanceCurve().place
+    PerformanceCurve(catch=(a, mc + 1.0, sc), place=(b, mp + 1.0, sp)).save(tmp_path / "c.json")
+    packaged = periods("ada")[-1]["band_mean"]
+    lab = periods("ada", performance_curve=str(tmp_path / "c.json"))[-1]["band_mean"]
+    assert packaged - lab > 0.3, (packaged, lab)
+    with pytest.raises(ValueError, match="missing.json"):
+        LoopConfig(performance_curve=str(tmp_path / "missing.json"))
+    with pytest.raises(ValueError, match="perf_shift"):
+        LoopConfig(perf_shift=5.0)

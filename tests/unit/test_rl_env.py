@@ -536,3 +536,31 @@ def test_band_env_asks_binary_questions_and_observes_its_estimate() -> None:
 def test_bad_band_settings(kw: dict) -> None:
     with pytest.raises(ValueError):
         EnvSettings(**kw)
+
+
+def test_the_band_task_reads_a_labs_performance_curve(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """``[service.rl_agent] performance_curve`` (a `mimics fit-performance` file) is the
+    curve the agent's band estimate reads the balls on, taken in the game's own levels;
+    without it the packaged curve scaled to the levels; a missing file is a one-line
+    error naming it (the service turns it into a configuration error at start)."""
+    from common.band import PerformanceCurve
+    from services.rl_agent.env import BandFeedback
+    from services.rl_agent.settings import RlSettings
+
+    lab = PerformanceCurve(catch=(0.9, 2.0, 0.5), place=(0.8, 1.5, 0.6))
+    lab.save(tmp_path / "lab.json")
+    env = RlSettings(performance_curve=str(tmp_path / "lab.json")).env()
+    assert env.performance == lab
+    assert BandFeedback(env).band.performance == lab
+    packaged = BandFeedback(RlSettings().env())
+    assert packaged.band.performance == PerformanceCurve()  # the 1..7 game: unscaled
+    ten = BandFeedback(replace(RlSettings().env(), levels=(1, 10)))
+    assert ten.band.performance.catch[1] == pytest.approx(PerformanceCurve().catch[1] * 1.5)
+    # the same period read on the two curves: a later fall puts the band lower
+    means = []
+    for fb in (packaged, BandFeedback(env)):
+        fb.observe(5, "easier", ("harder", "easier"), performance=(30, 15, 6))
+        means.append(fb.estimate.mean_)
+    assert means[0] - means[1] > 0.6
+    with pytest.raises(ValueError, match=r"missing\.json.*no such file"):
+        RlSettings(performance_curve=str(tmp_path / "missing.json")).env()

@@ -1,0 +1,185 @@
+"""``mimics fit-performance``: a lab's performance curve from its recorded sessions.
+
+Reads sessions (MCAP recordings of ``mimics up``, or a CSV table of periods), fits the
+curve with :func:`common.performance_fit.fit_curve` and writes it as JSON for the
+estimator's and the RL agent's ``performance_curve`` setting.
+
+From a recording, per task period: the level (``game/events`` ``PeriodStart``, kind
+``task``), the balls (``features/performance``: ``balls``, ``caught_pct``,
+``caught_placed_pct`` of its ``period`` window) and the person's answer
+(``PreferenceAnswer``, with the options the question offered). A file is one session;
+a period number that does not grow starts another (a bridge that ran twice). Periods
+without balls are evidence only through their answer.
+
+From a CSV: one row per period with the columns ``session``, ``level``, ``balls``,
+``caught``, ``placed``, ``answer`` (empty: not answered) and optionally ``options``
+(``harder|easier`` for the study's protocol; default all three), in period order.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import common.messages as m
+from common.band import performance_counts
+from common.performance_fit import ANSWERS, CurveFit, PeriodReading, fit_curve
+
+__all__ = ["fit_performance_main", "sessions_from_csv", "sessions_from_mcap"]
+
+_KEYS = ("game/events", "features/performance")
+
+
+class _Period:
+    __slots__ = ("answer", "counts", "level", "options")
+
+    def __init__(self, level: int) -> None:
+        self.level = level
+        self.counts: tuple[int, int, int] | None = None
+        self.answer: str | None = None
+        self.options: tuple[str, ...] = ANSWERS
+
+
+def sessions_from_mcap(path: str | os.PathLike[str]) -> list[list[PeriodReading]]:
+    """The sessions of one recording (see the module docstring)."""
+    from common.recording import iter_records
+
+    sessions: list[dict[int, _Period]] = []
+    for rec in iter_records(path):
+        if not rec.key.endswith(_KEYS):
+            continue
+        try:
+            msg = m.decode(rec.payload)
+        except m.MessageRejected:
+            continue  # not ours to judge here: `mimics inspect` reports them
+        if isinstance(msg, m.PeriodStart):
+            if msg.kind != "task":
+                continue
+            if not sessions or msg.period <= max(sessions[-1], default=-1):
+                sessions.append({})
+            sessions[-1][msg.period] = _Period(msg.difficulty)
+            continue
+        period = sessions[-1].get(getattr(msg, "period", -1)) if sessions else None
+        if period is None:
+            continue
+        if isinstance(msg, m.PreferenceAnswer):
+            period.answer = msg.answer
+            if msg.options:
+                period.options = tuple(msg.options)
+        elif (
+            isinstance(msg, m.FeatureVector)
+            and msg.family == "performance"
+            and msg.window == "period"
+        ):
+            values = {n: v for n, v, ok in zip(msg.names, msg.values, msg.valid, strict=True) if ok}
+            nan = math.nan
+            period.counts = performance_counts(
+                values.get("balls", nan), values.get("caught_pct", nan),
+                values.get("caught_placed_pct", nan),
+            )  # fmt: skip
+    out = []
+    for s in sessions:
+        readings = [
+            PeriodReading(
+                float(p.level), *(p.counts or (0, 0, 0)), answer=p.answer, options=p.options
+            )
+            for _, p in sorted(s.items())
+        ]
+        if readings:
+            out.append(readings)
+    return out
+
+
+def sessions_from_csv(path: str | os.PathLike[str]) -> list[list[PeriodReading]]:
+    """The sessions of a CSV table of periods (see the module docstring); ValueError
+    naming the file, line and column for anything it cannot read."""
+    need = ("session", "level", "balls", "caught", "placed", "answer")
+    sessions: dict[str, list[PeriodReading]] = {}
+    with open(path, newline="") as f:
+        reader = csv.DictReader(f)
+        missing = [c for c in need if c not in (reader.fieldnames or ())]
+        if missing:
+            raise ValueError(f"{path}: missing column(s) {', '.join(missing)}")
+        for line, row in enumerate(reader, start=2):
+            try:
+                answer = (row["answer"] or "").strip() or None
+                opts = (row.get("options") or "").strip()
+                options = tuple(o.strip() for o in opts.split("|")) if opts else ANSWERS
+                reading = PeriodReading(
+                    float(row["level"]), int(row["balls"]), int(row["caught"]),
+                    int(row["placed"]), answer=answer, options=options,
+                )  # fmt: skip
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"{path}, line {line}: {exc}") from None
+            sessions.setdefault(row["session"], []).append(reading)
+    return list(sessions.values())
+
+
+def _read(paths: Sequence[str]) -> list[list[PeriodReading]]:
+    sessions: list[list[PeriodReading]] = []
+    for path in paths:
+        if not Path(path).is_file():
+            raise ValueError(f"{path}: no such file")
+        suffix = Path(path).suffix.lower()
+        if suffix == ".csv":
+            sessions += sessions_from_csv(path)
+        elif suffix == ".mcap":
+            sessions += sessions_from_mcap(path)
+        else:
+            raise ValueError(f"{path}: expected a .mcap recording or a .csv table")
+    return sessions
+
+
+def _report(fit: CurveFit) -> str:
+    c, p = fit.curve.catch, fit.curve.place
+    gain = fit.log_likelihood - fit.start_log_likelihood
+    return "\n".join([
+        f"{fit.sessions} sessions, {fit.periods} periods with balls ({fit.answered} answered)",
+        f"catch  a {c[0]:.3f}  m {c[1]:+.3f}  s {c[2]:.3f}   "
+        f"(falls {fit.shift('catch'):+.2f} levels from the packaged curve)",
+        f"place  a {p[0]:.3f}  m {p[1]:+.3f}  s {p[2]:.3f}   "
+        f"(falls {fit.shift('place'):+.2f} levels from the packaged curve)",
+        f"log likelihood {fit.log_likelihood:.1f} (packaged curve {fit.start_log_likelihood:.1f}, "
+        f"{gain:+.1f})",
+    ])  # fmt: skip
+
+
+def fit_performance_main(args: argparse.Namespace) -> int:
+    """``mimics fit-performance``; ValueError with a one-line message on bad input."""
+    sessions = _read(args.files)
+    if not sessions:
+        raise ValueError("no task period in the given files")
+    t0 = time.perf_counter()
+
+    def progress(evaluations: int, best: float) -> None:
+        print(f"fit-performance: {evaluations} evaluations, log likelihood {best:.1f} "
+              f"({time.perf_counter() - t0:.1f} s)", file=sys.stderr, flush=True)  # fmt: skip
+
+    fit = fit_curve(sessions, tuple(args.levels), progress=progress)
+    meta = {
+        "fitted_by": "mimics fit-performance",
+        "levels": list(args.levels),
+        "sessions": fit.sessions,
+        "periods": fit.periods,
+        "answered": fit.answered,
+        "log_likelihood": fit.log_likelihood,
+        "packaged_log_likelihood": fit.start_log_likelihood,
+    }
+    if args.out:
+        fit.curve.save(args.out, **meta)
+    if args.json:
+        print(json.dumps({**fit.as_dict(), "out": args.out or None}, allow_nan=False))
+    else:
+        print(_report(fit))
+        if args.out:
+            print(f"written to {args.out}: set performance_curve = {json.dumps(args.out)} in "
+                  "[service.state_estimator] and [service.rl_agent]")  # fmt: skip
+    return 0
+
