@@ -136,6 +136,20 @@ class PerformanceCurve:
         a, m, s = params
         return np.clip(a * _sig(-(delta - m) / s), 1e-4, 1 - 1e-4)
 
+    @classmethod
+    def packaged(cls, levels: tuple[int, int] = (1, 7)) -> PerformanceCurve:
+        """The packaged curve for a game of ``levels``: the 1..7 game's, its lengths scaled
+        with the span (a 1..10 game's curve falls over 1.5 times as many levels)."""
+        lo, hi = int(levels[0]), int(levels[1])
+        if not lo < hi:
+            raise ValueError(f"levels must be (low, high) with low < high, got {levels!r}")
+        k = (hi - lo) / 6.0
+        c = cls()
+        return cls(
+            catch=(c.catch[0], c.catch[1] * k, c.catch[2] * k),
+            place=(c.place[0], c.place[1] * k, c.place[2] * k),
+        )
+
     def save(self, path: str | os.PathLike[str], **meta: object) -> None:
         """Write the curve as JSON (``catch``, ``place`` and any ``meta``: what it rests on)."""
         body = {"catch": list(self.catch), "place": list(self.place), **meta}

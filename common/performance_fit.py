@@ -76,6 +76,22 @@ class CurveFit:
     answered: int  # of them answered
     iterations: int
     start: PerformanceCurve = field(default_factory=PerformanceCurve)
+    free: str = "shift"  # what was fitted: one shift of both curves, or all six parameters
+    shift_se: float = math.nan  # the shift's standard error, levels (from the curvature)
+
+    @property
+    def parameters(self) -> int:
+        return 1 if self.free == "shift" else 6
+
+    @property
+    def p_value(self) -> float:
+        """The likelihood-ratio test of the start curve against the fit: P(χ² with
+        :attr:`parameters` degrees of freedom ≥ 2 Δ log likelihood). Small: the sessions
+        reject the start (packaged) curve; large: it fits them as well, keep it."""
+        from scipy.stats import chi2
+
+        stat = max(0.0, 2.0 * (self.log_likelihood - self.start_log_likelihood))
+        return float(chi2.sf(stat, self.parameters))
 
     def shift(self, which: str = "catch") -> float:
         """How many levels later (> 0) than the start curve this curve's ``which``
@@ -86,9 +102,12 @@ class CurveFit:
         return {
             "catch": list(self.curve.catch),
             "place": list(self.curve.place),
+            "free": self.free,
             "log_likelihood": self.log_likelihood,
             "start_log_likelihood": self.start_log_likelihood,
+            "p_value": self.p_value,
             "catch_shift_levels": self.shift("catch"),
+            "shift_se_levels": self.shift_se if math.isfinite(self.shift_se) else None,
             "place_shift_levels": self.shift("place"),
             "sessions": self.sessions,
             "periods": self.periods,
@@ -128,8 +147,8 @@ class _Sessions:
         self.n_periods = int((self.counts[0] > 0).sum())
         self.n_answered = sum(r.answer is not None and r.balls > 0 for s in kept for r in s)
 
-    def log_evidence(self, curve: PerformanceCurve) -> float:
-        """Σ over sessions of log P(answers, balls | curve), ``L`` marginalised."""
+    def _likelihoods(self, curve: PerformanceCurve) -> tuple[np.ndarray, np.ndarray]:
+        """Each period's likelihood over the grid, scaled by ``exp(-top)`` per period."""
         n, c, p = self.counts
         pc = curve.probability(curve.catch, self.delta)
         pp = curve.probability(curve.place, self.delta)
@@ -138,8 +157,32 @@ class _Sessions:
             + p[..., None] * np.log(pp) + (c - p)[..., None] * np.log1p(-pp)
         )  # fmt: skip
         top = ll.max(axis=2, keepdims=True)
-        like = self.answer_like * np.exp(ll - top)
-        alpha = np.full((self.n_sessions, self.grid.size), 1.0 / self.grid.size)
+        return self.answer_like * np.exp(ll - top), top
+
+    def band_prior(self, curve: PerformanceCurve, iterations: int = 30) -> np.ndarray:
+        """The lab's distribution of band centres under ``curve``: the nonparametric
+        maximum-likelihood mixing distribution over the grid (EM), each session's band
+        taken as fixed over its periods for this step (the drift is small beside the
+        spread between people); 1 % of it kept flat so that no band is ruled out."""
+        like, _ = self._likelihoods(curve)
+        logs = np.log(np.where(self.present[..., None], like, 1.0)).sum(axis=1)
+        whole = np.exp(logs - logs.max(axis=1, keepdims=True))  # (sessions, grid)
+        flat = np.full(self.grid.size, 1.0 / self.grid.size)
+        prior = flat.copy()
+        for _ in range(iterations):
+            post = whole * prior
+            post /= post.sum(axis=1, keepdims=True)
+            prior = 0.99 * post.mean(axis=0) + 0.01 * flat
+        return prior
+
+    def log_evidence(self, curve: PerformanceCurve, prior: np.ndarray | None = None) -> float:
+        """Σ over sessions of log P(answers, balls | curve), ``L`` marginalised over
+        ``prior`` (default: flat over the grid)."""
+        like, top = self._likelihoods(curve)
+        if prior is None:
+            alpha = np.full((self.n_sessions, self.grid.size), 1.0 / self.grid.size)
+        else:
+            alpha = np.tile(prior / prior.sum(), (self.n_sessions, 1))
         total = 0.0
         for t in range(like.shape[1]):
             if t and self.drift_sd > 0:
@@ -182,12 +225,18 @@ def _unpack(th: np.ndarray) -> PerformanceCurve:
     return PerformanceCurve(catch=one(th[:3]), place=one(th[3:]))
 
 
+def _shifted(curve: PerformanceCurve, shift: float) -> PerformanceCurve:
+    (a, m, s), (b, n, t) = curve.catch, curve.place
+    return PerformanceCurve(catch=(a, m + shift, s), place=(b, n + shift, t))
+
+
 def fit_curve(
     sessions: Sequence[Sequence[PeriodReading]],
     levels: tuple[int, int] = (1, 7),
     settings: BandSettings | None = None,
     *,
     start: PerformanceCurve | None = None,
+    free: str = "shift",
     max_iterations: int = 3000,
     progress: Callable[[int, float], None] | None = None,
 ) -> CurveFit:
@@ -204,42 +253,74 @@ def fit_curve(
         lean are not used); default :class:`~common.band.BandSettings`.
     start
         Where the search starts (default: the packaged curve).
+    free
+        ``"shift"`` (default): one number, how many levels later (or earlier) both of the
+        start curve's probabilities fall, the rest kept; a game harder or easier than the
+        simulated one. ``"all"``: the six parameters (ceilings and slopes too), which needs
+        many more sessions: with 15, the fit's own noise cost more than a right packaged
+        curve gave (``docs/validation/performance_curve.md``).
     progress
-        Called every 100 evaluations with ``(evaluations, best log likelihood)``.
+        Called every 100 evaluations (10 for a shift) with ``(evaluations, best log
+        likelihood)``.
     """
     from scipy.optimize import minimize
 
     start = start or PerformanceCurve()
+    if free not in ("shift", "all"):
+        raise ValueError(f"free must be 'shift' or 'all', got {free!r}")
     data = _Sessions(sessions, levels, _fit_settings(settings))
     if data.n_periods == 0:
         raise ValueError("no period has balls: nothing to fit a curve to")
     calls = [0]
     best = [-math.inf]
 
-    def nll(th: np.ndarray) -> float:
-        if np.any(np.abs(th) > 50):
-            return math.inf
-        value = data.log_evidence(_unpack(th))
+    def evidence(curve: PerformanceCurve) -> float:
+        # the lab's spread of bands is fitted for every curve tried (empirical Bayes): a
+        # flat prior over the grid, wider than the people are, biased the shift by 0.1-0.2
+        value = data.log_evidence(curve, data.band_prior(curve))
         calls[0] += 1
         best[0] = max(best[0], value)
-        if progress is not None and calls[0] % 100 == 0:
+        if progress is not None and calls[0] % (10 if free == "shift" else 100) == 0:
             progress(calls[0], best[0])
-        return -value if math.isfinite(value) else math.inf
+        return value
 
-    x0 = _pack(start)
-    res = minimize(
-        nll, x0, method="Nelder-Mead",
-        options={"maxiter": max_iterations, "maxfev": max_iterations, "xatol": 1e-3,
-                 "fatol": 1e-3, "adaptive": True},
-    )  # fmt: skip
-    curve = _unpack(res.x)
+    if free == "shift":
+        from scipy.optimize import minimize_scalar
+
+        span = float(levels[1] - levels[0])
+        res = minimize_scalar(
+            lambda shift: -evidence(_shifted(start, shift)),
+            bounds=(-span / 2, span / 2), method="bounded", options={"xatol": 1e-3},
+        )  # fmt: skip
+        curve, iterations = _shifted(start, float(res.x)), int(res.nfev)
+        h = 0.05  # the profile's curvature at the optimum: the shift's standard error
+        ends = [evidence(_shifted(start, float(res.x) + e)) for e in (-h, h)]
+        bend = (ends[0] + ends[1] - 2.0 * evidence(curve)) / h**2
+        shift_se = 1.0 / math.sqrt(-bend) if bend < 0 else math.inf
+    else:
+        shift_se = math.nan
+
+        def nll(th: np.ndarray) -> float:
+            if np.any(np.abs(th) > 50):
+                return math.inf
+            value = evidence(_unpack(th))
+            return -value if math.isfinite(value) else math.inf
+
+        res = minimize(
+            nll, _pack(start), method="Nelder-Mead",
+            options={"maxiter": max_iterations, "maxfev": max_iterations, "xatol": 1e-3,
+                     "fatol": 1e-3, "adaptive": True},
+        )  # fmt: skip
+        curve, iterations = _unpack(res.x), int(res.nit)
     return CurveFit(
         curve=curve,
-        log_likelihood=data.log_evidence(curve),
-        start_log_likelihood=data.log_evidence(start),
+        log_likelihood=evidence(curve),
+        start_log_likelihood=evidence(start),
         sessions=data.n_sessions,
         periods=data.n_periods,
         answered=data.n_answered,
-        iterations=int(res.nit),
+        iterations=iterations,
         start=start,
+        free=free,
+        shift_se=shift_se,
     )

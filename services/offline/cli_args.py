@@ -151,5 +151,9 @@ def add_fit_performance_arguments(parser: argparse.ArgumentParser) -> argparse.A
     parser.add_argument(
         "--levels", type=_levels, default=(1, 7), help="the game's levels LOW,HIGH (1,7)"
     )
+    parser.add_argument(
+        "--free", choices=("shift", "all"), default="shift",
+        help="fit one shift of the packaged curve (default) or all six parameters",
+    )  # fmt: skip
     parser.add_argument("--json", action="store_true", help="the result as JSON on stdout")
     return parser

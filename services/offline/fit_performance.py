@@ -29,7 +29,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import common.messages as m
-from common.band import performance_counts
+from common.band import PerformanceCurve, performance_counts
 from common.performance_fit import ANSWERS, CurveFit, PeriodReading, fit_curve
 
 __all__ = ["fit_performance_main", "sessions_from_csv", "sessions_from_mcap"]
@@ -125,8 +125,10 @@ def sessions_from_csv(path: str | os.PathLike[str]) -> list[list[PeriodReading]]
 def _read(paths: Sequence[str]) -> list[list[PeriodReading]]:
     sessions: list[list[PeriodReading]] = []
     for path in paths:
-        if not Path(path).is_file():
+        if not Path(path).exists():
             raise ValueError(f"{path}: no such file")
+        if not Path(path).is_file():
+            raise ValueError(f"{path}: not a file")
         suffix = Path(path).suffix.lower()
         if suffix == ".csv":
             sessions += sessions_from_csv(path)
@@ -137,17 +139,30 @@ def _read(paths: Sequence[str]) -> list[list[PeriodReading]]:
     return sessions
 
 
+def _falls(shift: float, se: float = math.nan) -> str:
+    err = f" ± {se:.2f}" if math.isfinite(se) else ""
+    when = "later" if shift >= 0 else "earlier"
+    return f"falls {abs(shift):.2f}{err} levels {when} than the packaged curve"
+
+
 def _report(fit: CurveFit) -> str:
     c, p = fit.curve.catch, fit.curve.place
     gain = fit.log_likelihood - fit.start_log_likelihood
+    verdict = (
+        f"the packaged curve does not fit these sessions (p = {fit.p_value:.2g}): use this one"
+        if fit.p_value < 0.05
+        else f"the packaged curve fits these sessions as well (p = {fit.p_value:.2g}): keep it, "
+        "or record more sessions"
+    )
     return "\n".join([
-        f"{fit.sessions} sessions, {fit.periods} periods with balls ({fit.answered} answered)",
+        f"{fit.sessions} sessions, {fit.periods} periods with balls ({fit.answered} answered); "
+        f"fitted: {'one shift' if fit.free == 'shift' else 'all six parameters'}",
         f"catch  a {c[0]:.3f}  m {c[1]:+.3f}  s {c[2]:.3f}   "
-        f"(falls {fit.shift('catch'):+.2f} levels from the packaged curve)",
-        f"place  a {p[0]:.3f}  m {p[1]:+.3f}  s {p[2]:.3f}   "
-        f"(falls {fit.shift('place'):+.2f} levels from the packaged curve)",
+        f"({_falls(fit.shift('catch'), fit.shift_se)})",
+        f"place  a {p[0]:.3f}  m {p[1]:+.3f}  s {p[2]:.3f}   ({_falls(fit.shift('place'))})",
         f"log likelihood {fit.log_likelihood:.1f} (packaged curve {fit.start_log_likelihood:.1f}, "
-        f"{gain:+.1f})",
+        f"{gain:+.1f}; likelihood-ratio test, {fit.parameters} degree(s) of freedom)",
+        verdict,
     ])  # fmt: skip
 
 
@@ -162,10 +177,19 @@ def fit_performance_main(args: argparse.Namespace) -> int:
         print(f"fit-performance: {evaluations} evaluations, log likelihood {best:.1f} "
               f"({time.perf_counter() - t0:.1f} s)", file=sys.stderr, flush=True)  # fmt: skip
 
-    fit = fit_curve(sessions, tuple(args.levels), progress=progress)
+    levels = tuple(args.levels)
+    fit = fit_curve(
+        sessions, levels, start=PerformanceCurve.packaged(levels), free=args.free,
+        progress=progress,
+    )  # fmt: skip
+    print(f"fit-performance: done in {time.perf_counter() - t0:.1f} s", file=sys.stderr,
+          flush=True)  # fmt: skip
     meta = {
         "fitted_by": "mimics fit-performance",
-        "levels": list(args.levels),
+        "free": fit.free,
+        "p_value": fit.p_value,
+        "shift_se_levels": fit.shift_se if math.isfinite(fit.shift_se) else None,
+        "levels": list(levels),
         "sessions": fit.sessions,
         "periods": fit.periods,
         "answered": fit.answered,

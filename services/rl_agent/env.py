@@ -462,13 +462,8 @@ def band_settings(
     lo, hi = check_levels(levels)
     k = (hi - lo) / (GAME_LEVELS[1] - GAME_LEVELS[0])
     d = BandSettings()
-    curve = PerformanceCurve()
     return BandSettings(
-        performance=performance
-        or PerformanceCurve(
-            catch=(curve.catch[0], curve.catch[1] * k, curve.catch[2] * k),
-            place=(curve.place[0], curve.place[1] * k, curve.place[2] * k),
-        ),
+        performance=performance or PerformanceCurve.packaged((lo, hi)),
         perf_offset_sd=PERF_OFFSET_SD * k,
         half_width=d.half_width * k,
         edge=d.edge * k,

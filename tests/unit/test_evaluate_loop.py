@@ -128,7 +128,7 @@ def test_a_game_unlike_the_simulated_one_and_a_labs_curve(tmp_path):
     packaged = periods("ada")[-1]["band_mean"]
     lab = periods("ada", performance_curve=str(tmp_path / "c.json"))[-1]["band_mean"]
     assert packaged - lab > 0.3, (packaged, lab)
-    with pytest.raises(ValueError, match="missing.json"):
+    with pytest.raises(ValueError, match=r"missing\.json"):
         LoopConfig(performance_curve=str(tmp_path / "missing.json"))
     with pytest.raises(ValueError, match="perf_shift"):
         LoopConfig(perf_shift=5.0)

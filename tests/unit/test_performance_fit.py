@@ -94,28 +94,55 @@ def test_one_periods_evidence_is_the_sum_over_bands_of_binomials() -> None:
 
 def test_the_fit_finds_a_curve_it_was_not_given() -> None:
     """Sessions from a game 0.6 levels harder than the packaged curve (and other ceilings
-    and slopes), nobody's band known: the fit, started from the packaged curve, recovers
-    the true P(placed) at the band's edges and centre within 0.05, where the packaged
-    curve is off by more than 0.1; it is more likely than the packaged one."""
+    and slopes), nobody's band known: the six-parameter fit, started from the packaged
+    curve, recovers the true P(placed) at the band's edges and centre within 0.05, where
+    the packaged curve is off by more than 0.1; the packaged curve is rejected."""
     true = PerformanceCurve(
         catch=(0.92, SHIPPED.catch[1] - 0.6, 0.45), place=(0.85, SHIPPED.place[1] - 0.6, 0.6)
     )
     coarse = replace(BandSettings(), resolution=0.1)  # half the grid: twice as fast
-    fit = fit_curve(_sessions(true, 80, seed=2), LEVELS, coarse)
+    fit = fit_curve(_sessions(true, 80, seed=2), LEVELS, coarse, free="all")
     delta = np.array([-0.67, 0.0, 0.67])
     assert np.abs(_placed(SHIPPED, delta) - _placed(true, delta)).max() > 0.1
     np.testing.assert_allclose(_placed(fit.curve, delta), _placed(true, delta), atol=0.05)
-    assert fit.log_likelihood > fit.start_log_likelihood
+    assert fit.log_likelihood > fit.start_log_likelihood and fit.p_value < 1e-6
     assert fit.sessions == 80 and fit.periods == 480 and fit.answered == 480
-    assert fit.shift("catch") < -0.3 and fit.shift("place") < -0.3
+    assert fit.shift("catch") < -0.3 and fit.shift("place") < -0.3 and fit.parameters == 6
+
+
+def test_a_shift_is_found_from_few_sessions_and_none_is_not_invented() -> None:
+    """The default fit moves the packaged curve by one number: 15 sessions of a game 0.5
+    levels easier give the shift within 3 standard errors (about a quarter of a level
+    each, from the profile's curvature) and reject the packaged curve; 40 sessions of the
+    packaged game give no shift beyond its error and do not reject it (the likelihood-ratio
+    test, one degree of freedom, checked against scipy's χ²)."""
+    from scipy.stats import chi2
+
+    easier = PerformanceCurve(
+        catch=(SHIPPED.catch[0], SHIPPED.catch[1] + 0.5, SHIPPED.catch[2]),
+        place=(SHIPPED.place[0], SHIPPED.place[1] + 0.5, SHIPPED.place[2]),
+    )
+    fit = fit_curve(_sessions(easier, 15, seed=3), LEVELS)
+    assert fit.free == "shift" and fit.parameters == 1
+    assert fit.shift("catch") == pytest.approx(fit.shift("place"))
+    assert fit.curve.catch[0] == SHIPPED.catch[0] and fit.curve.place[2] == SHIPPED.place[2]
+    assert 0.1 < fit.shift_se < 0.4 and abs(fit.shift("catch") - 0.5) < 3 * fit.shift_se
+    assert fit.p_value < 0.01
+    stat = 2 * (fit.log_likelihood - fit.start_log_likelihood)
+    assert math.isclose(fit.p_value, float(chi2.sf(stat, 1)), rel_tol=1e-9)
+    null = fit_curve(_sessions(SHIPPED, 40, seed=4), LEVELS)
+    assert abs(null.shift("catch")) < 3 * null.shift_se < 0.5 and null.p_value > 0.05
+    with pytest.raises(ValueError, match="free"):
+        fit_curve(_sessions(SHIPPED, 1, seed=4), LEVELS, free="some")
 
 
 def test_a_lab_game_harder_for_everyone_fitted_from_its_sessions() -> None:
     """The simulated game with every person playing a reference level worse than the
     packaged curve says (training models, the protocol's random moves, binary answers):
-    the curve fitted from answers and balls alone agrees within 0.08 with the fit that
-    knows each period's challenge (PerformanceCurve.fit, which only a simulation can do),
-    and both lie well below the packaged curve."""
+    the packaged curve shifted by the fit from answers and balls alone comes within 0.1 of
+    the six-parameter fit that knows each period's challenge (PerformanceCurve.fit, which
+    only a simulation can do), less than half the packaged curve's distance from it;
+    both lie well below the packaged curve, which the sessions reject."""
     import msgspec
 
     from common.sim.family import TRAINING_MODELS
@@ -158,12 +185,15 @@ def test_a_lab_game_harder_for_everyone_fitted_from_its_sessions() -> None:
                 sessions.append(session)
     finally:
         el_params.undo()
-    fit = fit_curve(sessions, LEVELS)
+    fit = fit_curve(sessions, LEVELS)  # one shift of the packaged curve
     reference = PerformanceCurve.fit(*zip(*known, strict=True))
     delta = np.array([-0.67, 0.0, 0.67])
     assert len(sessions) == 15 and all(len(s) == 6 for s in sessions)
-    np.testing.assert_allclose(_placed(fit.curve, delta), _placed(reference, delta), atol=0.08)
+    off = np.abs(_placed(fit.curve, delta) - _placed(reference, delta)).max()
+    packaged_off = np.abs(_placed(SHIPPED, delta) - _placed(reference, delta)).max()
+    assert off < 0.1 and off < packaged_off / 2, (off, packaged_off)
     assert (_placed(SHIPPED, delta) - _placed(fit.curve, delta)).min() > 0.1
+    assert fit.p_value < 1e-3
 
 
 def test_sessions_without_answers_or_balls_are_refused_clearly() -> None:
