@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import argparse
 
-__all__ = ["ArgumentError", "RaisingParser", "family_models", "level_list"]
+__all__ = ["ArgumentError", "RaisingParser", "family_models", "level_list", "level_range"]
 
 
 class ArgumentError(ValueError):
@@ -52,6 +52,17 @@ def family_models(text: str) -> tuple[str, ...]:
     if not out:
         raise argparse.ArgumentTypeError("give at least one model")
     return tuple(dict.fromkeys(out))
+
+
+def level_range(text: str) -> tuple[int, int]:
+    """``--levels``: a game's ``LOW,HIGH`` levels, low < high."""
+    try:
+        lo, hi = (int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected LOW,HIGH (e.g. 1,7), got {text!r}") from None
+    if not lo < hi:
+        raise argparse.ArgumentTypeError(f"expected LOW < HIGH, got {text!r}")
+    return lo, hi
 
 
 def level_list(text: str) -> tuple[int, ...]:

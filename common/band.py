@@ -60,7 +60,7 @@ import json
 import math
 import os
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -72,11 +72,16 @@ __all__ = [
     "BandEstimate",
     "BandSettings",
     "PerformanceCurve",
+    "blur_rows",
+    "logistic",
     "performance_counts",
 ]
 
+#: the levels the packaged settings and curve are in: the ball game's 1..7
+PACKAGED_LEVELS = (1, 7)
 
-def _sig(z: np.ndarray) -> np.ndarray:
+
+def logistic(z: np.ndarray) -> np.ndarray:
     return 0.5 * (1.0 + np.tanh(0.5 * z))  # the logistic, without overflow
 
 
@@ -88,7 +93,14 @@ def _axis(sd: float) -> tuple[np.ndarray, np.ndarray]:
     return values, np.exp(-0.5 * (values / sd) ** 2)
 
 
-def _blur(rows: np.ndarray, sd: float) -> np.ndarray:
+def _span_ratio(levels: tuple[int, int]) -> float:
+    lo, hi = int(levels[0]), int(levels[1])
+    if not lo < hi:
+        raise ValueError(f"levels must be (low, high) with low < high, got {levels!r}")
+    return (hi - lo) / (PACKAGED_LEVELS[1] - PACKAGED_LEVELS[0])
+
+
+def blur_rows(rows: np.ndarray, sd: float) -> np.ndarray:
     """Each row blurred by a Gaussian of ``sd`` grid steps, reflected at the ends so that no
     probability leaks out: one shifted sum per tap over all rows at once (no BLAS, whose
     threads fight a busy machine's other processes)."""
@@ -134,45 +146,61 @@ class PerformanceCurve:
     @staticmethod
     def probability(params: tuple[float, float, float], delta: np.ndarray) -> np.ndarray:
         a, m, s = params
-        return np.clip(a * _sig(-(delta - m) / s), 1e-4, 1 - 1e-4)
+        return np.clip(a * logistic(-(delta - m) / s), 1e-4, 1 - 1e-4)
 
     @classmethod
-    def packaged(cls, levels: tuple[int, int] = (1, 7)) -> PerformanceCurve:
+    def packaged(cls, levels: tuple[int, int] = PACKAGED_LEVELS) -> PerformanceCurve:
         """The packaged curve for a game of ``levels``: the 1..7 game's, its lengths scaled
         with the span (a 1..10 game's curve falls over 1.5 times as many levels)."""
-        lo, hi = int(levels[0]), int(levels[1])
-        if not lo < hi:
-            raise ValueError(f"levels must be (low, high) with low < high, got {levels!r}")
-        k = (hi - lo) / 6.0
-        c = cls()
-        return cls(
-            catch=(c.catch[0], c.catch[1] * k, c.catch[2] * k),
-            place=(c.place[0], c.place[1] * k, c.place[2] * k),
-        )
+        return BandSettings().for_levels(levels).performance
+
+    def shifted(self, levels: float) -> PerformanceCurve:
+        """This curve falling ``levels`` later (> 0: a game easier by that much)."""
+        (a, m, s), (b, n, t) = self.catch, self.place
+        return PerformanceCurve(catch=(a, m + levels, s), place=(b, n + levels, t))
 
     def save(self, path: str | os.PathLike[str], **meta: object) -> None:
-        """Write the curve as JSON (``catch``, ``place`` and any ``meta``: what it rests on)."""
-        body = {"catch": list(self.catch), "place": list(self.place), **meta}
-        Path(path).write_text(json.dumps(body, indent=2, allow_nan=False) + "\n")
+        """Write the curve as JSON: ``catch``, ``place`` and ``meta`` (what it rests on;
+        ``levels``, the game's, is checked by :meth:`load`). ValueError naming the file
+        when it cannot be written."""
+        body = {**meta, "catch": list(self.catch), "place": list(self.place)}
+        try:
+            Path(path).write_text(json.dumps(body, indent=2, allow_nan=False) + "\n")
+        except OSError as exc:
+            raise ValueError(f"performance curve {str(path)!r}: {exc.strerror or exc}") from None
 
     @classmethod
-    def load(cls, path: str | os.PathLike[str]) -> PerformanceCurve:
+    def load(
+        cls, path: str | os.PathLike[str], levels: tuple[int, int] | None = None
+    ) -> PerformanceCurve:
         """A curve written by :meth:`save` (``mimics fit-performance``); ValueError naming
-        the file for a missing file, bad JSON or bad parameters."""
+        the file for a missing file, bad JSON, bad parameters, or (with ``levels``) a curve
+        fitted in a game of other levels."""
+        name = repr(str(path))
         try:
             body = json.loads(Path(path).read_text())
+            if not isinstance(body, dict):
+                raise ValueError("expected a JSON object with catch and place")
             catch, place = body["catch"], body["place"]
             if not (len(catch) == 3 and len(place) == 3):
                 raise ValueError("catch and place must each be [a, m, s]")
-            return cls(
-                catch=tuple(float(v) for v in catch),  # type: ignore[arg-type]
-                place=tuple(float(v) for v in place),  # type: ignore[arg-type]
-            )
+            if not all(isinstance(v, int | float) and not isinstance(v, bool)
+                       for v in (*catch, *place)):  # fmt: skip
+                raise ValueError("catch and place must be numbers")
+            (a, m, s), (b, n, t) = catch, place
+            curve = cls(catch=(float(a), float(m), float(s)), place=(float(b), float(n), float(t)))
         except FileNotFoundError:
-            raise ValueError(f"performance curve {str(path)!r}: no such file") from None
+            raise ValueError(f"performance curve {name}: no such file") from None
         except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
             why = f"missing {exc}" if isinstance(exc, KeyError) else str(exc)
-            raise ValueError(f"performance curve {str(path)!r}: {why}") from None
+            raise ValueError(f"performance curve {name}: {why}") from None
+        fitted = body.get("levels")
+        if levels is not None and fitted is not None and list(fitted) != list(levels):
+            raise ValueError(
+                f"performance curve {name}: fitted in a game of levels {fitted[0]}..{fitted[1]}, "
+                f"not {levels[0]}..{levels[1]}"
+            )
+        return curve
 
     @classmethod
     def fit(
@@ -191,11 +219,11 @@ class PerformanceCurve:
 
         def one(k: np.ndarray, of: np.ndarray, x0: list[float]) -> tuple[float, float, float]:
             def nll(th: np.ndarray) -> float:
-                q = cls.probability((float(_sig(th[0])), th[1], math.exp(th[2])), d)
+                q = cls.probability((float(logistic(th[0])), th[1], math.exp(th[2])), d)
                 return -float(np.sum(k * np.log(q) + (of - k) * np.log(1 - q)))
 
             th = minimize(nll, x0, method="Nelder-Mead", options={"maxiter": 4000}).x
-            return (float(_sig(th[0])), float(th[1]), float(math.exp(th[2])))
+            return (float(logistic(th[0])), float(th[1]), float(math.exp(th[2])))
 
         return cls(catch=one(c, n, [2.0, 1.0, -0.5]), place=one(p, c, [1.0, 0.5, -0.5]))
 
@@ -245,6 +273,26 @@ class BandSettings:
             raise ValueError(f"verdict_prior must lie in [0.5, 1), got {self.verdict_prior!r}")
         if not (math.isfinite(self.drift) and self.drift >= 0):
             raise ValueError(f"drift must be >= 0, got {self.drift!r}")
+
+    def for_levels(
+        self, levels: tuple[int, int], performance: PerformanceCurve | None = None
+    ) -> BandSettings:
+        """These settings (in the 1..7 game's levels) for a game of ``levels``: every length
+        scaled with the span, so a 1..10 game's band is one level; ``performance``, a
+        curve already in that game's levels (a lab's own), replaces the scaled one."""
+        k = _span_ratio(levels)
+        c = self.performance
+        scaled = PerformanceCurve(
+            catch=(c.catch[0], c.catch[1] * k, c.catch[2] * k),
+            place=(c.place[0], c.place[1] * k, c.place[2] * k),
+        )
+        return replace(
+            self,
+            half_width=self.half_width * k, edge=self.edge * k, drift=self.drift * k,
+            verdict_edge=self.verdict_edge * k, margin=self.margin * k,
+            resolution=self.resolution * k, answer_bias_sd=self.answer_bias_sd * k,
+            perf_offset_sd=self.perf_offset_sd * k, performance=performance or scaled,
+        )  # fmt: skip
 
 
 class BandEstimate:
@@ -300,11 +348,13 @@ class BandEstimate:
 
     # -- readings -----------------------------------------------------------------------
 
-    def _answer_likelihood(self, level: float, answer: str, options: Sequence[str]) -> np.ndarray:
+    def answer_likelihood(self, level: float, answer: str, options: Sequence[str]) -> np.ndarray:
+        """P(``answer`` at ``level`` | lean, centre) over the joint's grid, shape (lean, 1,
+        centre): the answers' model of the module docstring."""
         s = self.settings
         felt = self.grid[None, None, :] - self.bias[:, None, None]  # the centre they show
-        harder = s.lapse / 2 + (1 - s.lapse) * _sig((felt - level - s.half_width) / s.edge)
-        easier = s.lapse / 2 + (1 - s.lapse) * _sig((level - felt - s.half_width) / s.edge)
+        harder = s.lapse / 2 + (1 - s.lapse) * logistic((felt - level - s.half_width) / s.edge)
+        easier = s.lapse / 2 + (1 - s.lapse) * logistic((level - felt - s.half_width) / s.edge)
         if "same" not in options:
             total = harder + easier
             return harder / total if answer == "harder" else easier / total
@@ -323,7 +373,7 @@ class BandEstimate:
         """The person's answer after a period at ``level`` (one of ``options``)."""
         if answer not in options or answer not in ("harder", "same", "easier"):
             raise ValueError(f"answer must be one of {tuple(options)}, got {answer!r}")
-        self._update(self._answer_likelihood(float(level), answer, options))
+        self._update(self.answer_likelihood(float(level), answer, options))
         self.answers_ += 1
 
     @property
@@ -341,7 +391,7 @@ class BandEstimate:
         if not math.isfinite(soft) or abs(soft) < self.settings.hold:
             return False
         r = min(0.99, max(0.5, self.reliability_))
-        easy = _sig((self.grid - float(level)) / self.settings.verdict_edge)
+        easy = logistic((self.grid - float(level)) / self.settings.verdict_edge)
         like = r * easy + (1 - r) * (1 - easy) if soft > 0 else r * (1 - easy) + (1 - r) * easy
         self._update(like)
         self.verdicts_ += 1
@@ -383,7 +433,7 @@ class BandEstimate:
         sd = self.settings.drift / self.settings.resolution
         if sd <= 0:
             return
-        blurred = _blur(self.joint.reshape(-1, self.grid.size), sd)
+        blurred = blur_rows(self.joint.reshape(-1, self.grid.size), sd)
         self.joint = (blurred / blurred.sum()).reshape(self.joint.shape)
 
     def _update(self, likelihood: np.ndarray, log_scale: float = 0.0) -> None:

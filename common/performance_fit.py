@@ -3,24 +3,31 @@
 The band estimate (:mod:`common.band`) reads a period's balls on a
 :class:`~common.band.PerformanceCurve`: how the share of balls caught and placed falls
 with the challenge ``Δ = level - L``. The packaged curve is the simulated game's. A
-real game differs, and a curve that is off by 0.7 levels for everyone costs the
-band estimate dearly (on the family's training models, ada's share of periods 3-6 in
-band fell from 90.6 % to 43.9 % and 75.0 %; ``docs/validation/performance_curve.md``).
+real game differs: with everyone playing one reference level better or worse than the
+simulation makes it, ada's share of periods 3-6 in band fell from 91.7 % to 57.2 % and
+86.1 % on the family's training models (``docs/validation/performance_curve.md``).
 :meth:`PerformanceCurve.fit` needs the challenge of every period, which only a
 simulation knows.
 
 :func:`fit_curve` needs only what a lab records: per session, each task period's level,
 balls, caught and placed, and the person's answer. The person's band centre ``L`` is
 unknown and marginalised: each session is run through the band estimate's forward
-filter (answers and balls, the band drifting between periods, a flat prior over the
-levels) and the curve maximises the product of the sessions' marginal likelihoods
-(the filters' normalisers, :attr:`~common.band.BandEstimate.log_evidence_`). The
-answers anchor where each person's band lies; the balls, read against it, give the
-curve. Nothing is learnt about a curve from a session without answers.
+filter (answers and balls, the band drifting between periods), starting from the lab's
+spread of band centres, which is fitted with the curve (empirical Bayes: the
+nonparametric maximum-likelihood mixing distribution, by EM); the curve maximises the
+product of the sessions' marginal likelihoods. The answers anchor where each person's
+band lies; the balls, read against it, give the curve. A session without answers
+teaches nothing about the curve and is left out.
+
+By default one number is fitted: how many levels later (or earlier) both packaged
+probabilities fall (a game easier or harder than the simulated one), with its standard
+error from the profile's curvature and a likelihood-ratio test of the packaged curve;
+``free="all"`` fits the six parameters.
 
 Assumptions (say them when you publish the curve): the answers are unbiased on
-average over the lab's people (a lean common to all of them moves the curve), the
-answer model is the band estimate's (:class:`~common.band.BandSettings`), and each
+average over the lab's people (a lean common to all of them moves the curve); they
+follow :class:`~common.band.BandSettings`' answer model (lapses 0.15, the RL band
+task's; ada reads answers with lapses of 0.3), no personal lean or offset; each
 person's own offset averages out (the fit is the lab's population curve, as the
 packaged one is the simulation's).
 
@@ -32,15 +39,18 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
+from typing import Literal
 
 import numpy as np
 
-from common.band import BandEstimate, BandSettings, PerformanceCurve, _blur, _sig
+from common.band import BandEstimate, BandSettings, PerformanceCurve, blur_rows, logistic
 from common.checks import check_counts
 
-__all__ = ["CurveFit", "PeriodReading", "fit_curve", "sessions_log_evidence"]
+__all__ = ["ANSWERS", "CurveFit", "PeriodReading", "fit_curve", "sessions_log_evidence"]
 
 ANSWERS = ("harder", "same", "easier")
+BINARY = ("harder", "easier")
+Free = Literal["shift", "all"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -55,13 +65,15 @@ class PeriodReading:
     options: tuple[str, ...] = ANSWERS  # what the question offered
 
     def __post_init__(self) -> None:
-        if not math.isfinite(self.level):
+        if not isinstance(self.level, int | float) or not math.isfinite(self.level):
             raise ValueError(f"level must be a number, got {self.level!r}")
         check_counts(self.balls, self.caught, self.placed)
+        if set(self.options) not in (set(ANSWERS), set(BINARY)) or len(self.options) > 3:
+            raise ValueError(
+                f"options must be harder, same, easier or harder, easier, got {self.options!r}"
+            )
         if self.answer is not None and self.answer not in self.options:
             raise ValueError(f"answer {self.answer!r} is not one of {self.options}")
-        if not set(self.options) <= set(ANSWERS) or not self.options:
-            raise ValueError(f"options must be some of {ANSWERS}, got {self.options!r}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -71,13 +83,16 @@ class CurveFit:
     curve: PerformanceCurve
     log_likelihood: float  # of every session under ``curve``
     start_log_likelihood: float  # ... under the curve the fit started from
-    sessions: int  # sessions with at least one answered period with balls
+    sessions: int  # sessions with at least one answered period (the others are left out)
     periods: int  # periods with balls
     answered: int  # of them answered
-    iterations: int
+    iterations: int  # the optimiser's: evaluations for a shift, iterations for all six
     start: PerformanceCurve = field(default_factory=PerformanceCurve)
-    free: str = "shift"  # what was fitted: one shift of both curves, or all six parameters
+    free: Free = "shift"  # what was fitted: one shift of both curves, or all six parameters
     shift_se: float = math.nan  # the shift's standard error, levels (from the curvature)
+    # False: the search stopped at a bound or at its budget; the fit and its test are then
+    # not to be trusted
+    converged: bool = True
 
     @property
     def parameters(self) -> int:
@@ -113,6 +128,7 @@ class CurveFit:
             "periods": self.periods,
             "answered": self.answered,
             "iterations": self.iterations,
+            "converged": self.converged,
         }
 
 
@@ -125,8 +141,16 @@ class _Sessions:
         settings: BandSettings,
     ) -> None:
         probe = BandEstimate(levels, settings)
+        lo, hi = probe.levels
         self.grid = probe.grid
         self.drift_sd = settings.drift / settings.resolution
+        for i, session in enumerate(sessions):
+            for t, r in enumerate(session):
+                if not lo <= r.level <= hi:
+                    raise ValueError(
+                        f"session {i + 1}, period {t + 1}: level {r.level:g} outside the "
+                        f"game's {lo}..{hi} (--levels)"
+                    )
         kept = [list(s) for s in sessions if any(r.answer is not None for r in s)]
         if not kept:
             raise ValueError("no session has an answered period: nothing anchors the band")
@@ -139,16 +163,17 @@ class _Sessions:
             for t, r in enumerate(s):
                 self.present[i, t] = True
                 if r.answer is not None:
-                    like = probe._answer_likelihood(float(r.level), r.answer, r.options)
+                    like = probe.answer_likelihood(float(r.level), r.answer, r.options)
                     self.answer_like[i, t] = like.reshape(-1)
                 self.delta[i, t] = float(r.level) - self.grid
                 self.counts[:, i, t] = (r.balls, r.caught, r.placed)
+        self.log_answer_like = np.log(self.answer_like)  # > 0 everywhere: lapses
         self.n_sessions = n_s
         self.n_periods = int((self.counts[0] > 0).sum())
         self.n_answered = sum(r.answer is not None and r.balls > 0 for s in kept for r in s)
 
-    def _likelihoods(self, curve: PerformanceCurve) -> tuple[np.ndarray, np.ndarray]:
-        """Each period's likelihood over the grid, scaled by ``exp(-top)`` per period."""
+    def _log_balls(self, curve: PerformanceCurve) -> np.ndarray:
+        """Each period's log likelihood of its balls over the grid (session, period, grid)."""
         n, c, p = self.counts
         pc = curve.probability(curve.catch, self.delta)
         pp = curve.probability(curve.place, self.delta)
@@ -156,6 +181,11 @@ class _Sessions:
             c[..., None] * np.log(pc) + (n - c)[..., None] * np.log1p(-pc)
             + p[..., None] * np.log(pp) + (c - p)[..., None] * np.log1p(-pp)
         )  # fmt: skip
+        return ll
+
+    def _likelihoods(self, curve: PerformanceCurve) -> tuple[np.ndarray, np.ndarray]:
+        """Each period's likelihood over the grid, scaled by ``exp(-top)`` per period."""
+        ll = self._log_balls(curve)
         top = ll.max(axis=2, keepdims=True)
         return self.answer_like * np.exp(ll - top), top
 
@@ -164,8 +194,7 @@ class _Sessions:
         maximum-likelihood mixing distribution over the grid (EM), each session's band
         taken as fixed over its periods for this step (the drift is small beside the
         spread between people); 1 % of it kept flat so that no band is ruled out."""
-        like, _ = self._likelihoods(curve)
-        logs = np.log(np.where(self.present[..., None], like, 1.0)).sum(axis=1)
+        logs = (self._log_balls(curve) + self.log_answer_like).sum(axis=1)  # absent: 0
         whole = np.exp(logs - logs.max(axis=1, keepdims=True))  # (sessions, grid)
         flat = np.full(self.grid.size, 1.0 / self.grid.size)
         prior = flat.copy()
@@ -186,7 +215,7 @@ class _Sessions:
         total = 0.0
         for t in range(like.shape[1]):
             if t and self.drift_sd > 0:
-                alpha = _blur(alpha, self.drift_sd)
+                alpha = blur_rows(alpha, self.drift_sd)
                 alpha /= alpha.sum(axis=1, keepdims=True)  # a transition keeps the mass
             on = self.present[:, t]
             post = alpha[on] * like[on, t]
@@ -200,14 +229,16 @@ def sessions_log_evidence(
     sessions: Sequence[Sequence[PeriodReading]], curve: PerformanceCurve,
     levels: tuple[int, int] = (1, 7), settings: BandSettings | None = None,
 ) -> float:
-    """The sessions' log marginal likelihood under ``curve`` (see :func:`fit_curve`)."""
-    s = _fit_settings(settings)
-    return _Sessions(sessions, levels, s).log_evidence(curve)
+    """The sessions' log marginal likelihood under ``curve`` with a *flat* prior over the
+    band centre (each session as a fresh :class:`~common.band.BandEstimate` would see it,
+    its ``log_evidence_``); :func:`fit_curve` uses the lab's fitted prior instead."""
+    return _Sessions(sessions, levels, _fit_settings(settings, levels)).log_evidence(curve)
 
 
-def _fit_settings(settings: BandSettings | None) -> BandSettings:
+def _fit_settings(settings: BandSettings | None, levels: tuple[int, int]) -> BandSettings:
     # the population's curve: no personal offset, no lean (both average out over people)
-    return replace(settings or BandSettings(), perf_offset_sd=0.0, answer_bias_sd=0.0)
+    s = settings if settings is not None else BandSettings().for_levels(levels)
+    return replace(s, perf_offset_sd=0.0, answer_bias_sd=0.0)
 
 
 def _pack(curve: PerformanceCurve) -> np.ndarray:
@@ -220,14 +251,11 @@ def _pack(curve: PerformanceCurve) -> np.ndarray:
 
 def _unpack(th: np.ndarray) -> PerformanceCurve:
     def one(x: np.ndarray) -> tuple[float, float, float]:
-        return (float(_sig(x[0])), float(x[1]), float(math.exp(min(5.0, x[2]))))
+        # a ceiling of exactly 0 is no curve: the logistic underflows below -37
+        a = min(1.0, max(1e-4, float(logistic(x[0]))))
+        return (a, float(x[1]), float(math.exp(min(5.0, x[2]))))
 
     return PerformanceCurve(catch=one(th[:3]), place=one(th[3:]))
-
-
-def _shifted(curve: PerformanceCurve, shift: float) -> PerformanceCurve:
-    (a, m, s), (b, n, t) = curve.catch, curve.place
-    return PerformanceCurve(catch=(a, m + shift, s), place=(b, n + shift, t))
 
 
 def fit_curve(
@@ -236,7 +264,7 @@ def fit_curve(
     settings: BandSettings | None = None,
     *,
     start: PerformanceCurve | None = None,
-    free: str = "shift",
+    free: Free = "shift",
     max_iterations: int = 3000,
     progress: Callable[[int, float], None] | None = None,
 ) -> CurveFit:
@@ -247,28 +275,31 @@ def fit_curve(
     sessions
         One list of :class:`PeriodReading` per session (one person), in period order.
     levels
-        The game's ``(lowest, highest)`` level.
+        The game's ``(lowest, highest)`` level; every reading's level must lie in it.
     settings
-        The band estimate's model of the answers and the drift (its curve, offset and
-        lean are not used); default :class:`~common.band.BandSettings`.
+        The model of the answers and the drift, in the game's levels (its curve, offset
+        and lean are not used); default :class:`~common.band.BandSettings` for ``levels``.
     start
-        Where the search starts (default: the packaged curve).
+        Where the search starts and what the test compares with (default: the packaged
+        curve for ``levels``).
     free
         ``"shift"`` (default): one number, how many levels later (or earlier) both of the
         start curve's probabilities fall, the rest kept; a game harder or easier than the
         simulated one. ``"all"``: the six parameters (ceilings and slopes too), which needs
-        many more sessions: with 15, the fit's own noise cost more than a right packaged
-        curve gave (``docs/validation/performance_curve.md``).
+        many more sessions: with 15 it did no better than the shift
+        (``docs/validation/performance_curve.md``).
+    max_iterations
+        ``"all"`` only: the Nelder-Mead budget (iterations and evaluations).
     progress
         Called every 100 evaluations (10 for a shift) with ``(evaluations, best log
         likelihood)``.
     """
     from scipy.optimize import minimize
 
-    start = start or PerformanceCurve()
+    start = start or PerformanceCurve.packaged(levels)
     if free not in ("shift", "all"):
         raise ValueError(f"free must be 'shift' or 'all', got {free!r}")
-    data = _Sessions(sessions, levels, _fit_settings(settings))
+    data = _Sessions(sessions, levels, _fit_settings(settings, levels))
     if data.n_periods == 0:
         raise ValueError("no period has balls: nothing to fit a curve to")
     calls = [0]
@@ -287,14 +318,16 @@ def fit_curve(
     if free == "shift":
         from scipy.optimize import minimize_scalar
 
-        span = float(levels[1] - levels[0])
+        bound = float(levels[1] - levels[0]) / 2
         res = minimize_scalar(
-            lambda shift: -evidence(_shifted(start, shift)),
-            bounds=(-span / 2, span / 2), method="bounded", options={"xatol": 1e-3},
+            lambda shift: -evidence(start.shifted(shift)),
+            bounds=(-bound, bound), method="bounded", options={"xatol": 1e-3},
         )  # fmt: skip
-        curve, iterations = _shifted(start, float(res.x)), int(res.nfev)
+        x = float(res.x)
+        curve, iterations = start.shifted(x), int(res.nfev)
+        converged = bool(res.success) and abs(x) < bound - 0.01
         h = 0.05  # the profile's curvature at the optimum: the shift's standard error
-        ends = [evidence(_shifted(start, float(res.x) + e)) for e in (-h, h)]
+        ends = [evidence(start.shifted(x + e)) for e in (-h, h)]
         bend = (ends[0] + ends[1] - 2.0 * evidence(curve)) / h**2
         shift_se = 1.0 / math.sqrt(-bend) if bend < 0 else math.inf
     else:
@@ -311,7 +344,7 @@ def fit_curve(
             options={"maxiter": max_iterations, "maxfev": max_iterations, "xatol": 1e-3,
                      "fatol": 1e-3, "adaptive": True},
         )  # fmt: skip
-        curve, iterations = _unpack(res.x), int(res.nit)
+        curve, iterations, converged = _unpack(res.x), int(res.nit), bool(res.success)
     return CurveFit(
         curve=curve,
         log_likelihood=evidence(curve),
@@ -323,4 +356,5 @@ def fit_curve(
         start=start,
         free=free,
         shift_se=shift_se,
+        converged=converged,
     )

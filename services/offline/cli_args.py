@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 from collections.abc import Callable, Sequence
 
-from common.argparsing import family_models, level_list
+from common.argparsing import family_models, level_list, level_range
 from common.sim.populations import POPULATION_ALIASES
 from services.rl_agent.cli_args import PRIOR_SESSIONS
 
@@ -134,22 +134,12 @@ def add_evaluate_loop_arguments(parser: argparse.ArgumentParser) -> argparse.Arg
     return parser
 
 
-def _levels(text: str) -> tuple[int, int]:
-    try:
-        lo, hi = (int(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected LOW,HIGH (e.g. 1,7), got {text!r}") from None
-    if not lo < hi:
-        raise argparse.ArgumentTypeError(f"expected LOW < HIGH, got {text!r}")
-    return lo, hi
-
-
 def add_fit_performance_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Add the ``fit-performance`` options to ``parser``."""
     parser.add_argument("files", nargs="+", help="recordings (.mcap) or period tables (.csv)")
     parser.add_argument("--out", default="", help="write the curve here (JSON)")
     parser.add_argument(
-        "--levels", type=_levels, default=(1, 7), help="the game's levels LOW,HIGH (1,7)"
+        "--levels", type=level_range, default=(1, 7), help="the game's levels LOW,HIGH (1,7)"
     )
     parser.add_argument(
         "--free", choices=("shift", "all"), default="shift",

@@ -94,6 +94,11 @@ period starts (no break between periods: the subject goes straight into the next
 period, as the bridge does once the decision is in); a ball still rolling at a
 period's end is not counted (the bridge waits up to ``close_grace_s`` for it: about
 one ball in 30); the estimator and RL shells are replicated in a few lines (no bus).
+
+A game unlike the simulated one: ``perf_shift`` (``--perf-shift``) makes every person
+play as if each level were that many reference levels harder, and ``performance_curve``
+(``--performance-curve``, a ``mimics fit-performance`` file) is the curve ada and rl
+read the balls on (``docs/validation/performance_curve.md``).
 """
 
 from __future__ import annotations
@@ -103,6 +108,7 @@ import copy
 import json
 import math
 import multiprocessing as mp
+import numbers
 import os
 import sys
 import time
@@ -234,12 +240,13 @@ class LoopConfig:
         if self.rest_s < 10 or self.period_s < 10:
             raise ValueError("rest_s and period_s must be at least 10 s")
         shift = self.perf_shift
-        if isinstance(shift, bool) or not isinstance(shift, int | float) or not abs(shift) <= 3:
+        if isinstance(shift, bool) or not isinstance(shift, numbers.Real) or not abs(shift) <= 3:
             raise ValueError(f"perf_shift must be a number in [-3, 3], got {shift!r}")
         if self.performance_curve:
             from common.band import PerformanceCurve
 
-            PerformanceCurve.load(self.performance_curve)  # a bad file: fail before any work
+            # a bad file, or one fitted for another game: fail before any work
+            PerformanceCurve.load(self.performance_curve, GAME_LEVELS)
         for name, rate in (("robot_rate", self.robot_rate), ("amp_rate", self.amp_rate)):
             n = rate * self.step_s
             if abs(n - round(n)) > 1e-9:
@@ -280,14 +287,11 @@ class _Ada:
     """The estimator service's ``ada`` controller (its :class:`AdaController`), no bus."""
 
     def __init__(self, start_level: int, options: Sequence[str], curve: str = "") -> None:
-        from dataclasses import replace
-
-        from common.band import PerformanceCurve
-        from services.state_estimator.ada import ADA_BAND, AdaController
+        from services.state_estimator.ada import AdaController, ada_band
         from services.state_estimator.settings import DEFAULT_MODEL
 
         loaded = _packaged_model(str(DEFAULT_MODEL))
-        band = replace(ADA_BAND, performance=PerformanceCurve.load(curve)) if curve else None
+        band = ada_band(curve, GAME_LEVELS)
         self.ctl = AdaController(
             loaded.estimator, GAME_LEVELS, start=start_level, max_step=MAX_STEP, band=band
         )

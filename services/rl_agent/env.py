@@ -146,7 +146,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from common.ball_game import GAME_LEVELS, TaskGeometry, ball_speed
+from common.ball_game import TaskGeometry, ball_speed
 from common.band import PERF_OFFSET_SD, BandEstimate, BandSettings, PerformanceCurve
 from common.sim.subject import AROUSAL_REST, SubjectParams, VirtualSubject, check_levels
 from services.rl_agent.calibration import TargetCalibration
@@ -455,24 +455,13 @@ def band_settings(
     """The answers' model (:class:`~common.band.BandSettings`) for a game of ``levels``.
 
     Its defaults are the 1..7 game's (a band of one reference level, 2/3 of a level;
-    the performance curve of :class:`~common.band.PerformanceCurve`); every length
-    scales with the span, so a 1..10 game's band is one level. A ``performance`` curve
-    given (a lab's own, fitted in its game's levels) is taken as it is.
+    the performance curve of :class:`~common.band.PerformanceCurve`, a personal offset of
+    :data:`~common.band.PERF_OFFSET_SD`); every length scales with the span, so a 1..10
+    game's band is one level. A ``performance`` curve given (a lab's own, fitted in its
+    game's levels) is taken as it is.
     """
     lo, hi = check_levels(levels)
-    k = (hi - lo) / (GAME_LEVELS[1] - GAME_LEVELS[0])
-    d = BandSettings()
-    return BandSettings(
-        performance=performance or PerformanceCurve.packaged((lo, hi)),
-        perf_offset_sd=PERF_OFFSET_SD * k,
-        half_width=d.half_width * k,
-        edge=d.edge * k,
-        lapse=d.lapse,
-        drift=d.drift * k,
-        verdict_edge=d.verdict_edge * k,
-        margin=d.margin * k,
-        resolution=d.resolution * k,
-    )
+    return BandSettings(perf_offset_sd=PERF_OFFSET_SD).for_levels((lo, hi), performance)
 
 
 class BandFeedback:

@@ -92,6 +92,8 @@ class RlSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_onl
             feedback=task.get("feedback", "compact"),
             max_step=int(task.get("max_step", 1)),
             performance=(
-                PerformanceCurve.load(self.performance_curve) if self.performance_curve else None
+                PerformanceCurve.load(self.performance_curve, tuple(self.levels))  # type: ignore[arg-type]
+                if self.performance_curve
+                else None
             ),
         )

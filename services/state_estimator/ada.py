@@ -28,15 +28,15 @@ from __future__ import annotations
 import copy
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
-from common.band import PERF_OFFSET_SD, BandEstimate, BandSettings
+from common.band import PERF_OFFSET_SD, BandEstimate, BandSettings, PerformanceCurve
 from services.state_estimator.verdict import Verdict, is_vote, verdict
 
-__all__ = ["ADA_BAND", "AdaController", "AdaMove", "signed_strength"]
+__all__ = ["ADA_BAND", "AdaController", "AdaMove", "ada_band", "signed_strength"]
 
 ALL_ANSWERS: tuple[str, ...] = ("harder", "same", "easier")
 
@@ -58,6 +58,15 @@ ADA_BAND = BandSettings(
     answer_bias_sd=0.5,
     perf_offset_sd=PERF_OFFSET_SD,
 )
+
+
+def ada_band(performance_curve: str = "", levels: tuple[int, int] = (1, 7)) -> BandSettings:
+    """:data:`ADA_BAND` reading the balls on a lab's curve (a ``mimics fit-performance``
+    file, fitted in a game of ``levels``); "" = the packaged curve. ValueError naming the
+    file when it cannot be read or was fitted for other levels."""
+    if not performance_curve:
+        return ADA_BAND
+    return replace(ADA_BAND, performance=PerformanceCurve.load(performance_curve, levels))
 
 
 def signed_strength(v: Verdict) -> float:

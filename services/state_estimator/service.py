@@ -34,17 +34,17 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from common import messages as m
-from common.band import BandSettings, PerformanceCurve, performance_counts
+from common.band import BandSettings, performance_counts
 from common.config import ConfigError
 from common.service import Input, Output, Service
-from services.state_estimator.ada import ADA_BAND, AdaController
+from services.state_estimator.ada import AdaController, ada_band
 from services.state_estimator.settings import DEFAULT_MODEL, EstimatorSettings
 from services.state_estimator.variables import (
     HAPTIC_NAMES,
@@ -146,13 +146,10 @@ class StateEstimator(Service):
             raise ConfigError(f"service.state_estimator: model {path}: {exc}") from None
         if not loaded.variables:
             raise ConfigError(f"service.state_estimator: model {path} names no variables")
-        self.band: BandSettings | None = None  # None: ada's own (the packaged curve)
-        if s.performance_curve:
-            try:
-                curve = PerformanceCurve.load(s.performance_curve)
-            except ValueError as exc:
-                raise ConfigError(f"service.state_estimator: {exc}") from None
-            self.band = replace(ADA_BAND, performance=curve)
+        try:  # ada's model, reading the balls on the lab's curve when it has one
+            self.band: BandSettings = ada_band(s.performance_curve, tuple(s.levels))  # type: ignore[arg-type]
+        except ValueError as exc:
+            raise ConfigError(f"service.state_estimator: {exc}") from None
         self.model = loaded.estimator
         self.meta: dict[str, Any] = dict(loaded.meta)
         self.names: list[str] = list(loaded.variables)

@@ -302,18 +302,34 @@ def test_fit_performance_from_a_table_writes_a_curve_the_services_read(tmp_path)
     human = mimics("fit-performance", str(write(tmp_path / "few.csv", 4)), timeout=120)
     assert human.returncode == 0 and "4 sessions, 24 periods" in human.stdout, human.stderr
 
+    head = "session,level,balls,caught,placed,answer\n"
     bad = tmp_path / "bad.csv"
     for text, why in (
         ("session,level,balls\n", r"missing column\(s\) caught, placed, answer"),
-        ("session,level,balls,caught,placed,answer\np,3,10,4,5,harder\n", "line 2: .*placed"),
-        ("session,level,balls,caught,placed,answer\np,x,10,4,2,harder\n", "line 2"),
-        ("session,level,balls,caught,placed,answer\np,3,10,4,2,\n", "no session has an answer"),
+        (head + "p,3,10,4,5,harder\n", "line 2: .*placed"),
+        (head + "p,3,10,4,2,harder\n\np,x,10,4,2,harder\n", "line 4: column level"),
+        (head + "p,3,10,4.5,2,harder\n", "line 2: column caught: expected a whole number"),
+        (head + "p,3,10,4,2,\n", "no session has an answer"),
+        ("\ufeff" + head + "p,3,10,4,2,harder\np,8,10,4,2,easier\n", "level 8 outside"),
+        (head.replace("answer", "answer,options") + "p,3,10,4,2,harder,harder\n", "options"),
     ):
-        bad.write_text(text)
+        bad.write_text(text, encoding="utf-8")
         res = mimics("fit-performance", str(bad))
         lines = [x for x in res.stderr.splitlines() if x.strip()]
         assert res.returncode == 2 and len(lines) == 1, res.stderr
         assert re.search(why, lines[0]), (why, lines[0])
-    for path, why in ((tmp_path / "none.csv", "no such file"), (tmp_path / "c.json", ".mcap")):
-        res = mimics("fit-performance", str(path))
-        assert res.returncode == 2 and why in res.stderr, res.stderr
+    (tmp_path / "junk.mcap").write_bytes(b"junk")
+    for args, why in (
+        ([str(tmp_path / "none.csv")], "no such file"), ([str(tmp_path / "c.json")], ".mcap"),
+        ([str(tmp_path / "junk.mcap")], "no readable record"),
+        ([str(table), str(table)], "given twice"),
+        ([str(table), "--out", str(tmp_path / "nodir" / "c.json")], "no directory"),
+        ([str(table), "--levels", "7,1"], "LOW < HIGH"),
+    ):
+        res = mimics("fit-performance", *args)
+        assert res.returncode == 2 and why in res.stderr, (why, res.stderr)
+        assert "Traceback" not in res.stderr
+    six = mimics("fit-performance", str(tmp_path / "few.csv"), "--free", "all", "--json",
+                 timeout=120)  # fmt: skip
+    assert six.returncode == 0, six.stderr
+    assert json.loads(six.stdout)["free"] == "all"

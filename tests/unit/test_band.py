@@ -21,7 +21,7 @@ def _person(L: float, level: float, rng: np.random.Generator, w: float = 0.67) -
     est = BandEstimate(LEVELS)
     est.grid = np.array([L])
     est.post = np.array([1.0])
-    p_h = float(est._answer_likelihood(level, "harder", BINARY).ravel()[0])
+    p_h = float(est.answer_likelihood(level, "harder", BINARY).ravel()[0])
     return "harder" if rng.random() < p_h else "easier"
 
 

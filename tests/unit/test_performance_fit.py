@@ -26,7 +26,7 @@ def _answer(est: BandEstimate, L: float, level: int, options: tuple[str, ...],
             rng: np.random.Generator) -> str:  # fmt: skip
     """A forced choice from the band estimate's own answer model, for a band at ``L``."""
     i = int(np.argmin(np.abs(est.grid - L)))
-    p_h = float(est._answer_likelihood(level, "harder", options).reshape(-1)[i])
+    p_h = float(est.answer_likelihood(level, "harder", options).reshape(-1)[i])
     return "harder" if rng.random() < p_h else "easier"
 
 
@@ -84,7 +84,7 @@ def test_one_periods_evidence_is_the_sum_over_bands_of_binomials() -> None:
     delta = r.level - grid
     pc = SHIPPED.probability(SHIPPED.catch, delta)
     pp = SHIPPED.probability(SHIPPED.place, delta)
-    p_answer = est._answer_likelihood(r.level, "easier", BINARY).reshape(-1)
+    p_answer = est.answer_likelihood(r.level, "easier", BINARY).reshape(-1)
     like = p_answer * binom.pmf(r.caught, r.balls, pc) * binom.pmf(r.placed, r.caught, pp)
     # the filter's likelihood leaves out the binomial coefficients: the same for every curve
     coef = math.comb(r.balls, r.caught) * math.comb(r.caught, r.placed)
@@ -225,3 +225,117 @@ def test_a_curve_file_round_trips_and_bad_files_name_themselves(tmp_path: Path) 
         bad.write_text(text)
         with pytest.raises(ValueError, match=why):
             PerformanceCurve.load(bad)
+
+
+def test_readings_refuse_what_the_answer_model_cannot_read() -> None:
+    """Only the two questions exist (all three answers, or harder/easier); a level is a
+    number; levels outside the game are refused with the session and period."""
+    for options in (("harder",), ("harder", "same"), ("easier", "same"), ("harder", "sooner")):
+        with pytest.raises(ValueError, match="options"):
+            PeriodReading(3, 10, 4, 2, None, options)
+    with pytest.raises(ValueError, match="level"):
+        PeriodReading("3", 10, 4, 2)  # type: ignore[arg-type]
+    ok = PeriodReading(9, 10, 4, 2, "harder", BINARY)
+    with pytest.raises(ValueError, match=r"session 1, period 2: level 9 outside the game's 1\.\.7"):
+        fit_curve([[PeriodReading(3, 10, 4, 2, "harder", BINARY), ok]], LEVELS)
+    assert fit_curve([[ok, ok]], (1, 10)).sessions == 1  # a 1..10 game has a level 9
+
+
+def test_the_labs_spread_of_bands_is_fitted() -> None:
+    """The EM prior over band centres puts its mass where this lab's bands are (all
+    within 3-5 here; a flat prior over the grid has 31 % there) and makes the sessions
+    more likely than the flat prior does."""
+    from common.performance_fit import _fit_settings, _Sessions
+
+    rng = np.random.default_rng(6)
+    est = BandEstimate(LEVELS)
+    sessions = []
+    for _ in range(30):
+        L, level, s = rng.uniform(3.0, 5.0), int(rng.integers(2, 7)), []
+        for _t in range(6):
+            d = np.array(level - L)
+            c = int(rng.binomial(30, SHIPPED.probability(SHIPPED.catch, d)))
+            p = int(rng.binomial(c, SHIPPED.probability(SHIPPED.place, d)))
+            s.append(PeriodReading(level, 30, c, p, _answer(est, L, level, BINARY, rng), BINARY))
+            level = int(np.clip(level + rng.integers(-1, 2), *LEVELS))
+        sessions.append(s)
+    data = _Sessions(sessions, LEVELS, _fit_settings(None, LEVELS))
+    prior = data.band_prior(SHIPPED)
+    inside = (data.grid >= 2.8) & (data.grid <= 5.2)
+    assert math.isclose(float(prior.sum()), 1.0) and prior.min() > 0
+    assert float(prior[inside].sum()) > 0.8 > 0.31 > float(inside.mean()) - 0.01
+    assert data.log_evidence(SHIPPED, prior) > data.log_evidence(SHIPPED) + 5
+
+
+def test_a_curve_for_another_game_or_an_unwritable_file_is_refused(tmp_path: Path) -> None:
+    curve = PerformanceCurve.packaged((1, 10))
+    assert curve.catch[1] == pytest.approx(SHIPPED.catch[1] * 1.5)
+    assert curve.shifted(0.5).place[1] == pytest.approx(curve.place[1] + 0.5)
+    curve.save(tmp_path / "ten.json", levels=[1, 10], catch="not this")
+    assert PerformanceCurve.load(tmp_path / "ten.json", (1, 10)) == curve  # meta cannot override
+    with pytest.raises(ValueError, match=r"ten\.json.*levels 1\.\.10, not 1\.\.7"):
+        PerformanceCurve.load(tmp_path / "ten.json", (1, 7))
+    with pytest.raises(ValueError, match=r"nodir.*No such file"):
+        curve.save(tmp_path / "nodir" / "c.json")
+    (tmp_path / "list.json").write_text("[1, 2]")
+    with pytest.raises(ValueError, match="JSON object"):
+        PerformanceCurve.load(tmp_path / "list.json")
+    (tmp_path / "bool.json").write_text('{"catch": [true, 0, 1], "place": [0.8, 0, 1]}')
+    with pytest.raises(ValueError, match="numbers"):
+        PerformanceCurve.load(tmp_path / "bool.json")
+
+
+def test_sessions_are_read_from_a_recording(tmp_path: Path) -> None:
+    """Per task period of an MCAP recording: the PeriodStart's level, the game's balls of
+    the period window and the answer with its options; a period number that starts again
+    is another session; rest periods and other keys are not periods. An answer outside its
+    options names the file and period; a file that is not a recording, or a session
+    announcing other levels, is refused."""
+    from common import messages as m
+    from services.offline.fit_performance import sessions_from_mcap
+    from services.recorder.mcap_writer import McapRecorder
+
+    names = ["level", "balls", "caught_pct", "placed_of_caught_pct", "caught_placed_pct"]
+
+    def perf(period: int, balls: int, caught: int, placed: int) -> m.FeatureVector:
+        values = [4.0, balls, 100 * caught / balls, 100 * placed / max(caught, 1),
+                  100 * placed / balls]  # fmt: skip
+        return m.FeatureVector(family="performance", window="period", t_start_ns=0,
+                               t_end_ns=1, names=names, values=values, valid=[True] * 5,
+                               period=period)  # fmt: skip
+
+    def record(path: Path, msgs: list[tuple[str, m.Message]]) -> Path:
+        rec = McapRecorder(path, metadata={"station": "s1", "prefix": "mimics"})
+        for t, (key, msg) in enumerate(msgs):
+            rec.write(f"mimics/s1/{key}", m.encode(msg), 1_000 + t)
+        rec.finish()
+        return path
+
+    ev = "game/events"
+    msgs: list[tuple[str, m.Message]] = [
+        (ev, m.PeriodStart(period=0, kind="rest", difficulty=4, duration_s=60.0)),
+        (ev, m.PeriodStart(
+            period=1, kind="task", difficulty=4, duration_s=60.0, level_min=1, level_max=7
+        )),
+        ("features/performance", perf(1, 30, 21, 12)),
+        ("features/physio", perf(1, 10, 1, 1)),  # another key: not the game's balls
+        (ev, m.PreferenceAnswer(period=1, answer="harder", options=["harder", "easier"])),
+        (ev, m.PeriodStart(period=2, kind="task", difficulty=6, duration_s=60.0)),
+        ("features/performance", perf(2, 34, 9, 2)),
+        (ev, m.PeriodStart(period=1, kind="task", difficulty=3, duration_s=60.0)),  # again
+        (ev, m.PreferenceAnswer(period=1, answer="same")),
+    ]
+    got = sessions_from_mcap(record(tmp_path / "a.mcap", msgs), (1, 7))
+    assert got == [
+        [PeriodReading(4.0, 30, 21, 12, "harder", BINARY), PeriodReading(6.0, 34, 9, 2)],
+        [PeriodReading(3.0, 0, 0, 0, "same")],
+    ]
+    with pytest.raises(ValueError, match=r"levels 1\.\.7, not 1\.\.10"):
+        sessions_from_mcap(tmp_path / "a.mcap", (1, 10))
+    lapse = m.PreferenceAnswer(period=1, answer="same", options=["harder", "easier"])
+    bad = [*msgs[:2], (ev, lapse)]
+    with pytest.raises(ValueError, match=r"b\.mcap, period 1: answer 'same' is not one of"):
+        sessions_from_mcap(record(tmp_path / "b.mcap", bad))
+    (tmp_path / "c.mcap").write_bytes(b"not a recording at all")
+    with pytest.raises(ValueError, match=r"c\.mcap: no readable record"):
+        sessions_from_mcap(tmp_path / "c.mcap")
