@@ -281,3 +281,27 @@ def test_the_shipped_performance_curve_is_the_simulated_games() -> None:
     np.testing.assert_allclose(placed(fit), placed(shipped), atol=0.06)
     off = PerformanceCurve(catch=shipped.catch, place=(0.782, 0.642 + 0.5, 0.557))
     assert np.abs(placed(fit) - placed(off)).max() > 0.06  # half a level off is caught
+
+
+def test_settings_for_another_game_scale_every_length() -> None:
+    """BandSettings.for_levels: a 1..10 game's lengths are the 1..7 game's × 1.5 (band,
+    edges, drift, grid, lean and offset priors, the curve's midpoints and slopes); the
+    lapses, the verdicts' trust and the curve's ceilings are not lengths and stay; a curve
+    given is taken as it is."""
+    from common.band import PerformanceCurve
+
+    base = BandSettings(answer_bias_sd=0.5, perf_offset_sd=0.4)
+    ten = base.for_levels((1, 10))
+    for name in ("half_width", "edge", "drift", "verdict_edge", "margin", "resolution",
+                 "answer_bias_sd", "perf_offset_sd"):  # fmt: skip
+        assert getattr(ten, name) == pytest.approx(1.5 * getattr(base, name)), name
+    for name in ("lapse", "verdict_prior", "verdict_prior_n", "hold"):
+        assert getattr(ten, name) == getattr(base, name), name
+    c, t = base.performance, ten.performance
+    assert t.catch == pytest.approx((c.catch[0], 1.5 * c.catch[1], 1.5 * c.catch[2]))
+    assert t.place == pytest.approx((c.place[0], 1.5 * c.place[1], 1.5 * c.place[2]))
+    assert base.for_levels((1, 7)) == base
+    lab = PerformanceCurve(catch=(0.9, 3.0, 0.8), place=(0.8, 2.0, 0.9))
+    assert base.for_levels((1, 10), lab).performance == lab
+    with pytest.raises(ValueError, match="low < high"):
+        base.for_levels((5, 5))
