@@ -59,7 +59,7 @@ from __future__ import annotations
 import json
 import math
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -73,6 +73,7 @@ __all__ = [
     "BandSettings",
     "PerformanceCurve",
     "blur_rows",
+    "counts_of",
     "logistic",
     "performance_counts",
 ]
@@ -147,6 +148,26 @@ class PerformanceCurve:
     def probability(params: tuple[float, float, float], delta: np.ndarray) -> np.ndarray:
         a, m, s = params
         return np.clip(a * logistic(-(delta - m) / s), 1e-4, 1 - 1e-4)
+
+    def log_likelihood(
+        self, delta: np.ndarray, balls: np.ndarray | int, caught: np.ndarray | int,
+        placed: np.ndarray | int,
+    ) -> np.ndarray:
+        """log P(``caught`` of ``balls``, ``placed`` of those | ``delta``), binomial per ball,
+        without the binomial coefficients (the same for every challenge and curve); the
+        counts broadcast against ``delta``."""
+        pc = self.probability(self.catch, delta)
+        pp = self.probability(self.place, delta)
+        return (
+            caught * np.log(pc) + (balls - caught) * np.log1p(-pc)
+            + placed * np.log(pp) + (caught - placed) * np.log1p(-pp)
+        )  # fmt: skip
+
+    def scaled(self, k: float) -> PerformanceCurve:
+        """This curve for a game whose levels are ``k`` times as long (midpoints and slopes
+        times ``k``; the ceilings are shares, not lengths)."""
+        (a, m, s), (b, n, t) = self.catch, self.place
+        return PerformanceCurve(catch=(a, m * k, s * k), place=(b, n * k, t * k))
 
     @classmethod
     def packaged(cls, levels: tuple[int, int] = PACKAGED_LEVELS) -> PerformanceCurve:
@@ -281,17 +302,13 @@ class BandSettings:
         scaled with the span, so a 1..10 game's band is one level; ``performance``, a
         curve already in that game's levels (a lab's own), replaces the scaled one."""
         k = _span_ratio(levels)
-        c = self.performance
-        scaled = PerformanceCurve(
-            catch=(c.catch[0], c.catch[1] * k, c.catch[2] * k),
-            place=(c.place[0], c.place[1] * k, c.place[2] * k),
-        )
         return replace(
             self,
             half_width=self.half_width * k, edge=self.edge * k, drift=self.drift * k,
             verdict_edge=self.verdict_edge * k, margin=self.margin * k,
             resolution=self.resolution * k, answer_bias_sd=self.answer_bias_sd * k,
-            perf_offset_sd=self.perf_offset_sd * k, performance=performance or scaled,
+            perf_offset_sd=self.perf_offset_sd * k,
+            performance=performance or self.performance.scaled(k),
         )  # fmt: skip
 
 
@@ -313,9 +330,10 @@ class BandEstimate:
         Readings taken so far; ``agreements_`` verdicts that agreed with the answer of
         the same period (``agree``).
     log_evidence_ : float
-        The log marginal likelihood of every reading taken so far under this model (the
-        sum of the filter's log normalisers; what :func:`fit_curve` maximises);
-        ``rejected_`` readings that contradicted everything and were left out.
+        The log marginal likelihood of every reading taken so far under this model and
+        its prior (the sum of the filter's log normalisers; the quantity
+        :func:`common.performance_fit.fit_curve` maximises, there under the lab's
+        fitted prior of band centres).
     """
 
     def __init__(
@@ -344,7 +362,6 @@ class BandEstimate:
         self.agreements_ = 0
         self.compared_ = 0
         self.log_evidence_ = 0.0
-        self.rejected_ = 0
 
     # -- readings -----------------------------------------------------------------------
 
@@ -415,13 +432,8 @@ class BandEstimate:
         balls, caught, placed = check_counts(balls, caught, placed)
         if balls == 0 or not math.isfinite(level):
             return False
-        curve = self.settings.performance
         delta = float(level) - self.grid[None, None, :] + self.offset[None, :, None]
-        pc = curve.probability(curve.catch, delta)
-        ll = caught * np.log(pc) + (balls - caught) * np.log1p(-pc)
-        if caught:
-            pp = curve.probability(curve.place, delta)
-            ll = ll + placed * np.log(pp) + (caught - placed) * np.log1p(-pp)
+        ll = self.settings.performance.log_likelihood(delta, balls, caught, placed)
         top = float(ll.max())
         self._update(np.exp(ll - top), log_scale=top)
         self.performances_ += 1
@@ -440,7 +452,6 @@ class BandEstimate:
         joint = self.joint * likelihood  # (L,), (b, 1, L) or (1, d, L): broadcast
         total = float(joint.sum())
         if not (math.isfinite(total) and total > 0):
-            self.rejected_ += 1
             return  # evidence that contradicts everything: keep what we had
         self.joint = joint / total
         # the normalisers of a forward filter multiply to the readings' marginal likelihood
@@ -521,3 +532,13 @@ def performance_counts(
     if not 0 <= placed <= caught <= n:
         return None
     return n, caught, placed
+
+
+def counts_of(values: Mapping[str, float]) -> tuple[int, int, int] | None:
+    """:func:`performance_counts` of a period's named values (``balls``, ``caught_pct``,
+    ``caught_placed_pct``: the game's ``features/performance``, a compact state's)."""
+    nan = math.nan
+    return performance_counts(
+        values.get("balls", nan), values.get("caught_pct", nan),
+        values.get("caught_placed_pct", nan),
+    )  # fmt: skip

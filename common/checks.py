@@ -18,8 +18,6 @@ def check_rate(rate: object) -> float:
     return value
 
 
-
-
 def check_counts(balls: object, caught: object, placed: object) -> tuple[int, int, int]:
     """A period's ball counts (played, caught, placed of the caught) as ints; ValueError
     unless each is a non-negative integer and ``placed <= caught <= balls``."""

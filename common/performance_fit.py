@@ -172,29 +172,18 @@ class _Sessions:
         self.n_periods = int((self.counts[0] > 0).sum())
         self.n_answered = sum(r.answer is not None and r.balls > 0 for s in kept for r in s)
 
-    def _log_balls(self, curve: PerformanceCurve) -> np.ndarray:
+    def log_balls(self, curve: PerformanceCurve) -> np.ndarray:
         """Each period's log likelihood of its balls over the grid (session, period, grid)."""
-        n, c, p = self.counts
-        pc = curve.probability(curve.catch, self.delta)
-        pp = curve.probability(curve.place, self.delta)
-        ll = (
-            c[..., None] * np.log(pc) + (n - c)[..., None] * np.log1p(-pc)
-            + p[..., None] * np.log(pp) + (c - p)[..., None] * np.log1p(-pp)
-        )  # fmt: skip
-        return ll
+        n, c, p = (x[..., None] for x in self.counts)
+        return curve.log_likelihood(self.delta, n, c, p)
 
-    def _likelihoods(self, curve: PerformanceCurve) -> tuple[np.ndarray, np.ndarray]:
-        """Each period's likelihood over the grid, scaled by ``exp(-top)`` per period."""
-        ll = self._log_balls(curve)
-        top = ll.max(axis=2, keepdims=True)
-        return self.answer_like * np.exp(ll - top), top
-
-    def band_prior(self, curve: PerformanceCurve, iterations: int = 30) -> np.ndarray:
-        """The lab's distribution of band centres under ``curve``: the nonparametric
-        maximum-likelihood mixing distribution over the grid (EM), each session's band
-        taken as fixed over its periods for this step (the drift is small beside the
-        spread between people); 1 % of it kept flat so that no band is ruled out."""
-        logs = (self._log_balls(curve) + self.log_answer_like).sum(axis=1)  # absent: 0
+    def band_prior(self, log_balls: np.ndarray, iterations: int = 30) -> np.ndarray:
+        """The lab's distribution of band centres given the balls' log likelihoods
+        (:meth:`log_balls` of a curve): the nonparametric maximum-likelihood mixing
+        distribution over the grid (EM), each session's band taken as fixed over its
+        periods for this step (the drift is small beside the spread between people); 1 %
+        of it kept flat so that no band is ruled out."""
+        logs = (log_balls + self.log_answer_like).sum(axis=1)  # absent periods add 0
         whole = np.exp(logs - logs.max(axis=1, keepdims=True))  # (sessions, grid)
         flat = np.full(self.grid.size, 1.0 / self.grid.size)
         prior = flat.copy()
@@ -204,10 +193,12 @@ class _Sessions:
             prior = 0.99 * post.mean(axis=0) + 0.01 * flat
         return prior
 
-    def log_evidence(self, curve: PerformanceCurve, prior: np.ndarray | None = None) -> float:
-        """Σ over sessions of log P(answers, balls | curve), ``L`` marginalised over
-        ``prior`` (default: flat over the grid)."""
-        like, top = self._likelihoods(curve)
+    def log_evidence(self, log_balls: np.ndarray, prior: np.ndarray | None = None) -> float:
+        """Σ over sessions of log P(answers, balls | curve) given the balls' log likelihoods
+        under the curve (:meth:`log_balls`), ``L`` marginalised over ``prior`` (default:
+        flat over the grid)."""
+        top = log_balls.max(axis=2, keepdims=True)
+        like = self.answer_like * np.exp(log_balls - top)
         if prior is None:
             alpha = np.full((self.n_sessions, self.grid.size), 1.0 / self.grid.size)
         else:
@@ -232,7 +223,8 @@ def sessions_log_evidence(
     """The sessions' log marginal likelihood under ``curve`` with a *flat* prior over the
     band centre (each session as a fresh :class:`~common.band.BandEstimate` would see it,
     its ``log_evidence_``); :func:`fit_curve` uses the lab's fitted prior instead."""
-    return _Sessions(sessions, levels, _fit_settings(settings, levels)).log_evidence(curve)
+    data = _Sessions(sessions, levels, _fit_settings(settings, levels))
+    return data.log_evidence(data.log_balls(curve))
 
 
 def _fit_settings(settings: BandSettings | None, levels: tuple[int, int]) -> BandSettings:
@@ -302,17 +294,17 @@ def fit_curve(
     data = _Sessions(sessions, levels, _fit_settings(settings, levels))
     if data.n_periods == 0:
         raise ValueError("no period has balls: nothing to fit a curve to")
-    calls = [0]
-    best = [-math.inf]
+    seen: dict[PerformanceCurve, float] = {}  # the start and the optimum are asked for again
 
     def evidence(curve: PerformanceCurve) -> float:
+        if curve in seen:
+            return seen[curve]
         # the lab's spread of bands is fitted for every curve tried (empirical Bayes): a
         # flat prior over the grid, wider than the people are, biased the shift by 0.1-0.2
-        value = data.log_evidence(curve, data.band_prior(curve))
-        calls[0] += 1
-        best[0] = max(best[0], value)
-        if progress is not None and calls[0] % (10 if free == "shift" else 100) == 0:
-            progress(calls[0], best[0])
+        log_balls = data.log_balls(curve)
+        value = seen[curve] = data.log_evidence(log_balls, data.band_prior(log_balls))
+        if progress is not None and len(seen) % (10 if free == "shift" else 100) == 0:
+            progress(len(seen), max(seen.values()))
         return value
 
     if free == "shift":

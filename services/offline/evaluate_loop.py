@@ -283,15 +283,23 @@ def _subject_params(population: str, seed: int, index: int, model: str = "refere
 # ---------------------------------------------------------------------- controllers
 
 
+@lru_cache(maxsize=4)
+def _ada_band(curve: str) -> Any:
+    """ada's band settings on ``curve`` (read once per process, not once per session)."""
+    from services.state_estimator.ada import ada_band
+
+    return ada_band(curve, GAME_LEVELS)
+
+
 class _Ada:
     """The estimator service's ``ada`` controller (its :class:`AdaController`), no bus."""
 
     def __init__(self, start_level: int, options: Sequence[str], curve: str = "") -> None:
-        from services.state_estimator.ada import AdaController, ada_band
+        from services.state_estimator.ada import AdaController
         from services.state_estimator.settings import DEFAULT_MODEL
 
         loaded = _packaged_model(str(DEFAULT_MODEL))
-        band = ada_band(curve, GAME_LEVELS)
+        band = _ada_band(curve)
         self.ctl = AdaController(
             loaded.estimator, GAME_LEVELS, start=start_level, max_step=MAX_STEP, band=band
         )
@@ -334,7 +342,10 @@ def _rl_options(answers: str) -> tuple[str, ...]:
     return tuple(ANSWER_OPTIONS[answers] or ("harder", "same", "easier"))
 
 
+@lru_cache(maxsize=8)
 def _rl_env_settings(cfg: LoopConfig) -> Any:
+    """The agent's EnvSettings for ``cfg`` (frozen, so shared by the sessions; the curve
+    file is read once per process)."""
     from dataclasses import replace
 
     from services.rl_agent.settings import RlSettings

@@ -29,7 +29,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import common.messages as m
-from common.band import performance_counts
+from common.band import counts_of
 from common.performance_fit import ANSWERS, CurveFit, PeriodReading, fit_curve
 
 __all__ = ["fit_performance_main", "sessions_from_csv", "sessions_from_mcap"]
@@ -89,12 +89,7 @@ def sessions_from_mcap(
             and msg.family == "performance"
             and msg.window == "period"
         ):
-            values = {n: v for n, v, ok in zip(msg.names, msg.values, msg.valid, strict=True) if ok}
-            nan = math.nan
-            period.counts = performance_counts(
-                values.get("balls", nan), values.get("caught_pct", nan),
-                values.get("caught_placed_pct", nan),
-            )  # fmt: skip
+            period.counts = counts_of(msg.as_dict())
     if report.records == 0:
         why = f": {report.error}" if report.error else ""
         raise ValueError(f"{path}: no readable record (not an MCAP recording?){why}")
@@ -243,21 +238,9 @@ def fit_performance_main(args: argparse.Namespace) -> int:
     fit = fit_curve(sessions, levels, free=args.free, progress=progress)
     print(f"fit-performance: done in {time.perf_counter() - t0:.1f} s", file=sys.stderr,
           flush=True)  # fmt: skip
-    meta = {
-        "fitted_by": "mimics fit-performance",
-        "free": fit.free,
-        "converged": fit.converged,
-        "p_value": fit.p_value,
-        "shift_se_levels": fit.shift_se if math.isfinite(fit.shift_se) else None,
-        "levels": list(levels),
-        "sessions": fit.sessions,
-        "periods": fit.periods,
-        "answered": fit.answered,
-        "log_likelihood": fit.log_likelihood,
-        "packaged_log_likelihood": fit.start_log_likelihood,
-    }
-    if args.out:
-        fit.curve.save(args.out, **meta)
+    if args.out:  # what the curve rests on goes with it; load() checks the levels
+        fit.curve.save(args.out, fitted_by="mimics fit-performance", levels=list(levels),
+                       sessions_read=len(sessions), **fit.as_dict())  # fmt: skip
     if args.json:
         doc = {**fit.as_dict(), "sessions_read": len(sessions), "out": args.out or None}
         print(json.dumps(doc, allow_nan=False))

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from common.band import performance_counts
+from common.band import counts_of
 from services.rl_agent.agent import LambdaAgent
 from services.rl_agent.calibration import TargetCalibration
 from services.rl_agent.env import (
@@ -186,11 +186,7 @@ class Decider:
         row = dict(zip(names, values, strict=True))
         played = float(row["difficulty"])
         perf = float(row.get("caught_placed_pct", math.nan)) / 100.0
-        counts = performance_counts(
-            row.get("balls", math.nan),
-            row.get("caught_pct", math.nan),
-            row.get("caught_placed_pct", math.nan),
-        )
+        counts = counts_of(row)
         fb.observe(played, answer, options, counts)
         obs = fb.vector(played, float(t_session_s), answer)
         action, reward, new_episode = self._learn(obs, lambda: fb.reward(played))

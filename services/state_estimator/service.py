@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from common import messages as m
-from common.band import BandSettings, performance_counts
+from common.band import BandSettings, counts_of
 from common.config import ConfigError
 from common.service import Input, Output, Service
 from services.state_estimator.ada import AdaController, ada_band
@@ -101,21 +101,10 @@ class _Period:
     decided: bool = False
 
 
-def _game_values(p: _Period) -> dict[str, float]:
-    g = p.game
-    if g is None:
-        return {}
-    return {n: v for n, v, ok in zip(g.names, g.values, g.valid, strict=True) if ok}
-
-
 def _counts(p: _Period) -> tuple[int, int, int] | None:
     """The period's ``(balls, caught, placed)`` from the game's performance, for the
     band estimate (None: no game performance; the robot's aggregate has no counts)."""
-    g = _game_values(p)
-    nan = math.nan
-    return performance_counts(
-        g.get("balls", nan), g.get("caught_pct", nan), g.get("caught_placed_pct", nan)
-    )
+    return counts_of(p.game.as_dict()) if p.game is not None else None
 
 
 class StateEstimator(Service):
@@ -285,7 +274,7 @@ class StateEstimator(Service):
     def _row(self, p: _Period) -> PeriodRow:
         perf = None
         if p.game is not None:
-            g = _game_values(p)
+            g = p.game.as_dict()
             perf = Performance(
                 difficulty=p.difficulty,
                 period=p.period,

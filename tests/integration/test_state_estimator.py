@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
+from collections.abc import AsyncIterator
 
 import msgspec
 import numpy as np
@@ -65,6 +67,22 @@ async def _period(events, physio, haptic, trials, *, period: int, ce: float,  # 
     events.put(m.PeriodEnd(period=period, kind="task", difficulty=5))
 
 
+@contextlib.asynccontextmanager
+async def _running(bus: Bus, config: StationConfig) -> AsyncIterator[None]:
+    """The estimator service alive on ``config`` for the block, then stopped cleanly."""
+    watch = bus.watch_alive(config.keys().health("state_estimator"))
+    stop = asyncio.Event()
+    runner = asyncio.create_task(
+        run_service(StateEstimator, config, stop=stop, install_signals=False)
+    )
+    try:
+        assert (await watch.next(15))[1] is True
+        yield
+    finally:
+        stop.set()
+        assert await asyncio.wait_for(runner, 10) == 0
+
+
 async def test_estimator_classifies_fuses_the_answer_learns_and_says_unknown(
     bus: Bus, station: StationConfig, tmp_path
 ) -> None:  # type: ignore[no-untyped-def]
@@ -79,18 +97,12 @@ async def test_estimator_classifies_fuses_the_answer_learns_and_says_unknown(
     states = bus.subscribe(k.state("kalda"), m.UserState)
     compact = bus.subscribe(k.state_compact(), m.CompactState)
     commands = bus.subscribe(k.command_difficulty(), m.DifficultyCommand)
-    watch = bus.watch_alive(k.health("state_estimator"))
-    stop = asyncio.Event()
-    runner = asyncio.create_task(
-        run_service(StateEstimator, config, stop=stop, install_signals=False)
-    )
 
     async def control() -> dict[str, str]:
         reply = await bus.query(k.control("state_estimator"), m.ControlReply, timeout=3)
         return reply[0].message.settings
 
-    try:
-        assert (await watch.next(15))[1] is True
+    async with _running(bus, config):
         events = bus.publisher(k.game_events(), m.GameEvent, congestion="block")
         physio = bus.publisher(k.features("physio"), m.FeatureVector, congestion="block")
         haptic = bus.publisher(k.features("haptic"), m.FeatureVector, congestion="block")
@@ -142,9 +154,6 @@ async def test_estimator_classifies_fuses_the_answer_learns_and_says_unknown(
         await _period(events, physio, haptic, trials, period=5, ce=0.05, families_first=True)
         st = await states.next(5)
         assert (st.period, st.label) == (5, "too_hard"), st.reason
-    finally:
-        stop.set()
-        assert await asyncio.wait_for(runner, 10) == 0
 
 
 async def test_a_vote_learns_from_the_variables_a_period_has(
@@ -157,13 +166,7 @@ async def test_a_vote_learns_from_the_variables_a_period_has(
         "model_path": str(path), "deadline_s": 1.0, "estimator": "fusion"}})  # fmt: skip
     k = config.keys()
     commands = bus.subscribe(k.command_difficulty(), m.DifficultyCommand)
-    watch = bus.watch_alive(k.health("state_estimator"))
-    stop = asyncio.Event()
-    runner = asyncio.create_task(
-        run_service(StateEstimator, config, stop=stop, install_signals=False)
-    )
-    try:
-        assert (await watch.next(15))[1] is True
+    async with _running(bus, config):
         events = bus.publisher(k.game_events(), m.GameEvent, congestion="block")
         physio = bus.publisher(k.features("physio"), m.FeatureVector, congestion="block")
         haptic = bus.publisher(k.features("haptic"), m.FeatureVector, congestion="block")
@@ -178,9 +181,6 @@ async def test_a_vote_learns_from_the_variables_a_period_has(
         n_valid = len(GROUPS["performance+haptics"]) - len(HAPTIC_NAMES)
         assert settings["updates"] == "1"
         assert 0 < int(settings["voter_updates"]) <= n_valid
-    finally:
-        stop.set()
-        assert await asyncio.wait_for(runner, 10) == 0
 
 
 async def test_vote_model_classifies_with_what_is_valid(
@@ -192,13 +192,7 @@ async def test_vote_model_classifies_with_what_is_valid(
         "model_path": str(path), "deadline_s": 2.5, "estimator": "fusion"}})  # fmt: skip
     k = config.keys()
     states = bus.subscribe(k.state("fusion"), m.UserState)
-    watch = bus.watch_alive(k.health("state_estimator"))
-    stop = asyncio.Event()
-    runner = asyncio.create_task(
-        run_service(StateEstimator, config, stop=stop, install_signals=False)
-    )
-    try:
-        assert (await watch.next(15))[1] is True
+    async with _running(bus, config):
         events = bus.publisher(k.game_events(), m.GameEvent, congestion="block")
         physio = bus.publisher(k.features("physio"), m.FeatureVector, congestion="block")
         haptic = bus.publisher(k.features("haptic"), m.FeatureVector, congestion="block")
@@ -214,9 +208,6 @@ async def test_vote_model_classifies_with_what_is_valid(
         assert votes["caught_pct"] > 0  # the informative variable votes "harder"
         assert math.isclose(sum(st.votes), st.decision)
         assert set(ALL_NAMES) >= set(st.vote_names)
-    finally:
-        stop.set()
-        assert await asyncio.wait_for(runner, 10) == 0
 
 
 async def _band_after_one_period(bus: Bus, config: StationConfig) -> float:
@@ -224,13 +215,7 @@ async def _band_after_one_period(bus: Bus, config: StationConfig) -> float:
     caught and a fifth placed, the person answering "easier"."""
     k = config.keys()
     compact = bus.subscribe(k.state_compact(), m.CompactState)
-    watch = bus.watch_alive(k.health("state_estimator"))
-    stop = asyncio.Event()
-    runner = asyncio.create_task(
-        run_service(StateEstimator, config, stop=stop, install_signals=False)
-    )
-    try:
-        assert (await watch.next(15))[1] is True
+    async with _running(bus, config):
         events = bus.publisher(k.game_events(), m.GameEvent, congestion="block")
         physio = bus.publisher(k.features("physio"), m.FeatureVector, congestion="block")
         game = bus.publisher(k.features("performance"), m.FeatureVector, congestion="block")
@@ -246,9 +231,6 @@ async def _band_after_one_period(bus: Bus, config: StationConfig) -> float:
         cs = await compact.next(10)
         assert cs.period == 1 and cs.values[cs.names.index("balls")] == 30.0
         return float(cs.values[cs.names.index("band_mean")])
-    finally:
-        stop.set()
-        assert await asyncio.wait_for(runner, 10) == 0
 
 
 async def test_the_estimator_reads_the_labs_performance_curve(

@@ -227,6 +227,11 @@ def test_performance_counts_are_checked() -> None:
     assert performance_counts(math.nan, 75.0, 50.0) is None
     assert performance_counts(0, math.nan, math.nan) is None
     assert performance_counts(10, 50.0, 60.0) is None  # more placed than caught
+    from common.band import counts_of
+
+    named = {"balls": 32.0, "caught_pct": 75.0, "caught_placed_pct": 50.0, "level": 4.0}
+    assert counts_of(named) == (32, 24, 16)
+    assert counts_of({"caught_pct": 75.0, "caught_placed_pct": 50.0}) is None  # no balls
 
 
 def test_the_performance_curve_is_recovered_from_simulated_balls() -> None:

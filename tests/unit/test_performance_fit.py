@@ -260,11 +260,12 @@ def test_the_labs_spread_of_bands_is_fitted() -> None:
             level = int(np.clip(level + rng.integers(-1, 2), *LEVELS))
         sessions.append(s)
     data = _Sessions(sessions, LEVELS, _fit_settings(None, LEVELS))
-    prior = data.band_prior(SHIPPED)
+    log_balls = data.log_balls(SHIPPED)
+    prior = data.band_prior(log_balls)
     inside = (data.grid >= 2.8) & (data.grid <= 5.2)
     assert math.isclose(float(prior.sum()), 1.0) and prior.min() > 0
     assert float(prior[inside].sum()) > 0.8 > 0.31 > float(inside.mean()) - 0.01
-    assert data.log_evidence(SHIPPED, prior) > data.log_evidence(SHIPPED) + 5
+    assert data.log_evidence(log_balls, prior) > data.log_evidence(log_balls) + 5
 
 
 def test_a_curve_for_another_game_or_an_unwritable_file_is_refused(tmp_path: Path) -> None:
