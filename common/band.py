@@ -29,6 +29,17 @@ updates it with each reading, so neither overrides the other:
   physiology that does not follow this person's challenge stops pulling the
   estimate. A verdict too close to call (``|v| < hold``) is no evidence: a vote
   is weak inside the band, but also when a person's signals do not respond.
+- **A graded verdict** (``verdict_scale`` > 0, ada's reading): the soft vote ``v`` is
+  ``N(g a tanh((L - ℓ)/c), σ²)``, so its size says how far ``ℓ`` lies from the band,
+  not only on which side; ``g`` is this person's verdict gain (how strongly their
+  verdicts follow their challenge), a further axis of the joint learnt with everything
+  else, in place of the comparator's reliability. ``g = 0`` is the verdicts saying
+  nothing of this person: any vote equally likely (uniform on [-1, 1]), so a person
+  whose verdicts contradict their answers period after period ends there and is
+  followed, as the comparator's reliability ends at a coin's.
+  Why: when a person's answers and balls disagree the same way every period, an answer
+  lean and a performance offset explain them equally well; verdicts that locate the
+  band tell the two apart.
 - **Between periods** the band drifts (the person learns, tires): the posterior
   is blurred by a Gaussian of ``drift`` levels, a Kalman filter's process noise.
 - **A lean** (``answer_bias_sd`` > 0): the posterior is joint over ``L`` and a lean
@@ -69,6 +80,8 @@ from common.checks import check_counts
 
 __all__ = [
     "PERF_OFFSET_SD",
+    "VERDICT_CURVE",
+    "VERDICT_NOISE",
     "BandEstimate",
     "BandSettings",
     "PerformanceCurve",
@@ -249,6 +262,29 @@ class PerformanceCurve:
         return cls(catch=one(c, n, [2.0, 1.0, -0.5]), place=one(p, c, [1.0, 0.5, -0.5]))
 
 
+#: the prior of a person's verdict gain (graded reading), over 0..2 in steps of 0.25: the
+#: spread of per-person gains on the family's training models (median 1.03, 10-90 %
+#: 0.41-1.46; seed 101, 90 sessions, binary answers, no robot)
+VERDICT_GAIN_MEAN, VERDICT_GAIN_SD = 1.0, 0.45
+
+
+#: the graded verdict's curve ``(a, c)``, ``c`` in the 1..7 game's levels: a least-squares
+#: fit of the estimator's soft vote per unit weight against the challenge over 540
+#: periods of the family's training models (``tests/bench/verdict_curve.py``); and the
+#: reading's noise ``sigma``, wider than one person's scatter about it (0.06) because the
+#: estimator learns from the answers during a session and a person's physiology is not
+#: the simulation's (chosen with ada on the training models; rl reads the same)
+VERDICT_CURVE: tuple[float, float] = (0.51, 1.26)
+VERDICT_NOISE = 0.3
+
+
+def _gain_axis(scale: float) -> tuple[np.ndarray, np.ndarray]:
+    if scale <= 0:
+        return np.ones(1), np.ones(1)
+    values = np.linspace(0.0, 2.0, 9)
+    return values, np.exp(-0.5 * ((values - VERDICT_GAIN_MEAN) / VERDICT_GAIN_SD) ** 2)
+
+
 @dataclass(frozen=True, slots=True)
 class BandSettings:
     """The model of the evidence (see the module docstring); levels are the game's."""
@@ -264,6 +300,14 @@ class BandSettings:
     verdict_prior: float = 0.7  # prior reliability of a verdict for a new person
     verdict_prior_n: float = 4.0  # ... worth this many periods of agreement
     hold: float = 0.1  # a verdict with |soft vote| below this (per unit weight) says nothing
+    # the graded reading of a verdict (verdict_scale > 0; 0: the comparator above): the
+    # soft vote per unit weight v ~ N(g a tanh((L - level)/c), sigma^2), a = verdict_scale,
+    # c = verdict_width (levels), sigma = verdict_noise, g this person's own gain (how
+    # strongly their verdicts follow their challenge: 0 for signals that do not respond),
+    # a fourth axis of the joint with a Gaussian prior (VERDICT_GAIN_MEAN, _SD) on [0, 2]
+    verdict_scale: float = 0.0
+    verdict_width: float = VERDICT_CURVE[1]
+    verdict_noise: float = VERDICT_NOISE
     # a person's answers may lean to one side whatever the level (some always want it
     # harder): with a prior SD > 0 the estimate is joint over the band centre L and that
     # lean b in levels, answers read at L - b and verdicts at L, so verdicts that
@@ -278,7 +322,10 @@ class BandSettings:
     resolution: float = 0.05  # grid step, levels
 
     def __post_init__(self) -> None:
-        for name in ("half_width", "edge", "verdict_edge", "resolution", "verdict_prior_n"):
+        for name in (
+            "half_width", "edge", "verdict_edge", "resolution", "verdict_prior_n",
+            "verdict_width", "verdict_noise",
+        ):  # fmt: skip
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a positive number, got {v!r}")
@@ -294,6 +341,8 @@ class BandSettings:
             raise ValueError(f"verdict_prior must lie in [0.5, 1), got {self.verdict_prior!r}")
         if not (math.isfinite(self.drift) and self.drift >= 0):
             raise ValueError(f"drift must be >= 0, got {self.drift!r}")
+        if not (math.isfinite(self.verdict_scale) and 0 <= self.verdict_scale <= 1):
+            raise ValueError(f"verdict_scale must lie in [0, 1], got {self.verdict_scale!r}")
 
     def for_levels(
         self, levels: tuple[int, int], performance: PerformanceCurve | None = None
@@ -305,7 +354,8 @@ class BandSettings:
         return replace(
             self,
             half_width=self.half_width * k, edge=self.edge * k, drift=self.drift * k,
-            verdict_edge=self.verdict_edge * k, margin=self.margin * k,
+            verdict_edge=self.verdict_edge * k, verdict_width=self.verdict_width * k,
+            margin=self.margin * k,
             resolution=self.resolution * k, answer_bias_sd=self.answer_bias_sd * k,
             perf_offset_sd=self.perf_offset_sd * k,
             performance=performance or self.performance.scaled(k),
@@ -356,8 +406,14 @@ class BandEstimate:
             prior = np.exp(-0.5 * ((self.grid - float(start)) / sd) ** 2)
         self.bias, lean = _axis(s.answer_bias_sd)
         self.offset, off = _axis(s.perf_offset_sd)
-        joint = lean[:, None, None] * off[None, :, None] * prior[None, None, :]
-        self.joint = joint / joint.sum()  # over (lean b, performance offset d, centre L)
+        self.gain, gain = _gain_axis(s.verdict_scale)
+        joint = (
+            gain[:, None, None, None] * lean[None, :, None, None]
+            * off[None, None, :, None] * prior[None, None, None, :]
+        )  # fmt: skip
+        # over (verdict gain g, lean b, performance offset d, centre L); a reading's
+        # likelihood of shape (L,), (b, 1, L), (1, d, L) or (g, 1, 1, L) broadcasts
+        self.joint = joint / joint.sum()
         self.answers_ = self.verdicts_ = self.performances_ = 0
         self.agreements_ = 0
         self.compared_ = 0
@@ -402,10 +458,26 @@ class BandEstimate:
 
     def observe_verdict(self, level: float, soft: float) -> bool:
         """The estimator's soft vote (> 0: too easy) on a period at ``level``, per unit of
-        voting weight (in [-1, 1]); False when too close to call (``|soft| < hold``: a
-        vote is weak inside the band, but also when this person's signals do not respond
-        at all, so a weak vote is no evidence) or not a number."""
-        if not math.isfinite(soft) or abs(soft) < self.settings.hold:
+        voting weight (in [-1, 1]); False when not a number. Read graded when
+        ``verdict_scale`` > 0 (every vote is evidence, its size too), else as a
+        comparator: False when too
+        close to call (``|soft| < hold``: a vote is weak inside the band, but also when
+        this person's signals do not respond at all, so a weak vote is no evidence)."""
+        s = self.settings
+        if not math.isfinite(soft):
+            return False
+        if s.verdict_scale > 0:  # graded: every vote is evidence, its size too
+            g = self.gain[:, None, None, None]
+            mean = g * (s.verdict_scale * np.tanh((self.grid - float(level)) / s.verdict_width))
+            z = (float(soft) - mean) / s.verdict_noise
+            dens = np.exp(-0.5 * z**2) / (s.verdict_noise * math.sqrt(2 * math.pi))
+            # gain 0: verdicts that say nothing of this person, any vote as likely (uniform
+            # on [-1, 1]); so verdicts that contradict the answers every period end there,
+            # as a comparator's reliability ends at a coin's, instead of overruling them
+            self._update(np.where(g == 0.0, 0.5, dens))
+            self.verdicts_ += 1
+            return True
+        if abs(soft) < s.hold:
             return False
         r = min(0.99, max(0.5, self.reliability_))
         easy = logistic((self.grid - float(level)) / self.settings.verdict_edge)
@@ -459,25 +531,33 @@ class BandEstimate:
 
     @property
     def post(self) -> np.ndarray:
-        """The posterior over the band centre ``L`` (the lean and the offset summed out)."""
-        return self.joint.sum(axis=(0, 1))
+        """The posterior over the band centre ``L`` (the gain, lean and offset summed out)."""
+        return self.joint.sum(axis=(0, 1, 2))
 
     @post.setter
     def post(self, post: np.ndarray) -> None:
-        if self.bias.size != 1 or self.offset.size != 1:
-            raise ValueError("the posterior over L alone cannot be set with a lean or offset")
-        self.joint = np.asarray(post, dtype=float)[None, None, :]
+        if self.bias.size != 1 or self.offset.size != 1 or self.gain.size != 1:
+            raise ValueError(
+                "the posterior over L alone cannot be set with a lean, offset or verdict gain"
+            )
+        self.joint = np.asarray(post, dtype=float)[None, None, None, :]
 
     @property
     def bias_(self) -> float:
         """The posterior mean of the answers' lean, levels (> 0: they ask for easier)."""
-        return float(self.bias @ self.joint.sum(axis=(1, 2)))
+        return float(self.bias @ self.joint.sum(axis=(0, 2, 3)))
 
     @property
     def offset_(self) -> float:
         """The posterior mean of the performance offset, levels (> 0: this person plays
         as if the level were harder than the population's curve says)."""
-        return float(self.offset @ self.joint.sum(axis=(0, 2)))
+        return float(self.offset @ self.joint.sum(axis=(0, 1, 3)))
+
+    @property
+    def verdict_gain_(self) -> float:
+        """The posterior mean of this person's verdict gain (graded reading; 1 with the
+        comparator): near 0 when their verdicts do not follow their challenge."""
+        return float(self.gain @ self.joint.sum(axis=(1, 2, 3)))
 
     # -- what it says -------------------------------------------------------------------
 

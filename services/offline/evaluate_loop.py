@@ -39,8 +39,11 @@ Controllers
     ``RL_TASK``), with the service's default settings (``levels = (1, 7)``,
     ``decision_s = period_s``, ``decisions = n_periods``) and the session's answer
     options: it observes the period's ``difficulty``, ``balls``, ``caught_pct`` and
-    ``caught_placed_pct`` (and ``d_scl_mean_us``, which ``band`` does not read) and
-    the period's answer, and decides (and, for a task that learns online, learns
+    ``caught_placed_pct`` (and ``d_scl_mean_us``, which ``band`` does not read), the
+    estimator's verdict ``strength`` (the service's estimator runs ada's
+    :class:`~services.state_estimator.ada.AdaController` whoever controls, so an
+    ``rl`` session runs one too, for its verdicts and their learning only) and the
+    period's answer, and decides (and, for a task that learns online, learns
     within the session: ``ONLINE_LEARNING``, off for ``band``) exactly as
     ``RlAgent._decide`` does (the same ``Decider``: ``start`` on the first state,
     ``step`` after). By
@@ -328,6 +331,7 @@ class _Ada:
             "band_mean": move.band_mean,
             "band_sd": move.band_sd,
             "reliability": move.reliability,
+            "verdict_gain": move.verdict_gain,
         }
 
 
@@ -420,13 +424,18 @@ class _Rl:
         t_session_s: float,
         answer: str | None,
         counts: tuple[int, int, int] | None = None,
+        strength: float = math.nan,
     ) -> int | None:
-        """The proposed level: the period's answer (with the options its question offered)
-        and balls go into the agent's band estimate first, as in the service."""
-        names = ("difficulty", "caught_placed_pct", "d_scl_mean_us", "balls", "caught_pct")
+        """The proposed level: the period's answer (with the options its question offered),
+        balls and the estimator's verdict (``strength``, its soft vote per unit weight) go
+        into the agent's band estimate first, as in the service."""
+        names = (
+            "difficulty", "caught_placed_pct", "d_scl_mean_us", "balls", "caught_pct",
+            "strength",
+        )  # fmt: skip
         values = (
             float(level), float(row["caught_placed_pct"]), float(row["d_scl_mean_us"]),
-            float(counts[0]) if counts else math.nan, float(row["caught_pct"]),
+            float(counts[0]) if counts else math.nan, float(row["caught_pct"]), float(strength),
         )  # fmt: skip
         move = self.decider.decide(
             names, values, answer=answer, t_session_s=t_session_s, options=self.options
@@ -525,8 +534,9 @@ class _SessionRun:
             ),
         )
         options = ANSWER_OPTIONS[cfg.answers] or ("harder", "same", "easier")
-        ada = controller == "ada"
-        self.ada = _Ada(start_level, options, cfg.performance_curve) if ada else None
+        # the estimator service runs ada whoever controls: its verdicts reach rl too
+        estimates = controller in ("ada", "rl")
+        self.ada = _Ada(start_level, options, cfg.performance_curve) if estimates else None
         self.rl = _Rl(cfg, population, cfg.seed) if controller == "rl" else None
         self.session = _experiment_session(
             cfg, int(ss_proto.generate_state(1)[0] >> 1), start_level
@@ -606,9 +616,10 @@ class _SessionRun:
             return self.session.proposed_level_, extra
         if self.ada is not None and row is not None:
             proposed, extra = self.ada.decide(row, level, answer, counts)
-            return proposed, extra
-        if self.rl is not None and row is not None:
-            proposed = self.rl.decide(row, level, session_t, answer, counts)
+            if self.rl is None:
+                return proposed, extra
+            strength = extra["strength"]
+            proposed = self.rl.decide(row, level, session_t, answer, counts, strength)
             extra["target_subject"] = self.rl.target_subject
             return proposed, extra
         return None, extra

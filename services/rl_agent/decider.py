@@ -187,7 +187,8 @@ class Decider:
         played = float(row["difficulty"])
         perf = float(row.get("caught_placed_pct", math.nan)) / 100.0
         counts = counts_of(row)
-        fb.observe(played, answer, options, counts)
+        # the estimator's verdict (its soft vote per unit weight; absent or NaN: none)
+        fb.observe(played, answer, options, counts, row.get("strength"))
         obs = fb.vector(played, float(t_session_s), answer)
         action, reward, new_episode = self._learn(obs, lambda: fb.reward(played))
         level = fb.next_level(round(played), action)

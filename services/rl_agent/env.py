@@ -147,7 +147,16 @@ from typing import Any, Literal
 import numpy as np
 
 from common.ball_game import TaskGeometry, ball_speed
-from common.band import PERF_OFFSET_SD, BandEstimate, BandSettings, PerformanceCurve
+from common.band import (
+    PERF_OFFSET_SD,
+    VERDICT_CURVE,
+    VERDICT_GAIN_MEAN,
+    VERDICT_GAIN_SD,
+    VERDICT_NOISE,
+    BandEstimate,
+    BandSettings,
+    PerformanceCurve,
+)
 from common.sim.subject import AROUSAL_REST, SubjectParams, VirtualSubject, check_levels
 from services.rl_agent.calibration import TargetCalibration
 from services.rl_agent.spaces import Box, Discrete
@@ -252,6 +261,13 @@ class EnvSettings:
     performance : PerformanceCurve, optional
         Band feedback only: the game's performance curve in its own levels (a lab's,
         from ``mimics fit-performance``); None: the packaged one, scaled to ``levels``.
+    verdicts : bool
+        Band feedback only: the state estimator's verdict on each period (its soft vote
+        per unit weight, ``strength`` in ``state/compact``) is evidence too, read graded
+        (:data:`~common.band.VERDICT_CURVE`). The environment simulates it from the
+        period's mean challenge with a gain drawn per session from the verdict gains'
+        prior and a scatter of :data:`VERDICT_SCATTER` (what the estimator gives on the
+        family's training models, ``tests/bench/verdict_curve.py``).
     """
 
     levels: tuple[int, int] = (1, 10)
@@ -276,6 +292,7 @@ class EnvSettings:
     answer_options: tuple[str, ...] = ALL_ANSWERS
     max_step: int = 1
     performance: PerformanceCurve | None = None
+    verdicts: bool = False
 
     def __post_init__(self) -> None:
         lo, hi = check_levels(self.levels)
@@ -450,7 +467,7 @@ def observation_from_compact(
 
 
 def band_settings(
-    levels: tuple[int, int], performance: PerformanceCurve | None = None
+    levels: tuple[int, int], performance: PerformanceCurve | None = None, verdicts: bool = False
 ) -> BandSettings:
     """The answers' model (:class:`~common.band.BandSettings`) for a game of ``levels``.
 
@@ -458,10 +475,16 @@ def band_settings(
     the performance curve of :class:`~common.band.PerformanceCurve`, a personal offset of
     :data:`~common.band.PERF_OFFSET_SD`); every length scales with the span, so a 1..10
     game's band is one level. A ``performance`` curve given (a lab's own, fitted in its
-    game's levels) is taken as it is.
+    game's levels) is taken as it is. ``verdicts``: the estimator's verdicts read graded
+    (:data:`~common.band.VERDICT_CURVE`, the reading ada uses).
     """
     lo, hi = check_levels(levels)
-    return BandSettings(perf_offset_sd=PERF_OFFSET_SD).for_levels((lo, hi), performance)
+    graded = (
+        {"verdict_scale": VERDICT_CURVE[0], "verdict_width": VERDICT_CURVE[1],
+         "verdict_noise": VERDICT_NOISE}
+        if verdicts else {}
+    )  # fmt: skip
+    return BandSettings(perf_offset_sd=PERF_OFFSET_SD, **graded).for_levels((lo, hi), performance)
 
 
 class BandFeedback:
@@ -486,7 +509,7 @@ class BandFeedback:
 
     def __init__(self, settings: EnvSettings) -> None:
         self.settings = settings
-        self.band = band_settings(settings.levels, settings.performance)
+        self.band = band_settings(settings.levels, settings.performance, settings.verdicts)
         # the SD a new person's estimate has: the observation's scale
         self.sd0 = BandEstimate(settings.levels, self.band).sd_
         self.reset()
@@ -503,10 +526,12 @@ class BandFeedback:
         answer: str | None,
         options: Sequence[str] = ALL_ANSWERS,
         performance: tuple[int, int, int] | None = None,
+        verdict: float | None = None,
     ) -> None:
         """A period at ``level`` is over: the band may have moved since the last one
-        (drift), then its answer (None: not answered) and its balls ``(balls, caught,
-        placed)`` (None: not measured) are evidence."""
+        (drift), then its answer (None: not answered), its balls ``(balls, caught,
+        placed)`` (None: not measured) and, with ``verdicts``, the estimator's verdict
+        (its soft vote per unit weight; None or NaN: none) are evidence."""
         if self.periods:
             self.estimate.next_period()
         self.periods += 1
@@ -514,6 +539,8 @@ class BandFeedback:
             self.estimate.observe_answer(float(level), answer, tuple(options))
         if performance is not None:
             self.estimate.observe_performance(float(level), *performance)
+        if verdict is not None and self.settings.verdicts:
+            self.estimate.observe_verdict(float(level), float(verdict))
 
     def reward(self, level: float) -> float:
         """``2 P(level in band) - 1`` on the estimate as it is now (after the answer)."""
@@ -598,6 +625,11 @@ def forced_choice(probs: dict[str, float], rng: np.random.Generator) -> str:
     return "harder" if u * (p_h + p_e) < p_h else "easier"
 
 
+#: The simulated verdict's scatter about a person's curve (``verdicts``): one person's
+#: residual on the training models is 0.06 (``tests/bench/verdict_curve.py``), widened for
+#: what the simulation leaves out (the estimator learning during the session).
+VERDICT_SCATTER = 0.1
+
 #: Names of the compact values the environment fills (a subset of ``COMPACT_NAMES``).
 _ENV_COMPACT = ("difficulty", "caught_placed_pct", "d_scl_mean_us")
 
@@ -634,6 +666,7 @@ class DifficultyEnv:
         self._next_ball_s = 0.0
         self.calibration = TargetCalibration(s.target) if s.calibrate else None
         self.feedback = BandFeedback(s) if s.feedback == "band" else None
+        self.verdict_gain = 1.0  # this session's person: how their verdicts follow them
 
     def reference(self, t_s: float) -> float:
         """The SCL reference in force at session time ``t_s``."""
@@ -673,6 +706,9 @@ class DifficultyEnv:
         self._next_ball_s = float(rng.uniform(0.0, ball_period_s(start, s.handling_s)))
         if self.calibration is not None:
             self.calibration.reset()
+        if self.feedback is not None and s.verdicts:
+            g = VERDICT_GAIN_MEAN + VERDICT_GAIN_SD * float(rng.standard_normal())
+            self.verdict_gain = min(2.0, max(0.0, g))
         if self.feedback is not None:
             obs = observation_from_band(
                 ("difficulty",), (start,), feedback=self.feedback.reset(), t_session_s=0.0
@@ -751,8 +787,14 @@ class DifficultyEnv:
         self.decision += 1
         t1 = self.t_session_s
         fb = self.feedback
+        verdict = None
+        if fb is not None and s.verdicts:  # the estimator's soft vote, as it reads this person
+            b = fb.band
+            curve = b.verdict_scale * math.tanh(-(challenge_sum / n) / b.verdict_width)
+            noisy = self.verdict_gain * curve + VERDICT_SCATTER * float(rng.standard_normal())
+            verdict = min(1.0, max(-1.0, noisy))
         if fb is not None:
-            fb.observe(level, answer, s.answer_options, (balls, caught, placed))
+            fb.observe(level, answer, s.answer_options, (balls, caught, placed), verdict)
             reward = fb.reward(level)
             obs = observation_from_band(
                 ("difficulty",), (level,), feedback=fb, t_session_s=t1, answer=answer,
@@ -785,6 +827,7 @@ class DifficultyEnv:
             "scl_rel_true": scl_rel_true,
             "reference": ref_played,
             "challenge": challenge_sum / n,
+            "verdict": verdict,  # the simulated estimator's (verdicts), else None
             "latent": subject.latent(),
         }
         if fb is not None:  # the agent's estimate after this interval's answer

@@ -137,6 +137,7 @@ TASK_REWARDS: dict[str, dict[str, Any]] = {
         "calibrate": False,
         "feedback": "band",
         "max_step": 2,
+        "verdicts": True,
     },
     "preference": {"perf_weight": 0.5, "scl_weight": 0.0, "answer_weight": 1.0, "calibrate": True},
     "performance": {

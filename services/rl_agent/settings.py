@@ -91,6 +91,7 @@ class RlSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_onl
             scl_scale_us=self.scl_scale_us,
             feedback=task.get("feedback", "compact"),
             max_step=int(task.get("max_step", 1)),
+            verdicts=bool(task.get("verdicts", False)),
             performance=(
                 PerformanceCurve.load(self.performance_curve, tuple(self.levels))  # type: ignore[arg-type]
                 if self.performance_curve

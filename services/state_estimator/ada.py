@@ -7,9 +7,10 @@ person's answer, and
 1. **fuses** them and the period's balls (played, caught, placed: the game's
    counts) into the person's band estimate (:class:`~common.band.BandEstimate`):
    the answer, the verdict and the performance are readings of where this person's
-   optimal challenge lies; how far the verdicts are trusted is learnt from how often
-   they agreed with this person's answers, and how far this person's performance
-   differs from the population's is learnt as an offset;
+   optimal challenge lies; how strongly this person's verdicts follow their challenge
+   is learnt as a gain (a graded reading: the vote's size says how far the level lies
+   from the band), how far their performance differs from the population's as an
+   offset, and how far their answers lean as a lean;
 2. **learns** from the answer when the model is adaptive: each voter of a weighted
    vote from its own variable when that variable was valid (a period without the
    haptic family still teaches the physiological and performance voters), a
@@ -33,30 +34,49 @@ from typing import Any
 
 import numpy as np
 
-from common.band import PERF_OFFSET_SD, BandEstimate, BandSettings, PerformanceCurve
+from common.band import (
+    PERF_OFFSET_SD,
+    VERDICT_CURVE,
+    VERDICT_NOISE,
+    BandEstimate,
+    BandSettings,
+    PerformanceCurve,
+)
 from services.state_estimator.verdict import Verdict, is_vote, verdict
 
 __all__ = ["ADA_BAND", "AdaController", "AdaMove", "ada_band", "signed_strength"]
 
 ALL_ANSWERS: tuple[str, ...] = ("harder", "same", "easier")
 
-#: ada's fusion: the verdicts trusted more than the answers' model alone would (a sharp
-#: verdict edge, a prior reliability of 0.9 worth 6 periods: three periods of verdicts
-#: that contradict the person's answers lose the verdicts their lead), binary answers
-#: given a lapse of 0.3 and a possible lean (SD 0.5 levels), the performance read on
-#: the population's curve with a personal offset (SD 0.4 levels). Chosen on the
-#: family's training models only (binary answers, no robot, 45 sessions, seed 5):
-#: 91.7 % of periods 3-6 in band (worst decile 75 %) with the performance, against
-#: 77.8 % (25 %) without it; with the performance, stepping as a trusted verdict says
-#: (the rule before, removed) fell to 79.4 % (31 %), and the answers and balls without the
-#: verdicts gave 90.6 % (62 %).
+#: ada's fusion: binary answers given a lapse of 0.3 and a possible lean (SD 0.5 levels),
+#: the performance read on the population's curve with a personal offset (SD 0.4 levels),
+#: chosen on the family's training models only (binary answers, no robot, 45 sessions,
+#: seed 5): 91.7 % of periods 3-6 in band (worst decile 75 %) with the performance and
+#: the verdicts read as comparators, against 77.8 % (25 %) without the performance.
+#:
+#: The verdicts are read graded (``verdict_scale`` > 0): how far a verdict says "too easy"
+#: or "too hard" says how far the level lies from the band, so the verdicts locate the
+#: band rather than only say on which side it lies, and can tell a person whose answers
+#: lean from one whose balls are offset (answers and balls alone cannot). The curve
+#: (``a`` 0.51, ``c`` 1.26 levels) is a least-squares fit of the soft vote per unit weight
+#: against the challenge over 540 periods of the training models (seed 101, all three
+#: populations, binary answers, no robot; residual SD 0.14, 0.06 within a person,
+#: ``tests/bench/verdict_curve.py``); the noise 0.3 was chosen on the training models
+#: (seed 5: 89.4 / 91.1 / 94.4 / 94.4 / 93.3 % for 0.1 / 0.15 / 0.25 / 0.35 / 0.5, against
+#: 91.7 % for the comparator; seed 7, healthy and chronic, 60 sessions: 89.6 against
+#: 86.2 %): wider than a person's own scatter, because the model learns from the answers
+#: during the session and a person's physiology is not the simulation's. The comparator
+#: settings (``verdict_edge``, ``hold``) are then unused; ``verdict_prior`` still sets the
+#: reported agreement's prior.
 ADA_BAND = BandSettings(
     lapse=0.3,
-    verdict_edge=0.25,
     verdict_prior=0.9,
     verdict_prior_n=6.0,
     answer_bias_sd=0.5,
     perf_offset_sd=PERF_OFFSET_SD,
+    verdict_scale=VERDICT_CURVE[0],
+    verdict_width=VERDICT_CURVE[1],
+    verdict_noise=VERDICT_NOISE,
 )
 
 
@@ -89,7 +109,8 @@ class AdaMove:
     band_mean: float  # the band estimate after the period, levels
     band_sd: float
     p_in_band: float  # P(the proposed level lies in the band)
-    reliability: float  # the verdicts' reliability for this person so far
+    reliability: float  # the share of this person's verdicts that agreed with their answers
+    verdict_gain: float  # how strongly this person's verdicts follow their challenge (0: not)
 
 
 class AdaController:
@@ -188,6 +209,7 @@ class AdaController:
             band_sd=b.sd_,
             p_in_band=b.p_in_band(nxt),
             reliability=b.reliability_,
+            verdict_gain=b.verdict_gain_,
         )
 
     def learn(self, x: np.ndarray, answer: str | None) -> bool:

@@ -62,6 +62,7 @@ CLASSES = ["too_hard", "too_easy"]
 COMPACT_NAMES = [
     "decision", "state", "difficulty", "caught_pct", "caught_placed_pct",
     "d_mean_hr_bpm", "d_scl_mean_us", "band_mean", "band_sd", "p_in_band", "balls",
+    "strength",
 ]  # fmt: skip
 
 
@@ -423,7 +424,7 @@ class StateEstimator(Service):
             float(decision), float(delta), float(p.difficulty),
             row["caught_pct"], row["caught_placed_pct"],
             row["d_mean_hr_bpm"], row["d_scl_mean_us"],
-            move.band_mean, move.band_sd, move.p_in_band, balls,
+            move.band_mean, move.band_sd, move.p_in_band, balls, move.strength,
         ]  # fmt: skip
         self.compact.put(m.CompactState(period=p.period, names=list(COMPACT_NAMES), values=values))
 
@@ -449,6 +450,7 @@ class StateEstimator(Service):
             "answered": str(ada.band.compared_),
             "agreement": "-" if math.isnan(agreement) else f"{agreement:.2f}",
             "reliability": f"{ada.band.reliability_:.2f}",
+            "verdict_gain": f"{ada.band.verdict_gain_:.2f}",
             "band": f"{ada.band.mean_:.2f} ± {ada.band.sd_:.2f}",
             "decided": str(self.decided),
         }

@@ -22,6 +22,7 @@ def _compact(period: int, *, perf: float, level: int, scl: float = 0.0) -> m.Com
         "decision": 0.5, "state": 1.0, "difficulty": float(level), "caught_pct": perf,
         "caught_placed_pct": perf, "d_mean_hr_bpm": 2.0, "d_scl_mean_us": scl,
         "band_mean": 4.0, "band_sd": 1.0, "p_in_band": 0.3, "balls": 30.0,
+        "strength": math.nan,  # no verdict: the band task reads answers and balls alone
     }  # fmt: skip
     return m.CompactState(period=period, names=list(COMPACT_NAMES),
                           values=[row[n] for n in COMPACT_NAMES])  # fmt: skip

@@ -124,6 +124,8 @@ async def test_estimator_classifies_fuses_the_answer_learns_and_says_unknown(
         cs = await compact.next(5)
         assert cs.period == 1 and cs.values[cs.names.index("caught_pct")] == 95.0
         assert cs.values[cs.names.index("band_mean")] > 5.0
+        # the verdict the RL agent reads: too easy, per unit weight
+        assert 0.0 < cs.values[cs.names.index("strength")] <= 1.0
 
         # caught little, "easier": the band is around 5 after both periods, not above it
         await _period(events, physio, haptic, trials, period=2, ce=0.05)
@@ -149,6 +151,7 @@ async def test_estimator_classifies_fuses_the_answer_learns_and_says_unknown(
         assert settings["learned"] == settings["updates"] == "3"  # periods 1, 2 and 4
         assert settings["agreement"] == "1.00" and settings["answered"] == "3"
         assert settings["levels"] == "1..5"
+        assert 0.0 <= float(settings["verdict_gain"]) <= 2.0
 
         # families that arrive before their period's start are kept for it
         await _period(events, physio, haptic, trials, period=5, ce=0.05, families_first=True)

@@ -141,7 +141,7 @@ def test_a_lean_in_the_answers_is_told_from_unreliable_verdicts() -> None:
         b.observe_answer(4, "harder", BINARY)
         b.next_period()
     np.testing.assert_array_equal(plain.post, same.post)
-    assert plain.bias_ == 0.0 and same.joint.shape == (1, 1, plain.grid.size)
+    assert plain.bias_ == 0.0 and same.joint.shape == (1, 1, 1, plain.grid.size)
     with pytest.raises(ValueError, match="answer_bias_sd"):
         BandSettings(answer_bias_sd=-0.1)
     with pytest.raises(ValueError, match="lean"):
@@ -298,9 +298,10 @@ def test_settings_for_another_game_scale_every_length() -> None:
     base = BandSettings(answer_bias_sd=0.5, perf_offset_sd=0.4)
     ten = base.for_levels((1, 10))
     for name in ("half_width", "edge", "drift", "verdict_edge", "margin", "resolution",
-                 "answer_bias_sd", "perf_offset_sd"):  # fmt: skip
+                 "answer_bias_sd", "perf_offset_sd", "verdict_width"):  # fmt: skip
         assert getattr(ten, name) == pytest.approx(1.5 * getattr(base, name)), name
-    for name in ("lapse", "verdict_prior", "verdict_prior_n", "hold"):
+    for name in ("lapse", "verdict_prior", "verdict_prior_n", "hold", "verdict_scale",
+                 "verdict_noise"):  # fmt: skip
         assert getattr(ten, name) == getattr(base, name), name
     c, t = base.performance, ten.performance
     assert t.catch == pytest.approx((c.catch[0], 1.5 * c.catch[1], 1.5 * c.catch[2]))
@@ -310,3 +311,96 @@ def test_settings_for_another_game_scale_every_length() -> None:
     assert base.for_levels((1, 10), lab).performance == lab
     with pytest.raises(ValueError, match="low < high"):
         base.for_levels((5, 5))
+
+
+# -- graded verdicts ------------------------------------------------------------------
+
+GRADED = BandSettings(
+    answer_bias_sd=0.5, perf_offset_sd=0.4, verdict_scale=0.51, verdict_width=1.26,
+    verdict_noise=0.15, resolution=0.1,  # a coarser grid than ada's: the tests' time
+)  # fmt: skip
+
+
+def _vote(L: float, level: float, rng: np.random.Generator, gain: float = 1.0) -> float:
+    """A soft vote from the graded model (a person whose band is at L)."""
+    s = GRADED
+    return gain * s.verdict_scale * math.tanh((L - level) / s.verdict_width) + float(
+        rng.normal(0.0, 0.05)
+    )
+
+
+def test_a_graded_verdict_is_a_gaussian_reading_of_the_gain_curve() -> None:
+    """One graded verdict on a flat prior: the joint over (gain, centre) is the prior
+    times scipy's normal pdf of the vote about g a tanh((L - level)/c) (an outside
+    reference), and the uniform density on [-1, 1] at gain 0; the hold does not apply (a
+    weak vote is evidence too); NaN is none."""
+    from scipy.stats import norm
+
+    from common.band import VERDICT_GAIN_MEAN, VERDICT_GAIN_SD
+
+    s = BandSettings(verdict_scale=0.5, verdict_width=1.2, verdict_noise=0.2)
+    b = BandEstimate(LEVELS, s)
+    assert b.observe_verdict(4, 0.03)  # below the comparator's hold: still a reading
+    g, L = b.gain[:, None], b.grid[None, :]
+    want = norm.pdf(0.03, g * 0.5 * np.tanh((L - 4) / 1.2), 0.2)
+    want[0] = 0.5  # gain 0: the verdicts say nothing, any vote in [-1, 1] as likely
+    want *= norm.pdf(b.gain, VERDICT_GAIN_MEAN, VERDICT_GAIN_SD)[:, None]
+    np.testing.assert_allclose(b.joint[:, 0, 0, :], want / want.sum(), rtol=1e-9)
+    assert b.verdicts_ == 1 and not b.observe_verdict(4, math.nan) and b.verdicts_ == 1
+    assert BandEstimate(LEVELS).gain.size == 1  # the comparator has no gain axis
+    with pytest.raises(ValueError, match="verdict_scale"):
+        BandSettings(verdict_scale=-0.1)
+    with pytest.raises(ValueError, match="verdict_noise"):
+        BandSettings(verdict_noise=0.0)
+
+
+def test_graded_verdicts_tell_a_lean_in_the_answers_from_an_offset_in_the_balls() -> None:
+    """Two people whose answers and balls disagree the same way: one whose answers lean
+    (asks for easier 0.6 levels early), one whose balls are offset (plays as if every
+    level were 0.6 harder). Answers and balls alone cannot tell them apart; graded
+    verdicts that locate the band can. Over 12 draws of each: the centre's error is
+    under 0.6 of the comparator reading's, and the wrong axis takes less of the
+    disagreement (the offset person gets less of a lean, the lean person no offset)."""
+    L, amount = 4.4, 0.6
+    comparator = BandSettings(answer_bias_sd=0.5, perf_offset_sd=0.4, resolution=0.1)
+    res: dict[tuple[str, str], list[tuple[float, float, float]]] = {}
+    for seed in range(12):
+        for who in ("lean", "offset"):
+            lean, offset = (amount, 0.0) if who == "lean" else (0.0, amount)
+            ests = {"graded": BandEstimate(LEVELS, GRADED, start=4),
+                    "comparator": BandEstimate(LEVELS, comparator, start=4)}  # fmt: skip
+            rng = np.random.default_rng(seed)
+            for level in (3, 4, 5, 4, 5, 4, 3, 4, 5, 4):
+                ans = _person(L - lean, level, rng)
+                balls = _balls(GRADED.performance, level - L + offset, 32, rng)
+                vote = _vote(L, level, rng)
+                for b in ests.values():
+                    b.next_period()
+                    b.observe_answer(level, ans, BINARY)
+                    b.agree(vote, ans)
+                    b.observe_verdict(level, vote)
+                    b.observe_performance(level, *balls)
+            for name, b in ests.items():
+                res.setdefault((name, who), []).append((abs(b.mean_ - L), b.bias_, b.offset_))
+    m = {k: np.mean(v, axis=0) for k, v in res.items()}  # (|error|, lean, offset)
+    for who in ("lean", "offset"):
+        assert m["graded", who][0] < 0.6 * m["comparator", who][0], m
+    assert m["graded", "lean"][1] > 0.3 and m["graded", "offset"][2] > 0.45, m
+    assert abs(m["graded", "lean"][2]) < min(0.1, abs(m["comparator", "lean"][2])), m
+    assert abs(m["graded", "offset"][1]) < min(0.2, abs(m["comparator", "offset"][1])), m
+
+
+def test_verdicts_that_do_not_follow_the_challenge_lose_their_gain() -> None:
+    """A person whose signals do not respond (votes about 0 wherever they play): the
+    answers and balls locate the band, the gain goes to about 0, and the weak votes
+    far from the band do not drag the centre to where they were cast."""
+    L = 5.0
+    b = BandEstimate(LEVELS, GRADED, start=4)
+    rng = np.random.default_rng(5)
+    for level in (2, 3, 2, 7, 6, 7, 5, 4, 6, 5):
+        b.next_period()
+        b.observe_answer(level, _person(L, level, rng), BINARY)
+        b.observe_verdict(level, _vote(L, level, rng, gain=0.0))
+        b.observe_performance(level, *_balls(GRADED.performance, level - L, 32, rng))
+    assert b.verdict_gain_ < 0.35
+    assert abs(b.mean_ - L) < 0.3

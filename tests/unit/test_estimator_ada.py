@@ -71,16 +71,25 @@ def test_no_verdict_still_uses_the_answer_and_a_vote_classifies_what_it_has() ->
     assert multi.classify(np.array([1.0, np.nan, 0, 0])) is None
 
 
-def test_a_verdict_too_close_to_call_is_no_evidence() -> None:
-    """A weak verdict (|soft| below the hold) moves nothing on its own; three "harder" at
-    4 with it take the level up."""
+def test_a_weak_verdict_says_the_band_is_near_and_a_comparator_ignores_it() -> None:
+    """Read graded (ada's default), a weak verdict (|soft| 0.02) at 4 is evidence that the
+    band is near 4: P(4 in band) rises and the level stays. Read as a comparator it is
+    too close to call: no evidence, and three "harder" at 4 with it take the level up."""
+    from dataclasses import replace
+
+    from services.state_estimator.ada import ADA_BAND
     from services.state_estimator.verdict import Verdict
 
     weak = Verdict(decision=1.0, votes=np.zeros(0), soft=0.02, confidence=0.02, delta=0)
     ctl = AdaController(_fitted(), LEVELS, start=4)
+    before = ctl.band.p_in_band(4)
+    assert ctl.period(4, weak, None).level == 4 and ctl.band.verdicts_ == 1
+    assert ctl.band.p_in_band(4) > before + 0.05
+    comparator = replace(ADA_BAND, verdict_scale=0.0, verdict_edge=0.25)
+    ctl = AdaController(_fitted(), LEVELS, start=4, band=comparator)
     assert ctl.period(4, weak, None).level == 4  # no evidence either way: stay
     assert ctl.band.verdicts_ == 0
-    ctl = AdaController(_fitted(), LEVELS, start=4)
+    ctl = AdaController(_fitted(), LEVELS, start=4, band=comparator)
     for _ in range(3):
         move = ctl.period(4, weak, "harder", options=("harder", "easier"))
     assert move.level > 4  # three "harder" at 4 and no strong verdict: up

@@ -127,7 +127,8 @@ def test_a_game_unlike_the_simulated_one_and_a_labs_curve(tmp_path):
     PerformanceCurve(catch=(a, mc + 1.0, sc), place=(b, mp + 1.0, sp)).save(tmp_path / "c.json")
     packaged = periods("ada")[-1]["band_mean"]
     lab = periods("ada", performance_curve=str(tmp_path / "c.json"))[-1]["band_mean"]
-    assert packaged - lab > 0.3, (packaged, lab)
+    # the graded verdicts anchor the estimate too, so the curve moves it less than 1 level
+    assert packaged - lab > 0.1, (packaged, lab)
     with pytest.raises(ValueError, match=r"missing\.json"):
         LoopConfig(performance_curve=str(tmp_path / "missing.json"))
     with pytest.raises(ValueError, match="perf_shift"):

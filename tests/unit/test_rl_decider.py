@@ -62,6 +62,26 @@ def _band_decider(seed: int = 4) -> Decider:
     return Decider(make_difficulty_agent(seed, task="band"), settings)
 
 
+def test_band_decisions_read_the_estimators_verdict_by_name() -> None:
+    """``strength`` in the compact state (the estimator's soft vote per unit weight) goes
+    into the agent's estimate with the answer, as :class:`BandFeedback` reads it; NaN or
+    absent: none."""
+    from services.rl_agent.env import BandFeedback
+
+    d = _band_decider()
+    replay = BandFeedback(d.settings)
+    names = (*NAMES, "strength")
+    for k, (level, answer, strength) in enumerate(((3, "harder", 0.45), (5, "easier", -0.2))):
+        move = d.decide(names, (level, 50.0, 0.0, strength), answer=answer,
+                        t_session_s=120.0 * k, options=BINARY)  # fmt: skip
+        replay.observe(level, answer, BINARY, None, strength)
+        assert move is not None and move.band_mean == pytest.approx(replay.estimate.mean_)
+    assert d.feedback.estimate.verdicts_ == 2
+    d.decide(names, (4, 50.0, 0.0, math.nan), answer="harder", t_session_s=240.0, options=BINARY)
+    d.decide(NAMES, (4, 50.0, 0.0), answer="harder", t_session_s=360.0, options=BINARY)
+    assert d.feedback.estimate.verdicts_ == 2 and d.feedback.periods == 4
+
+
 def test_band_decisions_feed_the_answer_into_the_estimate() -> None:
     """Each period's answer (with its options) updates the agent's own band estimate; the
     reward is 2 P(in band) - 1 at the level just played, after that answer; the move is

@@ -220,8 +220,9 @@ def test_observation_from_compact_is_what_the_service_builds() -> None:
     from services.state_estimator.service import COMPACT_NAMES
 
     s = EnvSettings()
-    # decision, state, difficulty, caught, caught-placed, d_hr, d_scl, the band estimate, balls
-    values = [0.7, 1.0, 6.0, 80.0, 60.0, 5.0, 1.8, 5.5, 0.8, 0.6, 32.0]
+    # decision, state, difficulty, caught, caught-placed, d_hr, d_scl, the band estimate,
+    # balls, the verdict's strength
+    values = [0.7, 1.0, 6.0, 80.0, 60.0, 5.0, 1.8, 5.5, 0.8, 0.6, 32.0, 0.3]
     obs = observation_from_compact(COMPACT_NAMES, values, reference=1.0, t_session_s=200.0,
                                    settings=s)  # fmt: skip
     assert obs is not None
@@ -564,3 +565,41 @@ def test_the_band_task_reads_a_labs_performance_curve(tmp_path) -> None:  # type
     assert means[0] - means[1] > 0.6
     with pytest.raises(ValueError, match=r"missing\.json.*no such file"):
         RlSettings(performance_curve=str(tmp_path / "missing.json")).env()
+
+
+def test_the_band_task_reads_the_estimators_verdicts_graded() -> None:
+    """With ``verdicts`` (the band task's own setting) a verdict is graded evidence in the
+    agent's estimate, read as ada reads it; without, or NaN, it is ignored. The
+    environment simulates it from the period's challenge: negative when the level was
+    too hard, positive when too easy, with a gain per session from the prior."""
+    from dataclasses import replace
+
+    from common.band import VERDICT_CURVE
+    from services.rl_agent.env import BandFeedback, band_settings
+    from services.rl_agent.settings import RlSettings
+
+    assert RlSettings().env().verdicts  # the band task's default
+    graded = replace(BAND, verdicts=True)
+    assert band_settings((1, 7), verdicts=True).verdict_scale == VERDICT_CURVE[0]
+    with_v, without = BandFeedback(graded), BandFeedback(BAND)
+    for fb in (with_v, without):
+        fb.observe(4, "harder", BINARY, None, 0.4)  # a strong "too easy" at 4
+    assert with_v.estimate.verdicts_ == 1 and without.estimate.verdicts_ == 0
+    assert with_v.estimate.mean_ > without.estimate.mean_ + 0.3
+    nan = BandFeedback(graded)
+    nan.observe(4, "harder", BINARY, None, math.nan)
+    assert nan.estimate.verdicts_ == 0
+    np.testing.assert_allclose(nan.estimate.post, without.estimate.post)
+
+    env = DifficultyEnv(MID, graded)
+    env.reset(seed=4, options={"start_level": 1})
+    seen = []
+    for action in (1, 2, 2, 2, 2, 2):
+        _, _, _, _, info = env.step(action)
+        seen.append((info["challenge"], info["verdict"]))
+    ch, v = np.array(seen).T
+    assert 0.0 <= env.verdict_gain <= 2.0 and np.all(np.abs(v) <= 1.0)
+    assert np.corrcoef(ch, v)[0, 1] < -0.8  # too hard: "too hard"
+    plain = DifficultyEnv(MID, BAND)
+    plain.reset(seed=4, options={"start_level": 1})
+    assert plain.step(1)[4]["verdict"] is None
