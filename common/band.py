@@ -459,7 +459,8 @@ class BandEstimate:
     def observe_verdict(self, level: float, soft: float) -> bool:
         """The estimator's soft vote (> 0: too easy) on a period at ``level``, per unit of
         voting weight (in [-1, 1]); False when not a number. Read graded when
-        ``verdict_scale`` > 0 (every vote is evidence, its size too), else as a
+        ``verdict_scale`` > 0 (every vote is evidence, its size too; False outside
+        [-1, 1], which no vote per unit weight is), else as a
         comparator: False when too
         close to call (``|soft| < hold``: a vote is weak inside the band, but also when
         this person's signals do not respond at all, so a weak vote is no evidence)."""
@@ -467,6 +468,8 @@ class BandEstimate:
         if not math.isfinite(soft):
             return False
         if s.verdict_scale > 0:  # graded: every vote is evidence, its size too
+            if abs(soft) > 1.0:
+                return False  # not a vote per unit weight (bad input): no evidence
             g = self.gain[:, None, None, None]
             mean = g * (s.verdict_scale * np.tanh((self.grid - float(level)) / s.verdict_width))
             z = (float(soft) - mean) / s.verdict_noise

@@ -347,6 +347,9 @@ def test_a_graded_verdict_is_a_gaussian_reading_of_the_gain_curve() -> None:
     want *= norm.pdf(b.gain, VERDICT_GAIN_MEAN, VERDICT_GAIN_SD)[:, None]
     np.testing.assert_allclose(b.joint[:, 0, 0, :], want / want.sum(), rtol=1e-9)
     assert b.verdicts_ == 1 and not b.observe_verdict(4, math.nan) and b.verdicts_ == 1
+    before = b.joint.copy()
+    assert not b.observe_verdict(4, 3.0) and not b.observe_verdict(4, -1e9)  # not a vote
+    np.testing.assert_array_equal(b.joint, before)
     assert BandEstimate(LEVELS).gain.size == 1  # the comparator has no gain axis
     with pytest.raises(ValueError, match="verdict_scale"):
         BandSettings(verdict_scale=-0.1)

@@ -64,8 +64,8 @@ def _band_decider(seed: int = 4) -> Decider:
 
 def test_band_decisions_read_the_estimators_verdict_by_name() -> None:
     """``strength`` in the compact state (the estimator's soft vote per unit weight) goes
-    into the agent's estimate with the answer, as :class:`BandFeedback` reads it; NaN or
-    absent: none."""
+    into the agent's estimate with the answer, as :class:`BandFeedback` reads it; NaN,
+    absent or outside [-1, 1]: none."""
     from services.rl_agent.env import BandFeedback
 
     d = _band_decider()
@@ -79,7 +79,9 @@ def test_band_decisions_read_the_estimators_verdict_by_name() -> None:
     assert d.feedback.estimate.verdicts_ == 2
     d.decide(names, (4, 50.0, 0.0, math.nan), answer="harder", t_session_s=240.0, options=BINARY)
     d.decide(NAMES, (4, 50.0, 0.0), answer="harder", t_session_s=360.0, options=BINARY)
-    assert d.feedback.estimate.verdicts_ == 2 and d.feedback.periods == 4
+    # a value no vote per unit weight can have (a hostile or broken sender): not read
+    d.decide(names, (4, 50.0, 0.0, 7.0), answer="harder", t_session_s=480.0, options=BINARY)
+    assert d.feedback.estimate.verdicts_ == 2 and d.feedback.periods == 5
 
 
 def test_band_decisions_feed_the_answer_into_the_estimate() -> None:
