@@ -29,12 +29,17 @@ SHORT = EnvSettings(levels=(1, 7), n_decisions=4, answer_weight=1.0)
 BAND = EnvSettings(
     levels=(1, 7), n_decisions=4, feedback="band", max_step=2, answer_options=("harder", "easier")
 )
+#: the band task as the RL service runs it: the estimator's verdicts read too (simulated)
+VERDICTS = EnvSettings(
+    levels=(1, 7), n_decisions=4, feedback="band", max_step=2, answer_options=("harder", "easier"),
+    verdicts=True,
+)
 PARAMS = SubjectParams.sample("healthy", seed=7, levels=(1, 7), subject="conformance")
 
 
-@pytest.fixture(params=["compact", "band"])
+@pytest.fixture(params=["compact", "band", "band+verdicts"])
 def settings(request: pytest.FixtureRequest) -> EnvSettings:
-    return SHORT if request.param == "compact" else BAND
+    return {"compact": SHORT, "band": BAND, "band+verdicts": VERDICTS}[request.param]
 
 
 def make_env(settings: EnvSettings = SHORT) -> DifficultyEnv:
