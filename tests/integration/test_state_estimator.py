@@ -6,6 +6,7 @@ import asyncio
 import contextlib
 import math
 from collections.abc import AsyncIterator
+from typing import Any
 
 import msgspec
 import numpy as np
@@ -14,6 +15,7 @@ from common import messages as m
 from common.bus import Bus
 from common.config import StationConfig
 from common.features import HAPTIC_NAMES, PERIOD_NAMES, PHYSIO_NAMES
+from common.keys import Keys
 from common.service import run_service
 from services.state_estimator.methods import make, save_model
 from services.state_estimator.service import StateEstimator
@@ -67,6 +69,20 @@ async def _period(events, physio, haptic, trials, *, period: int, ce: float,  # 
     events.put(m.PeriodEnd(period=period, kind="task", difficulty=5))
 
 
+async def _inputs(bus: Bus, k: Keys) -> tuple[Any, Any, Any, Any]:
+    """The estimator's inputs (game events, physio and haptic features, trials), each
+    matched by the running service."""
+    pubs = (
+        bus.publisher(k.game_events(), m.GameEvent, congestion="block"),
+        bus.publisher(k.features("physio"), m.FeatureVector, congestion="block"),
+        bus.publisher(k.features("haptic"), m.FeatureVector, congestion="block"),
+        bus.publisher(k.haptics_trial(), m.TrialParameters, congestion="block"),
+    )
+    for pub in pubs:
+        assert await pub.wait_matched(5)
+    return pubs
+
+
 @contextlib.asynccontextmanager
 async def _running(bus: Bus, config: StationConfig) -> AsyncIterator[None]:
     """The estimator service alive on ``config`` for the block, then stopped cleanly."""
@@ -103,12 +119,7 @@ async def test_estimator_classifies_fuses_the_answer_learns_and_says_unknown(
         return reply[0].message.settings
 
     async with _running(bus, config):
-        events = bus.publisher(k.game_events(), m.GameEvent, congestion="block")
-        physio = bus.publisher(k.features("physio"), m.FeatureVector, congestion="block")
-        haptic = bus.publisher(k.features("haptic"), m.FeatureVector, congestion="block")
-        trials = bus.publisher(k.haptics_trial(), m.TrialParameters, congestion="block")
-        for pub in (events, physio, haptic, trials):
-            assert await pub.wait_matched(5)
+        events, physio, haptic, trials = await _inputs(bus, k)
         physio.put(_fv("physio", PHYSIO_NAMES, [0.0] * 20, "rest", 0))
 
         # caught a lot, and the person says "harder": both readings say the band is above 5
@@ -170,12 +181,7 @@ async def test_a_vote_learns_from_the_variables_a_period_has(
     k = config.keys()
     commands = bus.subscribe(k.command_difficulty(), m.DifficultyCommand)
     async with _running(bus, config):
-        events = bus.publisher(k.game_events(), m.GameEvent, congestion="block")
-        physio = bus.publisher(k.features("physio"), m.FeatureVector, congestion="block")
-        haptic = bus.publisher(k.features("haptic"), m.FeatureVector, congestion="block")
-        trials = bus.publisher(k.haptics_trial(), m.TrialParameters, congestion="block")
-        for pub in (events, physio, haptic, trials):
-            assert await pub.wait_matched(5)
+        events, physio, haptic, trials = await _inputs(bus, k)
         await _period(events, physio, haptic, trials, period=1, ce=0.95, with_haptic=False)
         events.put(m.PreferenceAnswer(period=1, answer="harder", options=["harder", "easier"]))
         assert (await commands.next(8)).period == 1
@@ -196,12 +202,7 @@ async def test_vote_model_classifies_with_what_is_valid(
     k = config.keys()
     states = bus.subscribe(k.state("fusion"), m.UserState)
     async with _running(bus, config):
-        events = bus.publisher(k.game_events(), m.GameEvent, congestion="block")
-        physio = bus.publisher(k.features("physio"), m.FeatureVector, congestion="block")
-        haptic = bus.publisher(k.features("haptic"), m.FeatureVector, congestion="block")
-        trials = bus.publisher(k.haptics_trial(), m.TrialParameters, congestion="block")
-        for pub in (events, physio, haptic, trials):
-            assert await pub.wait_matched(5)
+        events, physio, haptic, trials = await _inputs(bus, k)
         await _period(events, physio, haptic, trials, period=1, ce=0.95, with_haptic=False)
         st = await states.next(5)
         assert st.label == "too_easy" and "missing haptic" in st.reason
