@@ -305,7 +305,7 @@ class BandSettings:
     # c = verdict_width (levels), sigma = verdict_noise, g this person's own gain (how
     # strongly their verdicts follow their challenge: 0 for signals that do not respond),
     # a fourth axis of the joint with a Gaussian prior (VERDICT_GAIN_MEAN, _SD) on [0, 2]
-    verdict_scale: float = 0.0
+    verdict_scale: float = 0.0  # VERDICT_CURVE[0] reads graded on the fitted curve
     verdict_width: float = VERDICT_CURVE[1]
     verdict_noise: float = VERDICT_NOISE
     # a person's answers may lean to one side whatever the level (some always want it

@@ -618,8 +618,9 @@ class _SessionRun:
             proposed, extra = self.ada.decide(row, level, answer, counts)
             if self.rl is None:
                 return proposed, extra
-            strength = extra["strength"]
-            proposed = self.rl.decide(row, level, session_t, answer, counts, strength)
+            # an rl session keeps the verdict it read, not ada's own band estimate
+            extra = {"strength": extra["strength"], "soft_decision": extra["soft_decision"]}
+            proposed = self.rl.decide(row, level, session_t, answer, counts, extra["strength"])
             extra["target_subject"] = self.rl.target_subject
             return proposed, extra
         return None, extra

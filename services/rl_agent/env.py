@@ -152,7 +152,6 @@ from common.band import (
     VERDICT_CURVE,
     VERDICT_GAIN_MEAN,
     VERDICT_GAIN_SD,
-    VERDICT_NOISE,
     BandEstimate,
     BandSettings,
     PerformanceCurve,
@@ -479,12 +478,10 @@ def band_settings(
     (:data:`~common.band.VERDICT_CURVE`, the reading ada uses).
     """
     lo, hi = check_levels(levels)
-    graded = (
-        {"verdict_scale": VERDICT_CURVE[0], "verdict_width": VERDICT_CURVE[1],
-         "verdict_noise": VERDICT_NOISE}
-        if verdicts else {}
-    )  # fmt: skip
-    return BandSettings(perf_offset_sd=PERF_OFFSET_SD, **graded).for_levels((lo, hi), performance)
+    scale = VERDICT_CURVE[0] if verdicts else 0.0  # width and noise: the defaults, fitted
+    return BandSettings(perf_offset_sd=PERF_OFFSET_SD, verdict_scale=scale).for_levels(
+        (lo, hi), performance
+    )
 
 
 class BandFeedback:

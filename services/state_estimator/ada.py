@@ -37,7 +37,6 @@ import numpy as np
 from common.band import (
     PERF_OFFSET_SD,
     VERDICT_CURVE,
-    VERDICT_NOISE,
     BandEstimate,
     BandSettings,
     PerformanceCurve,
@@ -74,9 +73,7 @@ ADA_BAND = BandSettings(
     verdict_prior_n=6.0,
     answer_bias_sd=0.5,
     perf_offset_sd=PERF_OFFSET_SD,
-    verdict_scale=VERDICT_CURVE[0],
-    verdict_width=VERDICT_CURVE[1],
-    verdict_noise=VERDICT_NOISE,
+    verdict_scale=VERDICT_CURVE[0],  # graded (width and noise: the defaults, fitted)
 )
 
 

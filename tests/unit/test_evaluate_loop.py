@@ -67,6 +67,8 @@ def test_moves_follow_the_rules(tiny):
             assert set(levels) == {4}
         if s["controller"] == "rl":  # the band task's step: at most max_step (2) levels
             assert all(abs(r["next_level"] - r["level"]) <= 2 for r in s["periods"])
+            # the estimator's verdict it read, and not ada's band estimate beside it
+            assert all(-1 <= r["strength"] <= 1 and "band_mean" not in r for r in s["periods"])
         if s["controller"] == "ada":  # the band estimate after every period
             assert all(math.isfinite(r["band_mean"]) and r["band_sd"] > 0 for r in s["periods"])
         if s["controller"] in ("ada", "rl"):
