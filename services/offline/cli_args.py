@@ -125,6 +125,12 @@ def add_evaluate_loop_arguments(parser: argparse.ArgumentParser) -> argparse.Arg
         "(a game unlike the simulated one; default 0)",
     )  # fmt: skip
     parser.add_argument(
+        "--calibration-periods", type=int, default=0, metavar="K",
+        help="the first K task periods move as the study's data-collection protocol did "
+        "(1 or 2 levels at random in the answered direction) while ada and rl observe "
+        "and learn (default 0)",
+    )  # fmt: skip
+    parser.add_argument(
         "--family",
         action="store_true",
         help="the held-out models from start levels 2, 4, 6 with binary answers "

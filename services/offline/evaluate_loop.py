@@ -66,6 +66,11 @@ performance (balls spawned, caught, placed successfully: counted from its frames
 the bridge counts them for ``features/performance``, which the estimator prefers to
 the robot's aggregate), and its answers are the subject's.
 
+Calibration (``calibration`` K, ``--calibration-periods``): the first K task periods of an
+``ada`` or ``rl`` session move as ``protocol`` does while the controller observes them and
+learns (its band estimate, its model's ``partial_fit``); its own choices start at period
+K + 1. The records of those periods say ``"calibration": true``.
+
 Measurements: a :class:`~services.offline.station.SimStation`, the one
 ``mimics simulate-dataset`` uses, so the estimator's model was trained on the
 same measurement chain: every ``step_s`` (0.125 s) the game is stepped and its
@@ -198,6 +203,9 @@ class LoopConfig:
     # simulated game makes it (a game unlike the one the packaged curve was fitted to)
     perf_shift: float = 0.0
     performance_curve: str = ""  # ada's and rl's curve (fit-performance); "" = packaged
+    # the first task periods move as the study's data-collection protocol did (1 or 2
+    # levels at random in the answered direction) while ada or rl only observe and learn
+    calibration: int = 0
 
     def __post_init__(self) -> None:
         from common.sim.family import MODELS
@@ -228,7 +236,7 @@ class LoopConfig:
         if bad or not ctl:
             raise ValueError(f"controllers must be among {CONTROLLERS}, got {self.controllers}")
         object.__setattr__(self, "controllers", ctl)
-        for name in ("n_subjects", "n_periods", "seed", "rl_pretrain"):
+        for name in ("n_subjects", "n_periods", "seed", "rl_pretrain", "calibration"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int):
                 raise ValueError(f"{name} must be an integer, got {v!r}")
@@ -236,6 +244,10 @@ class LoopConfig:
             raise ValueError("n_subjects and n_periods must be >= 1")
         if self.seed < 0 or self.rl_pretrain < 0:
             raise ValueError("seed and rl_pretrain must be >= 0")
+        if not 0 <= self.calibration <= self.n_periods:
+            raise ValueError(
+                f"calibration must be 0..n_periods ({self.n_periods}), got {self.calibration}"
+            )
         for name in ("rest_s", "period_s"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
@@ -543,6 +555,7 @@ class _SessionRun:
         )
         self.arbiter = _arbiter(controller, start_level)
         self.first_task_t: float | None = None
+        self.tasks = 0  # task periods played
 
     def play(self) -> list[dict[str, Any]]:
         """Every period of the timeline; the task periods' records."""
@@ -568,6 +581,7 @@ class _SessionRun:
         from services.state_estimator.variables import period_variables
 
         p, level = start.period, start.level
+        self.tasks += 1
         if self.first_task_t is None:
             self.first_task_t = self.station.t
         m = self.station.task(p, level, start.duration_s)
@@ -614,6 +628,22 @@ class _SessionRun:
         extra: dict[str, Any] = {}
         if self.controller == "protocol":
             return self.session.proposed_level_, extra
+        if self.tasks <= self.cfg.calibration:
+            # a calibration period: the protocol moves; ada and rl observe and learn
+            _, extra = self._decide(row, level, answer, session_t, counts)
+            return self.session.proposed_level_, {**extra, "calibration": True}
+        return self._decide(row, level, answer, session_t, counts)
+
+    def _decide(
+        self,
+        row: PeriodRow | None,
+        level: int,
+        answer: str | None,
+        session_t: float,
+        counts: tuple[int, int, int] | None,
+    ) -> tuple[int | None, dict[str, Any]]:
+        """ada's or rl's proposal (None: none) and what it adds to the period's record."""
+        extra: dict[str, Any] = {}
         if self.ada is not None and row is not None:
             proposed, extra = self.ada.decide(row, level, answer, counts)
             if self.rl is None:
@@ -887,6 +917,7 @@ def evaluate_loop(
     haptics: bool = True,
     perf_shift: float = 0.0,
     performance_curve: str = "",
+    calibration: int = 0,
 ) -> LoopResult:
     """Every seeded subject of every population under every controller (module docstring).
 
@@ -909,6 +940,7 @@ def evaluate_loop(
         haptics=bool(haptics),
         perf_shift=perf_shift,
         performance_curve=str(performance_curve),
+        calibration=calibration,
     )
     if workers is None:
         workers = os.cpu_count() or 1
@@ -999,6 +1031,7 @@ def evaluate_loop_main(args: Sequence[str] | argparse.Namespace | None = None) -
         haptics=not ns.no_haptics,
         perf_shift=getattr(ns, "perf_shift", 0.0),
         performance_curve=getattr(ns, "performance_curve", ""),
+        calibration=getattr(ns, "calibration_periods", 0),
     )
     if getattr(ns, "json", False):
         print(res.to_json(indent=2))

@@ -135,3 +135,25 @@ def test_a_game_unlike_the_simulated_one_and_a_labs_curve(tmp_path):
         LoopConfig(performance_curve=str(tmp_path / "missing.json"))
     with pytest.raises(ValueError, match="perf_shift"):
         LoopConfig(perf_shift=5.0)
+
+
+def test_calibration_periods_move_as_the_protocol_while_ada_learns():
+    """``calibration = 2``: the first two task periods move 1 or 2 levels in the answered
+    direction (the study's data-collection protocol), while ada still fuses and learns
+    from them; from the third period ada chooses."""
+    res = evaluate_loop(
+        ("healthy",), 2, ("ada",), n_periods=3, rest_s=20.0, period_s=20.0, seed=4,
+        workers=1, answers="binary", haptics=False, calibration=2,
+    )  # fmt: skip
+    for s in res.sessions:
+        first, second, third = s["periods"]
+        for r in (first, second):
+            assert r["calibration"] is True
+            step = r["next_level"] - r["level"]
+            want = 1 if r["answer"] == "harder" else -1
+            assert step * want in (1, 2) or r["next_level"] in (1, 7), r
+            assert math.isfinite(r["band_mean"])  # ada observed the period
+        assert "calibration" not in third
+        assert s["learned"] == 3  # every answer taught the model, calibration included
+    with pytest.raises(ValueError, match="calibration"):
+        LoopConfig(n_periods=3, calibration=4)
