@@ -75,6 +75,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
+from scipy.ndimage import convolve1d
 
 from common.checks import check_counts
 
@@ -115,18 +116,18 @@ def _span_ratio(levels: tuple[int, int]) -> float:
 
 
 def blur_rows(rows: np.ndarray, sd: float) -> np.ndarray:
-    """Each row blurred by a Gaussian of ``sd`` grid steps, reflected at the ends so that no
-    probability leaks out: one shifted sum per tap over all rows at once (no BLAS, whose
-    threads fight a busy machine's other processes)."""
+    """Each row blurred by a Gaussian of ``sd`` grid steps (4 SD wide), reflected at the
+    ends (``d c b | a b c d``) rather than cut, so that the mass near an end stays there
+    instead of leaking off the grid (the callers renormalise).
+
+    One pass of scipy's single-threaded 1-D convolution over all rows, about 4 times
+    faster than a numpy sum of shifted copies (``tests/bench/band.py``); no BLAS, whose
+    threads fight a busy machine's other processes.
+    """
     n = rows.shape[-1]
     half = min(math.ceil(4 * sd), n - 1)
     k = np.exp(-0.5 * (np.arange(-half, half + 1) / sd) ** 2)
-    k /= k.sum()
-    padded = np.pad(rows, ((0, 0), (half, half)), mode="reflect")
-    out = np.zeros_like(rows)
-    for j, w in enumerate(k[::-1]):  # np.convolve's order: the kernel reversed
-        out += w * padded[:, j : j + n]
-    return out
+    return convolve1d(np.asarray(rows, dtype=float), k / k.sum(), axis=-1, mode="mirror")
 
 
 #: the prior SD (levels of the 1..7 game) of a person's performance offset that ada and the

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from common.band import BandEstimate, BandSettings
+from common.band import BandEstimate, BandSettings, blur_rows
 
 LEVELS = (1, 7)
 BINARY = ("harder", "easier")
@@ -407,3 +407,17 @@ def test_verdicts_that_do_not_follow_the_challenge_lose_their_gain() -> None:
         b.observe_performance(level, *_balls(GRADED.performance, level - L, 32, rng))
     assert b.verdict_gain_ < 0.35
     assert abs(b.mean_ - L) < 0.3
+
+
+@pytest.mark.parametrize("sd", [0.3, 2.4, 6.0, 400.0])
+def test_blur_rows_is_a_reflected_gaussian_convolution(sd):
+    """Against numpy: each row reflect-padded (``d c b | a b c d``) and convolved with the
+    normalised Gaussian (4 SD wide, at most the row's length)."""
+    rows = np.random.default_rng(3).random((5, 23))
+    n = rows.shape[1]
+    half = min(int(np.ceil(4 * sd)), n - 1)
+    k = np.exp(-0.5 * (np.arange(-half, half + 1) / sd) ** 2)
+    k /= k.sum()
+    want = np.array([np.convolve(np.pad(r, half, mode="reflect"), k, mode="valid") for r in rows])
+    got = blur_rows(rows, sd)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
