@@ -574,7 +574,7 @@ def test_the_band_task_reads_the_estimators_verdicts_graded() -> None:
     too hard, positive when too easy, with a gain per session from the prior."""
     from dataclasses import replace
 
-    from common.band import VERDICT_CURVE
+    from common.band import VERDICT_CURVE, VERDICT_GAIN_MEAN, VERDICT_GAIN_SD
     from services.rl_agent.env import BandFeedback, band_settings
     from services.rl_agent.settings import RlSettings
 
@@ -598,8 +598,25 @@ def test_the_band_task_reads_the_estimators_verdicts_graded() -> None:
         _, _, _, _, info = env.step(action)
         seen.append((info["challenge"], info["verdict"]))
     ch, v = np.array(seen).T
-    assert 0.0 <= env.verdict_gain <= 2.0 and np.all(np.abs(v) <= 1.0)
     assert np.corrcoef(ch, v)[0, 1] < -0.8  # too hard: "too hard"
+    # on the curve ada reads, scaled by this person's gain: a least-squares gain from each
+    # session's verdicts follows the drawn one; the gains' spread is the prior's
+    a, c = VERDICT_CURVE
+    drawn, fitted = [], []
+    for seed in range(20):
+        env.reset(seed=seed, options={"start_level": 1})
+        rows = [env.step(2)[4] for _ in range(6)]
+        u = a * np.tanh(-np.array([r["challenge"] for r in rows]) / c)
+        v = np.array([r["verdict"] for r in rows])
+        drawn.append(env.verdict_gain)
+        fitted.append(float(u @ v / (u @ u)))
+    assert np.corrcoef(drawn, fitted)[0, 1] > 0.8, (drawn, fitted)
+    gains = []
+    for seed in range(200):
+        env.reset(seed=seed)
+        gains.append(env.verdict_gain)
+    assert abs(np.mean(gains) - VERDICT_GAIN_MEAN) < 0.1
+    assert 0.8 * VERDICT_GAIN_SD < np.std(gains) < 1.1 * VERDICT_GAIN_SD
     plain = DifficultyEnv(MID, BAND)
     plain.reset(seed=4, options={"start_level": 1})
     assert plain.step(1)[4]["verdict"] is None
