@@ -157,3 +157,5 @@ def test_calibration_periods_move_as_the_protocol_while_ada_learns():
         assert s["learned"] == 3  # every answer taught the model, calibration included
     with pytest.raises(ValueError, match="calibration"):
         LoopConfig(n_periods=3, calibration=4)
+    with pytest.raises(ValueError, match="calibration"):
+        evaluate_loop_main(["--calibration-periods", "-1", "--controllers", "fixed"])
