@@ -628,7 +628,7 @@ class _SessionRun:
         extra: dict[str, Any] = {}
         if self.controller == "protocol":
             return self.session.proposed_level_, extra
-        if self.tasks <= self.cfg.calibration:
+        if self.tasks <= self.cfg.calibration and self.controller in ("ada", "rl"):
             # a calibration period: the protocol moves; ada and rl observe and learn
             _, extra = self._decide(row, level, answer, session_t, counts)
             return self.session.proposed_level_, {**extra, "calibration": True}

@@ -142,10 +142,16 @@ def test_calibration_periods_move_as_the_protocol_while_ada_learns():
     direction (the study's data-collection protocol), while ada still fuses and learns
     from them; from the third period ada chooses."""
     res = evaluate_loop(
-        ("healthy",), 2, ("ada",), n_periods=3, rest_s=20.0, period_s=20.0, seed=4,
+        ("healthy",), 2, ("ada", "fixed"), n_periods=3, rest_s=20.0, period_s=20.0, seed=4,
         workers=1, answers="binary", haptics=False, calibration=2,
     )  # fmt: skip
+    fixed = [s for s in res.sessions if s["controller"] == "fixed"]
+    assert fixed and all(
+        r["next_level"] == 4 and "calibration" not in r for s in fixed for r in s["periods"]
+    )  # only ada and rl sessions calibrate
     for s in res.sessions:
+        if s["controller"] == "fixed":
+            continue
         first, second, third = s["periods"]
         for r in (first, second):
             assert r["calibration"] is True
