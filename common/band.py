@@ -82,6 +82,8 @@ from common.checks import check_counts
 __all__ = [
     "PERF_OFFSET_SD",
     "VERDICT_CURVE",
+    "VERDICT_GAIN_MEAN",
+    "VERDICT_GAIN_SD",
     "VERDICT_NOISE",
     "BandEstimate",
     "BandSettings",
@@ -345,6 +347,11 @@ class BandSettings:
         if not (math.isfinite(self.verdict_scale) and 0 <= self.verdict_scale <= 1):
             raise ValueError(f"verdict_scale must lie in [0, 1], got {self.verdict_scale!r}")
 
+    def verdict_curve(self, band_above_level: np.ndarray | float) -> np.ndarray:
+        """The graded verdict of a person of gain 1 whose band centre lies
+        ``band_above_level`` levels above the level played: ``a tanh(x / c)``."""
+        return self.verdict_scale * np.tanh(np.asarray(band_above_level) / self.verdict_width)
+
     def for_levels(
         self, levels: tuple[int, int], performance: PerformanceCurve | None = None
     ) -> BandSettings:
@@ -459,12 +466,12 @@ class BandEstimate:
 
     def observe_verdict(self, level: float, soft: float) -> bool:
         """The estimator's soft vote (> 0: too easy) on a period at ``level``, per unit of
-        voting weight (in [-1, 1]); False when not a number. Read graded when
-        ``verdict_scale`` > 0 (every vote is evidence, its size too; False outside
-        [-1, 1], which no vote per unit weight is), else as a
-        comparator: False when too
-        close to call (``|soft| < hold``: a vote is weak inside the band, but also when
-        this person's signals do not respond at all, so a weak vote is no evidence)."""
+        voting weight (in [-1, 1]); False when it is no evidence.
+
+        Graded (``verdict_scale`` > 0): every vote is evidence, its size too; False for
+        NaN or outside [-1, 1] (no vote per unit weight is). As a comparator: False for
+        NaN or too close to call (``|soft| < hold``: a vote is weak inside the band, but
+        also when this person's signals do not respond at all)."""
         s = self.settings
         if not math.isfinite(soft):
             return False
@@ -472,7 +479,7 @@ class BandEstimate:
             if abs(soft) > 1.0:
                 return False  # not a vote per unit weight (bad input): no evidence
             g = self.gain[:, None, None, None]
-            mean = g * (s.verdict_scale * np.tanh((self.grid - float(level)) / s.verdict_width))
+            mean = g * s.verdict_curve(self.grid - float(level))
             z = (float(soft) - mean) / s.verdict_noise
             dens = np.exp(-0.5 * z**2) / (s.verdict_noise * math.sqrt(2 * math.pi))
             # gain 0: verdicts that say nothing of this person, any vote as likely (uniform

@@ -555,7 +555,6 @@ class _SessionRun:
         )
         self.arbiter = _arbiter(controller, start_level)
         self.first_task_t: float | None = None
-        self.tasks = 0  # task periods played
 
     def play(self) -> list[dict[str, Any]]:
         """Every period of the timeline; the task periods' records."""
@@ -581,7 +580,6 @@ class _SessionRun:
         from services.state_estimator.variables import period_variables
 
         p, level = start.period, start.level
-        self.tasks += 1
         if self.first_task_t is None:
             self.first_task_t = self.station.t
         m = self.station.task(p, level, start.duration_s)
@@ -595,7 +593,7 @@ class _SessionRun:
             row = period_variables(m.physio, self.station.rest_features, m.haptic, m.performance())
         session_t = t - self.cfg.period_s - self.first_task_t
         counts = (m.balls, m.caught, m.placed)
-        proposed, extra = self._propose(level, row, answer, session_t, counts)
+        proposed, extra = self._propose(p, level, row, answer, session_t, counts)
         decision = self._settle(decision, proposed, p, t)
         self.session.set_level(decision.level)
         self.station.send(fr.SetDifficulty(level=decision.level, source=self.controller))
@@ -618,6 +616,7 @@ class _SessionRun:
 
     def _propose(
         self,
+        period: int,
         level: int,
         row: PeriodRow | None,
         answer: str | None,
@@ -625,10 +624,10 @@ class _SessionRun:
         counts: tuple[int, int, int] | None = None,
     ) -> tuple[int | None, dict[str, Any]]:
         """The controller's proposal (None: none) and what it adds to the period's record."""
-        extra: dict[str, Any] = {}
         if self.controller == "protocol":
-            return self.session.proposed_level_, extra
-        if self.tasks <= self.cfg.calibration and self.controller in ("ada", "rl"):
+            return self.session.proposed_level_, {}
+        # task periods are numbered from 1 (the rest baseline is period 0)
+        if period <= self.cfg.calibration and self.controller in ("ada", "rl"):
             # a calibration period: the protocol moves; ada and rl observe and learn
             _, extra = self._decide(row, level, answer, session_t, counts)
             return self.session.proposed_level_, {**extra, "calibration": True}

@@ -786,8 +786,7 @@ class DifficultyEnv:
         fb = self.feedback
         verdict = None
         if fb is not None and s.verdicts:  # the estimator's soft vote, as it reads this person
-            b = fb.band
-            curve = b.verdict_scale * math.tanh(-(challenge_sum / n) / b.verdict_width)
+            curve = float(fb.band.verdict_curve(-challenge_sum / n))
             noisy = self.verdict_gain * curve + VERDICT_SCATTER * float(rng.standard_normal())
             verdict = min(1.0, max(-1.0, noisy))
         if fb is not None:

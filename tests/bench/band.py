@@ -34,7 +34,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
 
-from common.band import BandEstimate, blur_rows  # noqa: E402
+from common.band import BandEstimate, BandSettings, blur_rows  # noqa: E402
 from services.state_estimator.ada import ADA_BAND  # noqa: E402
 from tests.bench.benchlib import machine, median, table, write_json  # noqa: E402
 
@@ -55,7 +55,7 @@ def shifted_sums(rows: np.ndarray, sd: float) -> np.ndarray:
     return out
 
 
-def session(settings: object, seed: int) -> Callable[[], None]:
+def session(settings: BandSettings, seed: int) -> Callable[[], None]:
     """Six periods of one person's band estimate (readings drawn once, replayed)."""
     rng = np.random.default_rng(seed)
     answers = rng.choice(OPTIONS, 6)
@@ -63,7 +63,7 @@ def session(settings: object, seed: int) -> Callable[[], None]:
     caught = rng.integers(10, 30, 6)
 
     def run() -> None:
-        b = BandEstimate(LEVELS, settings, start=4)  # type: ignore[arg-type]
+        b = BandEstimate(LEVELS, settings, start=4)
         level = 4
         for k in range(6):
             if k:
