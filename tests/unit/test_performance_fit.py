@@ -173,11 +173,12 @@ def test_a_lab_game_harder_for_everyone_fitted_from_its_sessions() -> None:
                     known.append((mm.challenge, mm.balls, mm.caught, mm.placed))
                     return mm
 
-                def answered(level: int, row: Any, answer: Any, *a: Any, _p: Any = propose,
-                             _b: Any = box, _s: Any = session, **k: Any) -> Any:  # fmt: skip
+                def answered(period: int, level: int, row: Any, answer: Any, *a: Any,
+                             _p: Any = propose, _b: Any = box, _s: Any = session,
+                             **k: Any) -> Any:  # fmt: skip
                     mm = _b["m"]
                     _s.append(PeriodReading(level, mm.balls, mm.caught, mm.placed, answer, BINARY))
-                    return _p(level, row, answer, *a, **k)
+                    return _p(period, level, row, answer, *a, **k)
 
                 run.station.task = measured  # type: ignore[method-assign]
                 run._propose = answered  # type: ignore[method-assign]
