@@ -27,6 +27,7 @@ import sys
 import tempfile
 import time
 from collections import defaultdict
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -150,6 +151,7 @@ def main() -> int:
     ap.add_argument("--rl-model", default="", help="an agent from `mimics rl-train` for rl")
     ap.add_argument("--rl-task", default="", help="the rl agent's task (default: the service's)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--jobs", type=int, default=1, help="sessions run side by side")
     ap.add_argument("--out", default="")
     args = ap.parse_args()
     n = args.people or (2 if args.quick else 6)
@@ -167,20 +169,29 @@ def main() -> int:
     ]  # fmt: skip
     haptics = "with" if args.haptics else "without"
     print(f"live loop: {len(people)} people x {len(controllers)} controllers, clock "
-          f"x{args.scale:g}, {haptics} haptics", flush=True)  # fmt: skip
-    results: dict[str, list[dict[str, Any]]] = defaultdict(list)
+          f"x{args.scale:g}, {haptics} haptics, {args.jobs} at a time", flush=True)  # fmt: skip
     t0 = time.perf_counter()
-    for i, (model, pop, seed, start) in enumerate(people):
-        for c in controllers:
-            res = session(model, pop, seed, start, c, args)
-            res.update(model=model, population=pop, seed=seed, start=start, controller=c)
-            results[c].append(res)
-            late = [p["in_band"] for p in res.get("periods", []) if p["period"] >= FROM_PERIOD]
-            error = res.get("error", "")[-200:]
-            said = f"{np.mean(late):.2f} in band" if late else f"error {error}"
-            print(f"  {i + 1}/{len(people)} {c:<8} {model:<17} {pop:<16} from {start}: {said}"
-                  f" ({res['wall_s']:.0f} s, total {time.perf_counter() - t0:.0f} s)",
-                  flush=True)  # fmt: skip
+    jobs = [(i, person, c) for i, person in enumerate(people) for c in controllers]
+
+    def run(job: tuple[int, tuple[str, str, int, int], str]) -> dict[str, Any]:
+        i, (model, pop, seed, start), c = job
+        res = session(model, pop, seed, start, c, args)
+        res.update(model=model, population=pop, seed=seed, start=start, controller=c)
+        late = [p["in_band"] for p in res.get("periods", []) if p["period"] >= FROM_PERIOD]
+        error = res.get("error", "")[-200:]
+        said = f"{np.mean(late):.2f} in band" if late else f"error {error}"
+        print(f"  {i + 1}/{len(people)} {c:<8} {model:<17} {pop:<16} from {start}: {said}"
+              f" ({res['wall_s']:.0f} s, total {time.perf_counter() - t0:.0f} s)",
+              flush=True)  # fmt: skip
+        return res
+
+    # each session is its own `mimics up` (own router, ports and recording), so sessions
+    # can run side by side; a session at x6 takes about 0.4 of a core
+    with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
+        done = list(pool.map(run, jobs))
+    results: dict[str, list[dict[str, Any]]] = defaultdict(list)
+    for res in done:  # in the order of the people, whatever order the sessions ended in
+        results[res["controller"]].append(res)
     table: dict[str, Any] = {}
     print(f"\nshare of periods {FROM_PERIOD}-6 in band (worst decile), per start level")
     for c in controllers:
