@@ -250,6 +250,10 @@ def _decode(data: str | bytes, decoder: msgspec.json.Decoder[Any], side: str) ->
         raise ProtocolError("invalid", text) from None
     except msgspec.DecodeError as exc:
         raise ProtocolError("malformed", f"not a JSON object: {exc}") from None
+    except RecursionError:
+        # msgspec's decoder recurses per nesting level; a hostile `{"a":{"a":…` must get
+        # an error frame like any other bad frame, not close the connection
+        raise ProtocolError("malformed", "frame nested too deeply") from None
 
 
 def decode_game(data: str | bytes) -> GameFrame:

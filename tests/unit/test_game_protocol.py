@@ -8,6 +8,8 @@ import re
 from pathlib import Path
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from common import game_protocol as p
 
@@ -60,3 +62,42 @@ def test_protocol_md_schema_is_the_generated_one() -> None:
     )
     ask = p.json_schema()["$defs"]["AskPreference"]
     assert "options" in ask["properties"] and ask["required"] == ["type", "period"]
+
+
+@pytest.mark.parametrize(
+    "data",
+    [
+        '{"a":' * 5000,
+        "[" * 100_000,
+        '{"type":"hello","protocol":1,"game":"g","levels":' + "[" * 5000 + "]" * 5000 + "}",
+        b"\xff\xfe" + b"{" * 10,
+    ],
+    ids=["nested-objects", "nested-arrays", "nested-field", "not-utf8"],
+)
+def test_hostile_frames_are_protocol_errors(data: str | bytes) -> None:
+    with pytest.raises(p.ProtocolError) as caught:
+        p.decode_game(data)
+    assert caught.value.code in ("malformed", "invalid")
+
+
+@given(st.binary(max_size=512) | st.text(max_size=256))
+@settings(max_examples=300, deadline=None)
+def test_fuzz_garbage_frames_raise_only_protocol_errors(data: bytes | str) -> None:
+    try:
+        p.decode_game(data)
+    except p.ProtocolError as exc:
+        assert exc.code in ("malformed", "invalid", "unknown_type")
+
+
+_VALID = p.encode(p.BallPlaced(ball=3, t=1.5, success=True, error_m=0.01))
+
+
+@given(st.integers(0, len(_VALID) - 1), st.sampled_from('{}[]":,0a\\'), st.booleans())
+@settings(max_examples=300, deadline=None)
+def test_fuzz_mutated_frames_raise_only_protocol_errors(at: int, char: str, insert: bool) -> None:
+    data = _VALID[:at] + char + _VALID[at + (0 if insert else 1) :]
+    try:
+        frame = p.decode_game(data)
+    except p.ProtocolError:
+        return
+    assert isinstance(frame, p.GAME_FRAMES)
