@@ -42,6 +42,7 @@ from common import messages as m
 from common.config import StationConfig
 from common.service import Input, Output, Service
 from services.scenario_bridge.arbitration import Arbiter, ArbitrationSettings, Decision
+from services.scenario_bridge.outbox import Outbox
 from services.scenario_bridge.session import (
     AnswerRefused,
     AskAction,
@@ -87,6 +88,10 @@ class BridgeSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw
     # easier?"; sent as AskPreference.options only when "same" is left out, so a game that
     # predates the field sees the frame it knows
     answer_options: tuple[p.Preference, ...] = p.ANSWER_OPTIONS
+    # a game that does not read its socket is closed (1008) once this many frames wait to
+    # be sent, or one frame has waited send_timeout_s (wall seconds): see outbox.py
+    send_queue_frames: Annotated[int, msgspec.Meta(ge=1, le=100_000)] = 1000
+    send_timeout_s: Annotated[float, msgspec.Meta(gt=0, le=300)] = 10.0
 
     def __post_init__(self) -> None:
         p.check_answer_options(self.answer_options, "answer_options")
@@ -131,6 +136,8 @@ class ScenarioBridge(Service):
         self._end_reason = ""
         self._pending_active: str | None = None
         self._ending: EndSessionAction | None = None  # held until the last decision is made
+        self.outbox: Outbox | None = None
+        self.games_dropped = 0
         self.server: Server = await serve(self._connection, s.host, s.port)
         sock = next(iter(self.server.sockets))
         self.port = int(sock.getsockname()[1])
@@ -145,10 +152,17 @@ class ScenarioBridge(Service):
 
     async def _connection(self, ws: ServerConnection) -> None:
         if self.ws is not None:
-            await ws.send(p.encode(p.Error(code="state", message="a game is already connected")))
+            # this handler is the second game's own task: waiting here holds up nothing else
+            with contextlib.suppress(TimeoutError, ConnectionClosed):
+                async with asyncio.timeout(self.settings.send_timeout_s):
+                    busy = p.Error(code="state", message="a game is already connected")
+                    await ws.send(p.encode(busy))
             await ws.close()
             return
+        s: BridgeSettings = self.settings
         self.ws = ws
+        self.outbox = Outbox(ws, s.send_queue_frames, s.send_timeout_s, self._gave_up)
+        outbox = self.outbox
         log.info("scenario bridge: game connected from %s", ws.remote_address)
         try:
             async for data in ws:
@@ -158,7 +172,21 @@ class ScenarioBridge(Service):
         finally:
             if self.ws is ws:
                 self.ws = None
+                self.outbox = None
+            await outbox.aclose()
             log.info("scenario bridge: game disconnected (session %s goes on)", self.session_id)
+
+    def _gave_up(self, reason: str) -> None:
+        """The outbox closes a game that does not read; later frames wait for its resume."""
+        self.games_dropped += 1
+        log.warning(
+            "scenario bridge: game dropped, %s (it may reconnect with session %s)",
+            reason,
+            self.session_id,
+        )
+        self.bus.count_rejected("game/websocket", f"game dropped: {reason}")
+        self.ws = None
+        self.outbox = None
 
     async def _frame(self, data: str | bytes) -> None:
         self.frames_in += 1
@@ -239,7 +267,7 @@ class ScenarioBridge(Service):
 
     async def _hello(self, hello: p.Hello) -> None:
         if hello.protocol != p.PROTOCOL_VERSION:
-            await self._send(
+            self._send(
                 p.Error(
                     code="version",
                     message=(
@@ -248,7 +276,8 @@ class ScenarioBridge(Service):
                     ),
                 )
             )
-            if self.ws is not None:
+            if self.ws is not None and self.outbox is not None:
+                await self.outbox.flush(self.settings.send_timeout_s)  # the error before the close
                 await self.ws.close()
             return
         if self.session is not None and hello.session == self.session_id:
@@ -339,7 +368,7 @@ class ScenarioBridge(Service):
         self._ball_period.clear()
         self._in_play.clear()
         self._closing.clear()
-        await self._send(
+        self._send(
             p.Welcome(
                 protocol=p.PROTOCOL_VERSION, session=self.session_id, level=self.arbiter.level_
             )
@@ -397,13 +426,13 @@ class ScenarioBridge(Service):
         if self.frames_bad <= _MAX_LOGS:
             log.warning("scenario bridge: game frame refused (%s): %s", code, message)
         text = data.decode(errors="replace") if isinstance(data, bytes) else str(data)
-        await self._send(p.Error(code=code, message=message, frame=text[:200]))  # type: ignore[arg-type]
+        self._send(p.Error(code=code, message=message, frame=text[:200]))  # type: ignore[arg-type]
 
     async def _resume(self, hello: p.Hello) -> None:
         """Welcome back, then what the game needs to be where the session is."""
         assert self.session is not None
         session, now = self.session, self._now()
-        await self._send(
+        self._send(
             p.Welcome(
                 protocol=p.PROTOCOL_VERSION,
                 session=self.session_id,
@@ -412,18 +441,18 @@ class ScenarioBridge(Service):
             )
         )
         for frame in self._assist.values():
-            await self._send(frame)
+            self._send(frame)
         sp = self._running
         if sp is not None and session.phase_ in ("rest", "task"):
             left = max(0.0, session.remaining_s(now))  # the period, for the time it has left
-            await self._send(
+            self._send(
                 p.StartPeriod(period=sp.period, kind=sp.kind, duration_s=left, level=sp.level)
             )
         elif session.phase_ == "asking":
             # the question is open: asked again, with its options
-            await self._send(_ask(session.period_, session.ask_options))
+            self._send(_ask(session.period_, session.ask_options))
         elif self.done:
-            await self._send(p.EndSession(reason=self._end_reason))
+            self._send(p.EndSession(reason=self._end_reason))
         log.info(
             "scenario bridge: session %s resumed by %s (%s; %d frames were undelivered)",
             self.session_id,
@@ -432,14 +461,10 @@ class ScenarioBridge(Service):
             self.undelivered,
         )
 
-    async def _send(self, frame: Any) -> None:
-        ws = self.ws
-        if ws is not None:
-            try:
-                await ws.send(p.encode(frame))
-                return
-            except ConnectionClosed:
-                pass  # the game is going: as if it had gone
+    def _send(self, frame: Any) -> None:
+        """Queue ``frame`` for the game; never waits (outbox.py says why)."""
+        if self.outbox is not None and self.outbox.put(p.encode(frame)):
+            return
         self.undelivered += 1
         if self.undelivered <= _MAX_LOGS:
             log.info(
@@ -501,7 +526,7 @@ class ScenarioBridge(Service):
                 for ball in [b for b, q in self._ball_period.items() if q < action.period - 3]:
                     del self._ball_period[ball]
                     self._in_play.pop(ball, None)
-            await self._send(
+            self._send(
                 p.StartPeriod(
                     period=action.period,
                     kind=action.kind,
@@ -522,7 +547,7 @@ class ScenarioBridge(Service):
                 )
             )
         elif isinstance(action, EndPeriodAction):
-            await self._send(p.EndPeriod(period=action.period))
+            self._send(p.EndPeriod(period=action.period))
             self.events.put(
                 m.PeriodEnd(period=action.period, kind=action.kind, difficulty=action.level)
             )
@@ -535,12 +560,12 @@ class ScenarioBridge(Service):
                 self._apply(self.arbiter.period_ended(action.period, action.t_s))
             self._running = None
         elif isinstance(action, AskAction):
-            await self._send(_ask(action.period, action.options))
+            self._send(_ask(action.period, action.options))
         elif isinstance(action, EndSessionAction):
             for period in list(self._closing):
                 self._close(period)
             self._end_reason = action.reason
-            await self._send(p.EndSession(reason=action.reason))
+            self._send(p.EndSession(reason=action.reason))
             self.done = True
             log.info("scenario bridge: session %s ended (%s)", self.session_id, action.reason)
 
@@ -618,12 +643,8 @@ class ScenarioBridge(Service):
                 decision.source,
                 decision.reason,
             )
-        asyncio.get_running_loop().create_task(
-            self._send(
-                p.SetDifficulty(
-                    level=decision.level, source=decision.source, reason=decision.reason
-                )
-            )
+        self._send(
+            p.SetDifficulty(level=decision.level, source=decision.source, reason=decision.reason)
         )
 
     async def on_commands(self, cmd: m.DifficultyCommand) -> None:
@@ -640,7 +661,7 @@ class ScenarioBridge(Service):
     async def on_assistance(self, cmd: m.AssistanceCommand) -> None:
         frame = p.SetAssistance(mode=cmd.mode, enabled=cmd.enabled, params=dict(cmd.params))
         self._assist[cmd.mode] = frame
-        await self._send(frame)
+        self._send(frame)
 
     # -- control --------------------------------------------------------------------------
 
@@ -655,6 +676,8 @@ class ScenarioBridge(Service):
             "frames_in": str(self.frames_in),
             "frames_refused": str(self.frames_bad),
             "frames_undelivered": str(self.undelivered),
+            "frames_waiting": str(self.outbox.waiting if self.outbox is not None else 0),
+            "games_dropped": str(self.games_dropped),
             "hello_refused": str(self.hello_refused),
             "answers_refused": str(self.answers_refused),
         }
@@ -684,7 +707,9 @@ class ScenarioBridge(Service):
         if self._starting is not None:
             self._starting.cancel()
         if self.ws is not None and not self.done:
-            await self._send(p.EndSession(reason="bridge stopping"))
+            self._send(p.EndSession(reason="bridge stopping"))
+        if self.outbox is not None:
+            await self.outbox.flush(1.0)
         self.server.close()
         with contextlib.suppress(asyncio.TimeoutError):
             await asyncio.wait_for(self.server.wait_closed(), 1.0)

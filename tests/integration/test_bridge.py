@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
+import socket
 
 import msgspec
 import pytest
 from websockets.asyncio.client import connect
+from websockets.exceptions import ConnectionClosed
 
 from common import game_protocol as p
 from common import messages as m
@@ -315,6 +318,64 @@ async def test_a_question_without_same(bus: Bus, station: StationConfig) -> None
             assert (await _recv(ws, p.EndSession, timeout=10)).reason == "completed"
         got = await control()
         assert got["answers_refused"] == "1" and got["phase"] == "done"
+    finally:
+        stop.set()
+        assert await asyncio.wait_for(runner, 10) == 0
+
+
+async def test_a_game_that_floods_and_does_not_read_is_dropped_and_the_clock_goes_on(
+    bus: Bus, station: StationConfig
+) -> None:
+    """A game that sends bad frames and never reads the error frames they earn: the bridge
+    keeps reading it (it never waits on the socket), closes it with 1008 once
+    send_queue_frames wait, the session's periods go on meanwhile, and the game resumes."""
+    config = msgspec.structs.replace(station, service={"scenario_bridge": {
+        "port": 0, "wait_for": [], "rest_s": 0.5, "n_periods": 3, "period_s": 1.5,
+        "answer_timeout_s": 1.0, "deadline_s": 1.0, "seed": 3, "controller": "fixed",
+        "send_queue_frames": 50, "send_timeout_s": 30}})  # fmt: skip
+    k = config.keys()
+    events = bus.subscribe(k.game_events(), m.GameEvent)
+    watch = bus.watch_alive(k.health("scenario_bridge"))
+    stop = asyncio.Event()
+    runner = asyncio.create_task(
+        run_service(ScenarioBridge, config, stop=stop, install_signals=False)
+    )
+    try:
+        assert (await watch.next(15))[1] is True
+
+        async def control() -> dict[str, str]:
+            r = await bus.query(k.control("scenario_bridge"), m.ControlReply, timeout=3)
+            return r[0].message.settings
+
+        port = int((await control())["port"])
+        # a small receive window and a one-frame client queue: the bridge's writes back up
+        # after a few kB instead of the kernel's megabytes
+        sock = socket.create_connection(("127.0.0.1", port))
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 2048)
+        async with connect(f"ws://127.0.0.1:{port}", sock=sock, max_queue=1) as ws:
+            await ws.send(p.encode(p.Hello(game="flood", protocol=1, levels=(1, 7))))
+            session = (await _recv(ws, p.Welcome)).session
+            bad = "{not json " + "x" * 180  # each earns an error frame of some 400 B
+            with contextlib.suppress(ConnectionClosed):  # the bridge closes it at some point
+                async with asyncio.timeout(30):  # the old bridge stopped reading: this hung
+                    while (await control())["games_dropped"] == "0":
+                        for _ in range(200):
+                            await ws.send(bad)
+                async with asyncio.timeout(20):  # now read: the error frames, then the close
+                    while True:
+                        await ws.recv()
+            assert ws.close_code == 1008 and "not reading" in (ws.close_reason or "")
+        got = await control()
+        assert got["games_dropped"] == "1" and got["game"] == "none"
+        assert int(got["frames_refused"]) > 50  # it read on while its writes were backed up
+        # the clock went on without the game: the first task period ends on the bus
+        ended = await _event(events, m.PeriodEnd, timeout=10)
+        async with connect(f"ws://127.0.0.1:{port}") as again:
+            await again.send(p.encode(p.Hello(game="flood", protocol=1, levels=(1, 7),
+                                              session=session)))  # fmt: skip
+            assert (await _recv(again, p.Welcome)).resumed
+            later = await _event(events, m.PeriodEnd, timeout=10)
+            assert later.period > ended.period
     finally:
         stop.set()
         assert await asyncio.wait_for(runner, 10) == 0
