@@ -2,10 +2,14 @@
 
 Order matters for "record everything": the embedded router comes first, then the
 recorder and the monitor (and `up` waits for their health tokens), then the
-station's services. Stopping goes the other way: producers get SIGINT first, and
+station's services. Stopping goes the other way: producers get SIGTERM first, and
 the recorder and monitor last, so they see every message and finalise their files.
 A child that exits on its own with a non-zero code stops the whole station and
-makes `up` exit 1.
+makes `up` exit 1. SIGTERM, not SIGINT: a service handles both alike once running,
+and one still importing dies of SIGTERM quietly, where SIGINT raised
+KeyboardInterrupt tracebacks (or "Fatal Python error") mid-import.
+Ctrl-C before every service is running exits 130 (interrupted); once running, it is
+the way to stop and exits 0.
 """
 
 from __future__ import annotations
@@ -139,7 +143,7 @@ async def _stop(children: list[Child]) -> None:
     running = [c for c in children if c.proc is not None and c.proc.returncode is None]
     for c in running:
         with contextlib.suppress(ProcessLookupError):
-            c.proc.send_signal(signal.SIGINT)  # type: ignore[union-attr]
+            c.proc.send_signal(signal.SIGTERM)  # type: ignore[union-attr]
     if running:
         _, pending = await asyncio.wait([c.waiter for c in running], timeout=GRACE_S)  # type: ignore[misc]
         for c in running:
@@ -177,22 +181,30 @@ async def _up(config: StationConfig, args: argparse.Namespace, duration: float |
     everyone = observers + producers
     alive: set[str] = set()
     health: asyncio.Task[None] | None = None
+    interrupted = False
     try:
         watch = bus.watch_alive(config.keys().health_all())
         await _start_in_order(watch, observers, producers, config, alive, stop)
         started = [c for c in everyone if c.waiter is not None]
-        if not stop.is_set():
+        interrupted = stop.is_set()
+        failed = [c for c in started if c.proc is not None and c.proc.returncode is not None]
+        if not interrupted and not failed:  # a failed start is reported by _run_until
             names = ", ".join(c.name for c in started) or "nothing"
             say(f"running: {names}" + (f" for {duration:g} s" if duration else "; Ctrl-C stops"))
         health = asyncio.create_task(_report_health(watch, alive))
-        await _run_until(started, stop, config.station_clock().real_s(duration or 0.0) or None)
+        if not interrupted:
+            await _run_until(started, stop, config.station_clock().real_s(duration or 0.0) or None)
     finally:
         if health is not None:
             health.cancel()
         await _stop(producers)
         await _stop(observers)
         await bus.close()
-    return _summary(everyone, files)
+    code = _summary(everyone, files)
+    if interrupted:
+        say("interrupted during start-up")
+        return 130
+    return code
 
 
 async def _start_in_order(
@@ -232,11 +244,13 @@ def _summary(everyone: list[Child], files: dict[str, str]) -> int:
     """Say how every child ended and where the files are; the exit code of `up`."""
     code = 0
     for c in everyone:
-        # a child we stopped may end by its KeyboardInterrupt path (130) if the signal
-        # came before its handlers were installed: that is still a clean stop
-        clean = (0,) if c.exited_early else (0, 130, -signal.SIGINT)
+        # a child we stopped may die of the signal (or end by KeyboardInterrupt, 130) if
+        # it came before its handlers were installed: that is still a clean stop
+        clean = (0,) if c.exited_early else (0, 130, -signal.SIGINT, -signal.SIGTERM)
         if c.killed or (c.code is not None and c.code not in clean):
-            code = 1
+            code = code or 1
+        if c.exited_early and c.code == 2:  # a configuration error: its exit code, as alone
+            code = 2
     summary = {c.name: c.code for c in everyone}
     say(f"stopped; exit codes {json.dumps(summary)}")
     for what, path in files.items():

@@ -39,7 +39,7 @@ from websockets.exceptions import ConnectionClosed
 
 from common import game_protocol as p
 from common import messages as m
-from common.config import StationConfig
+from common.config import ConfigError, StationConfig
 from common.service import Input, Output, Service
 from services.scenario_bridge.arbitration import Arbiter, ArbitrationSettings, Decision
 from services.scenario_bridge.outbox import Outbox
@@ -138,7 +138,15 @@ class ScenarioBridge(Service):
         self._ending: EndSessionAction | None = None  # held until the last decision is made
         self.outbox: Outbox | None = None
         self.games_dropped = 0
-        self.server: Server = await serve(self._connection, s.host, s.port)
+        self.server: Server | None = None
+        try:
+            self.server = await serve(self._connection, s.host, s.port)
+        except OSError as exc:  # the port is taken, or the host is not this machine's
+            raise ConfigError(
+                f"service.scenario_bridge: cannot listen on {s.host}:{s.port} "
+                f"({exc.strerror or exc}); set service.scenario_bridge.port (0: any free "
+                "port) or .host, or stop what holds it"
+            ) from None
         sock = next(iter(self.server.sockets))
         self.port = int(sock.getsockname()[1])
         log.info(
@@ -710,6 +718,8 @@ class ScenarioBridge(Service):
             self._send(p.EndSession(reason="bridge stopping"))
         if self.outbox is not None:
             await self.outbox.flush(1.0)
+        if self.server is None:
+            return  # it never listened
         self.server.close()
         with contextlib.suppress(asyncio.TimeoutError):
             await asyncio.wait_for(self.server.wait_closed(), 1.0)

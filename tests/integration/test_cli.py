@@ -7,6 +7,7 @@ import json
 import os
 import re
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -333,3 +334,48 @@ def test_fit_performance_from_a_table_writes_a_curve_the_services_read(tmp_path)
                  timeout=120)  # fmt: skip
     assert six.returncode == 0, six.stderr
     assert json.loads(six.stdout)["free"] == "all"
+
+
+def test_up_says_in_one_line_why_a_service_cannot_start(prefix: str, endpoint: str) -> None:
+    """The bridge's port is taken: one line naming the setting, exit code 2 as the bridge's
+    own, no "running", and the services still importing are stopped without tracebacks."""
+    with socket.socket() as holder:
+        holder.bind(("127.0.0.1", 0))
+        holder.listen()
+        port = holder.getsockname()[1]
+        out = subprocess.run(
+            [sys.executable, "-m", "services.cli", "up", "--duration", "60", "--prefix", prefix,
+             "--set", f"up.router={json.dumps(endpoint)}", "--set", 'up.record=""',
+             "--set", 'up.monitor=""', "--set", f"service.scenario_bridge.port={port}",
+             "--set", 'up.services=["scenario_bridge", "acquisition", "state_estimator"]'],
+            capture_output=True, text=True, env=python_env(), timeout=60)  # fmt: skip
+    assert out.returncode == 2, out.stderr
+    lines = [x for x in out.stderr.splitlines() if "cannot listen" in x]
+    assert len(lines) == 1 and f"127.0.0.1:{port}" in lines[0], out.stderr
+    assert "service.scenario_bridge.port" in lines[0]
+    for noise in ("Traceback", "Fatal Python error", "up: running", "killing pid"):
+        assert noise not in out.stderr, out.stderr
+
+
+async def test_ctrl_c_during_start_up_exits_130_without_tracebacks(
+    prefix: str, endpoint: str
+) -> None:
+    proc = spawn("-m", "services.cli", "up", "--duration", "60", "--prefix", prefix,
+                 "--set", f"up.router={json.dumps(endpoint)}", "--set", 'up.record=""',
+                 "--set", 'up.monitor=""',
+                 "--set", 'up.services=["acquisition", "state_estimator", "haptics"]',
+                 stderr=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        assert proc.stderr is not None
+        first = await asyncio.to_thread(proc.stderr.readline)
+        assert "router listening" in first  # the services are being started now
+        proc.send_signal(signal.SIGINT)
+        code = await asyncio.to_thread(proc.wait, 30)
+        err = first + proc.stderr.read()
+        assert code == 130, err
+        assert "interrupted during start-up" in err and "up: running" not in err
+        assert "Traceback" not in err and "Fatal Python error" not in err, err
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
