@@ -13,6 +13,7 @@ field and what was expected; the CLI prints it and exits with code 2.
 
 from __future__ import annotations
 
+import difflib
 import math
 import re
 import tomllib
@@ -166,6 +167,20 @@ def _apply(data: dict[str, Any], parts: list[str], value: Any, text: str) -> Non
     node[parts[-1]] = value
 
 
+#: the services a ``[service.<name>]`` section may configure (services/cli.py's registry,
+#: which a test holds equal to this; common/ does not import services/)
+SERVICE_NAMES = (
+    "acquisition",
+    "haptics",
+    "state_estimator",
+    "rl_agent",
+    "scenario_bridge",
+    "sim_game",
+    "recorder",
+    "monitor",
+)
+
+
 def load(
     path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = ()
 ) -> StationConfig:
@@ -214,6 +229,20 @@ def _check(config: StationConfig) -> None:
             raise ConfigError(
                 f"{config.source}: zenoh: endpoint {endpoint!r} should look like tcp/HOST:PORT"
             )
+    cf = config.zenoh.config_file
+    if cf and not Path(cf).is_file():
+        raise ConfigError(
+            f"{config.source}: zenoh.config_file: {cf!r} "
+            + ("is not a file" if Path(cf).exists() else "does not exist")
+            + " (a zenoh json5 file, e.g. deploy/router-tls.json5)"
+        )
+    for name in config.service:
+        if name not in SERVICE_NAMES:
+            near = difflib.get_close_matches(name, SERVICE_NAMES, n=1)
+            hint = (
+                f"did you mean service.{near[0]}?" if near else "known: " + ", ".join(SERVICE_NAMES)
+            )
+            raise ConfigError(f"{config.source}: [service.{name}]: no such service; {hint}")
     if config.up.stats_interval_s <= 0:
         raise ConfigError(f"{config.source}: up.stats_interval_s: expected a positive number")
     scale = config.clock.scale

@@ -29,7 +29,7 @@ def test_defaults_need_no_file() -> None:
         False,
     )
     assert c.up.router == "tcp/127.0.0.1:7447"
-    assert c.section("demo", DemoSettings) == DemoSettings()
+    assert c.section("acquisition", DemoSettings) == DemoSettings()
 
 
 def test_file_and_overrides(tmp_path: Path) -> None:
@@ -37,12 +37,15 @@ def test_file_and_overrides(tmp_path: Path) -> None:
     f = tmp_path / "station.toml"
     f.write_text(
         'station = "bed3"\n[zenoh]\nmode = "client"\nconnect = ["tcp/10.0.0.2:7447"]\n'
-        "[service.demo]\nrate = 512.0\n"
+        "[service.acquisition]\nrate = 512.0\n"
     )
-    c = load(f, ["service.demo.channels=['ECG','EDA']", "zenoh.multicast=true", "prefix=lab"])
+    c = load(
+        f, ["service.acquisition.channels=['ECG','EDA']", "zenoh.multicast=true", "prefix=lab"]
+    )
     assert c.station == "bed3" and c.prefix == "lab"
     assert c.zenoh.connect == ("tcp/10.0.0.2:7447",) and c.zenoh.multicast is True
-    assert c.section("demo", DemoSettings) == DemoSettings(rate=512.0, channels=("ECG", "EDA"))
+    expected = DemoSettings(rate=512.0, channels=("ECG", "EDA"))
+    assert c.section("acquisition", DemoSettings) == expected
     assert c.keys().raw("physio") == "lab/bed3/raw/physio"
 
 
@@ -72,10 +75,11 @@ def test_bad_file_gives_one_clear_line(tmp_path: Path, text: str, expected: str)
 def test_bad_service_section_names_the_field(tmp_path: Path) -> None:
     """A service's own section is checked against its Settings with the same phrasing."""
     f = tmp_path / "s.toml"
-    f.write_text("[service.demo]\nrate = 'fast'\n")
+    f.write_text("[service.acquisition]\nrate = 'fast'\n")
     c = load(f)
-    with pytest.raises(ConfigError, match=r"s.toml: service.demo.rate: expected float, got str"):
-        c.section("demo", DemoSettings)
+    why = r"s.toml: service.acquisition.rate: expected float, got str"
+    with pytest.raises(ConfigError, match=why):
+        c.section("acquisition", DemoSettings)
 
 
 def test_missing_file_and_bad_override() -> None:
@@ -126,3 +130,28 @@ def test_key_table_matches_design_table() -> None:
         assert p in patterns
 
 
+
+
+def test_a_misspelled_service_section_is_refused_with_the_name_it_meant(tmp_path: Path) -> None:
+    f = tmp_path / "s.toml"
+    f.write_text("[service.scenario_brige]\nport = 9000\n")
+    with pytest.raises(ConfigError, match=r"s.toml: \[service.scenario_brige\]: no such service; "
+                       r"did you mean service.scenario_bridge\?"):  # fmt: skip
+        load(f)
+    with pytest.raises(ConfigError, match=r"\[service.zzz\]: no such service; known: acquisition"):
+        load(None, ["service.zzz.x=1"])
+
+
+def test_the_section_names_are_the_cli_registry() -> None:
+    from common.config import SERVICE_NAMES
+    from services.cli import SERVICES
+
+    assert sorted(SERVICE_NAMES) == sorted(SERVICES)
+
+
+def test_a_missing_zenoh_config_file_is_named(tmp_path: Path) -> None:
+    missing = tmp_path / "nope.json5"
+    with pytest.raises(ConfigError, match=rf"zenoh.config_file: '{missing}' does not exist"):
+        load(None, [f'zenoh.config_file="{missing}"'])
+    with pytest.raises(ConfigError, match="is not a file"):
+        load(None, [f'zenoh.config_file="{tmp_path}"'])
