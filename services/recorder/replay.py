@@ -35,7 +35,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 
-from common.bus import Bus, Congestion, Publisher
+from common.bus import Bus, BusUnavailable, Congestion, Publisher
 from common.config import StationConfig
 from common.keys import lookup
 from common.recording import ReadReport, iter_records, summary
@@ -310,6 +310,12 @@ def main(
         return asyncio.run(run())
     except FileNotFoundError:
         print(f"mimics replay: {path}: no such file", file=sys.stderr)
+        return 1
+    except BusUnavailable as exc:
+        print(
+            f"mimics replay: {exc}; is `mimics up` or a router running? (or give --connect)",
+            file=sys.stderr,
+        )
         return 1
     except ValueError as exc:
         print(f"mimics replay: {exc}", file=sys.stderr)

@@ -8,6 +8,7 @@ import logging
 import os
 import signal
 import subprocess
+import sys
 import time
 from collections import defaultdict
 from pathlib import Path
@@ -26,7 +27,7 @@ from common.service import run_service
 from services.recorder.mcap_writer import McapRecorder
 from services.recorder.replay import replay
 from services.recorder.service import Recorder
-from tests.support import spawn
+from tests.support import free_port, python_env, spawn
 
 Sent = dict[str, list[tuple[int, bytes]]]  # key -> [(publish wall time ns, payload)]
 
@@ -332,3 +333,17 @@ async def test_a_write_failure_stops_the_recorder_with_exit_code_1(
     assert code == 1
     loud = [r for r in caplog.records if r.levelno == logging.CRITICAL]
     assert loud and "CANNOT WRITE" in loud[0].getMessage()
+
+
+def test_replay_with_no_router_says_so_in_one_line(tmp_path: Path, prefix: str) -> None:
+    path = tmp_path / "tiny.mcap"
+    with McapRecorder(path) as rec:
+        rec.write(f"{prefix}/s1/game/events", m.encode(m.Miss(seq=0, t_ns=1, ball=0, period=0)), 1)
+    nobody = f"tcp/127.0.0.1:{free_port()}"
+    out = subprocess.run(
+        [sys.executable, "-m", "services.cli", "replay", str(path), "--connect", nobody],
+        capture_output=True, text=True, env=python_env(), timeout=60)  # fmt: skip
+    assert out.returncode == 1, out.stderr
+    assert "Traceback" not in out.stderr, out.stderr
+    assert out.stderr.strip().count("\n") == 0 and nobody in out.stderr
+    assert "is `mimics up` or a router running?" in out.stderr
