@@ -26,13 +26,17 @@ from common.features import to_feature_vector
 from common.service import Input, Output, Service
 from services.acquisition.devices.base import AmplifierDevice
 from services.acquisition.devices.csvfile import CsvFileDevice
-from services.acquisition.devices.lsl import LslInletDevice
+from services.acquisition.devices.lsl import LslInletDevice, LslStreamNotFound
 from services.acquisition.devices.simulated import SimulatedAmplifier
 from services.acquisition.features import PhysioFeatureExtractor
 
 log = logging.getLogger("mimics.acquisition")
 
 ROLES = ("ECG", "EDA", "RSP", "TEMP")
+_LSL_HINT = (
+    "is the amplifier's LSL outlet running and reachable from this host? Check "
+    "service.acquisition.lsl_name / lsl_type, or wait longer with lsl_timeout_s"
+)
 
 
 class AcquisitionSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
@@ -49,6 +53,7 @@ class AcquisitionSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=Tru
     lsl_name: str = ""  # source = "lsl": the stream's name, or
     lsl_type: str = ""  # its type (e.g. "EEG", "Biosig")
     lsl_channels: dict[str, int] = {}  # role -> channel index in the LSL stream
+    lsl_timeout_s: Annotated[float, msgspec.Meta(gt=0, le=600)] = 5.0  # wall s to find it
     replay_path: str = ""  # source = "replay": an MCAP recording with raw/<device>
     replay_channels: tuple[str, ...] = ()  # names of the recorded columns (default ch0..)
     loop: bool = True
@@ -67,6 +72,15 @@ class AcquisitionSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=Tru
         unknown = [c for c in self.channels if c not in ROLES]
         if unknown:
             raise ValueError(f"channels {unknown} are not among {ROLES}")
+        for field, roles in (
+            ("lsl_channels", self.lsl_channels),
+            ("csv_columns", self.csv_columns),
+        ):
+            unknown = [r for r in roles if r not in ROLES]
+            if unknown:  # such a channel would be read and never reach a feature
+                near = [r.upper() for r in unknown if r.upper() in ROLES]
+                hint = f" (did you mean {', '.join(near)}?)" if near else ""
+                raise ValueError(f"{field}: roles {unknown} are not among {ROLES}{hint}")
 
 
 class Acquisition(Service):
@@ -88,7 +102,10 @@ class Acquisition(Service):
     async def start(self) -> None:
         s: AcquisitionSettings = self.settings
         self.device: AmplifierDevice = self._make_device(s)
-        info = self.device.info
+        try:
+            info = self.device.info  # an LSL stream is looked for here
+        except LslStreamNotFound as exc:
+            raise ConfigError(f"service.acquisition: {exc}; {_LSL_HINT}") from None
         self.stream_info = to_stream_info(info)
         roles = {c: i for i, c in enumerate(info.channels) if c in ROLES}
         self.extractor = (
@@ -106,7 +123,10 @@ class Acquisition(Service):
         self.device_trouble: dict[str, int] = {}
         self.last_t0_ns: int | None = None
         self.last_first_sample = 0
-        self.device.start()
+        try:
+            self.device.start()
+        except LslStreamNotFound as exc:
+            raise ConfigError(f"service.acquisition: {exc}; {_LSL_HINT}") from None
         log.info(
             "acquisition: %s %s at %g Hz, channels %s",
             info.source,
@@ -151,6 +171,7 @@ class Acquisition(Service):
                 type=s.lsl_type or None,
                 channels=s.lsl_channels or None,
                 chunk_s=s.chunk_s,
+                timeout_s=s.lsl_timeout_s,
             )
         except (ValueError, LookupError, OSError) as exc:
             raise ConfigError(f"service.acquisition: {exc}") from None

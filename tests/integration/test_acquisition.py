@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 import asyncio
+import json
+import logging
 import time
+import uuid
 
 import msgspec
+import pytest
 
 from common import messages as m
 from common.bus import Bus
@@ -138,3 +142,39 @@ async def test_bad_device_chunks_are_counted_and_the_service_carries_on(
     finally:
         stop.set()
         assert await asyncio.wait_for(runner, 10) == 0
+
+
+async def test_an_lsl_stream_that_is_not_there_is_one_line_and_exit_2(
+    bus: Bus, station: StationConfig, caplog: pytest.LogCaptureFixture
+) -> None:
+    name = f"no-such-amp-{uuid.uuid4().hex[:8]}"
+    config = msgspec.structs.replace(station, service={"acquisition": {
+        "source": "lsl", "lsl_name": name, "lsl_timeout_s": 0.5}})  # fmt: skip
+    code = await asyncio.wait_for(
+        run_service(Acquisition, config, install_signals=False), 20
+    )
+    assert code == 2
+    errors = [r for r in caplog.records if r.levelno >= logging.ERROR]
+    assert len(errors) == 1 and errors[0].exc_info is None, [r.getMessage() for r in errors]
+    line = errors[0].getMessage()
+    assert f"name='{name}'" in line and "within 0.5 s" in line and "lsl_timeout_s" in line
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "why"),
+    [
+        ("lsl_channels", {"ecg": 0}, r"lsl_channels: roles \['ecg'\] .*did you mean ECG\?"),
+        ("csv_columns", {"EMG": "emg"}, r"csv_columns: roles \['EMG'\] are not among"),
+    ],
+)
+def test_a_channel_role_no_feature_reads_is_refused(field: str, value: object, why: str) -> None:
+    from common.config import ConfigError, load
+    from services.acquisition.service import AcquisitionSettings
+
+    extra = {"lsl_channels": ['lsl_type="EEG"', 'source="lsl"'],
+             "csv_columns": ['csv_path="x.csv"', 'source="csv"']}[field]  # fmt: skip
+    sets = [f"service.acquisition.{x}" for x in extra]
+    inline = "{" + ", ".join(f"{k} = {json.dumps(v)}" for k, v in value.items()) + "}"  # type: ignore[attr-defined]
+    config = load(None, [*sets, f"service.acquisition.{field}={inline}"])
+    with pytest.raises(ConfigError, match=why):
+        config.section("acquisition", AcquisitionSettings)
