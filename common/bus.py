@@ -56,6 +56,11 @@ _PUT = zenoh.SampleKind.PUT
 # ---------------------------------------------------------------------------
 
 
+#: a seq this far past the last one is not loss (at 1000 msg/s it would be 17 minutes of
+#: messages lost in one gap, which a link drop does not do: zenoh reconnects in seconds)
+MAX_SEQ_JUMP = 1_000_000
+
+
 @dataclass(slots=True)
 class KeyCounter:
     """Live figures for one key in one direction (see :class:`common.messages.KeyStats`)."""
@@ -68,13 +73,17 @@ class KeyCounter:
     dropped: int = 0
     last_seq: int = -1
     last_mono_ns: int = 0
+    jumps: int = 0
     # seq per publisher: several publishers may share a key (e.g. command/difficulty)
     _seq_by_source: dict[bytes, int] = field(default_factory=dict)
 
     def count_seq(self, source: bytes, seq: int) -> None:
         last = self._seq_by_source.get(source)
         if last is not None and seq > last + 1:
-            self.gaps += seq - last - 1
+            if seq - last - 1 <= MAX_SEQ_JUMP:
+                self.gaps += seq - last - 1
+            else:  # one header with seq 2**63 - 1 made `status` show 9e18 gaps
+                self.jumps += 1
         # seq <= last: the publisher restarted (or replays); start counting afresh
         self._seq_by_source[source] = seq
         self.last_seq = seq
@@ -90,6 +99,7 @@ class KeyCounter:
             dropped=self.dropped,
             staleness_s=stale,
             last_seq=self.last_seq,
+            jumps=self.jumps,
         )
 
 

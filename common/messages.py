@@ -514,6 +514,9 @@ class KeyStats(msgspec.Struct, array_like=True, kw_only=True, gc=False):
     dropped: int = 0  # dropped by this service's own bounded buffer
     staleness_s: float = math.nan  # since the last message, NaN if none yet
     last_seq: int = -1
+    # seq jumps too large to be loss (> MAX_SEQ_JUMP: a corrupt or hostile header), not
+    # counted as gaps; counting starts afresh from the new seq
+    jumps: int = 0
 
 
 class ServiceStats(Message, kw_only=True):

@@ -352,6 +352,7 @@ def cmd_status(args: argparse.Namespace) -> int:
             print(
                 f"    {k.direction:<3} {rel:<32} {k.messages:>9} msgs  rej {k.rejected:<5}"
                 f" gaps {k.gaps:<5} drop {k.dropped:<5} stale {stale}"
+                + (f"  seq jumps {k.jumps}" if k.jumps else "")
             )
     return 0
 

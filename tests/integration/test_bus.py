@@ -71,14 +71,17 @@ async def test_seq_gaps_are_counted_per_publisher(
     a = bus.publisher(key, m.DifficultyCommand, congestion="block")
     b = bus.publisher(key, m.DifficultyCommand, congestion="block")
     assert await a.wait_matched(5)
-    for seq in (0, 1, 2, 5, 6, 9):  # 3, 4, 7, 8 lost
+    # 3, 4, 7, 8 lost; then a header with the largest seq (corrupt or hostile) is a jump,
+    # not 9e18 gaps, and counting goes on from it
+    top = 2**63 - 1
+    for seq in (0, 1, 2, 5, 6, 9, top - 3, top - 1):
         a.put_bytes(m.encode(m.DifficultyCommand(seq=seq, source="rl", level=1)))
     for _ in range(3):
         b.put(m.DifficultyCommand(source="manual", level=2))
-    got = [await sub.next(5) for _ in range(9)]
-    assert len(got) == 9
+    got = [await sub.next(5) for _ in range(11)]
+    assert len(got) == 11
     s = stat(bus2, key)
-    assert s.gaps == 4
+    assert (s.gaps, s.jumps) == (4 + 1, 1)
 
 
 async def test_fifo_keeps_everything_latest_keeps_the_newest(

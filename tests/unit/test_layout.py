@@ -26,6 +26,7 @@ SHELLS = {
     "services.cli",
     "services.up",
     "services.recorder.replay",
+    "services.scenario_bridge.outbox",  # the bridge's socket writer
 }
 COMPOSITION = ("services.cli", "services.offline")
 FORBIDDEN_IN_CORES = {"zenoh", "asyncio", "websockets"}
