@@ -138,6 +138,7 @@ class ScenarioBridge(Service):
         self._ending: EndSessionAction | None = None  # held until the last decision is made
         self.outbox: Outbox | None = None
         self.games_dropped = 0
+        self.forged = 0  # "protocol" commands from the bus, refused
         self.server: Server | None = None
         try:
             self.server = await serve(self._connection, s.host, s.port)
@@ -656,6 +657,21 @@ class ScenarioBridge(Service):
         )
 
     async def on_commands(self, cmd: m.DifficultyCommand) -> None:
+        if cmd.source == "protocol":
+            # the protocol controller lives in this bridge; a "protocol" command on the bus
+            # is someone else's, dressed up as the bridge's own decision
+            self.forged += 1
+            self.bus.count_rejected(self.keys.command_difficulty(), "source protocol from the bus")
+            if self.forged <= _MAX_LOGS:
+                log.warning(
+                    "scenario bridge: refused a difficulty command with source 'protocol' "
+                    "from the bus (level %d, period %d, reason %r): the protocol's decisions "
+                    "are this bridge's own",
+                    cmd.level,
+                    cmd.period,
+                    cmd.reason[:80],
+                )
+            return
         if self.arbiter is None:
             self.bus.count_rejected(self.keys.command_difficulty(), "no session yet")
             return
@@ -686,6 +702,7 @@ class ScenarioBridge(Service):
             "frames_undelivered": str(self.undelivered),
             "frames_waiting": str(self.outbox.waiting if self.outbox is not None else 0),
             "games_dropped": str(self.games_dropped),
+            "forged_refused": str(self.forged),
             "hello_refused": str(self.hello_refused),
             "answers_refused": str(self.answers_refused),
         }

@@ -379,3 +379,44 @@ async def test_a_game_that_floods_and_does_not_read_is_dropped_and_the_clock_goe
     finally:
         stop.set()
         assert await asyncio.wait_for(runner, 10) == 0
+
+
+async def test_a_protocol_command_from_the_bus_is_refused(bus: Bus, station: StationConfig) -> None:
+    """The protocol controller is the bridge's own: a DifficultyCommand with source
+    "protocol" on the bus (sent after a period's end, before the answer) moves nothing."""
+    config = msgspec.structs.replace(station, service={"scenario_bridge": {
+        "port": 0, "wait_for": [], "rest_s": 0.3, "n_periods": 1, "period_s": 1.0,
+        "answer_timeout_s": 5.0, "deadline_s": 8.0, "seed": 7, "start_level": 4}})  # fmt: skip
+    k = config.keys()
+    events = bus.subscribe(k.game_events(), m.GameEvent)
+    watch = bus.watch_alive(k.health("scenario_bridge"))
+    stop = asyncio.Event()
+    runner = asyncio.create_task(
+        run_service(ScenarioBridge, config, stop=stop, install_signals=False)
+    )
+    try:
+        assert (await watch.next(15))[1] is True
+
+        async def control() -> dict[str, str]:
+            r = await bus.query(k.control("scenario_bridge"), m.ControlReply, timeout=3)
+            return r[0].message.settings
+
+        forger = bus.publisher(k.command_difficulty(), m.DifficultyCommand, congestion="block")
+        async with connect(f"ws://127.0.0.1:{(await control())['port']}") as ws:
+            await ws.send(p.encode(p.Hello(game="test", protocol=1, levels=(1, 7))))
+            await _recv(ws, p.Welcome)
+            assert await forger.wait_matched(5)
+            ask = await _recv(ws, p.AskPreference)
+            forger.put(m.DifficultyCommand(source="protocol", level=2, period=ask.period,
+                                           reason="protocol: easier"))  # fmt: skip
+            async with asyncio.timeout(5):
+                while (await control())["forged_refused"] == "0":
+                    await asyncio.sleep(0.05)
+            await ws.send(p.encode(p.Answer(period=ask.period, answer="harder")))
+            applied = await _event(events, m.DifficultyApplied)
+        assert applied.source == "protocol" and applied.previous == 4
+        assert applied.level in (5, 6), applied  # the answer's move, not the forged level 2
+        assert (await control())["forged_refused"] == "1"
+    finally:
+        stop.set()
+        assert await asyncio.wait_for(runner, 10) == 0
