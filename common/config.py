@@ -76,6 +76,11 @@ class UpSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_onl
     record: str = "recordings/{station}-{time}.mcap"
     monitor: str = "recordings/{station}-{time}.rrd"
     stats_interval_s: float = 10.0
+    # a lab: a directory from `mimics lab init` (DIR/<station>); each process joins as its
+    # own identity (<service>.json5, up.json5 for `up` itself), so the router's access
+    # control gives each only its own rights
+    identities: str = ""
+    router_config: str = ""  # the embedded router's zenoh json5 (TLS, ACL): listens as it says
 
 
 class ClockSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
@@ -229,6 +234,7 @@ def _check(config: StationConfig) -> None:
             raise ConfigError(
                 f"{config.source}: zenoh: endpoint {endpoint!r} should look like tcp/HOST:PORT"
             )
+    _check_identities(config)
     cf = config.zenoh.config_file
     if cf and not Path(cf).is_file():
         raise ConfigError(
@@ -252,10 +258,41 @@ def _check(config: StationConfig) -> None:
         )
 
 
+def _check_identities(config: StationConfig) -> None:
+    up = config.up
+    if up.router_config and not Path(up.router_config).is_file():
+        raise ConfigError(f"{config.source}: up.router_config: {up.router_config!r} does not exist")
+    if not up.identities:
+        return
+    where = Path(up.identities)
+    if not where.is_dir():
+        raise ConfigError(
+            f"{config.source}: up.identities: {up.identities!r} is not a directory "
+            "(one station's folder from `mimics lab init`, e.g. lab/bed1)"
+        )
+    needed = ["up", *up.services]
+    needed += ["recorder"] if up.record else []
+    needed += ["monitor"] if up.monitor else []
+    missing = [n for n in needed if not (where / f"{n}.json5").is_file()]
+    if missing:
+        raise ConfigError(
+            f"{config.source}: up.identities: {up.identities!r} has no identity for "
+            f"{', '.join(missing)} ({', '.join(f'{n}.json5' for n in missing)})"
+        )
+
+
+def identity_file(config: StationConfig, process: str) -> str:
+    """The zenoh config of ``process`` (a service, or "up") in ``up.identities``, or ""."""
+    return str(Path(config.up.identities) / f"{process}.json5") if config.up.identities else ""
+
+
 def joined(config: StationConfig) -> StationConfig:
     """The config a process opens its session with: without ``connect`` or ``listen``,
-    a client or peer joins the station's router at ``up.router``."""
+    a client or peer joins the station's router at ``up.router``; with a ``config_file``,
+    where the file says (``connect`` still overrides it)."""
     z = config.zenoh
+    if z.config_file:  # the file says where to connect (a lab identity: the TLS router)
+        return config
     if z.mode != "router" and not z.connect and not z.listen and config.up.router:
         return with_zenoh(config, connect=(config.up.router,))
     return config

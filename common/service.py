@@ -144,6 +144,10 @@ class Service:
     Settings: ClassVar[type[msgspec.Struct]] = NoSettings
     inputs: ClassVar[dict[str, Input]] = {}
     outputs: ClassVar[dict[str, Output]] = {}
+    # queryables and queries beyond every service's control/<name> and stats/<name>, as
+    # relative key expressions: what `mimics lab init` grants the service's identity
+    serves: ClassVar[tuple[str, ...]] = ()
+    asks: ClassVar[tuple[str, ...]] = ()
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)

@@ -13,6 +13,7 @@ import contextlib
 import importlib
 import json
 import math
+import re
 import signal
 import sys
 import time
@@ -276,8 +277,14 @@ def cmd_schema(args: argparse.Namespace) -> int:
 def cmd_router(args: argparse.Namespace) -> int:
     from common.bus import Bus, BusUnavailable
 
+    if args.zenoh_config:
+        args.overrides.append(f"zenoh.config_file={json.dumps(args.zenoh_config)}")
     config = config_from_args(args)
-    listen = tuple(args.listen) or config.zenoh.listen or (config.up.router or DEFAULT_ROUTER,)
+    if config.zenoh.config_file and not args.listen:
+        # the file's own endpoints (a TLS-only router must not get a tcp listener)
+        listen: tuple[str, ...] = config.zenoh.listen
+    else:
+        listen = tuple(args.listen) or config.zenoh.listen or (config.up.router or DEFAULT_ROUTER,)
     config = with_zenoh(config, mode="router", listen=listen)
 
     async def serve() -> int:
@@ -290,7 +297,8 @@ def cmd_router(args: argparse.Namespace) -> int:
         except BusUnavailable as exc:  # port in use, bad endpoint
             print(f"mimics router: {exc}", file=sys.stderr)
             return 1
-        print(f"mimics router {bus.zid} listening on {', '.join(listen)}", file=sys.stderr)
+        where = ", ".join(listen) or f"the endpoints of {config.zenoh.config_file}"
+        print(f"mimics router {bus.zid} listening on {where}", file=sys.stderr)
         try:
             await stop.wait()
         finally:
@@ -421,8 +429,92 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParse
 
 
 def add_router_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """``router`` takes the common flags only."""
+    """Add the ``router`` options to ``parser``."""
+    parser.add_argument(
+        "--zenoh-config", metavar="FILE.json5",
+        help="the router's zenoh config (e.g. DIR/router/router.json5 from `mimics lab init`: "
+        "TLS, client certificates, access control); its listen endpoints are used unless "
+        "--listen is given",
+    )  # fmt: skip
     return parser
+
+
+def lab_roles() -> dict[str, Any]:
+    """Each identity's rights at a station: the services' from their declared ports."""
+    from common.lab import Rights
+
+    def expr(key: str) -> str:
+        return "**" if key == "{keys}" else re.sub(r"\{[^}]*\}", "*", key)
+
+    roles: dict[str, Rights] = {}
+    for name in SERVICES:
+        cls = service_class(name)
+        roles[name] = Rights(
+            puts=tuple(sorted({expr(o.key) for o in cls.outputs.values()})),
+            reads=tuple(sorted({expr(i.key) for i in cls.inputs.values()})),
+            serves=(f"control/{name}", f"stats/{name}", *cls.serves),
+            asks=cls.asks,
+            token=name,
+        )
+    roles["operator"] = Rights(
+        puts=("command/difficulty", "command/assistance"),
+        reads=("**",),
+        asks=("control/*", "stats/*", "info/*"),
+    )
+    roles["up"] = Rights()  # `mimics up`: it watches the health tokens, nothing more
+    return roles
+
+
+def add_lab_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add the ``lab`` options to ``parser``."""
+    sub = parser.add_subparsers(dest="lab_command", required=True, metavar="ACTION")
+    init = sub.add_parser(
+        "init", help="a CA, a certificate per process and the router's access control",
+        description=(
+            "Write a lab's identities: a private CA, the router's config (TLS only, "
+            "client certificates, default-deny access control per identity) and one "
+            "client config per process of each station (DIR/<station>/<service>.json5, "
+            "operator.json5, up.json5) plus DIR/admin (reads every station)."
+        ),
+    )  # fmt: skip
+    init.add_argument("dir", metavar="DIR", help="a new directory for the lab's files")
+    init.add_argument("--stations", required=True, help="comma-separated: bed1,bed2")
+    init.add_argument("--router-host", required=True, action="append", metavar="HOST",
+                      help="the router's name or address (repeat for more; clients use "
+                      "the first)")  # fmt: skip
+    init.add_argument("--port", type=int, default=7447)
+    init.add_argument("--listen", default=None, metavar="ENDPOINT",
+                      help="the router's listen endpoint (default tls/0.0.0.0:PORT)")
+    init.add_argument("--install-dir", default=None, metavar="PATH",
+                      help="where DIR will be on the lab's machines (default: DIR)")
+    init.add_argument("--days", type=int, default=825, help="certificate lifetime")
+    return parser
+
+
+def cmd_lab(args: argparse.Namespace) -> int:
+    from common.lab import init_lab
+
+    config = config_from_args(args)
+    stations = [x.strip() for x in args.stations.split(",") if x.strip()]
+    try:
+        summary = init_lab(
+            args.dir, stations, lab_roles(), router_hosts=args.router_host, port=args.port,
+            prefix=config.prefix, install_dir=args.install_dir, days=args.days,
+            listen=args.listen,
+        )  # fmt: skip
+    except (ValueError, RuntimeError) as exc:
+        print(f"mimics lab init: {exc}", file=sys.stderr)
+        return 2
+    d = summary["dir"]
+    print(f"mimics lab init: wrote {d} ({summary['rules']} access rules)", file=sys.stderr)
+    print(f"  router:   mimics router --zenoh-config {d}/router/router.json5", file=sys.stderr)
+    for station in stations:
+        print(f"  {station}:     mimics up --config STATION.toml "
+              f'--set up.identities="{d}/{station}"', file=sys.stderr)  # fmt: skip
+    print(f'  anywhere: mimics status --all --set zenoh.config_file="{d}/admin/admin.json5"',
+          file=sys.stderr)  # fmt: skip
+    print(f"  keep {d}/private (the CA's key) off the lab network", file=sys.stderr)
+    return 0
 
 
 def add_status_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -485,6 +577,8 @@ COMMANDS: tuple[Command, ...] = (
             "pre-train the RL agent on a population of virtual subjects"),
     Command("haptics-stats", haptics_args.add_haptics_stats_arguments, cmd_haptics_stats,
             "haptic parameters of recorded sessions by group"),
+    Command("lab", add_lab_arguments, cmd_lab,
+            "a lab's identities: certificates and the router's access control"),
     Command("schema", add_schema_arguments, cmd_schema,
             "print the JSON Schema of every message (or of some)"),
 )  # fmt: skip

@@ -25,8 +25,10 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import msgspec
+
 from common.bus import AliveWatch, Bus, BusUnavailable
-from common.config import StationConfig, ZenohSettings
+from common.config import StationConfig, ZenohSettings, identity_file
 from common.service import PARENT_ENV
 
 GRACE_S = 5.0
@@ -71,18 +73,35 @@ def plan(
     config: StationConfig, args: argparse.Namespace
 ) -> tuple[list[Child], list[Child], dict[str, str]]:
     """(observers, producers, files): the recorder/monitor and the station's services."""
-    connect = config.zenoh.connect or ((config.up.router,) if config.up.router else ())
+    if config.up.identities:  # each joins as its identity says, unless zenoh.connect is set
+        connect = config.zenoh.connect
+    else:
+        connect = config.zenoh.connect or ((config.up.router,) if config.up.router else ())
     flags = _forwarded_flags(args, connect)
     base = [sys.executable, "-m", "services.cli"]
+
+    def own(name: str) -> list[str]:
+        path = identity_file(config, name)
+        if not path:
+            return flags
+        out = [*flags, "--set", f"zenoh.config_file={json.dumps(path)}"]
+        if name == "recorder" and "keys" not in config.service.get("recorder", {}):
+            # an identity reads its own station only: a subscription on {prefix}/** (the
+            # recorder's default) would be refused by the router and record nothing
+            out += ["--set", 'service.recorder.keys="{prefix}/{station}/**"']
+        return out
+
     observers: list[Child] = []
     files: dict[str, str] = {}
     if config.up.record:
         files["recording"] = expand(config.up.record, config.station)
-        observers.append(Child("recorder", [*base, "record", files["recording"], *flags]))
+        observers.append(Child("recorder", [*base, "record", files["recording"], *own("recorder")]))
     if config.up.monitor:
         files["monitor"] = expand(config.up.monitor, config.station)
-        observers.append(Child("monitor", [*base, "monitor", "--save", files["monitor"], *flags]))
-    producers = [Child(n, [*base, "run", n, *flags]) for n in config.up.services]
+        observers.append(
+            Child("monitor", [*base, "monitor", "--save", files["monitor"], *own("monitor")])
+        )
+    producers = [Child(n, [*base, "run", n, *own(n)]) for n in config.up.services]
     for path in files.values():
         Path(path).parent.mkdir(parents=True, exist_ok=True)
     return observers, producers, files
@@ -164,7 +183,14 @@ async def _up(config: StationConfig, args: argparse.Namespace, duration: float |
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
     embed = bool(config.up.router) and not config.zenoh.connect
-    settings = ZenohSettings(mode="router", listen=(config.up.router,)) if embed else config.zenoh
+    if embed and config.up.router_config:  # a lab's router: TLS and access control
+        settings = ZenohSettings(mode="router", config_file=config.up.router_config)
+    elif embed:
+        settings = ZenohSettings(mode="router", listen=(config.up.router,))
+    elif config.up.identities:
+        settings = msgspec.structs.replace(config.zenoh, config_file=identity_file(config, "up"))
+    else:
+        settings = config.zenoh
     try:
         bus = await Bus.open(settings)
     except BusUnavailable as exc:  # the port is taken, typically
@@ -176,7 +202,12 @@ async def _up(config: StationConfig, args: argparse.Namespace, duration: float |
             )
         return 1
     if embed:
-        say(f"router listening on {config.up.router} (station {config.prefix}/{config.station})")
+        where = (
+            f"the endpoints of {config.up.router_config}"
+            if config.up.router_config
+            else config.up.router
+        )
+        say(f"router listening on {where} (station {config.prefix}/{config.station})")
     observers, producers, files = plan(config, args)
     everyone = observers + producers
     alive: set[str] = set()

@@ -91,6 +91,7 @@ class Acquisition(Service):
 
     subject = Input("sim/subject", m.SubjectLatent, delivery="latest", maxlen=1)
     events = Input("game/events", m.GameEvent, delivery="fifo")
+    serves = ("info/*",)  # StreamInfo of its device
     raw = Output("raw/{device}", m.SampleChunk)
     features = Output("features/physio", m.FeatureVector)
 

@@ -93,6 +93,7 @@ class Haptics(Service):
     subject = Input("sim/subject", m.SubjectLatent, delivery="latest", maxlen=1)
     events = Input("game/events", m.GameEvent, delivery="fifo")
     commands = Input("command/assistance", m.AssistanceCommand, delivery="fifo")
+    serves = ("info/*",)  # StreamInfo of its device
     raw = Output("raw/{device}", m.SampleChunk)
     trials = Output("haptics/trial", m.TrialParameters)
     assistance = Output("haptics/assistance", m.AssistanceState)

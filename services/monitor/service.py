@@ -154,6 +154,7 @@ class Monitor(Service):
     name = "monitor"
     Settings = MonitorSettings
 
+    asks = ("info/*",)  # the devices' StreamInfo (channel names, units)
     everything = Input("**", None, raw=True, delivery="latest", maxlen=4096)
 
     def __init__(self, settings: MonitorSettings, config: StationConfig, bus: Bus) -> None:
