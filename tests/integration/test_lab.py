@@ -1,0 +1,264 @@
+"""A lab from `mimics lab init`: a TLS router with per-identity access control, attacked.
+
+One lab (two stations) and one router (`mimics router --zenoh-config`) for the module: the
+certificates take seconds to make. Every test joins with the identity files the command
+wrote, as a lab's processes would, and checks what each identity can and cannot do.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import shutil
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from common import messages as m
+from common.bus import Bus, BusUnavailable
+from common.config import ZenohSettings
+from common.lab import check_private
+from tests.support import free_port, python_env, spawn
+
+pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="needs openssl")
+
+PREFIX = "mimics"
+
+
+@pytest.fixture(scope="module")
+def lab(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Path, int]]:
+    """The lab's directory and its router's port (the router runs for the module)."""
+    port = free_port()
+    root = tmp_path_factory.mktemp("lab") / "lab"
+    out = subprocess.run(
+        [sys.executable, "-m", "services.cli", "lab", "init", str(root), "--stations",
+         "bed1,bed2", "--router-host", "localhost", "--port", str(port),
+         "--listen", f"tls/127.0.0.1:{port}"],
+        capture_output=True, text=True, env=python_env(), timeout=120)  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    router = spawn("-m", "services.cli", "router", "--zenoh-config",
+                   str(root / "router" / "router.json5"),
+                   stderr=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        assert router.stderr is not None
+        line = router.stderr.readline()
+        assert "listening" in line, line + router.stderr.read()
+        yield root, port
+    finally:
+        router.terminate()
+        router.wait(10)
+
+
+def _features(hr: float) -> m.FeatureVector:
+    return m.FeatureVector(family="physio", window="period", t_start_ns=0, t_end_ns=1,
+                           names=["hr"], values=[hr], valid=[True])  # fmt: skip
+
+
+def _as(lab: tuple[Path, int], who: str) -> ZenohSettings:
+    return ZenohSettings(mode="client", config_file=str(lab[0] / f"{who}.json5"))
+
+
+async def _open(lab: tuple[Path, int], *who: str) -> list[Bus]:
+    return [await Bus.open(_as(lab, w)) for w in who]
+
+
+async def _close(*buses: Bus) -> None:
+    for b in buses:
+        await b.close()
+
+
+def test_lab_init_writes_private_keys_and_no_secret_in_a_config(
+    lab: tuple[Path, int],
+) -> None:
+    root, _ = lab
+    keys = sorted(root.rglob("*-key.pem"))
+    assert len(keys) == 1 + 1 + 2 * 10 + 1  # the CA, the router, 10 roles x 2, the admin
+    for key in keys:
+        check_private(key)  # mode 0600
+    assert oct(root.stat().st_mode & 0o777) == "0o700"
+    for config in root.rglob("*.json5"):
+        assert "PRIVATE KEY" not in config.read_text()  # configs name files, never hold keys
+    bridge = json.loads(
+        "".join(x for x in (root / "bed1/scenario_bridge.json5").read_text().splitlines(True)
+                if not x.startswith("//")))  # fmt: skip
+    tls = bridge["transport"]["link"]["tls"]
+    assert tls["enable_mtls"] and tls["connect_private_key"].endswith("scenario_bridge-key.pem")
+    loose = root / "bed1" / "rl_agent-key.pem"
+    loose.chmod(0o644)
+    try:
+        with pytest.raises(ValueError, match="chmod 600"):
+            check_private(loose)
+    finally:
+        loose.chmod(0o600)
+
+
+async def test_only_the_right_senders_reach_a_station(lab: tuple[Path, int]) -> None:
+    """Difficulty from the estimator, the agent and the station's operator only; game
+    events from the bridge only; nothing from another station."""
+    root = lab[0]
+    bridge, est, rl, op1, op2, sim = await _open(
+        lab, "bed1/scenario_bridge", "bed1/state_estimator", "bed1/rl_agent",
+        "bed1/operator", "bed2/operator", "bed1/sim_game")  # fmt: skip
+    try:
+        key = f"{PREFIX}/bed1/command/difficulty"
+        cmds = bridge.subscribe(key, m.DifficultyCommand)
+        events = est.subscribe(f"{PREFIX}/bed1/game/events", m.GameEvent)
+        senders = {
+            "estimator": est.publisher(key, m.DifficultyCommand, congestion="block"),
+            "rl": rl.publisher(key, m.DifficultyCommand, congestion="block"),
+            "operator": op1.publisher(key, m.DifficultyCommand, congestion="block"),
+            "bed2 operator": op2.publisher(key, m.DifficultyCommand, congestion="block"),
+            "sim game": sim.publisher(key, m.DifficultyCommand, congestion="block"),
+        }
+        for name in ("estimator", "rl", "operator"):
+            assert await senders[name].wait_matched(10), name
+        for i, (name, pub) in enumerate(senders.items()):
+            pub.put(m.DifficultyCommand(source="manual", level=1 + i, reason=name))
+        ev_pubs = {
+            "bridge": bridge.publisher(f"{PREFIX}/bed1/game/events", m.GameEvent,
+                                       congestion="block"),
+            "rl": rl.publisher(f"{PREFIX}/bed1/game/events", m.GameEvent, congestion="block"),
+        }  # fmt: skip
+        assert await ev_pubs["bridge"].wait_matched(10)
+        ev_pubs["rl"].put(m.PeriodEnd(period=1, kind="task", difficulty=4))  # a forged period end
+        ev_pubs["bridge"].put(m.Miss(ball=7, period=1))
+        # the bridge's own event comes through; then every allowed command has arrived
+        got_event = await events.next(10)
+        got = sorted([(await cmds.next(10)).reason for _ in range(3)])
+        assert got == ["estimator", "operator", "rl"]
+        assert isinstance(got_event, m.Miss) and got_event.ball == 7
+        await asyncio.sleep(0.5)  # what was refused would have come by now
+        assert cmds.take_pending() == [] and events.take_pending() == []
+    finally:
+        await _close(bridge, est, rl, op1, op2, sim)
+    assert root.exists()
+
+
+async def test_one_station_cannot_read_or_ask_another(lab: tuple[Path, int]) -> None:
+    """bed2's monitor subscribed to every station gets bed2's keys only; bed2's operator cannot
+    query bed1's control; bed1's agent cannot switch bed1's controller; the admin reads
+    both stations' figures and publishes nothing."""
+    src1, src2, mon2, op2, rl1, admin = await _open(
+        lab, "bed1/acquisition", "bed2/acquisition", "bed2/monitor", "bed2/operator",
+        "bed1/rl_agent", "admin/admin")  # fmt: skip
+    try:
+        spy = mon2.subscribe_raw(f"{PREFIX}/**")  # every station's keys, it asks for
+        own = mon2.subscribe_raw(f"{PREFIX}/bed2/**")
+        everything = admin.subscribe_raw(f"{PREFIX}/**")
+        p1 = src1.publisher(f"{PREFIX}/bed1/features/physio", m.FeatureVector, congestion="block")
+        p2 = src2.publisher(f"{PREFIX}/bed2/features/physio", m.FeatureVector, congestion="block")
+        assert await p2.wait_matched(10) and await p1.wait_matched(10)  # the admin reads bed1
+        for i in range(3):
+            p1.put(_features(60.0 + i))
+            p2.put(_features(70.0 + i))
+        seen = [(await own.next(10)).key for _ in range(3)]
+        assert seen == [f"{PREFIX}/bed2/features/physio"] * 3
+        admin_keys = {(await everything.next(10)).key for _ in range(6)}
+        assert admin_keys == {f"{PREFIX}/bed1/features/physio", f"{PREFIX}/bed2/features/physio"}
+        await asyncio.sleep(0.3)
+        spied = [x.key for x in spy.take_pending()]  # the router sends it bed2's only
+        assert spied == [f"{PREFIX}/bed2/features/physio"] * 3 and own.take_pending() == []
+
+        async def answer(_q: object) -> m.Message:
+            return m.ControlReply(service="scenario_bridge", ok=True)
+
+        bridge1, = await _open(lab, "bed1/scenario_bridge")  # fmt: skip
+        try:
+            bridge1.serve(f"{PREFIX}/bed1/control/scenario_bridge", answer)
+            op1, = await _open(lab, "bed1/operator")  # fmt: skip
+            try:
+                ok = await op1.query(f"{PREFIX}/bed1/control/scenario_bridge", m.ControlReply,
+                                     timeout=5)  # fmt: skip
+                assert ok and ok[0].message.ok  # the station's operator may
+            finally:
+                await _close(op1)
+            for who in (op2, rl1, admin):
+                refused = await who.query(f"{PREFIX}/bed1/control/scenario_bridge",
+                                          m.ControlReply, timeout=1)  # fmt: skip
+                assert refused == [], who
+        finally:
+            await _close(bridge1)
+        est1, = await _open(lab, "bed1/state_estimator")  # fmt: skip
+        try:
+            reader = est1.subscribe(f"{PREFIX}/bed1/features/physio", m.FeatureVector)
+            assert await p1.wait_matched(10)
+            forged = admin.publisher(f"{PREFIX}/bed1/features/physio", m.FeatureVector,
+                                     congestion="block")  # fmt: skip
+            forged.put(_features(999.0))  # the admin reads; it may not publish
+            await asyncio.sleep(0.3)
+            p1.put(_features(61.0))
+            assert (await reader.next(10)).values == [61.0]
+            await asyncio.sleep(0.3)
+            assert reader.take_pending() == []
+        finally:
+            await _close(est1)
+    finally:
+        await _close(src1, src2, mon2, op2, rl1, admin)
+
+
+async def test_without_the_labs_certificate_nobody_joins(
+    lab: tuple[Path, int], tmp_path: Path
+) -> None:
+    root, port = lab
+    tls = {"root_ca_certificate": str(root / "ca.pem")}
+    anonymous = tmp_path / "anonymous.json5"  # the right CA, no client certificate
+    anonymous.write_text(json.dumps({"mode": "client",
+                                     "connect": {"endpoints": [f"tls/localhost:{port}"]},
+                                     "transport": {"link": {"tls": tls}}}))  # fmt: skip
+    with pytest.raises(BusUnavailable):
+        await Bus.open(ZenohSettings(mode="client", config_file=str(anonymous)))
+    with pytest.raises(BusUnavailable):  # plain TCP to the TLS port
+        await Bus.open(ZenohSettings(mode="client", connect=(f"tcp/127.0.0.1:{port}",)))
+    other = tmp_path / "other"  # a certificate from another lab's CA
+    out = subprocess.run(
+        [sys.executable, "-m", "services.cli", "lab", "init", str(other), "--stations", "bed1",
+         "--router-host", "localhost", "--port", str(port)],
+        capture_output=True, text=True, env=python_env(), timeout=120)  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    foreign = json.loads("".join(x for x in (other / "bed1/operator.json5").read_text()
+                                 .splitlines(True) if not x.startswith("//")))  # fmt: skip
+    foreign["transport"]["link"]["tls"]["root_ca_certificate"] = str(root / "ca.pem")
+    impostor = tmp_path / "impostor.json5"
+    impostor.write_text(json.dumps(foreign))
+    with pytest.raises(BusUnavailable):
+        await Bus.open(ZenohSettings(mode="client", config_file=str(impostor)))
+
+
+def test_a_session_runs_over_tls_with_each_process_as_its_own_identity(
+    lab: tuple[Path, int], tmp_path: Path
+) -> None:
+    """`mimics up` with up.identities: every service joins the lab's router as itself; the
+    loop closes (ada decides every period, none held by the deadline) and the station's
+    recorder, reading bed1 only, records every key of the loop."""
+    from common.recording import read_records
+
+    root, _ = lab
+    mcap, port = tmp_path / "s.mcap", free_port()
+    sets = {
+        "up.router": '""', "up.identities": json.dumps(str(root / "bed1")),
+        "up.record": json.dumps(str(mcap)), "up.monitor": '""', "clock.scale": 6,
+        "service.scenario_bridge.port": port, "service.scenario_bridge.controller": '"ada"',
+        "service.scenario_bridge.end_when_done": "true", "service.scenario_bridge.n_periods": 3,
+        "service.scenario_bridge.deadline_s": 40, "service.state_estimator.deadline_s": 30,
+        "service.sim_game.url": json.dumps(f"ws://127.0.0.1:{port}"),
+    }  # fmt: skip
+    argv = [sys.executable, "-m", "services.cli", "up", "--station", "bed1",
+            "--short-protocol", "--duration", "400"]  # fmt: skip
+    for k, v in sets.items():
+        argv += ["--set", f"{k}={v}"]
+    out = subprocess.run(argv, capture_output=True, text=True, env=python_env(), timeout=180)
+    assert out.returncode == 0, out.stderr[-3000:]
+    records, _ = read_records(mcap)
+    keys = {r.key.removeprefix(f"{PREFIX}/bed1/") for r in records}
+    assert {"raw/physio", "raw/haptic", "features/physio", "features/haptic",
+            "features/performance", "state/fusion", "state/compact", "command/difficulty",
+            "game/events", "sim/subject"} <= keys, keys  # fmt: skip
+    applied = [
+        ev for r in records if r.key.endswith("/game/events")
+        if isinstance(ev := m.decode(r.payload), m.DifficultyApplied)
+    ]  # fmt: skip
+    assert [a.period for a in applied] == [1, 2, 3]
+    assert all(a.source == "ada" and not a.held for a in applied), applied
