@@ -29,6 +29,8 @@ import contextlib
 import json
 import logging
 import os
+import socket
+import ssl
 import threading
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable
@@ -586,6 +588,72 @@ class Reply:
 # ---------------------------------------------------------------------------
 
 
+def diagnose_connect(settings: ZenohSettings, timeout_s: float = 2.0) -> tuple[str, str] | None:
+    """(endpoint, why) for the first endpoint a client cannot use, or None if none is found.
+
+    Tells apart what zenoh reports alike: nothing listening, a TLS router whose certificate
+    the configured CA does not trust, and a router that refuses this identity's certificate.
+    """
+    try:
+        conf = zenoh_config(settings)
+        endpoints = list(settings.connect) or json.loads(conf.get_json("connect/endpoints"))
+        tls = json.loads(conf.get_json("transport/link/tls"))
+    except (zenoh.ZError, ValueError, TypeError):
+        return None
+    for endpoint in endpoints:
+        proto, _, address = str(endpoint).partition("/")
+        host, _, port = address.split("#")[0].rpartition(":")
+        if proto not in ("tcp", "tls") or not port.isdigit():
+            continue
+        try:
+            raw = socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s)
+        except OSError as exc:
+            return endpoint, (
+                f"nothing answers on {host}:{port} ({exc.strerror or exc}): is the router "
+                "running, and reachable from this host?"
+            )
+        with raw:
+            if proto == "tls":
+                why = _tls_problem(raw, host, tls or {}, timeout_s)
+                if why:
+                    return endpoint, why
+    return None
+
+
+def _tls_problem(raw: socket.socket, host: str, tls: dict[str, Any], timeout_s: float) -> str:
+    ca = tls.get("root_ca_certificate") or None
+    try:
+        ctx = ssl.create_default_context(cafile=ca)
+        if tls.get("enable_mtls") and tls.get("connect_certificate"):
+            ctx.load_cert_chain(tls["connect_certificate"], tls.get("connect_private_key"))
+    except (OSError, ssl.SSLError) as exc:
+        return f"this identity's TLS files cannot be read: {exc}"
+    try:
+        with ctx.wrap_socket(raw, server_hostname=host) as conn:
+            conn.settimeout(timeout_s)
+            # TLS 1.3 tells a refused client certificate only after the handshake
+            conn.recv(1)
+    except ssl.SSLCertVerificationError as exc:
+        return (
+            f"the router's certificate is not trusted by root_ca_certificate {ca!r} "
+            f"({exc.verify_message}): is it this lab's ca.pem?"
+        )
+    except ssl.SSLError as exc:
+        alert = exc.reason or str(exc)
+        if any(x in str(alert).upper() for x in ("CERTIFICATE", "UNKNOWN_CA", "BAD_CERT",
+                                                 "DECRYPT_ERROR")):  # fmt: skip
+            mtls = tls.get("enable_mtls") and tls.get("connect_certificate")
+            mine = tls["connect_certificate"] if mtls else "none (enable_mtls is off)"
+            return (
+                f"the router refused this identity's certificate ({alert}; ours: {mine}): "
+                "is it from this lab's `mimics lab init`?"
+            )
+        return f"TLS with the router failed: {alert}"
+    except (TimeoutError, OSError):
+        return ""  # the router took us and waits for zenoh's handshake: TLS is fine
+    return ""
+
+
 def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
     """A zenoh.Config from our settings (file first, then our explicit fields)."""
     conf = zenoh.Config.from_file(settings.config_file) if settings.config_file else zenoh.Config()
@@ -651,6 +719,12 @@ class Bus:
                 where = ", ".join(settings.connect or settings.listen) or "the default endpoints"
                 text = str(exc).split(" at /")[0]  # drop the Rust source location
                 reason = f"cannot open zenoh ({settings.mode}) on {where}: {text}"
+                if settings.mode == "client":
+                    # zenoh says the same for a router that is down, a wrong CA and a
+                    # refused certificate: find out which
+                    why = await asyncio.to_thread(diagnose_connect, settings)
+                    if why:
+                        reason = f"cannot open zenoh (client) on {why[0]}: {why[1]}"
                 if not (settings.mode == "client" and settings.wait_for_router):
                     raise BusUnavailable(reason) from None
                 log.warning("%s; retrying in 1 s", reason)

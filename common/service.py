@@ -365,7 +365,7 @@ async def _run_with_signals(
         if stop.is_set():
             return 0
         log.error("%s: %s", name, exc)
-        if config.zenoh.mode == "client":
+        if config.zenoh.mode == "client" and not str(exc).endswith("?"):
             log.error("%s: is `mimics up` or a router running there? (or give --connect)", name)
         return 1
     code = 0

@@ -336,13 +336,18 @@ def cmd_status(args: argparse.Namespace) -> int:
     try:
         rows = asyncio.run(ask())
     except BusUnavailable as exc:
-        print(f"mimics status: {exc}; is `mimics up` or a router running?", file=sys.stderr)
+        hint = "" if str(exc).endswith("?") else "; is `mimics up` or a router running?"
+        print(f"mimics status: {exc}{hint}", file=sys.stderr)
         return 1
     if args.json:
         print(json.dumps([_as_json(st, sv, s) for st, sv, s in rows], indent=2, allow_nan=False))
         return 0
     if not rows:
-        where = ", ".join(config.zenoh.connect) or "multicast"
+        where = (
+            ", ".join(config.zenoh.connect)
+            or (config.zenoh.config_file and f"the endpoints of {config.zenoh.config_file}")
+            or "multicast"
+        )
         print(
             f"no live services under {keys.prefix}/ (looked via {where}); is `mimics up` running?"
         )

@@ -312,10 +312,8 @@ def main(
         print(f"mimics replay: {path}: no such file", file=sys.stderr)
         return 1
     except BusUnavailable as exc:
-        print(
-            f"mimics replay: {exc}; is `mimics up` or a router running? (or give --connect)",
-            file=sys.stderr,
-        )
+        hint = "" if str(exc).endswith("?") else "; is `mimics up` or a router running?"
+        print(f"mimics replay: {exc}{hint} (or give --connect)", file=sys.stderr)
         return 1
     except ValueError as exc:
         print(f"mimics replay: {exc}", file=sys.stderr)

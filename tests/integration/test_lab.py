@@ -202,13 +202,15 @@ async def test_one_station_cannot_read_or_ask_another(lab: tuple[Path, int]) -> 
 async def test_without_the_labs_certificate_nobody_joins(
     lab: tuple[Path, int], tmp_path: Path
 ) -> None:
+    """Refused, each with its own reason: no certificate, plain TCP, another lab's CA,
+    another lab's certificate; and a router that is down is told apart from all of them."""
     root, port = lab
     tls = {"root_ca_certificate": str(root / "ca.pem")}
     anonymous = tmp_path / "anonymous.json5"  # the right CA, no client certificate
     anonymous.write_text(json.dumps({"mode": "client",
                                      "connect": {"endpoints": [f"tls/localhost:{port}"]},
                                      "transport": {"link": {"tls": tls}}}))  # fmt: skip
-    with pytest.raises(BusUnavailable):
+    with pytest.raises(BusUnavailable, match="refused this identity's certificate"):
         await Bus.open(ZenohSettings(mode="client", config_file=str(anonymous)))
     with pytest.raises(BusUnavailable):  # plain TCP to the TLS port
         await Bus.open(ZenohSettings(mode="client", connect=(f"tcp/127.0.0.1:{port}",)))
@@ -218,13 +220,19 @@ async def test_without_the_labs_certificate_nobody_joins(
          "--router-host", "localhost", "--port", str(port)],
         capture_output=True, text=True, env=python_env(), timeout=120)  # fmt: skip
     assert out.returncode == 0, out.stderr
+    with pytest.raises(BusUnavailable, match="not trusted by root_ca_certificate"):
+        await Bus.open(ZenohSettings(mode="client", config_file=str(other / "bed1/operator.json5")))
     foreign = json.loads("".join(x for x in (other / "bed1/operator.json5").read_text()
                                  .splitlines(True) if not x.startswith("//")))  # fmt: skip
     foreign["transport"]["link"]["tls"]["root_ca_certificate"] = str(root / "ca.pem")
     impostor = tmp_path / "impostor.json5"
     impostor.write_text(json.dumps(foreign))
-    with pytest.raises(BusUnavailable):
+    with pytest.raises(BusUnavailable, match="refused this identity's certificate"):
         await Bus.open(ZenohSettings(mode="client", config_file=str(impostor)))
+    down = (f"tls/localhost:{free_port()}",)  # the right identity, a router that is not there
+    mine = str(root / "bed1/operator.json5")
+    with pytest.raises(BusUnavailable, match="nothing answers on localhost"):
+        await Bus.open(ZenohSettings(mode="client", config_file=mine, connect=down))
 
 
 def test_a_session_runs_over_tls_with_each_process_as_its_own_identity(
