@@ -81,6 +81,15 @@ class UpSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_onl
     # control gives each only its own rights
     identities: str = ""
     router_config: str = ""  # the embedded router's zenoh json5 (TLS, ACL): listens as it says
+    # a child that crashes (a non-zero exit other than 2, or a signal) is started again after
+    # restart_backoff_s[n] (the last repeats), at most max_restarts times in all; then,
+    # or with restart = "never", the station stops. restart_per_service overrides it
+    # per service ({recorder = "never"}). A configuration error (exit 2) or an exit 0
+    # of its own (the session is over) always stops the station.
+    restart: Literal["on-failure", "never"] = "on-failure"
+    restart_per_service: dict[str, Literal["on-failure", "never"]] = {}
+    restart_backoff_s: tuple[float, ...] = (0.5, 1.0, 2.0, 5.0, 10.0)
+    max_restarts: Annotated[int, msgspec.Meta(ge=0, le=1000)] = 5
 
 
 class ClockSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
@@ -235,6 +244,15 @@ def _check(config: StationConfig) -> None:
                 f"{config.source}: zenoh: endpoint {endpoint!r} should look like tcp/HOST:PORT"
             )
     _check_identities(config)
+    backoff = config.up.restart_backoff_s
+    if not backoff or not all(math.isfinite(x) and 0 <= x <= 3600 for x in backoff):
+        raise ConfigError(
+            f"{config.source}: up.restart_backoff_s: expected one or more delays in "
+            f"[0, 3600] s, got {list(backoff)}"
+        )
+    for name in config.up.restart_per_service:
+        if name not in SERVICE_NAMES:
+            raise ConfigError(f"{config.source}: up.restart_per_service: no service {name!r}")
     cf = config.zenoh.config_file
     if cf and not Path(cf).is_file():
         raise ConfigError(

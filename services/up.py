@@ -4,10 +4,14 @@ Order matters for "record everything": the embedded router comes first, then the
 recorder and the monitor (and `up` waits for their health tokens), then the
 station's services. Stopping goes the other way: producers get SIGTERM first, and
 the recorder and monitor last, so they see every message and finalise their files.
-A child that exits on its own with a non-zero code stops the whole station and
-makes `up` exit 1. SIGTERM, not SIGINT: a service handles both alike once running,
-and one still importing dies of SIGTERM quietly, where SIGINT raised
-KeyboardInterrupt tracebacks (or "Fatal Python error") mid-import.
+A child that crashes is started again after a backoff (``[up] restart``,
+``restart_backoff_s``, ``max_restarts``; the recorder and the monitor then write a new
+file, ``NAME.restartN.mcap``); one that exits 0 on its own (its session is over), exits 2
+(a configuration error), may not be restarted or has run out of restarts stops the whole
+station, and `up` exits 1 (2 for the configuration error). SIGTERM, not SIGINT: a
+service handles both alike once running, and one still importing dies of SIGTERM
+quietly, where SIGINT raised KeyboardInterrupt tracebacks ("Fatal Python error")
+mid-import.
 Ctrl-C before every service is running exits 130 (interrupted); once running, it is
 the way to stop and exits 0.
 """
@@ -44,6 +48,17 @@ class Child:
     killed: bool = False
     exited_early: bool = False
     waiter: asyncio.Task[int] | None = field(default=None, repr=False)
+    restarts: int = 0
+    # the recorder and the monitor write a new file when started again, never the old one
+    output: str = ""
+
+
+def numbered(path: str, n: int) -> str:
+    """``rec.mcap`` for the first run, ``rec.restart1.mcap`` after the first restart, …"""
+    if n == 0:
+        return path
+    p = Path(path)
+    return str(p.with_name(f"{p.stem}.restart{n}{p.suffix}"))
 
 
 def expand(pattern: str, station: str) -> str:
@@ -95,12 +110,16 @@ def plan(
     files: dict[str, str] = {}
     if config.up.record:
         files["recording"] = expand(config.up.record, config.station)
-        observers.append(Child("recorder", [*base, "record", files["recording"], *own("recorder")]))
+        observers.append(
+            Child("recorder", [*base, "record", files["recording"], *own("recorder")],
+                  output=files["recording"])
+        )  # fmt: skip
     if config.up.monitor:
         files["monitor"] = expand(config.up.monitor, config.station)
         observers.append(
-            Child("monitor", [*base, "monitor", "--save", files["monitor"], *own("monitor")])
-        )
+            Child("monitor", [*base, "monitor", "--save", files["monitor"], *own("monitor")],
+                  output=files["monitor"])
+        )  # fmt: skip
     producers = [Child(n, [*base, "run", n, *own(n)]) for n in config.up.services]
     for path in files.values():
         Path(path).parent.mkdir(parents=True, exist_ok=True)
@@ -224,7 +243,8 @@ async def _up(config: StationConfig, args: argparse.Namespace, duration: float |
             say(f"running: {names}" + (f" for {duration:g} s" if duration else "; Ctrl-C stops"))
         health = asyncio.create_task(_report_health(watch, alive))
         if not interrupted:
-            await _run_until(started, stop, config.station_clock().real_s(duration or 0.0) or None)
+            wall_s = config.station_clock().real_s(duration or 0.0) or None
+            await _supervise(started, stop, wall_s, config)
     finally:
         if health is not None:
             health.cancel()
@@ -256,19 +276,49 @@ async def _start_in_order(
         await _wait_alive(watch, observers + producers, config, alive, stop)
 
 
-async def _run_until(started: list[Child], stop: asyncio.Event, wall_s: float | None) -> None:
-    """Until a stop, the duration (in wall seconds: the station's, scaled), or a child's exit."""
-    waiters = {c.waiter: c for c in started}
+async def _supervise(
+    children: list[Child], stop: asyncio.Event, wall_s: float | None, config: StationConfig
+) -> None:
+    """Until a stop, the duration (wall seconds: the station's, scaled) or a child's exit
+    that ends the station; a child that crashes is started again (``[up] restart``)."""
+    up = config.up
     stopper = asyncio.create_task(stop.wait())
     timer = asyncio.create_task(asyncio.sleep(wall_s if wall_s else 1e9))
-    done, _ = await asyncio.wait({stopper, timer, *waiters}, return_when=asyncio.FIRST_COMPLETED)
-    for t in done:
-        if t in waiters:
-            c = waiters[t]
-            c.exited_early = True
-            say(f"{c.name} exited on its own with code {t.result()}: stopping the station")
-    stopper.cancel()
-    timer.cancel()
+    try:
+        while True:
+            waiters = {c.waiter: c for c in children if c.waiter is not None}
+            done, _ = await asyncio.wait(
+                {stopper, timer, *waiters}, return_when=asyncio.FIRST_COMPLETED
+            )
+            if stopper in done or timer in done:
+                return
+            for t in done:
+                c = waiters[t]
+                code = t.result()
+                policy = up.restart_per_service.get(c.name, up.restart)
+                crashed = code not in (0, 2)
+                if not crashed or policy == "never" or c.restarts >= up.max_restarts:
+                    c.exited_early = True
+                    why = "" if not crashed or policy == "never" else (
+                        f" after {c.restarts} restarts (up.max_restarts)")  # fmt: skip
+                    say(f"{c.name} exited on its own with code {code}{why}: stopping the station")
+                    return
+                delay = up.restart_backoff_s[min(c.restarts, len(up.restart_backoff_s) - 1)]
+                c.restarts += 1
+                say(f"{c.name} exited with code {code}: starting it again in {delay:g} s "
+                    f"(restart {c.restarts} of at most {up.max_restarts})")  # fmt: skip
+                await asyncio.wait({stopper, timer}, timeout=delay)
+                if stop.is_set() or timer.done():
+                    return
+                if c.output:
+                    new = numbered(c.output, c.restarts)
+                    c.argv = [new if a == numbered(c.output, c.restarts - 1) else a
+                              for a in c.argv]  # fmt: skip
+                    say(f"{c.name} writes on to {new}")
+                await _start(c)
+    finally:
+        stopper.cancel()
+        timer.cancel()
 
 
 def _summary(everyone: list[Child], files: dict[str, str]) -> int:
@@ -284,9 +334,15 @@ def _summary(everyone: list[Child], files: dict[str, str]) -> int:
             code = 2
     summary = {c.name: c.code for c in everyone}
     say(f"stopped; exit codes {json.dumps(summary)}")
+    restarted = {c.name: c.restarts for c in everyone if c.restarts}
+    if restarted:
+        say(f"restarts {json.dumps(restarted)}")
+    outputs = {c.output: c.restarts for c in everyone if c.output}
     for what, path in files.items():
-        if Path(path).exists():
-            say(f"{what}: {path} ({Path(path).stat().st_size / 1e6:.2f} MB)")
+        for n in range(outputs.get(path, 0) + 1):
+            part = numbered(path, n)
+            if Path(part).exists():
+                say(f"{what}: {part} ({Path(part).stat().st_size / 1e6:.2f} MB)")
     if "monitor" in files:
         say(f"view it with: rerun {files['monitor']}")
     return code

@@ -174,27 +174,58 @@ async def test_up_runs_station_status_lists_it_and_sigint_stops_it(
             proc.wait()
 
 
-async def test_up_exits_nonzero_when_a_service_crashes(prefix: str, endpoint: str) -> None:
-    """A service that dies under `up` (SIGKILL by pid) stops the station: up exits 1."""
+async def test_up_restarts_a_crashed_service_until_it_runs_out_of_restarts(
+    prefix: str, endpoint: str, tmp_path: Path
+) -> None:
+    """A service killed under `up` (SIGKILL by pid) is started again; the recorder, killed,
+    goes on in a new file; the second crash of a service with max_restarts = 1 stops the
+    station and up exits 1."""
     from common.config import ZenohSettings
     from common.keys import Keys
+    from common.recording import read_records
 
+    mcap = tmp_path / "r.mcap"
     proc = spawn("-m", "services.cli", "up", "--duration", "120", "--prefix", prefix,
-                 "--set", f"up.router={json.dumps(endpoint)}", "--set", 'up.record=""',
+                 "--set", f"up.router={json.dumps(endpoint)}",
+                 "--set", f"up.record={json.dumps(str(mcap))}",
                  "--set", 'up.monitor=""', "--set", 'up.services=["sim_game"]',
                  "--set", 'service.sim_game.mode="scripted"',
-                 stderr=subprocess.PIPE, text=True)
+                 "--set", "up.max_restarts=1", "--set", "up.restart_backoff_s=[0.1]",
+                 stderr=subprocess.PIPE, text=True)  # fmt: skip
     try:
         k = Keys(prefix, "s1")
         async with await Bus.open(ZenohSettings(connect=(endpoint,), wait_for_router=True)) as b:
             watch = b.watch_alive(k.health_all())
-            assert await watch.next(30) == (k.health("sim_game"), True)
-            stats = await b.query(k.stats("sim_game"), m.ServiceStats, timeout=3)
-            os.kill(stats[0].message.pid, signal.SIGKILL)
+
+            async def pid(service: str) -> int:
+                stats = await b.query(k.stats(service), m.ServiceStats, timeout=3)
+                return stats[0].message.pid
+
+            async def until(key: str, alive: bool) -> None:
+                while await watch.next(30) != (key, alive):
+                    pass
+
+            await until(k.health("sim_game"), True)
+            first = await pid("sim_game")
+            os.kill(first, signal.SIGKILL)
+            await until(k.health("sim_game"), True)  # gone, then back
+            assert await pid("sim_game") != first
+            os.kill(await pid("recorder"), signal.SIGKILL)
+            await until(k.health("recorder"), True)
+            sub = b.subscribe(k.sim_subject(), m.SubjectLatent)
+            await sub.next(10)
+            await asyncio.sleep(1.0)  # the new recorder writes a second's worth
+            os.kill(await pid("sim_game"), signal.SIGKILL)  # a second crash: no restart left
             code = await asyncio.to_thread(proc.wait, 30)
         err = proc.stderr.read()  # type: ignore[union-attr]
         assert code == 1, err
-        assert "sim_game exited on its own with code -9" in err
+        assert "sim_game exited with code -9: starting it again in 0.1 s" in err
+        assert "sim_game exited on its own with code -9 after 1 restarts" in err
+        assert 'restarts {"recorder": 1, "sim_game": 1}' in err
+        again = tmp_path / "r.restart1.mcap"
+        assert again.exists(), err
+        records, _ = read_records(again)
+        assert any(r.key == k.sim_subject() for r in records)
     finally:
         if proc.poll() is None:
             proc.kill()
