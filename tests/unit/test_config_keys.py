@@ -155,3 +155,13 @@ def test_a_missing_zenoh_config_file_is_named(tmp_path: Path) -> None:
         load(None, [f'zenoh.config_file="{missing}"'])
     with pytest.raises(ConfigError, match="is not a file"):
         load(None, [f'zenoh.config_file="{tmp_path}"'])
+
+
+def test_the_example_station_file_loads_and_its_defaults_are_the_codes() -> None:
+    from tests.support import REPO
+
+    example = load(REPO / "deploy" / "station-example.toml")
+    defaults = load(None)
+    assert example.up.restart_backoff_s == defaults.up.restart_backoff_s
+    assert example.up.max_restarts == defaults.up.max_restarts
+    assert example.up.services == defaults.up.services
