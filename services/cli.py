@@ -92,6 +92,8 @@ def cmd_record(args: argparse.Namespace) -> int:
     extra = [f"service.recorder.path={_toml(args.out)}"]
     if args.keys:
         extra.append(f"service.recorder.keys={_toml(args.keys)}")
+    if args.all_payloads:
+        extra.append("service.recorder.validate=false")
     return _run(service_class("recorder"), _config(args, extra))
 
 

@@ -16,6 +16,11 @@ def add_record_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPa
     """Add the ``record`` options to ``parser``."""
     parser.add_argument("out", metavar="OUT.mcap")
     parser.add_argument("--keys", metavar="EXPR", help="key expression (default: <prefix>/**)")
+    parser.add_argument(
+        "--all-payloads", action="store_true",
+        help="store every payload byte for byte, also those no message type decodes "
+        "(default: such payloads are counted, not stored)",
+    )  # fmt: skip
     return parser
 
 

@@ -317,6 +317,10 @@ class McapRecorder:
             self.figures.chunks_flushed += 1
         self._update_file_bytes()
 
+    def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
+        """A metadata record (e.g. the counts of what was not recorded), before finish."""
+        self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+
     def finish(self) -> None:
         """Write the last chunk, the summary and the indexes; close the file (idempotent)."""
         if self._finished:

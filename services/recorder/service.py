@@ -26,7 +26,10 @@ import msgspec
 from common.bus import Bus, RawSample
 from common.config import ConfigError, StationConfig
 from common.service import Input, Service
+from services.recorder.admission import Admission
 from services.recorder.mcap_writer import DEFAULT_COMPRESSION, McapRecorder
+
+REJECTED_NAME = "mimics.rejected"  # metadata: payloads not recorded, counted per key
 
 log = logging.getLogger("mimics.recorder")
 
@@ -49,6 +52,9 @@ class RecorderSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, 
     compression: Literal["none", "lz4", "zstd"] = DEFAULT_COMPRESSION
     fsync: bool = False
     overwrite: bool = False
+    # store only payloads that decode as their key's message (admission.py); the others
+    # are counted per key, in `status` and the file's mimics.rejected metadata
+    validate: bool = True
 
     def __post_init__(self) -> None:
         if not self.path:
@@ -101,6 +107,7 @@ class Recorder(Service):
         self.error = ""  # the write failure, if any
         self.unwritten = 0  # samples received after a failure
         self._failed = asyncio.Event()
+        self.admission: Admission | None = Admission() if settings.validate else None
 
     def full_key(self, relative: str, *, absolute: bool = False) -> str:
         # settings.keys may itself hold {prefix}/{station}: fill them in too
@@ -155,7 +162,11 @@ class Recorder(Service):
         if core is None or self.error:
             self.unwritten += len(samples)
             return
+        admit = self.admission
         for i, s in enumerate(samples):
+            if admit is not None and (why := admit.reason(s.key, s.payload)):
+                self.bus.count_rejected(s.key, f"not recorded: {why}")
+                continue
             try:
                 core.write(s.key, s.payload, s.recv_ns)
             except Exception as exc:
@@ -209,6 +220,13 @@ class Recorder(Service):
             )
             raise RecordingFailed(f"{self.path}: {self.error}")
         try:
+            if self.admission is not None and self.admission.rejected:
+                core.add_metadata(REJECTED_NAME, self.admission.counts())
+                log.warning(
+                    "recorder: %d payloads not recorded (not their key's message): %s",
+                    sum(self.admission.rejected.values()),
+                    self.admission.counts(),
+                )
             core.finish()
         except Exception as exc:
             self._fail(exc)
@@ -236,4 +254,5 @@ class Recorder(Service):
             "flush_interval_s": str(self.settings.flush_interval_s),
             "error": self.error,
             "unwritten": str(self.unwritten),
+            "not_recorded": str(sum(self.admission.rejected.values()) if self.admission else 0),
         }

@@ -26,7 +26,7 @@ from common.recording import METADATA_NAME, read_records
 from common.service import run_service
 from services.recorder.mcap_writer import McapRecorder
 from services.recorder.replay import replay
-from services.recorder.service import Recorder
+from services.recorder.service import REJECTED_NAME, Recorder
 from tests.support import free_port, python_env, spawn
 
 Sent = dict[str, list[tuple[int, bytes]]]  # key -> [(publish wall time ns, payload)]
@@ -94,6 +94,15 @@ class Traffic:
     @property
     def total(self) -> int:
         return sum(len(v) for v in self.sent.values())
+
+    @property
+    def garbage(self) -> set[str]:
+        """The keys of what the recorder must count and not store."""
+        return {self.junk.key, self.unknown.key}
+
+    @property
+    def valid(self) -> int:
+        return sum(len(v) for k, v in self.sent.items() if k not in self.garbage)
 
 
 async def wait_alive(bus: Bus, key: str, timeout: float = 20.0) -> None:
@@ -165,14 +174,17 @@ async def test_sigkill_loses_at_most_the_last_second(
     assert report.torn  # it never wrote its summary
     recorded = by_key(path)
     lost = 0
+    assert not set(recorded) & traffic.garbage  # counted, never stored
     for key, items in traffic.sent.items():
+        if key in traffic.garbage:
+            continue
         payloads = [p for _, p in items]
         have = recorded.get(key, [])
         assert have == payloads[: len(have)], f"{key}: not the sent payloads in order"
         must = sum(1 for t, _ in items if t < t_kill - 1_000_000_000)
         assert len(have) >= must, f"{key}: {len(have)} recorded, {must} older than 1 s"
         lost += len(payloads) - len(have)
-    assert set(recorded) <= set(traffic.sent)
+    assert set(recorded) <= set(traffic.sent) - traffic.garbage
     print(f"\nSIGKILL ({chunk_kib} KiB chunks): {traffic.total} sent in 3.3 s, "
           f"{len(got)} recovered, {lost} lost "
           f"({report.lost_bytes} B torn tail)")  # fmt: skip
@@ -181,7 +193,8 @@ async def test_sigkill_loses_at_most_the_last_second(
 async def test_sigint_finishes_a_file_the_seeking_reader_reads(
     router: Bus, bus: Bus, station: StationConfig, endpoint: str, prefix: str, tmp_path: Path
 ) -> None:
-    """On SIGINT the recorder writes its summary and exits 0; every message is in the file."""
+    """On SIGINT the recorder writes its summary and exits 0; every message is in the file,
+    and what no reader could decode is counted instead of stored."""
     k = station.keys()
     path = tmp_path / "clean.mcap"
     proc = recorder_proc(endpoint, prefix, path)
@@ -190,7 +203,7 @@ async def test_sigint_finishes_a_file_the_seeking_reader_reads(
         traffic = Traffic(bus, k)
         await traffic.matched()
         await traffic.run(0.5)
-        await wait_recorded(bus, k, traffic.total)
+        await wait_recorded(bus, k, traffic.valid)
         proc.send_signal(signal.SIGINT)
         assert await asyncio.to_thread(proc.wait, 10) == 0
     finally:
@@ -205,8 +218,17 @@ async def test_sigint_finishes_a_file_the_seeking_reader_reads(
             got[channel.topic].append(bytes(msg.data))
         meta = {md.name: dict(md.metadata) for md in reader.iter_metadata()}
     assert summary is not None and summary.statistics is not None
-    assert summary.statistics.message_count == traffic.total
-    assert dict(got) == {key: [p for _, p in items] for key, items in traffic.sent.items()}
+    assert summary.statistics.message_count == traffic.valid
+    assert dict(got) == {key: [p for _, p in items] for key, items in traffic.sent.items()
+                         if key not in traffic.garbage}  # fmt: skip
+    # what was not stored is counted, per key and reason
+    rejected = meta[REJECTED_NAME]
+    assert rejected == {
+        f"{traffic.junk.key} (undecodable payload (51 B))":
+            str(len(traffic.sent[traffic.junk.key])),
+        f"{traffic.unknown.key} (not a key of the key table)":
+            str(len(traffic.sent[traffic.unknown.key])),
+    }
     info = meta[METADATA_NAME]
     assert (info["station"], info["prefix"]) == ("s1", prefix)
     assert info["host"] and info["mimics_version"] and info["start_time"]
@@ -247,7 +269,10 @@ async def test_record_replay_record_gives_the_same_payloads(
     # the recorder in-process, configured the way `mimics record OUT --keys EXPR` does it
     config = msgspec.structs.replace(
         station,
-        service={"recorder": {"path": str(second), "keys": f"{station.prefix}/**"}},
+        # validate = false: the opaque keys too, byte for byte (`mimics record --all-payloads`)
+        service={
+            "recorder": {"path": str(second), "keys": f"{station.prefix}/**", "validate": False}
+        },
     )
     stop = asyncio.Event()
     task = asyncio.create_task(run_service(Recorder, config, stop=stop, install_signals=False))
@@ -346,4 +371,4 @@ def test_replay_with_no_router_says_so_in_one_line(tmp_path: Path, prefix: str) 
     assert out.returncode == 1, out.stderr
     assert "Traceback" not in out.stderr, out.stderr
     assert out.stderr.strip().count("\n") == 0 and nobody in out.stderr
-    assert "is `mimics up` or a router running?" in out.stderr
+    assert "nothing answers on 127.0.0.1" in out.stderr and "is the router running" in out.stderr
