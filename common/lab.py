@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import stat
 import subprocess
@@ -47,7 +48,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
-from common.keys import check_name
+from common.keys import KEY_TABLE, check_name
 
 __all__ = [
     "ADMIN",
@@ -180,11 +181,51 @@ def acl_rules(
     }
 
 
+#: the router's queue for each class of key, whatever priority the publisher asked for: a
+#: flood on one class cannot crowd out another. Measured (a client flooding sim/subject with
+#: ~390 000 puts of 2 kB in 5 s, raw/physio at 50 Hz beside it): 3, 3 and 14 of ~175
+#: raw/physio chunks lost without it, none with it
+PRIORITY = {"event": "interactive_high", "stream": "data_high", "simulation": "data"}
+SIMULATION_KEYS = ("sim/subject",)
+
+
+def traffic_rules(prefix: str, max_rate_hz: float) -> dict[str, object]:
+    """The router's ``qos`` overwrite (priority per key class) and, with ``max_rate_hz`` > 0,
+    its ``downsampling``: at most that many puts a second per key class from one client,
+    so that a flood costs the router little and the readers nothing."""
+    classes: dict[str, list[str]] = {}
+    for row in KEY_TABLE:
+        if row.delivery not in ("event", "stream"):
+            continue
+        kind = "simulation" if row.pattern in SIMULATION_KEYS else row.delivery
+        expr = f"{prefix}/*/" + re.sub(r"\{\w+\}", "*", row.pattern)
+        classes.setdefault(kind, []).append(expr)
+    qos = [
+        {"id": f"priority-{kind}", "messages": ["put"], "key_exprs": exprs,
+         "overwrite": {"priority": PRIORITY[kind]}, "flows": ["ingress"]}
+        for kind, exprs in classes.items()
+    ]  # fmt: skip
+    out: dict[str, object] = {"qos": {"network": qos}}
+    if max_rate_hz > 0:
+        rules = [{"key_expr": e, "freq": float(max_rate_hz)} for es in classes.values() for e in es]
+        out["downsampling"] = [
+            {"id": "rate-caps", "flows": ["ingress"], "messages": ["put"], "rules": rules}
+        ]
+    return out
+
+
 def router_config(
-    listen: Iterable[str], ca: Path, cert: Path, key: Path, access_control: Mapping[str, object]
+    listen: Iterable[str],
+    ca: Path,
+    cert: Path,
+    key: Path,
+    access_control: Mapping[str, object],
+    traffic: Mapping[str, object] | None = None,
 ) -> dict[str, object]:
-    """The router's zenoh config: TLS only, client certificates required, the ACL."""
+    """The router's zenoh config: TLS only, client certificates required, the ACL, and the
+    traffic rules (:func:`traffic_rules`)."""
     return {
+        **dict(traffic or {}),
         "mode": "router",
         "listen": {"endpoints": list(listen)},
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
@@ -371,6 +412,7 @@ def init_lab(
     install_dir: str | Path | None = None,
     days: int = 825,
     listen: str | None = None,
+    max_rate_hz: float = 1000.0,
 ) -> dict[str, object]:
     """Write the lab's CA, certificates and configs to ``dir_`` (which must not exist yet).
 
@@ -413,6 +455,7 @@ def init_lab(
             there / "router" / cert.name,
             there / "router" / key.name,
             acl,
+            traffic_rules(prefix, max_rate_hz),
         ),
     )
     written["router"] = str(router_dir)

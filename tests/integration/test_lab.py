@@ -270,3 +270,59 @@ def test_a_session_runs_over_tls_with_each_process_as_its_own_identity(
     ]  # fmt: skip
     assert [a.period for a in applied] == [1, 2, 3]
     assert all(a.source == "ada" and not a.held for a in applied), applied
+
+
+async def test_a_flood_from_an_authorised_client_costs_no_real_data(lab: tuple[Path, int]) -> None:
+    """bed1's sim_game identity floods its own key with 2 kB of garbage as fast as it can
+    for 3 s while the acquisition publishes raw/physio at 50 Hz (congestion DROP, as the
+    service does): the recorder identity gets every chunk, in order, and the flood only up
+    to the router's cap (`lab init --max-rate-hz`, 1000 a second)."""
+    import numpy as np
+
+    rec, acq, bad = await _open(lab, "bed1/recorder", "bed1/acquisition", "bed1/sim_game")
+    try:
+        got = rec.subscribe_raw(f"{PREFIX}/bed1/**")
+        raw = acq.publisher(f"{PREFIX}/bed1/raw/physio", m.SampleChunk, congestion="drop")
+        flood = bad.publisher(f"{PREFIX}/bed1/sim/subject", m.SubjectLatent, congestion="drop")
+        assert await raw.wait_matched(10) and await flood.wait_matched(10)
+        nd = m.NDArray(dtype="<f4", shape=[5, 4], data=np.zeros((5, 4), np.float32).tobytes())
+        loop = asyncio.get_running_loop()
+        until = loop.time() + 3.0
+
+        async def real() -> int:
+            n = 0
+            while loop.time() < until:
+                raw.put(m.SampleChunk(device="physio", t0_ns=1, rate=256.0,
+                                      first_sample=5 * n, data=nd))  # fmt: skip
+                n += 1
+                await asyncio.sleep(0.02)
+            return n
+
+        async def attack() -> int:
+            n, junk = 0, b"\x00" * 2000
+            while loop.time() < until:
+                for _ in range(200):
+                    flood.put_bytes(junk)
+                n += 200
+                await asyncio.sleep(0)
+            return n
+
+        sent, flooded = await asyncio.gather(real(), attack())
+        seqs: list[int] = []
+        junk_got = 0
+        async with asyncio.timeout(10):
+            while len(seqs) < sent:
+                for sample in [await got.next(10), *got.take_pending()]:
+                    if sample.key.endswith("/raw/physio"):
+                        header = m.peek_header(sample.payload)
+                        assert header is not None
+                        seqs.append(header[1])
+                    else:
+                        junk_got += 1
+        assert seqs == list(range(sent))  # every real chunk, in order: no seq gap
+        assert flooded > 20 * junk_got  # the cap held the flood back
+        assert junk_got <= 1000 * 3.0 * 1.5
+        print(f"\nflood: {flooded} puts in 3 s, {junk_got} passed the router; "
+              f"raw/physio {sent} sent, {len(seqs)} received")  # fmt: skip
+    finally:
+        await _close(rec, acq, bad)
