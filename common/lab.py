@@ -189,10 +189,13 @@ PRIORITY = {"event": "interactive_high", "stream": "data_high", "simulation": "d
 SIMULATION_KEYS = ("sim/subject",)
 
 
-def traffic_rules(prefix: str, max_rate_hz: float) -> dict[str, object]:
-    """The router's ``qos`` overwrite (priority per key class) and, with ``max_rate_hz`` > 0,
-    its ``downsampling``: at most that many puts a second per key class from one client,
-    so that a flood costs the router little and the readers nothing."""
+def traffic_rules(prefix: str) -> dict[str, object]:
+    """The router's ``qos`` overwrite: the priority of each key class, set at ingress.
+
+    Not zenoh's ``downsampling``: it passes at most one put per ``1/freq`` and so drops
+    bursts (a period's end, its answer and its decision leave the bridge within a
+    millisecond; a device catching up sends chunks back to back), which is real data.
+    """
     classes: dict[str, list[str]] = {}
     for row in KEY_TABLE:
         if row.delivery not in ("event", "stream"):
@@ -201,17 +204,16 @@ def traffic_rules(prefix: str, max_rate_hz: float) -> dict[str, object]:
         expr = f"{prefix}/*/" + re.sub(r"\{\w+\}", "*", row.pattern)
         classes.setdefault(kind, []).append(expr)
     qos = [
-        {"id": f"priority-{kind}", "messages": ["put"], "key_exprs": exprs,
-         "overwrite": {"priority": PRIORITY[kind]}, "flows": ["ingress"]}
+        {
+            "id": f"priority-{kind}",
+            "messages": ["put"],
+            "key_exprs": exprs,
+            "overwrite": {"priority": PRIORITY[kind]},
+            "flows": ["ingress"],
+        }
         for kind, exprs in classes.items()
-    ]  # fmt: skip
-    out: dict[str, object] = {"qos": {"network": qos}}
-    if max_rate_hz > 0:
-        rules = [{"key_expr": e, "freq": float(max_rate_hz)} for es in classes.values() for e in es]
-        out["downsampling"] = [
-            {"id": "rate-caps", "flows": ["ingress"], "messages": ["put"], "rules": rules}
-        ]
-    return out
+    ]
+    return {"qos": {"network": qos}}
 
 
 def router_config(
@@ -412,7 +414,6 @@ def init_lab(
     install_dir: str | Path | None = None,
     days: int = 825,
     listen: str | None = None,
-    max_rate_hz: float = 1000.0,
 ) -> dict[str, object]:
     """Write the lab's CA, certificates and configs to ``dir_`` (which must not exist yet).
 
@@ -455,7 +456,7 @@ def init_lab(
             there / "router" / cert.name,
             there / "router" / key.name,
             acl,
-            traffic_rules(prefix, max_rate_hz),
+            traffic_rules(prefix),
         ),
     )
     written["router"] = str(router_dir)

@@ -495,10 +495,6 @@ def add_lab_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParse
     init.add_argument("--install-dir", default=None, metavar="PATH",
                       help="where DIR will be on the lab's machines (default: DIR)")
     init.add_argument("--days", type=int, default=825, help="certificate lifetime")
-    init.add_argument("--max-rate-hz", type=float, default=1000.0, metavar="HZ",
-                      help="the router passes at most this many puts a second per key class "
-                      "from one client (a flood's cap; 0: no cap; keep it above the "
-                      "station's rates times clock.scale)")  # fmt: skip
     return parser
 
 
@@ -511,7 +507,7 @@ def cmd_lab(args: argparse.Namespace) -> int:
         summary = init_lab(
             args.dir, stations, lab_roles(), router_hosts=args.router_host, port=args.port,
             prefix=config.prefix, install_dir=args.install_dir, days=args.days,
-            listen=args.listen, max_rate_hz=args.max_rate_hz,
+            listen=args.listen,
         )  # fmt: skip
     except (ValueError, RuntimeError) as exc:
         print(f"mimics lab init: {exc}", file=sys.stderr)

@@ -275,8 +275,8 @@ def test_a_session_runs_over_tls_with_each_process_as_its_own_identity(
 async def test_a_flood_from_an_authorised_client_costs_no_real_data(lab: tuple[Path, int]) -> None:
     """bed1's sim_game identity floods its own key with 2 kB of garbage as fast as it can
     for 3 s while the acquisition publishes raw/physio at 50 Hz (congestion DROP, as the
-    service does): the recorder identity gets every chunk, in order, and the flood only up
-    to the router's cap (`lab init --max-rate-hz`, 1000 a second)."""
+    service does): the recorder identity gets every chunk, in order (the router queues
+    sample streams ahead of the virtual subject's key, whatever the flooder asked for)."""
     import numpy as np
 
     rec, acq, bad = await _open(lab, "bed1/recorder", "bed1/acquisition", "bed1/sim_game")
@@ -320,8 +320,7 @@ async def test_a_flood_from_an_authorised_client_costs_no_real_data(lab: tuple[P
                     else:
                         junk_got += 1
         assert seqs == list(range(sent))  # every real chunk, in order: no seq gap
-        assert flooded > 20 * junk_got  # the cap held the flood back
-        assert junk_got <= 1000 * 3.0 * 1.5
+        assert flooded > 100_000 and junk_got > 0  # it was a flood, and it went through
         print(f"\nflood: {flooded} puts in 3 s, {junk_got} passed the router; "
               f"raw/physio {sent} sent, {len(seqs)} received")  # fmt: skip
     finally:
