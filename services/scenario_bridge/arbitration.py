@@ -186,6 +186,40 @@ class Arbiter:
             period=self._window,
         )
 
+    def snapshot(self) -> dict[str, object]:
+        """The arbiter's state as a plain (JSON-able) dict, for :meth:`restore`."""
+        return {
+            "active": self.active_,
+            "level": self.level_,
+            "window": self._window,
+            "deadline": None if math.isinf(self._deadline) else self._deadline,
+            "decided": self._decided,
+            "ignored": dict(self.ignored_),
+            "rejected": dict(self.rejected_),
+            "clipped": self.clipped_,
+        }
+
+    def restore(self, snapshot: dict[str, object]) -> None:
+        """Continue from ``snapshot`` (of an arbiter with the same settings)."""
+        try:
+            active = str(snapshot["active"])
+            _check_source(active, ACTIVE_SOURCES, "active")
+            level = int(snapshot["level"])  # type: ignore[call-overload]
+            lo, hi = self.settings.levels
+            if not lo <= level <= hi:
+                raise ValueError(f"level {level} outside {lo}..{hi}")
+            window = snapshot["window"]
+            deadline = snapshot["deadline"]
+            self._window = None if window is None else int(window)  # type: ignore[call-overload]
+            self._deadline = math.inf if deadline is None else float(deadline)  # type: ignore[arg-type]
+            self._decided = bool(snapshot["decided"])
+            self.active_, self.level_ = active, level
+            self.ignored_.update({str(k): int(v) for k, v in dict(snapshot["ignored"]).items()})  # type: ignore[call-overload]
+            self.rejected_.update({str(k): int(v) for k, v in dict(snapshot["rejected"]).items()})  # type: ignore[call-overload]
+            self.clipped_ = int(snapshot["clipped"])  # type: ignore[call-overload]
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"not an arbiter snapshot: {exc}") from None
+
     # -- internals -------------------------------------------------------------------
 
     def _clip(self, level: int) -> int:

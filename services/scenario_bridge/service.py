@@ -41,6 +41,7 @@ from common import game_protocol as p
 from common import messages as m
 from common.config import ConfigError, StationConfig
 from common.service import Input, Output, Service
+from services.scenario_bridge import persist
 from services.scenario_bridge.arbitration import Arbiter, ArbitrationSettings, Decision
 from services.scenario_bridge.outbox import Outbox
 from services.scenario_bridge.session import (
@@ -92,6 +93,11 @@ class BridgeSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw
     # be sent, or one frame has waited send_timeout_s (wall seconds): see outbox.py
     send_queue_frames: Annotated[int, msgspec.Meta(ge=1, le=100_000)] = 1000
     send_timeout_s: Annotated[float, msgspec.Meta(gt=0, le=300)] = 10.0
+    # the session is kept in this file ({station} filled in) so that a bridge started again
+    # (up restarts a crashed one) resumes it, if saved less than resume_within_s station
+    # seconds ago; "" = not kept (persist.py)
+    state_file: str = ""
+    resume_within_s: Annotated[float, msgspec.Meta(gt=0)] = 300.0
 
     def __post_init__(self) -> None:
         p.check_answer_options(self.answer_options, "answer_options")
@@ -139,6 +145,13 @@ class ScenarioBridge(Service):
         self.outbox: Outbox | None = None
         self.games_dropped = 0
         self.forged = 0  # "protocol" commands from the bus, refused
+        self.state_path = s.state_file.replace("{station}", self.keys.station)
+        self._dirty = False
+        self._saved_mono = -math.inf
+        self.resumed_from_file = False
+        self._await_listeners = False
+        if self.state_path:
+            self._restore_from_file()
         self.server: Server | None = None
         try:
             self.server = await serve(self._connection, s.host, s.port)
@@ -199,6 +212,7 @@ class ScenarioBridge(Service):
 
     async def _frame(self, data: str | bytes) -> None:
         self.frames_in += 1
+        self._dirty = True  # a ball or an answer: the run loop keeps it (at most 4 a second)
         try:
             frame = p.decode_game(data)
         except p.ProtocolError as exc:
@@ -393,6 +407,7 @@ class ScenarioBridge(Service):
         if self._starting is not None:
             self._starting.cancel()
         self._starting = asyncio.get_running_loop().create_task(self._start_when_listened())
+        self._save_state(force=True)
 
     async def _start_when_listened(self) -> None:
         """Start the session clock once every service that must see the rest baseline
@@ -419,6 +434,7 @@ class ScenarioBridge(Service):
                 break
             await asyncio.sleep(min(0.1, left))
         self.t0 = self.clock.monotonic()
+        self._save_state(force=True)
         log.info("scenario bridge: session %s starts (%s listening)", self.session_id,
                  ", ".join(sorted(wanted)) or "game/events")  # fmt: skip
 
@@ -482,12 +498,170 @@ class ScenarioBridge(Service):
                 type(frame).__name__,
             )
 
+    # -- the session on disk (persist.py) ---------------------------------------------
+
+    def _state(self) -> dict[str, Any]:
+        assert self.session is not None and self.arbiter is not None
+        a = self.arbiter.settings
+        run = self._running
+        mono = self.clock.monotonic()
+        return {
+            "session_id": self.session_id,
+            "t_session": self._now() if math.isfinite(self.t0) else None,
+            "wall_ns": self.clock.time_ns(),
+            "session": self.session.snapshot(),
+            "arbiter": self.arbiter.snapshot(),
+            "arbitration": {
+                "levels": list(a.levels),
+                "max_step": a.max_step,
+                "deadline_s": a.deadline_s,
+                "fixed_level": a.fixed_level,
+                "start_level": a.start_level,
+            },
+            "done": self.done,
+            "end_reason": self._end_reason,
+            "ending": self._ending.reason if self._ending is not None else None,
+            "decisions": self.decisions,
+            "counts": {str(k): v for k, v in self._counts.items()},
+            "ball_period": {str(b): q for b, q in self._ball_period.items()},
+            "in_play": {str(b): q for b, q in self._in_play.items()},
+            "closing": [
+                [e.period, e.kind, e.level, e.t_s, max(0.0, due - mono)]
+                for e, due in self._closing.values()
+            ],
+            "running": None
+            if run is None
+            else [run.period, run.kind, run.duration_s, run.level, run.t_s],
+            "assist": {
+                k: {"enabled": f.enabled, "params": dict(f.params)} for k, f in self._assist.items()
+            },
+        }
+
+    def _save_state(self, force: bool = False) -> None:
+        """Write the session down when it changed (at most every 0.25 s unless forced)."""
+        if not self.state_path or self.session is None or not (self._dirty or force):
+            return
+        mono = time.monotonic()
+        if not force and mono - self._saved_mono < 0.25:
+            return
+        try:
+            persist.save(self.state_path, self._state())
+        except (OSError, ValueError) as exc:
+            log.error("scenario bridge: cannot keep the session in %s: %s", self.state_path, exc)
+        self._saved_mono, self._dirty = mono, False
+
+    def _restore_from_file(self) -> None:
+        """Take up the session a bridge before this one kept, if it is recent and not over."""
+        try:
+            st = persist.load(self.state_path)
+        except ValueError as exc:
+            log.warning("scenario bridge: %s; a new session will start", exc)
+            return
+        if st is None:
+            return
+        if st.get("done"):
+            log.info(
+                "scenario bridge: the session in %s is over; a new one will start", self.state_path
+            )
+            return
+        age_s = (self.clock.time_ns() - int(st["wall_ns"])) / 1e9
+        if age_s > self.settings.resume_within_s:
+            log.warning(
+                "scenario bridge: the session in %s was saved %.0f s ago (more than "
+                "resume_within_s): a new one will start",
+                self.state_path,
+                age_s,
+            )
+            return
+        try:
+            snap = st["session"]
+            ss = dict(snap["settings"])
+            ss["levels"] = tuple(ss["levels"])
+            ss["answer_options"] = tuple(ss["answer_options"])
+            session = ExperimentSession(SessionSettings(**ss))
+            session.restore(snap)
+            arb = st["arbitration"]
+            arbiter = Arbiter(
+                ArbitrationSettings(
+                    active=st["arbiter"]["active"],
+                    levels=tuple(arb["levels"]),
+                    max_step=arb["max_step"],
+                    deadline_s=arb["deadline_s"],
+                    fixed_level=arb["fixed_level"],
+                    start_level=arb["start_level"],
+                )
+            )
+            arbiter.restore(st["arbiter"])
+        except (KeyError, TypeError, ValueError) as exc:
+            log.warning(
+                "scenario bridge: cannot resume from %s (%s); a new session will start",
+                self.state_path,
+                exc,
+            )
+            return
+        self.session, self.arbiter = session, arbiter
+        self.session_id = str(st["session_id"])
+        mono = self.clock.monotonic()
+        if st["t_session"] is None:
+            self.t0 = math.inf
+            self._starting = asyncio.get_running_loop().create_task(self._start_when_listened())
+        else:  # the session's clock went on while no bridge ran
+            self.t0 = mono - (float(st["t_session"]) + age_s)
+            self._await_listeners = True  # what it missed goes out once someone listens
+        self.done = False
+        self._end_reason = str(st["end_reason"])
+        if st["ending"] is not None:
+            self._ending = EndSessionAction(reason=str(st["ending"]))
+        self.decisions = int(st["decisions"])
+        self._counts = {int(k): dict(v) for k, v in st["counts"].items()}
+        self._ball_period = {int(b): int(q) for b, q in st["ball_period"].items()}
+        self._in_play = {int(b): int(q) for b, q in st["in_play"].items()}
+        self._closing = {
+            int(q): (
+                EndPeriodAction(period=int(q), kind=kind, level=int(lv), t_s=float(t)),
+                mono + float(left),
+            )
+            for q, kind, lv, t, left in st["closing"]
+        }
+        run = st["running"]
+        self._running = (
+            None
+            if run is None
+            else StartPeriodAction(
+                period=int(run[0]),
+                kind=run[1],
+                duration_s=float(run[2]),
+                level=int(run[3]),
+                t_s=float(run[4]),
+            )
+        )
+        self._assist = {
+            k: p.SetAssistance(mode=k, enabled=bool(v["enabled"]), params=dict(v["params"]))
+            for k, v in st["assist"].items()
+        }
+        self.resumed_from_file = True
+        log.warning(
+            "scenario bridge: resuming session %s from %s (period %d, %s, level %d, "
+            "saved %.1f s ago); the game resumes it with its session id",
+            self.session_id,
+            self.state_path,
+            session.period_,
+            session.phase_,
+            arbiter.level_,
+            age_s,
+        )
+
     # -- the session clock ------------------------------------------------------------
 
     def _now(self) -> float:
         return self.clock.monotonic() - self.t0
 
     async def run(self) -> None:
+        if self._await_listeners:
+            # a resumed session: its events since the crash are due at once, and a
+            # publisher not yet matched would send them to nobody
+            await self.events.wait_matched(self.settings.start_timeout_s)
+            self._await_listeners = False
         while True:
             await asyncio.sleep(self.clock.real_s(0.05))
             if self.session is None or self.arbiter is None or self.done:
@@ -521,9 +695,11 @@ class ScenarioBridge(Service):
             if self._ending is not None and not self.arbiter.awaiting:
                 ending, self._ending = self._ending, None
                 await self._act(ending)
+            self._save_state()
 
     async def _act(self, action: Any) -> None:
         assert self.session is not None and self.arbiter is not None
+        self._dirty = True
         if isinstance(action, StartPeriodAction):
             for period in list(self._closing):
                 self._close(period)  # its balls are not waited for any longer
@@ -576,6 +752,7 @@ class ScenarioBridge(Service):
             self._end_reason = action.reason
             self._send(p.EndSession(reason=action.reason))
             self.done = True
+            self._save_state(force=True)  # over: a bridge started again starts a new one
             log.info("scenario bridge: session %s ended (%s)", self.session_id, action.reason)
 
     def _count(self, period: int, what: str, n: int = 1) -> None:
@@ -634,6 +811,7 @@ class ScenarioBridge(Service):
             return  # nothing to decide, or the session is over: the game is told nothing more
         self.decisions += 1
         self.session.set_level(decision.level)
+        self._save_state(force=True)  # before it is published: a decision is never made twice
         self.events.put(
             m.DifficultyApplied(
                 period=decision.period,

@@ -6,6 +6,8 @@ import asyncio
 import contextlib
 import json
 import socket
+import subprocess
+from pathlib import Path
 
 import msgspec
 import pytest
@@ -420,3 +422,66 @@ async def test_a_protocol_command_from_the_bus_is_refused(bus: Bus, station: Sta
     finally:
         stop.set()
         assert await asyncio.wait_for(runner, 10) == 0
+
+
+async def test_a_bridge_killed_mid_session_resumes_it_when_started_again(
+    bus: Bus, station: StationConfig, endpoint: str, prefix: str, tmp_path: Path
+) -> None:
+    """With state_file, a bridge SIGKILLed during period 2 and started again takes the
+    session up: the game's hello with its id is welcomed as a resume, the session's clock
+    has gone on, and the periods continue from where they were to the session's end."""
+    from tests.support import free_port, spawn
+
+    port, state = free_port(), tmp_path / "bridge.json"
+    sets = {"port": port, "wait_for": "[]", "rest_s": 0.3, "n_periods": 3, "period_s": 1.5,
+            "answer_timeout_s": 0.5, "deadline_s": 1.0, "seed": 5, "controller": '"fixed"',
+            "state_file": json.dumps(str(state))}  # fmt: skip
+    argv = ["-m", "services.cli", "run", "scenario_bridge", "--connect", endpoint,
+            "--prefix", prefix]  # fmt: skip
+    for k, v in sets.items():
+        argv += ["--set", f"service.scenario_bridge.{k}={v}"]
+    k = station.keys()
+    events = bus.subscribe(k.game_events(), m.GameEvent)
+    watch = bus.watch_alive(k.health("scenario_bridge"))
+    first = spawn(*argv)
+    second = None
+    try:
+        assert (await watch.next(20))[1] is True
+        async with connect(f"ws://127.0.0.1:{port}") as ws:
+            await ws.send(p.encode(p.Hello(game="test", protocol=1, levels=(1, 7))))
+            session = (await _recv(ws, p.Welcome)).session
+            while (await _recv(ws, p.StartPeriod, timeout=10)).period != 2:
+                pass
+            first.kill()  # mid-period 2
+            assert await asyncio.to_thread(first.wait, 10) == -9
+        assert json.loads(state.read_text())["session_id"] == session
+        seen = []
+        while 2 not in seen:
+            ev = await events.next(5)
+            if isinstance(ev, m.PeriodStart):
+                seen.append(ev.period)
+        assert seen == [0, 1, 2]
+        second = spawn(*argv, stderr=subprocess.PIPE, text=True)
+        assert await watch.next(20) == (k.health("scenario_bridge"), False)
+        assert await watch.next(20) == (k.health("scenario_bridge"), True)
+        async with connect(f"ws://127.0.0.1:{port}") as ws:
+            await ws.send(p.encode(p.Hello(game="test", protocol=1, levels=(1, 7),
+                                           session=session)))  # fmt: skip
+            again = await _recv(ws, p.Welcome)
+            assert again.resumed and again.session == session
+            assert (await _recv(ws, p.EndSession, timeout=20)).reason
+        later: list[int] = []
+        async with asyncio.timeout(5):
+            while 3 not in later:
+                ev = await events.next(5)
+                if isinstance(ev, m.PeriodStart):
+                    later.append(ev.period)
+        assert later == [3]  # the session went on: no new rest, no period again
+        assert json.loads(state.read_text())["done"] is True
+    finally:
+        for proc in (first, second):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        if second is not None and second.stderr is not None:
+            print(second.stderr.read())
