@@ -7,6 +7,7 @@ import contextlib
 import json
 import socket
 import subprocess
+from collections.abc import AsyncIterator, Awaitable, Callable
 from pathlib import Path
 
 import msgspec
@@ -18,6 +19,7 @@ from common import game_protocol as p
 from common import messages as m
 from common.bus import Bus
 from common.config import StationConfig
+from common.keys import Keys
 from common.service import run_service
 from services.scenario_bridge.service import ScenarioBridge
 
@@ -37,6 +39,31 @@ async def _event(sub, kind: type, timeout: float = 5.0):  # type: ignore[no-unty
             ev = await sub.next(timeout)
             if isinstance(ev, kind):
                 return ev
+
+
+@contextlib.asynccontextmanager
+async def _bridge(
+    bus: Bus, station: StationConfig, **settings: object
+) -> AsyncIterator[tuple[Keys, Callable[[], Awaitable[dict[str, str]]]]]:
+    """A bridge running in this process with ``settings``: its keys and its control reader."""
+    config = msgspec.structs.replace(station, service={"scenario_bridge": settings})
+    k = config.keys()
+    watch = bus.watch_alive(k.health("scenario_bridge"))
+    stop = asyncio.Event()
+    runner = asyncio.create_task(
+        run_service(ScenarioBridge, config, stop=stop, install_signals=False)
+    )
+
+    async def control() -> dict[str, str]:
+        r = await bus.query(k.control("scenario_bridge"), m.ControlReply, timeout=3)
+        return r[0].message.settings
+
+    try:
+        assert (await watch.next(15))[1] is True
+        yield k, control
+    finally:
+        stop.set()
+        assert await asyncio.wait_for(runner, 10) == 0
 
 
 async def test_bridge_runs_the_protocol_and_arbitrates(bus: Bus, station: StationConfig) -> None:
@@ -331,24 +358,11 @@ async def test_a_game_that_floods_and_does_not_read_is_dropped_and_the_clock_goe
     """A game that sends bad frames and never reads the error frames they earn: the bridge
     keeps reading it (it never waits on the socket), closes it with 1008 once
     send_queue_frames wait, the session's periods go on meanwhile, and the game resumes."""
-    config = msgspec.structs.replace(station, service={"scenario_bridge": {
-        "port": 0, "wait_for": [], "rest_s": 0.5, "n_periods": 3, "period_s": 1.5,
-        "answer_timeout_s": 1.0, "deadline_s": 1.0, "seed": 3, "controller": "fixed",
-        "send_queue_frames": 50, "send_timeout_s": 30}})  # fmt: skip
-    k = config.keys()
-    events = bus.subscribe(k.game_events(), m.GameEvent)
-    watch = bus.watch_alive(k.health("scenario_bridge"))
-    stop = asyncio.Event()
-    runner = asyncio.create_task(
-        run_service(ScenarioBridge, config, stop=stop, install_signals=False)
-    )
-    try:
-        assert (await watch.next(15))[1] is True
-
-        async def control() -> dict[str, str]:
-            r = await bus.query(k.control("scenario_bridge"), m.ControlReply, timeout=3)
-            return r[0].message.settings
-
+    events = bus.subscribe(station.keys().game_events(), m.GameEvent)
+    async with _bridge(bus, station, port=0, wait_for=[], rest_s=0.5, n_periods=3,
+                       period_s=1.5, answer_timeout_s=1.0, deadline_s=1.0, seed=3,
+                       controller="fixed", send_queue_frames=50,
+                       send_timeout_s=30) as (_, control):  # fmt: skip
         port = int((await control())["port"])
         # a small receive window and a one-frame client queue: the bridge's writes back up
         # after a few kB instead of the kernel's megabytes
@@ -378,31 +392,15 @@ async def test_a_game_that_floods_and_does_not_read_is_dropped_and_the_clock_goe
             assert (await _recv(again, p.Welcome)).resumed
             later = await _event(events, m.PeriodEnd, timeout=10)
             assert later.period > ended.period
-    finally:
-        stop.set()
-        assert await asyncio.wait_for(runner, 10) == 0
 
 
 async def test_a_protocol_command_from_the_bus_is_refused(bus: Bus, station: StationConfig) -> None:
     """The protocol controller is the bridge's own: a DifficultyCommand with source
     "protocol" on the bus (sent after a period's end, before the answer) moves nothing."""
-    config = msgspec.structs.replace(station, service={"scenario_bridge": {
-        "port": 0, "wait_for": [], "rest_s": 0.3, "n_periods": 1, "period_s": 1.0,
-        "answer_timeout_s": 5.0, "deadline_s": 8.0, "seed": 7, "start_level": 4}})  # fmt: skip
-    k = config.keys()
-    events = bus.subscribe(k.game_events(), m.GameEvent)
-    watch = bus.watch_alive(k.health("scenario_bridge"))
-    stop = asyncio.Event()
-    runner = asyncio.create_task(
-        run_service(ScenarioBridge, config, stop=stop, install_signals=False)
-    )
-    try:
-        assert (await watch.next(15))[1] is True
-
-        async def control() -> dict[str, str]:
-            r = await bus.query(k.control("scenario_bridge"), m.ControlReply, timeout=3)
-            return r[0].message.settings
-
+    events = bus.subscribe(station.keys().game_events(), m.GameEvent)
+    async with _bridge(bus, station, port=0, wait_for=[], rest_s=0.3, n_periods=1,
+                       period_s=1.0, answer_timeout_s=5.0, deadline_s=8.0, seed=7,
+                       start_level=4) as (k, control):  # fmt: skip
         forger = bus.publisher(k.command_difficulty(), m.DifficultyCommand, congestion="block")
         async with connect(f"ws://127.0.0.1:{(await control())['port']}") as ws:
             await ws.send(p.encode(p.Hello(game="test", protocol=1, levels=(1, 7))))
@@ -419,9 +417,6 @@ async def test_a_protocol_command_from_the_bus_is_refused(bus: Bus, station: Sta
         assert applied.source == "protocol" and applied.previous == 4
         assert applied.level in (5, 6), applied  # the answer's move, not the forged level 2
         assert (await control())["forged_refused"] == "1"
-    finally:
-        stop.set()
-        assert await asyncio.wait_for(runner, 10) == 0
 
 
 async def test_a_bridge_killed_mid_session_resumes_it_when_started_again(
