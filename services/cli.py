@@ -357,7 +357,8 @@ def cmd_status(args: argparse.Namespace) -> int:
     now = time.time_ns()
     for station, service, s in rows:
         if s is None:
-            print(f"{station}/{service}: alive, no figures (stats query unanswered)")
+            print(f"{station}/{service}: STALE: its health token is up but it answers no "
+                  "stats query (stopped, overloaded or cut off?)")
             continue
         up_s = (now - s.started_ns) / 1e9
         print(f"{station}/{service}  pid {s.pid} on {s.host}, up {up_s:.0f} s")
