@@ -410,3 +410,28 @@ async def test_ctrl_c_during_start_up_exits_130_without_tracebacks(
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+async def test_status_shows_a_stopped_service_as_stale_and_back_when_it_goes_on(
+    router: Bus, bus: Bus, station: StationConfig, endpoint: str, prefix: str
+) -> None:
+    """SIGSTOP leaves a service's health token up but nothing answers: status says STALE;
+    after SIGCONT its figures are back."""
+    k = station.keys()
+    watch = bus.watch_alive(k.health("sim_game"))
+    proc = spawn("-m", "services.sim_game", "--connect", endpoint, "--prefix", prefix,
+                 "--set", 'service.sim_game.mode="scripted"')  # fmt: skip
+    try:
+        assert (await watch.next(20))[1] is True
+        os.kill(proc.pid, signal.SIGSTOP)
+        out = await asyncio.to_thread(
+            mimics, "status", "--prefix", prefix, "--connect", endpoint, "--timeout", "1")
+        assert "s1/sim_game: STALE" in out.stdout, out.stdout
+        os.kill(proc.pid, signal.SIGCONT)
+        out = await asyncio.to_thread(
+            mimics, "status", "--prefix", prefix, "--connect", endpoint, "--timeout", "3")
+        assert "STALE" not in out.stdout and "out sim/subject" in out.stdout, out.stdout
+    finally:
+        os.kill(proc.pid, signal.SIGCONT)
+        proc.send_signal(signal.SIGINT)
+        await asyncio.to_thread(proc.wait, 10)
