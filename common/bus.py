@@ -26,6 +26,7 @@ from __future__ import annotations
 import asyncio
 import collections
 import contextlib
+import itertools
 import json
 import logging
 import os
@@ -136,10 +137,16 @@ class _Inbox(Generic[T]):
     behind without a wake-up (a spurious extra wake-up is harmless).
     """
 
-    def __init__(self, loop: asyncio.AbstractEventLoop, maxlen: int | None) -> None:
+    def __init__(
+        self,
+        loop: asyncio.AbstractEventLoop,
+        maxlen: int | None,
+        on_drop: Callable[[list[T]], None] | None = None,
+    ) -> None:
         self._loop = loop
         self._items: collections.deque[T] = collections.deque(maxlen=maxlen)
         self._maxlen = maxlen
+        self._on_drop = on_drop  # told which items are dropped (on the producer's thread)
         self._event = asyncio.Event()
         self._waiting = False
         self._closed = False
@@ -149,6 +156,8 @@ class _Inbox(Generic[T]):
         """Called on a binding thread."""
         if self._maxlen is not None and len(self._items) >= self._maxlen:
             self.dropped += 1  # deque(maxlen) discards the oldest: newest data wins
+            if self._on_drop is not None:
+                self._on_drop([self._items[0]])
         self._items.append(item)
         if self._waiting:
             self._waiting = False
@@ -161,6 +170,8 @@ class _Inbox(Generic[T]):
             over = len(self._items) + len(batch) - self._maxlen
             if over > 0:
                 self.dropped += over
+                if self._on_drop is not None:
+                    self._on_drop(list(itertools.islice(itertools.chain(self._items, batch), over)))
         self._items.extend(batch)
         if self._waiting:
             self._waiting = False
@@ -334,8 +345,13 @@ class Subscription(Generic[T]):
         self.delivery = delivery
         self._bus = bus
         self._raw = raw
+        # the keys of what the inbox dropped, appended on the pump thread, counted on the
+        # loop (a deque's append and popleft are thread-safe; the counters' dict is not)
+        self._dropped_keys: collections.deque[str] = collections.deque()
         self._inbox: _Inbox[zenoh.Sample] = _Inbox(
-            bus.loop, maxlen if delivery == "latest" else None
+            bus.loop,
+            maxlen if delivery == "latest" else None,
+            on_drop=lambda items: self._dropped_keys.extend(str(x.key_expr) for x in items),
         )
         self._counters: dict[str, KeyCounter] = {}
         self._pending: collections.deque[Any] = collections.deque()
@@ -369,10 +385,9 @@ class Subscription(Generic[T]):
 
     def _convert(self, batch: list[zenoh.Sample]) -> list[Any]:
         mono = time.monotonic_ns()
-        inbox = self._inbox
-        if inbox.dropped:
-            self._counter(self.key_expr).dropped += inbox.dropped
-            inbox.dropped = 0
+        drops = self._dropped_keys
+        while drops:  # per key: a wildcard subscription's drops belong to their keys
+            self._counter(drops.popleft()).dropped += 1
         fixed = self._fixed
         if fixed is not None:
             fixed.messages += len(batch)

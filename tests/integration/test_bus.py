@@ -114,6 +114,34 @@ async def test_fifo_keeps_everything_latest_keeps_the_newest(
     assert rows[True].dropped + len(got_latest) == n
 
 
+async def test_a_wildcard_subscriptions_drops_are_counted_per_key(
+    bus: Bus, bus2: Bus, station: StationConfig
+) -> None:
+    """A `latest` subscription on raw/* that cannot keep up drops on both keys: each key's
+    row counts its own drops (they used to go to one row named after the wildcard)."""
+    k = station.keys()
+    latest = bus2.subscribe(f"{k.root}/raw/*", m.SampleChunk, delivery="latest", maxlen=8)
+    pubs = [bus.publisher(k.raw(d), m.SampleChunk, congestion="block") for d in ("a", "b")]
+    for pub in pubs:
+        assert await pub.wait_matched(5)
+    n = 300
+    for i in range(n):
+        for d, pub in zip(("a", "b"), pubs, strict=True):
+            pub.put(msgspec.structs.replace(chunk(i), device=d))
+    seen: dict[str, int] = {}
+    async with asyncio.timeout(10):
+        async for batch in latest.batches():
+            for g in batch:
+                seen[g.device] = g.seq
+            if all(seen.get(d) == n - 1 for d in ("a", "b")):
+                break
+    rows = {r.key: r for r in bus2.key_stats() if r.key in (k.raw("a"), k.raw("b"))}
+    assert set(rows) == {k.raw("a"), k.raw("b")}
+    for row in rows.values():
+        assert row.dropped > 0 and row.messages + row.dropped == n
+    assert not any(r.key.endswith("/raw/*") for r in bus2.key_stats())
+
+
 async def test_drop_publisher_keeps_order_and_never_waits(
     bus: Bus, bus2: Bus, station: StationConfig
 ) -> None:
