@@ -38,6 +38,7 @@ bench: $(STAMP)
 	$(BIN)/python tests/bench/band.py --out bench-results/band.json
 	$(BIN)/python tests/bench/rl.py --out bench-results/rl.json
 	$(BIN)/python tests/bench/loop.py --out bench-results/loop.json
+	$(BIN)/python tests/bench/lab.py --out bench-results/lab.json
 
 ## model: rebuild the state estimator's packaged default model from simulated subjects
 ## (8 healthy, 8 subacute, 12 chronic; seeded, ~4 min on 2 cores)
