@@ -603,6 +603,28 @@ class Reply:
 # ---------------------------------------------------------------------------
 
 
+def _check_key_files(settings: ZenohSettings) -> None:
+    """A private key that others can read is refused before it is used (BusUnavailable)."""
+    from common.lab import check_private
+
+    try:
+        conf = zenoh.Config.from_file(settings.config_file)
+        tls = json.loads(conf.get_json("transport/link/tls"))
+    except (zenoh.ZError, ValueError) as exc:
+        raise BusUnavailable(f"{settings.config_file}: {exc}") from None
+    for name in ("connect_private_key", "listen_private_key"):
+        path = (tls or {}).get(name)
+        if path:
+            try:
+                check_private(path)
+            except FileNotFoundError:
+                raise BusUnavailable(
+                    f"{settings.config_file}: {name} {path} does not exist"
+                ) from None
+            except ValueError as exc:
+                raise BusUnavailable(str(exc)) from None
+
+
 def diagnose_connect(settings: ZenohSettings, timeout_s: float = 2.0) -> tuple[str, str] | None:
     """(endpoint, why) for the first endpoint a client cannot use, or None if none is found.
 
@@ -726,6 +748,8 @@ class Bus:
         waiting for the lab's router still stops on a signal.
         """
         loop = asyncio.get_running_loop()
+        if settings.config_file:
+            _check_key_files(settings)
         while True:
             try:
                 session = await asyncio.to_thread(zenoh.open, zenoh_config(settings))

@@ -91,6 +91,8 @@ def test_lab_init_writes_private_keys_and_no_secret_in_a_config(
     try:
         with pytest.raises(ValueError, match="chmod 600"):
             check_private(loose)
+        with pytest.raises(BusUnavailable, match="readable by others"):  # refused before use
+            asyncio.run(Bus.open(ZenohSettings(config_file=str(root / "bed1/rl_agent.json5"))))
     finally:
         loose.chmod(0o600)
 
