@@ -445,17 +445,15 @@ async def test_a_bridge_killed_mid_session_resumes_it_when_started_again(
         async with connect(f"ws://127.0.0.1:{port}") as ws:
             await ws.send(p.encode(p.Hello(game="test", protocol=1, levels=(1, 7))))
             session = (await _recv(ws, p.Welcome)).session
-            while (await _recv(ws, p.StartPeriod, timeout=10)).period != 2:
-                pass
+            seen = []
+            while 2 not in seen:  # on the bus: a kill may beat a message still in flight
+                ev = await events.next(10)
+                if isinstance(ev, m.PeriodStart):
+                    seen.append(ev.period)
             first.kill()  # mid-period 2
             assert await asyncio.to_thread(first.wait, 10) == -9
-        assert json.loads(state.read_text())["session_id"] == session
-        seen = []
-        while 2 not in seen:
-            ev = await events.next(5)
-            if isinstance(ev, m.PeriodStart):
-                seen.append(ev.period)
         assert seen == [0, 1, 2]
+        assert json.loads(state.read_text())["session_id"] == session
         second = spawn(*argv, stderr=subprocess.PIPE, text=True)
         assert await watch.next(20) == (k.health("scenario_bridge"), False)
         assert await watch.next(20) == (k.health("scenario_bridge"), True)
