@@ -711,6 +711,8 @@ class ScenarioBridge(Service):
                 for ball in [b for b, q in self._ball_period.items() if q < action.period - 3]:
                     del self._ball_period[ball]
                     self._in_play.pop(ball, None)
+            # kept before it is told: a bridge started again never starts it twice
+            self._save_state(force=True)
             self._send(
                 p.StartPeriod(
                     period=action.period,
@@ -732,18 +734,24 @@ class ScenarioBridge(Service):
                 )
             )
         elif isinstance(action, EndPeriodAction):
-            self._send(p.EndPeriod(period=action.period))
-            self.events.put(
-                m.PeriodEnd(period=action.period, kind=action.kind, difficulty=action.level)
-            )
+            decision = None
             if action.kind == "task":
                 self._closing[action.period] = (
                     action,
                     self.clock.monotonic() + self.settings.close_grace_s,
                 )
-                self._maybe_close(action.period)
-                self._apply(self.arbiter.period_ended(action.period, action.t_s))
+                decision = self.arbiter.period_ended(action.period, action.t_s)
             self._running = None
+            # kept before it is told: a bridge started again never ends it twice, and
+            # awaits its decision
+            self._save_state(force=True)
+            self._send(p.EndPeriod(period=action.period))
+            self.events.put(
+                m.PeriodEnd(period=action.period, kind=action.kind, difficulty=action.level)
+            )
+            if action.kind == "task":
+                self._maybe_close(action.period)
+                self._apply(decision)
         elif isinstance(action, AskAction):
             self._send(_ask(action.period, action.options))
         elif isinstance(action, EndSessionAction):
