@@ -120,7 +120,18 @@ def plan(
             Child("monitor", [*base, "monitor", "--save", files["monitor"], *own("monitor")],
                   output=files["monitor"])
         )  # fmt: skip
-    producers = [Child(n, [*base, "run", n, *own(n)]) for n in config.up.services]
+    def argv(name: str) -> list[str]:
+        out = [*base, "run", name, *own(name)]
+        bridge = config.service.get("scenario_bridge", {})
+        if name == "sim_game" and "url" not in config.service.get("sim_game", {}) and bridge:
+            # the simulated game plays the station's bridge, wherever its port was moved
+            host = str(bridge.get("host", "127.0.0.1")).replace("0.0.0.0", "127.0.0.1")
+            port = int(bridge.get("port", 8765))
+            if port:  # 0: a free port the bridge picks, which nobody can know here
+                out += ["--set", f'service.sim_game.url="ws://{host}:{port}"']
+        return out
+
+    producers = [Child(n, argv(n)) for n in config.up.services]
     for path in files.values():
         Path(path).parent.mkdir(parents=True, exist_ok=True)
     return observers, producers, files

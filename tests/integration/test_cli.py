@@ -435,3 +435,22 @@ async def test_status_shows_a_stopped_service_as_stale_and_back_when_it_goes_on(
         os.kill(proc.pid, signal.SIGCONT)
         proc.send_signal(signal.SIGINT)
         await asyncio.to_thread(proc.wait, 10)
+
+
+def test_up_points_the_simulated_game_at_the_bridges_port(prefix: str, endpoint: str) -> None:
+    """service.scenario_bridge.port moved and no sim_game url given: the game still finds
+    the bridge, and the session runs to its end."""
+    from tests.support import free_port
+
+    b = "service.scenario_bridge"
+    sets = {"up.router": json.dumps(endpoint), "up.record": '""', "up.monitor": '""',
+            "up.services": '["scenario_bridge", "sim_game"]', "clock.scale": 20,
+            f"{b}.port": free_port(), f"{b}.end_when_done": "true", f"{b}.n_periods": 1,
+            f"{b}.rest_s": 5, f"{b}.period_s": 10, f"{b}.answer_timeout_s": 2,
+            f"{b}.start_timeout_s": 1}  # fmt: skip  # nobody else listens to game/events
+    argv = [sys.executable, "-m", "services.cli", "up", "--duration", "600", "--prefix", prefix]
+    for k, v in sets.items():
+        argv += ["--set", f"{k}={v}"]
+    out = subprocess.run(argv, capture_output=True, text=True, env=python_env(), timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "game connected" in out.stderr and "ended (completed)" in out.stderr, out.stderr[-2000:]
