@@ -52,6 +52,14 @@ KEY_TABLE: tuple[KeyPattern, ...] = (
 )
 
 
+def template_expr(template: str) -> str:
+    """A key template as a key expression: each ``{name}`` becomes ``*`` (``raw/{device}``
+    → ``raw/*``); a template that is one placeholder (the recorder's ``{keys}``) is ``**``."""
+    if re.fullmatch(r"\{\w+\}", template):
+        return "**"
+    return re.sub(r"\{\w+\}", "*", template)
+
+
 def lookup(relative: str) -> KeyPattern:
     """The table row a relative key belongs to; ``ValueError`` if none."""
     for row in KEY_TABLE:  # state/compact precedes state/{estimator}

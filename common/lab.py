@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import shutil
 import stat
 import subprocess
@@ -48,7 +47,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
-from common.keys import KEY_TABLE, check_name
+from common.keys import KEY_TABLE, check_name, template_expr
 
 __all__ = [
     "ADMIN",
@@ -201,7 +200,7 @@ def traffic_rules(prefix: str) -> dict[str, object]:
         if row.delivery not in ("event", "stream"):
             continue
         kind = "simulation" if row.pattern in SIMULATION_KEYS else row.delivery
-        expr = f"{prefix}/*/" + re.sub(r"\{\w+\}", "*", row.pattern)
+        expr = f"{prefix}/*/" + template_expr(row.pattern)
         classes.setdefault(kind, []).append(expr)
     qos = [
         {

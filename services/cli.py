@@ -13,7 +13,6 @@ import contextlib
 import importlib
 import json
 import math
-import re
 import signal
 import sys
 import time
@@ -449,10 +448,8 @@ def add_router_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPa
 
 def lab_roles() -> dict[str, Any]:
     """Each identity's rights at a station: the services' from their declared ports."""
+    from common.keys import template_expr as expr
     from common.lab import Rights
-
-    def expr(key: str) -> str:
-        return "**" if key == "{keys}" else re.sub(r"\{[^}]*\}", "*", key)
 
     roles: dict[str, Rights] = {}
     for name in SERVICES:

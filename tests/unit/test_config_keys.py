@@ -165,3 +165,12 @@ def test_the_example_station_file_loads_and_its_defaults_are_the_codes() -> None
     assert example.up.restart_backoff_s == defaults.up.restart_backoff_s
     assert example.up.max_restarts == defaults.up.max_restarts
     assert example.up.services == defaults.up.services
+
+
+def test_a_key_template_becomes_its_key_expression() -> None:
+    from common.keys import template_expr
+
+    assert template_expr("raw/{device}") == "raw/*"
+    assert template_expr("state/compact") == "state/compact"
+    assert template_expr("{keys}") == "**"  # the recorder's whole-expression placeholder
+    assert template_expr("**") == "**"
