@@ -603,24 +603,21 @@ class Reply:
 # ---------------------------------------------------------------------------
 
 
-def _check_key_files(settings: ZenohSettings) -> None:
+def _check_key_files(conf: zenoh.Config, source: str) -> None:
     """A private key that others can read is refused before it is used (BusUnavailable)."""
     from common.lab import check_private
 
     try:
-        conf = zenoh.Config.from_file(settings.config_file)
         tls = json.loads(conf.get_json("transport/link/tls"))
     except (zenoh.ZError, ValueError) as exc:
-        raise BusUnavailable(f"{settings.config_file}: {exc}") from None
+        raise BusUnavailable(f"{source}: {exc}") from None
     for name in ("connect_private_key", "listen_private_key"):
         path = (tls or {}).get(name)
         if path:
             try:
                 check_private(path)
             except FileNotFoundError:
-                raise BusUnavailable(
-                    f"{settings.config_file}: {name} {path} does not exist"
-                ) from None
+                raise BusUnavailable(f"{source}: {name} {path} does not exist") from None
             except ValueError as exc:
                 raise BusUnavailable(str(exc)) from None
 
@@ -748,11 +745,15 @@ class Bus:
         waiting for the lab's router still stops on a signal.
         """
         loop = asyncio.get_running_loop()
+        try:
+            conf = zenoh_config(settings)  # the file read once, for the check and the open
+        except zenoh.ZError as exc:
+            raise BusUnavailable(f"{settings.config_file or 'zenoh config'}: {exc}") from None
         if settings.config_file:
-            _check_key_files(settings)
+            _check_key_files(conf, settings.config_file)
         while True:
             try:
-                session = await asyncio.to_thread(zenoh.open, zenoh_config(settings))
+                session = await asyncio.to_thread(zenoh.open, conf)
                 return cls(session, loop)
             except zenoh.ZError as exc:
                 where = ", ".join(settings.connect or settings.listen) or "the default endpoints"
