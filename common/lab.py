@@ -77,7 +77,6 @@ class Rights:
     serves: tuple[str, ...] = ()
     asks: tuple[str, ...] = ()
     token: str = ""  # its own health token's name ("" = none)
-    watches: bool = True  # the station's health tokens
 
 
 def common_name(station: str, role: str) -> str:
@@ -133,7 +132,7 @@ def acl_rules(
             srv = [f"{root}/{x}" for x in r.serves]
             ask = [f"{root}/{x}" for x in r.asks]
             tok = [f"{root}/health/{r.token}"] if r.token else []
-            health = [f"{root}/health/**"] if r.watches else []
+            health = [f"{root}/health/**"]  # every role may see who is alive
             grant(
                 f"{station}.{role}",
                 common_name(station, role),
