@@ -247,9 +247,10 @@ async def test_band_task_decides_on_binary_answers_and_starts_sessions_anew(
             states.put(_compact(period, perf=float("nan"), level=level))  # the level is all
             if period == 3:  # "same" was not offered: ignored, the state waits on
                 events.put(m.PreferenceAnswer(period=3, answer="same", options=binary))
-                await asyncio.sleep(0.3)
-                assert commands.take_pending() == []
-                commands = bus.subscribe(k.command_difficulty(), m.DifficultyCommand)
+                # no command for it; the subscription stays (take_pending would end it, and a
+                # new one might not be matched before the next command goes out)
+                with pytest.raises(TimeoutError):
+                    await commands.next(0.3)
             events.put(m.PreferenceAnswer(period=period, answer=_person(level), options=binary))
             cmd = await commands.next(5)
             assert cmd.source == "rl" and cmd.period == period
