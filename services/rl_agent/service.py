@@ -101,6 +101,7 @@ class RlAgent(Service):
         # answers that came before their state, with the options their question offered
         self.answers: dict[int, tuple[str, tuple[str, ...]]] = {}
         self.decided_without_answer = 0
+        self.period = "none"  # the last period the bridge announced
         log.info(
             "rl agent: Sarsa(λ) for %s, target %.2f ± %.2f%s, learning %s",
             s.task,
@@ -140,6 +141,7 @@ class RlAgent(Service):
 
     async def on_events(self, event: m.GameEvent) -> None:
         if isinstance(event, m.PeriodStart):
+            self.period = f"{event.period} {event.kind}"
             if event.kind == "rest" and event.period == 0 and self.last_at is not None:
                 # the bridge starts a session with its rest: a new person, a new clock
                 self._new_session()
@@ -275,6 +277,7 @@ class RlAgent(Service):
             ),
             "band": self._band_summary(),
             "waiting": str(len(self.pending)),
+            "period": self.period,
             "decided_without_answer": str(self.decided_without_answer),
             # what it follows: the session's once the bridge announced it, else the settings
             "session": "levels {}..{}, {} periods of {:g} s".format(

@@ -240,7 +240,17 @@ async def test_band_task_decides_on_binary_answers_and_starts_sessions_anew(
                                  level_min=1, level_max=7, n_periods=6)  # fmt: skip
 
         binary = ["harder", "easier"]
+        async def announced(period: str) -> None:
+            # the states come on another key: one that overtook the rest period 0's start
+            # would be dropped with the last session's (a real rest lasts minutes)
+            for _ in range(100):
+                if (await settings())["period"] == period:
+                    return
+                await asyncio.sleep(0.02)
+            pytest.fail(f"the agent never saw period {period} start")
+
         events.put(start(0, "rest", 2))
+        await announced("0 rest")
         level, levels, reasons = 2, [], []
         for period in range(1, 7):
             events.put(start(period, "task", level))
