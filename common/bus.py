@@ -79,12 +79,22 @@ class KeyCounter:
     jumps: int = 0
     # seq per publisher: several publishers may share a key (e.g. command/difficulty)
     _seq_by_source: dict[bytes, int] = field(default_factory=dict)
+    # own drops whose hole in the seqs has not shown yet: a dropped message is never seen,
+    # so the next one seen leaves a gap that is this service's doing, not the network's
+    _drops_owed: int = 0
+
+    def count_drop(self) -> None:
+        self.dropped += 1
+        self._drops_owed += 1
 
     def count_seq(self, source: bytes, seq: int) -> None:
         last = self._seq_by_source.get(source)
         if last is not None and seq > last + 1:
-            if seq - last - 1 <= MAX_SEQ_JUMP:
-                self.gaps += seq - last - 1
+            missing = seq - last - 1
+            if missing <= MAX_SEQ_JUMP:
+                own = min(missing, self._drops_owed)
+                self._drops_owed -= own
+                self.gaps += missing - own
             else:  # one header with seq 2**63 - 1 made `status` show 9e18 gaps
                 self.jumps += 1
         # seq <= last: the publisher restarted (or replays); start counting afresh
@@ -387,7 +397,7 @@ class Subscription(Generic[T]):
         mono = time.monotonic_ns()
         drops = self._dropped_keys
         while drops:  # per key: a wildcard subscription's drops belong to their keys
-            self._counter(drops.popleft()).dropped += 1
+            self._counter(drops.popleft()).count_drop()
         fixed = self._fixed
         if fixed is not None:
             fixed.messages += len(batch)

@@ -510,8 +510,8 @@ class KeyStats(msgspec.Struct, array_like=True, kw_only=True, gc=False):
     direction: Literal["in", "out"]
     messages: int = 0  # delivered to the service (in) or published (out)
     rejected: int = 0  # undecodable or of the wrong type
-    gaps: int = 0  # missing according to seq, for any reason (own drops included)
-    dropped: int = 0  # dropped by this service's own bounded buffer
+    gaps: int = 0  # missing according to seq before they reached us: lost on the way
+    dropped: int = 0  # dropped by this service's own bounded buffer (not in gaps)
     staleness_s: float = math.nan  # since the last message, NaN if none yet
     last_seq: int = -1
     # seq jumps too large to be loss (> MAX_SEQ_JUMP: a corrupt or hostile header), not

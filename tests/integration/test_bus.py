@@ -112,6 +112,7 @@ async def test_fifo_keeps_everything_latest_keeps_the_newest(
     assert (rows[False].messages, rows[False].gaps) == (n, 0)  # fifo: all, no false gaps
     assert rows[True].messages == len(got_latest)
     assert rows[True].dropped + len(got_latest) == n
+    assert rows[True].gaps == 0  # its drops are its own, not loss on the way
 
 
 async def test_a_wildcard_subscriptions_drops_are_counted_per_key(
