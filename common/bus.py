@@ -723,6 +723,15 @@ def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
     return conf
 
 
+#: zenoh's receiving runtime for a router (``ZENOH_RUNTIME``, read when the process's
+#: first session opens; a value already set is kept). When a client's lease expires,
+#: closing its link blocks one of these threads for up to zenoh's 10 s TCP/TLS linger if
+#: data for it is still unsent; with zenoh's default (one per core here) a host cut off
+#: with three sessions stopped the router for everyone for ~9.5 s (the multi-host rig);
+#: with 8 it did not
+ROUTER_RUNTIME = "(rx: (worker_threads: 8))"
+
+
 class BusUnavailable(RuntimeError):
     """The zenoh session could not be opened (no router, port taken, bad endpoint)."""
 
@@ -755,6 +764,8 @@ class Bus:
         waiting for the lab's router still stops on a signal.
         """
         loop = asyncio.get_running_loop()
+        if settings.mode == "router":
+            os.environ.setdefault("ZENOH_RUNTIME", ROUTER_RUNTIME)
         try:
             conf = zenoh_config(settings)  # the file read once, for the check and the open
         except zenoh.ZError as exc:

@@ -185,14 +185,20 @@ def acl_rules(
 #: raw/physio chunks lost without it, none with it
 PRIORITY = {"event": "interactive_high", "stream": "data_high", "simulation": "data"}
 SIMULATION_KEYS = ("sim/subject",)
+#: puts a second one client may send on the virtual subject's key (zenoh's downsampling,
+#: per client link): the simulated game sends ~3 a second of the station clock, 18 at a
+#: clock 6x real time; a client flooding it cost the station's real streams chunks on
+#: the multi-host rig (the recorder and the simulated devices read it), priority or not
+SIMULATION_MAX_HZ = 200.0
 
 
 def traffic_rules(prefix: str) -> dict[str, object]:
     """The router's ``qos`` overwrite: the priority of each key class, set at ingress.
 
-    Not zenoh's ``downsampling``: it passes at most one put per ``1/freq`` and so drops
+    zenoh's ``downsampling`` (at most one put per ``1/freq`` and client link) only caps
+    the virtual subject's key (:data:`SIMULATION_MAX_HZ`): elsewhere it would drop real
     bursts (a period's end, its answer and its decision leave the bridge within a
-    millisecond; a device catching up sends chunks back to back), which is real data.
+    millisecond; a device catching up sends chunks back to back).
     """
     classes: dict[str, list[str]] = {}
     for row in KEY_TABLE:
@@ -211,7 +217,20 @@ def traffic_rules(prefix: str) -> dict[str, object]:
         }
         for kind, exprs in classes.items()
     ]
-    return {"qos": {"network": qos}}
+    cap = {
+        "id": "cap-simulation",
+        "flows": ["ingress"],
+        "messages": ["put"],
+        "rules": [{"key_expr": e, "freq": SIMULATION_MAX_HZ} for e in classes["simulation"]],
+    }
+    return {"qos": {"network": qos}, "downsampling": [cap]}
+
+
+#: how long the router waits to queue an event for a client whose queue is full before it
+#: closes that client's session (zenoh's default: 5 s). An event is queued in the task that
+#: receives it from its publisher: on the multi-host rig a cut-off RL host whose queue
+#: had filled held the router's receiving for seconds, and every station key with it
+BLOCK_WAIT_BEFORE_CLOSE_US = 1_000_000
 
 
 def router_config(
@@ -238,6 +257,8 @@ def router_config(
                     "root_ca_certificate": str(ca),
                     "enable_mtls": True,
                 },
+                "tx": {"queue": {"congestion_control": {"block": {
+                    "wait_before_close": BLOCK_WAIT_BEFORE_CLOSE_US}}}},
             }
         },
         "access_control": dict(access_control),

@@ -2,9 +2,15 @@
 
 ``python -m tests.rig_client CONFIG.json5 watch KEY``: prints every message on ``KEY`` as
 one JSON line (``{"type", "t_ns", ...}``) until killed.
+``python -m tests.rig_client CONFIG.json5 alive KEY``: prints every liveliness change on
+``KEY`` as one JSON line (``{"key", "alive", "wall_ns"}``, the receiver's clock) until killed.
 ``python -m tests.rig_client CONFIG.json5 forge KEY``: publishes forged messages on ``KEY``
 (a ``PeriodEnd`` of period 99 on ``game/events``, a level-1 ``DifficultyCommand`` on
 ``command/difficulty``) once a second, printing ``sent``, until killed.
+``python -m tests.rig_client CONFIG.json5 flood KEY SECONDS``: publishes 2 kB of zeros on
+``KEY`` as fast as it can for ``SECONDS``, then prints ``{"puts": N}`` and exits.
+``python -m tests.rig_client CONFIG.json5 subscribe KEY SECONDS``: subscribes to ``KEY``
+for ``SECONDS``, then prints ``{"keys": [...]}`` (every key a sample came on) and exits.
 """
 
 from __future__ import annotations
@@ -12,6 +18,7 @@ from __future__ import annotations
 import asyncio
 import json
 import sys
+import time
 
 import msgspec
 
@@ -20,12 +27,36 @@ from common.bus import Bus
 from common.config import ZenohSettings
 
 
-async def main(config: str, action: str, key: str) -> None:
+async def main(config: str, action: str, key: str, *rest: str) -> None:
     async with await Bus.open(ZenohSettings(config_file=config)) as bus:
         if action == "watch":
             async for msg in bus.subscribe(key, None):
                 line = {"type": type(msg).__name__, **msgspec.structs.asdict(msg)}
                 print(json.dumps(line, default=str), flush=True)
+        elif action == "alive":
+            async for name, alive in bus.watch_alive(key):
+                print(json.dumps({"key": name, "alive": alive, "wall_ns": time.time_ns()}),
+                      flush=True)  # fmt: skip
+        elif action == "flood":
+            pub = bus.publisher(key, None, congestion="drop")
+            await pub.wait_matched(10)
+            junk, n, until = b"\x00" * 2000, 0, time.monotonic() + float(rest[0])
+            while time.monotonic() < until:
+                for _ in range(200):
+                    pub.put_bytes(junk)
+                n += 200
+                await asyncio.sleep(0)
+            print(json.dumps({"puts": n}), flush=True)
+        elif action == "subscribe":
+            sub = bus.subscribe_raw(key)
+            seen: set[str] = set()
+            with_deadline = time.monotonic() + float(rest[0])
+            while (left := with_deadline - time.monotonic()) > 0:
+                try:
+                    seen.add((await sub.next(left)).key)
+                except TimeoutError:
+                    break
+            print(json.dumps({"keys": sorted(seen)}), flush=True)
         else:
             forged: m.Message = (
                 m.PeriodEnd(period=99, kind="task", difficulty=1)
@@ -40,4 +71,4 @@ async def main(config: str, action: str, key: str) -> None:
 
 
 if __name__ == "__main__":
-    asyncio.run(main(*sys.argv[1:4]))
+    asyncio.run(main(*sys.argv[1:]))

@@ -33,6 +33,19 @@ def mimics(*args: str, timeout: float = 30) -> subprocess.CompletedProcess[str]:
     )
 
 
+def mimics_here(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str]:
+    """``mimics ARGS`` in this process (a second each saved where a test checks many
+    refusals): the exit code and what it wrote to stderr."""
+    from services.cli import main
+
+    capsys.readouterr()
+    try:
+        code = main(list(args))
+    except SystemExit as exc:  # argparse's own refusals
+        code = int(exc.code or 0)
+    return code, capsys.readouterr().err
+
+
 @pytest.mark.parametrize("sub", SUBCOMMANDS)
 def test_every_subcommand_has_help_with_common_flags(sub: str) -> None:
     """`mimics <sub> --help` works and lists the common flags."""
@@ -296,7 +309,7 @@ def test_features_cli_on_a_real_recording(tmp_path) -> None:  # type: ignore[no-
     assert bad.stderr.strip().startswith("mimics: features:") and "NOPE" in bad.stderr
 
 
-def test_fit_performance_from_a_table_writes_a_curve_the_services_read(tmp_path) -> None:  # type: ignore[no-untyped-def]
+def test_fit_performance_from_a_table_writes_a_curve_the_services_read(tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
     """`mimics fit-performance TABLE.csv --out curve.json`: a table of 40 sessions whose
     balls fall 0.6 levels earlier than the packaged curve's gives a curve that falls
     earlier, more likely than the packaged one, progress on stderr, a file that
@@ -346,9 +359,9 @@ def test_fit_performance_from_a_table_writes_a_curve_the_services_read(tmp_path)
         (head.replace("answer", "answer,options") + "p,3,10,4,2,harder,harder\n", "options"),
     ):
         bad.write_text(text, encoding="utf-8")
-        res = mimics("fit-performance", str(bad))
-        lines = [x for x in res.stderr.splitlines() if x.strip()]
-        assert res.returncode == 2 and len(lines) == 1, res.stderr
+        code, err = mimics_here(capsys, "fit-performance", str(bad))
+        lines = [x for x in err.splitlines() if x.strip()]
+        assert code == 2 and len(lines) == 1, err
         assert re.search(why, lines[0]), (why, lines[0])
     (tmp_path / "junk.mcap").write_bytes(b"junk")
     for args, why in (
@@ -358,9 +371,9 @@ def test_fit_performance_from_a_table_writes_a_curve_the_services_read(tmp_path)
         ([str(table), "--out", str(tmp_path / "nodir" / "c.json")], "no directory"),
         ([str(table), "--levels", "7,1"], "LOW < HIGH"),
     ):
-        res = mimics("fit-performance", *args)
-        assert res.returncode == 2 and why in res.stderr, (why, res.stderr)
-        assert "Traceback" not in res.stderr
+        code, err = mimics_here(capsys, "fit-performance", *args)
+        assert code == 2 and why in err, (why, err)
+        assert "Traceback" not in err
     six = mimics("fit-performance", str(tmp_path / "few.csv"), "--free", "all", "--json",
                  timeout=120)  # fmt: skip
     assert six.returncode == 0, six.stderr

@@ -140,7 +140,8 @@ async def test_only_the_right_senders_reach_a_station(lab: tuple[Path, int]) -> 
 
 
 async def test_one_station_cannot_read_or_ask_another(lab: tuple[Path, int]) -> None:
-    """bed2's monitor subscribed to every station gets bed2's keys only; bed2's operator cannot
+    """bed2's monitor subscribed to every station gets nothing of bed1 (what it gets is what
+    reaches its session for its own station's subscription); bed2's operator cannot
     query bed1's control; bed1's agent cannot switch bed1's controller; the admin reads
     both stations' figures and publishes nothing."""
     src1, src2, mon2, op2, rl1, admin = await _open(
@@ -161,7 +162,7 @@ async def test_one_station_cannot_read_or_ask_another(lab: tuple[Path, int]) -> 
         admin_keys = {(await everything.next(10)).key for _ in range(6)}
         assert admin_keys == {f"{PREFIX}/bed1/features/physio", f"{PREFIX}/bed2/features/physio"}
         await asyncio.sleep(0.3)
-        spied = [x.key for x in spy.take_pending()]  # the router sends it bed2's only
+        spied = [x.key for x in spy.take_pending()]  # never bed1's
         assert spied == [f"{PREFIX}/bed2/features/physio"] * 3 and own.take_pending() == []
 
         async def answer(_q: object) -> m.Message:
@@ -237,49 +238,15 @@ async def test_without_the_labs_certificate_nobody_joins(
         await Bus.open(ZenohSettings(mode="client", config_file=mine, connect=down))
 
 
-def test_a_session_runs_over_tls_with_each_process_as_its_own_identity(
-    lab: tuple[Path, int], tmp_path: Path
-) -> None:
-    """`mimics up` with up.identities: every service joins the lab's router as itself; the
-    loop closes (ada decides every period, none held by the deadline) and the station's
-    recorder, reading bed1 only, records every key of the loop."""
-    from common.recording import read_records
-
-    root, _ = lab
-    mcap, port = tmp_path / "s.mcap", free_port()
-    sets = {
-        "up.router": '""', "up.identities": json.dumps(str(root / "bed1")),
-        "up.record": json.dumps(str(mcap)), "up.monitor": '""', "clock.scale": 6,
-        "service.scenario_bridge.port": port, "service.scenario_bridge.controller": '"ada"',
-        "service.scenario_bridge.end_when_done": "true", "service.scenario_bridge.n_periods": 3,
-        "service.scenario_bridge.deadline_s": 40, "service.state_estimator.deadline_s": 30,
-        "service.sim_game.url": json.dumps(f"ws://127.0.0.1:{port}"),
-    }  # fmt: skip
-    argv = [sys.executable, "-m", "services.cli", "up", "--station", "bed1",
-            "--short-protocol", "--duration", "400"]  # fmt: skip
-    for k, v in sets.items():
-        argv += ["--set", f"{k}={v}"]
-    out = subprocess.run(argv, capture_output=True, text=True, env=python_env(), timeout=180)
-    assert out.returncode == 0, out.stderr[-3000:]
-    records, _ = read_records(mcap)
-    keys = {r.key.removeprefix(f"{PREFIX}/bed1/") for r in records}
-    assert {"raw/physio", "raw/haptic", "features/physio", "features/haptic",
-            "features/performance", "state/fusion", "state/compact", "command/difficulty",
-            "game/events", "sim/subject"} <= keys, keys  # fmt: skip
-    applied = [
-        ev for r in records if r.key.endswith("/game/events")
-        if isinstance(ev := m.decode(r.payload), m.DifficultyApplied)
-    ]  # fmt: skip
-    assert [a.period for a in applied] == [1, 2, 3]
-    assert all(a.source == "ada" and not a.held for a in applied), applied
-
-
 async def test_a_flood_from_an_authorised_client_costs_no_real_data(lab: tuple[Path, int]) -> None:
     """bed1's sim_game identity floods its own key with 2 kB of garbage as fast as it can
     for 3 s while the acquisition publishes raw/physio at 50 Hz (congestion DROP, as the
     service does): the recorder identity gets every chunk, in order (the router queues
-    sample streams ahead of the virtual subject's key, whatever the flooder asked for)."""
+    sample streams ahead of the virtual subject's key, whatever the flooder asked for), and
+    at most SIMULATION_MAX_HZ puts a second of the flood (zenoh's downsampling, per link)."""
     import numpy as np
+
+    from common.lab import SIMULATION_MAX_HZ
 
     rec, acq, bad = await _open(lab, "bed1/recorder", "bed1/acquisition", "bed1/sim_game")
     try:
@@ -322,7 +289,8 @@ async def test_a_flood_from_an_authorised_client_costs_no_real_data(lab: tuple[P
                     else:
                         junk_got += 1
         assert seqs == list(range(sent))  # every real chunk, in order: no seq gap
-        assert flooded > 100_000 and junk_got > 0  # it was a flood, and it went through
+        assert flooded > 100_000 and junk_got > 0  # it was a flood, and some went through
+        assert junk_got <= SIMULATION_MAX_HZ * 4  # capped at the router: 3 s and a margin
         print(f"\nflood: {flooded} puts in 3 s, {junk_got} passed the router; "
               f"raw/physio {sent} sent, {len(seqs)} received")  # fmt: skip
     finally:

@@ -1,22 +1,38 @@
-"""The lab on several hosts: network namespaces for the router, a station, a remote RL host
-and a monitor host, joined by a switch (``tests/netns.py``), every process with its own
-identity from ``mimics lab init``, over TLS with per-identity access control.
+"""The lab on several hosts, attacked and broken: network namespaces for the router, a
+station, a remote RL host and a monitor host, joined by a switch (``tests/netns.py``),
+every process with its own identity from ``mimics lab init``, over TLS with per-identity
+access control, started with the commands of ``docs/lab.md``.
 
-One session with controller ``rl``, the agent on its own host: it decides the periods; the
-monitor host sees the station; forgeries from the RL host (game events) and from another
-station's operator (a difficulty command) never reach the station; the RL host's link is
-cut for 15 s (longer than zenoh's 10 s lease): the period ending meanwhile is held by the
-bridge's deadline, the agent comes back by itself and decides again.
+One session with controller ``rl``, the agent under its own ``mimics up`` on its host, and
+in turn:
+
+- forgeries all along: game events from the RL host's identity, difficulty commands from
+  another station's operator; a subscription to every station as that operator;
+- every service SIGKILLed in turn (the station's six and the remote agent): each is back
+  by ``up``'s supervision (its health token, seen from the monitor host) and the loop goes on;
+- the router SIGKILLed and started again;
+- a flood from an authorised but hostile client (bed1's game identity, on the monitor host);
+- a 30 s partition of the RL host (longer than zenoh's 10 s lease): the periods ending
+  meanwhile are held by the bridge's deadline; the agent comes back by itself and decides.
+
+What each fault cost is measured from the station's recording (seq gaps per key class in
+the fault's window) and printed (``pytest -s``); the assertions are the properties that
+must hold on any machine.
 """
 
 from __future__ import annotations
 
 import asyncio
 import json
+import math
+import os
+import signal
 import subprocess
 import sys
 import time
+from collections import defaultdict
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -27,111 +43,304 @@ from tests.support import python_env
 
 WHY = available()
 pytestmark = pytest.mark.skipif(bool(WHY), reason=WHY or "")
-CUT_S = 15.0
+CUT_S = 30.0
+SCALE = 6  # the station's clock: a 36 s period lasts 6 s
+STATION = ("acquisition", "haptics", "state_estimator", "sim_game", "scenario_bridge",
+           "recorder")  # fmt: skip
+#: where a lost message counts (the first two path parts of its key, below the station)
+CLASSES = ("raw", "features", "haptics", "state", "command", "game", "sim")
 
 
-def _lines(proc: subprocess.Popen[str]) -> asyncio.Queue[str]:
-    """The process's stdout lines, as they come, on a queue the test can wait on."""
-    queue: asyncio.Queue[str] = asyncio.Queue()
+def _lines(proc: subprocess.Popen[str]) -> asyncio.Queue[dict[str, Any]]:
+    """The process's stdout JSON lines, as they come, on a queue the test can wait on."""
+    queue: asyncio.Queue[dict[str, Any]] = asyncio.Queue()
     loop = asyncio.get_running_loop()
 
     def pump() -> None:
         assert proc.stdout is not None
         for line in proc.stdout:
-            loop.call_soon_threadsafe(queue.put_nowait, line)
+            if line.startswith("{"):
+                loop.call_soon_threadsafe(queue.put_nowait, json.loads(line))
 
     loop.run_in_executor(None, pump)
     return queue
 
 
-async def test_a_session_across_four_hosts_with_forgeries_and_a_partition(
+def _services(root_pid: int) -> dict[str, int]:
+    """The pids of the services below a `mimics up`, by name (the rig shares one pid space)."""
+    found: dict[str, int] = {}
+    todo = [root_pid]
+    while todo:
+        pid = todo.pop()
+        try:
+            kids = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
+            argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        todo += [int(k) for k in kids]
+        args = [a.decode() for a in argv]
+        if "services.cli" in args and ("run" in args or "record" in args):
+            i = args.index("run") if "run" in args else args.index("record")
+            found["recorder" if args[i] == "record" else args[i + 1]] = pid
+    return found
+
+
+def _gaps(
+    records: list[Any], windows: list[tuple[str, int, int]], epoch_ns: int, scale: float
+) -> dict[str, dict[str, int]]:
+    """Messages lost per fault window and key class: the seqs missing between two records
+    of a key, a hole counted whole in the window of its middle (the send times of its two
+    ends, the publishers' station clock back on the wall clock of the windows).
+
+    ``command/difficulty`` has two publishers (the estimator and the agent), whose seqs
+    interleave (a recording keeps no publisher id): it is left out. A seq lower than the
+    last is a publisher that was restarted, not loss.
+    """
+    out: dict[str, dict[str, int]] = {name: defaultdict(int) for name, _, _ in windows}
+    last: dict[str, tuple[int, float]] = {}
+    for r in sorted(records, key=lambda r: r.log_time_ns):
+        rel = r.key.split("/", 2)[2]
+        if rel == "command/difficulty":
+            continue
+        sent = epoch_ns + (r.publish_time_ns - epoch_ns) / scale
+        prev = last.get(rel)
+        last[rel] = (r.sequence, sent)
+        if prev is None or r.sequence <= prev[0] + 1:
+            continue
+        middle = (prev[1] + sent) / 2
+        for name, t0, t1 in windows:
+            if t0 <= middle < t1:
+                out[name][rel.split("/")[0]] += r.sequence - prev[0] - 1
+    return out
+
+
+async def test_a_lab_on_four_hosts_rides_out_forgeries_kills_a_router_restart_a_flood_and_a_partition(  # noqa: E501
     tmp_path: Path,
 ) -> None:
     py = sys.executable
+    cli = [py, "-m", "services.cli"]
     with Rig(["router", "station", "rl", "monitor"]) as rig:
-        router_ip = rig.address("router")
         lab = tmp_path / "lab"
         made = subprocess.run(
-            [py, "-m", "services.cli", "lab", "init", str(lab), "--stations", "bed1,bed2",
-             "--router-host", router_ip, "--port", "7447"],
+            [*cli, "lab", "init", str(lab), "--stations", "bed1,bed2",
+             "--router-host", rig.address("router"), "--port", "7447"],
             capture_output=True, text=True, env=python_env(), timeout=120)  # fmt: skip
         assert made.returncode == 0, made.stderr
-        router = rig.run("router", [py, "-m", "services.cli", "router", "--zenoh-config",
-                                    str(lab / "router" / "router.json5")],
-                         stderr=subprocess.PIPE, text=True)  # fmt: skip
-        assert router.stderr is not None and "listening" in router.stderr.readline()
-        epoch = f"clock.epoch_ns={time.time_ns()}"  # one station clock on every host
-        agent = rig.run("rl", [py, "-m", "services.cli", "run", "rl_agent", "--station", "bed1",
-                               "--set", f'zenoh.config_file="{lab}/bed1/rl_agent.json5"',
-                               "--set", "clock.scale=6", "--set", epoch],
-                        stderr=subprocess.DEVNULL)  # fmt: skip
+
+        def log(name: str) -> Any:
+            # a file, not a pipe: a pipe nobody reads fills, and the process (and every
+            # child writing to it) then blocks on its next log line
+            return (tmp_path / f"{name}.log").open("a")
+
+        async def start_router() -> subprocess.Popen[str]:
+            mark = (tmp_path / "router.log").stat().st_size if routers else 0
+            proc = rig.run("router", [*cli, "router", "--zenoh-config",
+                                      str(lab / "router" / "router.json5")],
+                           stderr=log("router"), text=True)  # fmt: skip
+            routers.append(proc)
+            for _ in range(300):
+                if "listening" in (tmp_path / "router.log").read_text()[mark:]:
+                    return proc
+                assert proc.poll() is None, (tmp_path / "router.log").read_text()
+                await asyncio.sleep(0.05)
+            pytest.fail("the router did not start")
+
+        def client(who: str, *args: str, **popen: Any) -> subprocess.Popen[str]:
+            return rig.run("monitor", [py, "-m", "tests.rig_client", str(lab / f"{who}.json5"),
+                                       *args], text=True, **popen)  # fmt: skip
+
+        routers: list[subprocess.Popen[str]] = []
+        router = await start_router()
+        ids = f"up.identities={json.dumps(str(lab / 'bed1'))}"
+        epoch = time.time_ns()
+        common = ["--station", "bed1", "--set", f"clock.epoch_ns={epoch}",
+                  "--set", f"clock.scale={SCALE}", "--set", 'up.router=""', "--set", ids,
+                  "--set", 'up.monitor=""']  # fmt: skip
+        agent_up = rig.run("rl", [*cli, "up", *common, "--set", 'up.services=["rl_agent"]',
+                                  "--set", 'up.record=""'], stderr=log("rl"),
+                           text=True)  # fmt: skip
         mcap = tmp_path / "bed1.mcap"
         b = "service.scenario_bridge"
         sets = {
-            "clock.scale": 6, "up.router": '""', "up.identities": json.dumps(str(lab / "bed1")),
-            "up.record": json.dumps(str(mcap)), "up.monitor": '""',
-            "up.services": '["scenario_bridge", "acquisition", "state_estimator", "sim_game"]',
+            "up.record": json.dumps(str(mcap)),
+            "up.services": json.dumps(list(STATION[:-1])),
             f"{b}.controller": '"rl"', f"{b}.rest_s": 30, f"{b}.period_s": 36,
-            f"{b}.n_periods": 4, f"{b}.answer_timeout_s": 6, f"{b}.deadline_s": 24,
-            f"{b}.end_when_done": "true",
+            f"{b}.n_periods": 30, f"{b}.answer_timeout_s": 6, f"{b}.deadline_s": 24,
+            f"{b}.state_file": json.dumps(str(tmp_path / "bridge.json")),
             f"{b}.wait_for": '["acquisition", "state_estimator", "rl_agent"]',
         }  # fmt: skip
-        flags = [x for k, v in sets.items() for x in ("--set", f"{k}={v}")]
-        watcher = rig.run("monitor", [py, "-m", "tests.rig_client",
-                                      str(lab / "admin" / "admin.json5"), "watch",
-                                      "mimics/bed1/game/events"],
-                          stdout=subprocess.PIPE, text=True)  # fmt: skip
-        events = _lines(watcher)
-        station = rig.run("station", [py, "-m", "services.cli", "up", "--station", "bed1",
-                                      "--duration", "600", "--set", epoch, *flags],
-                          stderr=subprocess.PIPE, text=True)  # fmt: skip
+        station = rig.run("station", [*cli, "up", *common, "--duration", "900",
+                                      *[x for k, v in sets.items() for x in ("--set", f"{k}={v}")]],
+                          stderr=log("station"), text=True)  # fmt: skip
+        events = _lines(client("admin/admin", "watch", "mimics/bed1/game/events",
+                               stdout=subprocess.PIPE))  # fmt: skip
+        tokens = _lines(client("admin/admin", "alive", "mimics/bed1/health/*",
+                               stdout=subprocess.PIPE))  # fmt: skip
         forgers = [
             rig.run("rl", [py, "-m", "tests.rig_client", str(lab / "bed1" / "rl_agent.json5"),
                            "forge", "mimics/bed1/game/events"], stdout=subprocess.DEVNULL),
-            rig.run("monitor", [py, "-m", "tests.rig_client",
-                                str(lab / "bed2" / "operator.json5"), "forge",
-                                "mimics/bed1/command/difficulty"], stdout=subprocess.DEVNULL),
+            client("bed2/operator", "forge", "mimics/bed1/command/difficulty",
+                   stdout=subprocess.DEVNULL),
         ]  # fmt: skip
+        applied: list[dict[str, Any]] = []
 
-        async def applied() -> dict[str, object]:
+        async def next_applied(timeout: float = 90) -> dict[str, Any]:
             while True:
-                ev = json.loads(await asyncio.wait_for(events.get(), 90))
+                ev = await asyncio.wait_for(events.get(), timeout)
                 if ev["type"] == "DifficultyApplied":
+                    applied.append(ev)
                     return ev
 
-        first = await applied()
+        async def back(name: str, after_ns: int) -> float:
+            """Seconds from ``after_ns`` until ``name``'s health token is up again."""
+            while True:
+                t = await asyncio.wait_for(tokens.get(), 60)
+                if t["key"].endswith(f"/health/{name}") and t["alive"] and t["wall_ns"] > after_ns:
+                    return (t["wall_ns"] - after_ns) / 1e9
+
+        first = await next_applied()
         assert first["source"] == "rl" and not first["held"], first
+        # bed1's operator on its station (a control), bed2's on bed1's and on every station's
+        spies = {(who, key): client(who, "subscribe", key, "3", stdout=subprocess.PIPE)
+                 for who, key in (("bed1/operator", "mimics/bed1/**"),
+                                  ("bed1/operator", "mimics/**"),
+                                  ("bed2/operator", "mimics/bed1/**"),
+                                  ("bed2/operator", "mimics/**"))}  # fmt: skip
         status = subprocess.run(
-            ["ip", "netns", "exec", rig.ns("monitor"), py, "-m", "services.cli", "status",
-             "--all", "--timeout", "3", "--set", f'zenoh.config_file="{lab}/admin/admin.json5"'],
+            ["ip", "netns", "exec", rig.ns("monitor"), *cli, "status", "--all", "--timeout",
+             "3", "--set", f'zenoh.config_file="{lab}/admin/admin.json5"'],
             capture_output=True, text=True, env=python_env(), timeout=60)  # fmt: skip
         for service in ("scenario_bridge", "state_estimator", "rl_agent", "recorder"):
             assert f"bed1/{service}" in status.stdout, status.stdout + status.stderr
+        seen = {who: json.loads(p.communicate(timeout=60)[0].splitlines()[-1])["keys"]
+                for who, p in spies.items()}  # fmt: skip
+        own = seen["bed1/operator", "mimics/bed1/**"]
+        assert any(k.startswith("mimics/bed1/raw/") for k in own), seen
+        assert seen["bed2/operator", "mimics/bed1/**"] == seen["bed2/operator", "mimics/**"] == []
+        # outside its rights a subscription is refused whole: not even bed1's keys
+        assert seen["bed1/operator", "mimics/**"] == [], seen
+
+        # -- every service SIGKILLed in turn -------------------------------------------
+        windows: list[tuple[str, int, int]] = []
+        recovery: dict[str, float] = {}
+        pids = _services(station.pid)
+        assert set(pids) == set(STATION), pids
+        for name in (*STATION, "rl_agent"):
+            pid = (_services(agent_up.pid) if name == "rl_agent" else _services(station.pid))[name]
+            t0 = time.time_ns()
+            os.kill(pid, signal.SIGKILL)
+            recovery[f"kill {name}"] = await back(name, t0)
+            await asyncio.sleep(1.5)  # its data flowing again, before the next fault
+            windows.append((f"kill {name}", t0, time.time_ns()))
+
+        # -- the router SIGKILLed and started again --------------------------------------
+        t0 = time.time_ns()
+        router.kill()
+        router.wait(10)
+        router = await start_router()
+        started = time.time_ns()
+        pending = {*STATION, "rl_agent"}
+        while pending:  # every token back through the new router
+            t = await asyncio.wait_for(tokens.get(), 60)
+            name = t["key"].rsplit("/", 1)[-1]
+            if t["alive"] and t["wall_ns"] > started:
+                pending.discard(name)
+        recovery["router restart"] = (time.time_ns() - started) / 1e9
+        await asyncio.sleep(1.5)
+        windows.append(("router restart", t0, time.time_ns()))
+
+        # -- a flood from an authorised but hostile client ------------------------------
+        t0 = time.time_ns()
+        flood = client("bed1/sim_game", "flood", "mimics/bed1/sim/subject", "3",
+                       stdout=subprocess.PIPE)  # fmt: skip
+        puts = json.loads((await asyncio.to_thread(flood.communicate, None, 60))[0])["puts"]
+        await asyncio.sleep(1.0)
+        windows.append(("flood", t0, time.time_ns()))
+
+        # -- the RL host cut off ---------------------------------------------------------
+        while not events.empty():
+            ev = events.get_nowait()
+            if ev["type"] == "DifficultyApplied":
+                applied.append(ev)
+        t0 = time.time_ns()
         rig.cut("rl")
-        t0, held = time.monotonic(), []
-        while time.monotonic() - t0 < CUT_S:
+        held: list[int] = []
+        cut_until = time.monotonic() + CUT_S
+        while (left := cut_until - time.monotonic()) > 0:
             try:
-                left = CUT_S - (time.monotonic() - t0)
-                ev = await asyncio.wait_for(applied(), left)
+                ev = await next_applied(left)
             except TimeoutError:
                 break
             if ev["held"]:
                 held.append(ev["period"])
         rig.mend("rl")
-        after = await applied()
-        while after["held"]:
-            after = await applied()
+        mended = time.time_ns()
+        after = await next_applied()
+        while after["held"] or after["source"] != "rl":
+            after = await next_applied()
+        windows.append(("partition", t0, time.time_ns()))
+        recovery["partition"] = (time.time_ns() - mended) / 1e9
+
+        station.send_signal(signal.SIGINT)
         code = await asyncio.to_thread(station.wait, 120)
-        assert code == 0, station.stderr.read() if station.stderr else ""
+        assert code == 0, (tmp_path / "station.log").read_text()[-3000:]
+        agent_up.send_signal(signal.SIGINT)
+        assert await asyncio.to_thread(agent_up.wait, 60) == 0
         for f in forgers:
             f.kill()
-        assert agent.poll() is None  # the agent lived through the partition
-    assert held, "no period ended during the partition"
-    assert after["source"] == "rl" and after["period"] > max(held)  # type: ignore[operator]
-    records, _ = read_records(mcap)
-    decoded = [m.decode(r.payload) for r in records if r.key.endswith(("/game/events",
-                                                                       "/command/difficulty"))]
+        router.terminate()
+        router.wait(10)
+
+    records = []
+    for part in sorted(tmp_path.glob("bed1*.mcap")):
+        records += read_records(part)[0]
+    assert len(list(tmp_path.glob("bed1*.mcap"))) == 2  # the recorder's restart: a new file
+    keys = {r.key.split("/", 2)[2] for r in records}
+    assert {"raw/physio", "raw/haptic", "features/physio", "features/haptic",
+            "features/performance", "state/fusion", "state/compact", "command/difficulty",
+            "game/events", "sim/subject"} <= keys, keys  # fmt: skip
+    decoded = [m.decode(r.payload) for r in records
+               if r.key.endswith(("/game/events", "/command/difficulty"))]  # fmt: skip
     assert not any(isinstance(x, m.PeriodEnd) and x.period == 99 for x in decoded)
     assert not any(isinstance(x, m.DifficultyCommand) and x.reason == "forged" for x in decoded)
-    print(f"\nrig: periods {held} held during the {CUT_S:g} s cut of the RL host, period "
-          f"{after['period']} decided by rl after it; no forgery recorded")
+    # each fault's window runs until the next one starts, the last one to the end
+    windows = [(n, t0, windows[i + 1][1] if i + 1 < len(windows) else 2**63)
+               for i, (n, t0, _) in enumerate(windows)]  # fmt: skip
+    lost = _gaps(records, windows, epoch, SCALE)
+    # the flood cost nothing real: no sample chunk, no event (its own key, the virtual
+    # subject's, may lose: the flooder and the simulated game share the router's cores)
+    assert not {c: n for c, n in lost["flood"].items() if c != "sim" and n}, lost["flood"]
+    assert puts > 10_000
+    # the RL host's partition costs the station nothing: its streams and events are its own
+    assert not (lost["partition"].get("raw") or lost["partition"].get("game")), lost["partition"]
+    assert held, "no period ended during the partition"
+    assert after["period"] > max(held)
+    # the periods as the station recorded them (receive times are wall clock, as the windows)
+    done = [(r.log_time_ns, ev) for r in records if r.key.endswith("/game/events")
+            if isinstance(ev := m.decode(r.payload), m.DifficultyApplied)]  # fmt: skip
+    # a new game process is a new person (sim_game asks the bridge to replace the session):
+    # the session its kill ends is not resumed; in each session every period is decided once
+    starts = sorted(r.log_time_ns for r in records if r.key.endswith("/game/events")
+                    if isinstance(ev := m.decode(r.payload), m.PeriodStart) and ev.period == 0)
+    sessions: list[list[int]] = [[] for _ in starts]
+    for t, ev in sorted(done, key=lambda x: x[0]):
+        sessions[sum(s <= t for s in starts) - 1].append(ev.period)
+    for periods in sessions:
+        assert periods == list(range(1, len(periods) + 1)), sessions
+
+    def decided(name: str) -> str:
+        t0, t1 = next((a, b) for n, a, b in windows if n == name)
+        during = [ev for t, ev in done if t0 <= t < t1]
+        return ", ".join(f"{a.period}{' held' if a.held else ''}" for a in during) or "-"
+
+    print(f"\nrig: {len(sessions)} sessions (a killed game is a new person: a new session), "
+          f"periods {sessions}")
+
+    print(f"rig: forgeries recorded: none; bed2's operator saw nothing of bed1 (bed1's: "
+          f"{len(seen['bed1/operator', 'mimics/bed1/**'])} keys); flood {puts} puts")
+    # back: a killed service's health token up again; after the router restart (from its
+    # new start) every token; after the partition (from the mend) rl's next decision
+    for name, _, _ in windows:
+        cost = {c: lost[name].get(c, 0) for c in CLASSES if lost[name].get(c)}
+        print(f"  {name:<24} back {recovery.get(name, math.nan):5.2f} s  periods "
+              f"{decided(name):<24} lost {cost or 0}")
