@@ -68,9 +68,16 @@ def in_worker(op: str, timeout: float, **kwargs: Any) -> dict[str, Any] | None:
 # ---------------------------------------------------------------------------
 
 
-def loop_config(prefix: str, listen: int, connect: list[int], sets: list[str]) -> Any:
+def loop_config(
+    prefix: str, listen: int, connect: list[int], sets: list[str], lab: str = "", role: str = ""
+) -> Any:
+    """A service's config: a peer on TCP 127.0.0.1, or with ``lab`` a client of the lab's
+    router as the identity ``bed1.<role>`` (TLS, access control)."""
     from common.config import load
 
+    if lab:
+        own = [f'zenoh.config_file="{lab}/bed1/{role}.json5"', 'station="bed1"']
+        return load(None, ['prefix="mimics"', *own, "up.stats_interval_s=60.0", *sets])
     base = [
         f'prefix="{prefix}"',
         'zenoh.mode="peer"',
@@ -118,7 +125,13 @@ def _stop_on_message(conn: Any, loop: asyncio.AbstractEventLoop, stop: asyncio.E
 
 
 def service_server(
-    conn: Any, service: str, prefix: str, port: int, connect: list[int], sets: list[str]
+    conn: Any,
+    service: str,
+    prefix: str,
+    port: int,
+    connect: list[int],
+    sets: list[str],
+    lab: str = "",
 ) -> None:
     from common.service import run_service
 
@@ -128,7 +141,7 @@ def service_server(
         from services.state_estimator.service import StateEstimator as cls  # type: ignore[assignment]
     else:
         from services.rl_agent.service import RlAgent as cls  # type: ignore[assignment]
-    config = loop_config(prefix, port, connect, sets)
+    config = loop_config(prefix, port, connect, sets, lab, service)
 
     async def main() -> int:
         stop = asyncio.Event()
@@ -179,6 +192,7 @@ def game_client(
     services: list[str],
     n_periods: int,
     period_s: float,
+    lab: str = "",
 ) -> None:
     from websockets.asyncio.client import connect as ws_connect
 
@@ -187,7 +201,7 @@ def game_client(
     from common.bus import Bus
     from common.features import HAPTIC_NAMES, PHYSIO_NAMES
 
-    config = loop_config(prefix, port, connect, [])
+    config = loop_config(prefix, port, connect, [], lab, "acquisition")
     k = config.keys()
     rng = np.random.default_rng(11)
     pc = time.perf_counter_ns
@@ -203,7 +217,16 @@ def game_client(
         )  # fmt: skip
 
     async def main() -> dict[str, Any]:
-        async with await Bus.open(config.zenoh) as bus:
+        async with contextlib.AsyncExitStack() as stack:
+
+            async def join(role: str) -> Bus:
+                settings = loop_config(prefix, port, connect, [], lab, role).zenoh
+                return await stack.enter_async_context(await Bus.open(settings))
+
+            # in a lab, what the game process does is three identities' work: the
+            # acquisition's and the haptics' features, and the operator's control queries
+            bus = await join("acquisition")
+            hap_bus, op_bus = (await join("haptics"), await join("operator")) if lab else (bus, bus)
             for name in services:  # every service of this run is up
                 watch = bus.watch_alive(k.health(name))
                 while True:
@@ -212,7 +235,7 @@ def game_client(
                         break
             events = bus.subscribe(k.game_events(), m.GameEvent, maxlen=4096)
             physio = bus.publisher(k.features("physio"), m.FeatureVector, congestion="block")
-            haptic = bus.publisher(k.features("haptic"), m.FeatureVector, congestion="block")
+            haptic = hap_bus.publisher(k.features("haptic"), m.FeatureVector, congestion="block")
             if features:
                 for pub in (physio, haptic):
                     if not await pub.wait_matched(10):
@@ -220,8 +243,8 @@ def game_client(
 
             async def control(name: str) -> dict[str, str]:
                 with contextlib.suppress(Exception):
-                    r = await bus.query(k.control(name), m.ControlReply, timeout=3,
-                                        payload=m.ControlRequest(set={}))  # fmt: skip
+                    r = await op_bus.query(k.control(name), m.ControlReply, timeout=3,
+                                           payload=m.ControlRequest(set={}))  # fmt: skip
                     return dict(r[0].message.settings)
                 return {}
 
@@ -347,8 +370,10 @@ def game_client(
     conn.send({"result": asyncio.run(main())})
 
 
-def loop_case(controller: str, n_periods: int, period_s: float) -> dict[str, Any] | None:
-    prefix = f"bench-loop-{uuid.uuid4().hex[:8]}"
+def loop_case(
+    controller: str, n_periods: int, period_s: float, lab: str = ""
+) -> dict[str, Any] | None:
+    prefix = "mimics" if lab else f"bench-loop-{uuid.uuid4().hex[:8]}"
     names = SERVICES[controller]
     sets = service_sets(controller, n_periods, period_s)
     ports = [free_port() for _ in range(len(names) + 1)]
@@ -357,10 +382,10 @@ def loop_case(controller: str, n_periods: int, period_s: float) -> dict[str, Any
     try:
         for i, name in enumerate(names):  # a full mesh: each peer connects to the earlier ones
             servers.append(Worker("service_server", service=name, prefix=prefix, port=ports[i],
-                                  connect=ports[:i], sets=sets[name]))  # fmt: skip
+                                  connect=ports[:i], sets=sets[name], lab=lab))  # fmt: skip
         game = Worker("game_client", controller=controller, prefix=prefix, port=ports[-1],
                       connect=ports[:-1], services=list(names), n_periods=n_periods,
-                      period_s=period_s)  # fmt: skip
+                      period_s=period_s, lab=lab)  # fmt: skip
         budget = 60 + REST_S + n_periods * (period_s + ANSWER_TIMEOUT_S) * 1.5
         res = game.expect("result", budget)
         res["exit_codes"] = {}
@@ -400,25 +425,7 @@ LABELS = {
 }
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
-    ap.add_argument("--out", default="bench-results/loop.json", help="JSON results file")
-    ap.add_argument("--quick", action="store_true", help="a short smoke run")
-    args = ap.parse_args(argv)
-    quick = args.quick
-    n_periods, period_s = (8, 1.0) if quick else (40, 1.0)
-    started = time.monotonic()
-    info = machine(("eclipse-zenoh", "msgspec", "numpy", "websockets"))
-    print(
-        f"loop benchmark ({'quick' if quick else 'full'}): {info['nproc']} CPUs, "
-        f"Python {info['python']}, {info['versions']}",
-        flush=True,
-    )
-    runs: dict[str, dict[str, Any] | None] = {}
-    for controller in CONTROLLERS:
-        runs[controller] = loop_case(controller, n_periods, period_s)
-        print(f"  {controller} done at {time.monotonic() - started:.0f} s", flush=True)
-
+def summarise(runs: dict[str, dict[str, Any] | None]) -> dict[str, Any]:
     summary: dict[str, Any] = {}
     for controller, r in runs.items():
         if r is None:
@@ -431,13 +438,23 @@ def main(argv: list[str] | None = None) -> int:
             bus_stamp_ms=percentiles_ms(r["stamp_ns"]),
             **{k: v for k, v in r.items() if not k.endswith("_ns")},
         )
+    return summary
 
+
+TRANSPORTS = {
+    "tcp": "zenoh peers on TCP 127.0.0.1 (full mesh), multicast off",
+    "tls": "clients of a lab router (`mimics lab init`: TLS, client certificates, access "
+    "control), each process as its own identity, on 127.0.0.1",
+}
+
+
+def report(summary: dict[str, Any], transport: str, n_periods: int, period_s: float) -> None:
     print()
     print(
-        f"Period end → difficulty applied, ms: one session per controller, {n_periods} task "
-        f"periods of {period_s:g} s (rest {REST_S:g} s, answer timeout {ANSWER_TIMEOUT_S:g} s, "
-        f"deadline {DEADLINE_S:g} s); every service in its own process, zenoh peers on TCP "
-        "127.0.0.1, multicast off; the game answers each question at once"
+        f"Period end → difficulty applied, ms, {transport}: one session per controller, "
+        f"{n_periods} task periods of {period_s:g} s (rest {REST_S:g} s, answer timeout "
+        f"{ANSWER_TIMEOUT_S:g} s, deadline {DEADLINE_S:g} s); every service in its own "
+        f"process, {TRANSPORTS[transport]}; the game answers each question at once"
     )
     rows = []
     for controller in CONTROLLERS:
@@ -508,7 +525,86 @@ def main(argv: list[str] | None = None) -> int:
             parts.append(f"rl decisions {r.get('decisions')}, rejected {r.get('rejected')}")
         codes = ",".join(str(c) for c in s["exit_codes"].values())
         print(f"  {controller}: " + "; ".join(parts) + f"; exit codes {codes}")
-    failed = sum(s is None for s in summary.values())
+
+
+def start_lab(root: Path) -> tuple[str, Any]:
+    """``mimics lab init`` for station bed1 and its router on 127.0.0.1: (lab dir, router)."""
+    import subprocess
+
+    repo = Path(__file__).resolve().parents[2]
+    env = {**os.environ, "PYTHONPATH": str(repo)}
+    port = free_port()
+    lab = root / "lab"
+    subprocess.run(
+        [sys.executable, "-m", "services.cli", "lab", "init", str(lab), "--stations", "bed1",
+         "--router-host", "localhost", "--port", str(port), "--listen", f"tls/127.0.0.1:{port}"],
+        check=True, capture_output=True, env=env, cwd=repo, timeout=120,
+    )  # fmt: skip
+    router = subprocess.Popen(
+        [sys.executable, "-m", "services.cli", "router", "--zenoh-config",
+         str(lab / "router" / "router.json5")],
+        env=env, cwd=repo, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    assert router.stderr is not None
+    line = router.stderr.readline()
+    if "listening" not in line:
+        raise RuntimeError(f"the lab's router did not start: {line}{router.stderr.read()}")
+    return str(lab), router
+
+
+def main(argv: list[str] | None = None) -> int:
+    import shutil
+    import tempfile
+
+    ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    ap.add_argument("--out", default="bench-results/loop.json", help="JSON results file")
+    ap.add_argument("--quick", action="store_true", help="a short smoke run")
+    ap.add_argument("--transport", choices=("tcp", "tls", "both"), default="both",
+                    help="TCP peers, a lab's TLS router with access control, or both")  # fmt: skip
+    args = ap.parse_args(argv)
+    quick = args.quick
+    n_periods, period_s = (8, 1.0) if quick else (40, 1.0)
+    transports = ("tcp", "tls") if args.transport == "both" else (args.transport,)
+    if "tls" in transports and shutil.which("openssl") is None:
+        print("  ! no openssl: the TLS cases are left out", file=sys.stderr)
+        transports = tuple(t for t in transports if t != "tls")
+    started = time.monotonic()
+    info = machine(("eclipse-zenoh", "msgspec", "numpy", "websockets"))
+    print(
+        f"loop benchmark ({'quick' if quick else 'full'}): {info['nproc']} CPUs, "
+        f"Python {info['python']}, {info['versions']}",
+        flush=True,
+    )
+    summaries: dict[str, dict[str, Any]] = {}
+    for transport in transports:
+        runs: dict[str, dict[str, Any] | None] = {}
+        with tempfile.TemporaryDirectory(prefix="mimics-loop-") as tmp:
+            lab, router = start_lab(Path(tmp)) if transport == "tls" else ("", None)
+            try:
+                for controller in CONTROLLERS:
+                    runs[controller] = loop_case(controller, n_periods, period_s, lab)
+                    print(f"  {transport} {controller} done at "
+                          f"{time.monotonic() - started:.0f} s", flush=True)  # fmt: skip
+            finally:
+                if router is not None:
+                    router.terminate()
+                    router.wait(10)
+        summaries[transport] = summarise(runs)
+    for transport, summary in summaries.items():
+        report(summary, transport, n_periods, period_s)
+    if len(summaries) == 2:
+        rows = []
+        for controller in CONTROLLERS:
+            tcp, tls = summaries["tcp"][controller], summaries["tls"][controller]
+            if tcp is None or tls is None:
+                rows.append([controller, *["failed"] * 4])
+                continue
+            rows.append([controller, *(fmt(x[side][q]) for side in ("ws_ms", "bus_ms")
+                                       for x in (tcp, tls) for q in ("p50",))])  # fmt: skip
+        print()
+        print("TCP against the lab's TLS router with access control, p50 ms (same run)")
+        print(table(["controller", "game TCP", "game TLS", "bus TCP", "bus TLS"], rows))
+    failed = sum(s is None for summary in summaries.values() for s in summary.values())
     if failed:
         print(f"({failed} case(s) failed and were left out; see the messages above)")
     wall = time.monotonic() - started
@@ -530,10 +626,10 @@ def main(argv: list[str] | None = None) -> int:
             balls_per_period=BALLS,
             levels=list(LEVELS),
             services={c: list(v) for c, v in SERVICES.items()},
-            transport="one process per service + the game, zenoh peers (full mesh), "
-            "TCP 127.0.0.1, multicast off; the game on the bridge's WebSocket",
+            transports={t: f"{TRANSPORTS[t]}; the game on the bridge's WebSocket"
+                        for t in summaries},
         ),
-        loop=summary,
+        loop=summaries,
         failed_cases=failed,
     )
     write_json(args.out, doc)
