@@ -1,23 +1,23 @@
 """The lab on several hosts, attacked and broken: network namespaces for the router, a
 station, a remote RL host and a monitor host, joined by a switch (``tests/netns.py``),
 every process with its own identity from ``mimics lab init``, over TLS with per-identity
-access control, started with the commands of ``docs/lab.md``.
+access control, started with the commands and the station file of ``docs/lab.md``.
 
-One session with controller ``rl``, the agent under its own ``mimics up`` on its host, and
-in turn:
+One session with controller ``rl``, the agent under its own ``mimics up`` on its host:
 
 - forgeries all along: game events from the RL host's identity, difficulty commands from
-  another station's operator; a subscription to every station as that operator;
-- every service SIGKILLed in turn (the station's six and the remote agent): each is back
-  by ``up``'s supervision (its health token, seen from the monitor host) and the loop goes on;
-- the router SIGKILLed and started again;
-- a flood from an authorised but hostile client (bed1's game identity, on the monitor host);
-- a 30 s partition of the RL host (longer than zenoh's 10 s lease): the periods ending
+  another station's operator; subscriptions outside an identity's station;
+- the RL host cut off for 30 s (longer than zenoh's 10 s lease): the periods ending
   meanwhile are held by the bridge's deadline; the agent comes back by itself and decides.
+  While it is cut off (faults overlap, and the suite's time is everyone's):
+  - every service of the station SIGKILLed in turn: each is back by ``up``'s supervision
+    (its health token, seen from the monitor host) and the loop goes on;
+  - a flood from an authorised but hostile client (bed1's game identity, on the monitor host);
+- then the remote agent SIGKILLed, and the router SIGKILLed and started again.
 
-What each fault cost is measured from the station's recording (seq gaps per key class in
-the fault's window) and printed (``pytest -s``); the assertions are the properties that
-must hold on any machine.
+What each fault cost is measured from the station's recording (messages lost per key
+class in the fault's window) and printed (``pytest -s``); the assertions are the
+properties that must hold on any machine.
 """
 
 from __future__ import annotations
@@ -171,7 +171,7 @@ async def test_a_lab_on_four_hosts_rides_out_forgeries_kills_a_router_restart_a_
         b = "service.scenario_bridge"
         sets = {
             "up.record": json.dumps(str(mcap)),
-            f"{b}.controller": '"rl"', f"{b}.rest_s": 30, f"{b}.period_s": 36,
+            f"{b}.controller": '"rl"', f"{b}.rest_s": 18, f"{b}.period_s": 36,
             f"{b}.n_periods": 30, f"{b}.answer_timeout_s": 6, f"{b}.deadline_s": 24,
             f"{b}.state_file": json.dumps(str(tmp_path / "bridge.json")),
             f"{b}.wait_for": '["acquisition", "state_estimator", "rl_agent"]',
@@ -231,20 +231,51 @@ async def test_a_lab_on_four_hosts_rides_out_forgeries_kills_a_router_restart_a_
         # outside its rights a subscription is refused whole: not even bed1's keys
         assert seen["bed1/operator", "mimics/**"] == [], seen
 
-        # -- every service SIGKILLed in turn -------------------------------------------
+        # -- the RL host cut off; meanwhile the station's services killed, and a flood ---
         windows: list[tuple[str, int, int]] = []
         recovery: dict[str, float] = {}
-        pids = _services(station.pid)
-        assert set(pids) == set(STATION), pids
-        for name in (*STATION, "rl_agent"):
-            pid = (_services(agent_up.pid) if name == "rl_agent" else _services(station.pid))[name]
+        assert set(_services(station.pid)) == set(STATION), _services(station.pid)
+        while not events.empty():  # what came before the cut
+            ev = events.get_nowait()
+            if ev["type"] == "DifficultyApplied":
+                applied.append(ev)
+        cut_until = time.monotonic() + CUT_S
+        rig.cut("rl")
+
+        async def kill(name: str, pid: int) -> None:
             t0 = time.time_ns()
             os.kill(pid, signal.SIGKILL)
             recovery[f"kill {name}"] = await back(name, t0)
-            await asyncio.sleep(1.0)  # its data flowing again, before the next fault
+            await asyncio.sleep(0.5)  # its data flowing again, before the next fault
             windows.append((f"kill {name}", t0, time.time_ns()))
 
-        # -- the router SIGKILLed and started again --------------------------------------
+        # the game first: a new game is a new person, whose session starts while the agent's
+        # token still stands (for the lease), so that its periods end during the cut
+        for name in ("sim_game", *(n for n in STATION if n != "sim_game")):
+            await kill(name, _services(station.pid)[name])
+        t0 = time.time_ns()
+        flood = client("bed1/sim_game", "flood", "mimics/bed1/sim/subject", "3",
+                       stdout=subprocess.PIPE)  # fmt: skip
+        puts = json.loads((await asyncio.to_thread(flood.communicate, None, 60))[0])["puts"]
+        await asyncio.sleep(0.5)
+        windows.append(("flood", t0, time.time_ns()))
+        t0 = time.time_ns()
+        assert time.monotonic() < cut_until, "the kills and the flood outlasted the cut"
+        await asyncio.sleep(cut_until - time.monotonic())
+        rig.mend("rl")
+        mended = time.time_ns()
+        held: list[int] = []
+        after = await next_applied()
+        # the first decision of rl's after the periods held meanwhile (one it sent just
+        # before the cut may come first)
+        while after["held"] or after["source"] != "rl" or not held:
+            held += [after["period"]] if after["held"] else []
+            after = await next_applied()
+        recovery["partition, the rest"] = (time.time_ns() - mended) / 1e9
+        windows.append(("partition, the rest", t0, time.time_ns()))
+
+        # -- the remote agent killed; the router SIGKILLed and started again -------------
+        await kill("rl_agent", _services(agent_up.pid)["rl_agent"])
         t0 = time.time_ns()
         router.kill()
         router.wait(10)
@@ -257,40 +288,8 @@ async def test_a_lab_on_four_hosts_rides_out_forgeries_kills_a_router_restart_a_
             if t["alive"] and t["wall_ns"] > started:
                 pending.discard(name)
         recovery["router restart"] = (time.time_ns() - started) / 1e9
-        await asyncio.sleep(1.5)
-        windows.append(("router restart", t0, time.time_ns()))
-
-        # -- a flood from an authorised but hostile client ------------------------------
-        t0 = time.time_ns()
-        flood = client("bed1/sim_game", "flood", "mimics/bed1/sim/subject", "3",
-                       stdout=subprocess.PIPE)  # fmt: skip
-        puts = json.loads((await asyncio.to_thread(flood.communicate, None, 60))[0])["puts"]
         await asyncio.sleep(1.0)
-        windows.append(("flood", t0, time.time_ns()))
-
-        # -- the RL host cut off ---------------------------------------------------------
-        while not events.empty():
-            ev = events.get_nowait()
-            if ev["type"] == "DifficultyApplied":
-                applied.append(ev)
-        t0 = time.time_ns()
-        rig.cut("rl")
-        held: list[int] = []
-        cut_until = time.monotonic() + CUT_S
-        while (left := cut_until - time.monotonic()) > 0:
-            try:
-                ev = await next_applied(left)
-            except TimeoutError:
-                break
-            if ev["held"]:
-                held.append(ev["period"])
-        rig.mend("rl")
-        mended = time.time_ns()
-        after = await next_applied()
-        while after["held"] or after["source"] != "rl":
-            after = await next_applied()
-        windows.append(("partition", t0, time.time_ns()))
-        recovery["partition"] = (time.time_ns() - mended) / 1e9
+        windows.append(("router restart", t0, time.time_ns()))
 
         station.send_signal(signal.SIGINT)
         code = await asyncio.to_thread(station.wait, 120)
@@ -323,7 +322,8 @@ async def test_a_lab_on_four_hosts_rides_out_forgeries_kills_a_router_restart_a_
     assert not lost["flood"].get("raw"), lost["flood"]
     assert puts > 10_000
     # the RL host's partition costs the station nothing: its streams and events are its own
-    assert not (lost["partition"].get("raw") or lost["partition"].get("game")), lost["partition"]
+    rest = lost["partition, the rest"]
+    assert not (rest.get("raw") or rest.get("game")), rest
     assert held, "no period ended during the partition"
     assert after["period"] > max(held)
     # the periods as the station recorded them (receive times are wall clock, as the windows)
