@@ -33,9 +33,9 @@ def mimics(*args: str, timeout: float = 30) -> subprocess.CompletedProcess[str]:
     )
 
 
-def mimics_here(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str]:
-    """``mimics ARGS`` in this process (a second each saved where a test checks many
-    refusals): the exit code and what it wrote to stderr."""
+def mimics_here(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str, str]:
+    """``mimics ARGS`` in this process (a second each saved where a test runs it many
+    times): the exit code, what it wrote to stderr and to stdout."""
     from services.cli import main
 
     capsys.readouterr()
@@ -43,7 +43,8 @@ def mimics_here(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, st
         code = main(list(args))
     except SystemExit as exc:  # argparse's own refusals
         code = int(exc.code or 0)
-    return code, capsys.readouterr().err
+    out = capsys.readouterr()
+    return code, out.err, out.out
 
 
 @pytest.mark.parametrize("sub", SUBCOMMANDS)
@@ -344,8 +345,8 @@ def test_fit_performance_from_a_table_writes_a_curve_the_services_read(tmp_path,
     assert "evaluations" in out.stderr
     curve = PerformanceCurve.load(tmp_path / "c.json")
     assert list(curve.catch) == res["catch"]
-    human = mimics("fit-performance", str(write(tmp_path / "few.csv", 4)), timeout=120)
-    assert human.returncode == 0 and "4 sessions, 24 periods" in human.stdout, human.stderr
+    code, err, out = mimics_here(capsys, "fit-performance", str(write(tmp_path / "few.csv", 4)))
+    assert code == 0 and "4 sessions, 24 periods" in out, err
 
     head = "session,level,balls,caught,placed,answer\n"
     bad = tmp_path / "bad.csv"
@@ -359,7 +360,7 @@ def test_fit_performance_from_a_table_writes_a_curve_the_services_read(tmp_path,
         (head.replace("answer", "answer,options") + "p,3,10,4,2,harder,harder\n", "options"),
     ):
         bad.write_text(text, encoding="utf-8")
-        code, err = mimics_here(capsys, "fit-performance", str(bad))
+        code, err, _ = mimics_here(capsys, "fit-performance", str(bad))
         lines = [x for x in err.splitlines() if x.strip()]
         assert code == 2 and len(lines) == 1, err
         assert re.search(why, lines[0]), (why, lines[0])
@@ -371,13 +372,13 @@ def test_fit_performance_from_a_table_writes_a_curve_the_services_read(tmp_path,
         ([str(table), "--out", str(tmp_path / "nodir" / "c.json")], "no directory"),
         ([str(table), "--levels", "7,1"], "LOW < HIGH"),
     ):
-        code, err = mimics_here(capsys, "fit-performance", *args)
+        code, err, _ = mimics_here(capsys, "fit-performance", *args)
         assert code == 2 and why in err, (why, err)
         assert "Traceback" not in err
-    six = mimics("fit-performance", str(tmp_path / "few.csv"), "--free", "all", "--json",
-                 timeout=120)  # fmt: skip
-    assert six.returncode == 0, six.stderr
-    assert json.loads(six.stdout)["free"] == "all"
+    code, err, out = mimics_here(capsys, "fit-performance", str(tmp_path / "few.csv"),
+                                 "--free", "all", "--json")  # fmt: skip
+    assert code == 0, err
+    assert json.loads(out)["free"] == "all"
 
 
 def test_up_says_in_one_line_why_a_service_cannot_start(prefix: str, endpoint: str) -> None:

@@ -217,12 +217,13 @@ async def test_without_the_labs_certificate_nobody_joins(
         await Bus.open(ZenohSettings(mode="client", config_file=str(anonymous)))
     with pytest.raises(BusUnavailable):  # plain TCP to the TLS port
         await Bus.open(ZenohSettings(mode="client", connect=(f"tcp/127.0.0.1:{port}",)))
-    other = tmp_path / "other"  # a certificate from another lab's CA
-    out = subprocess.run(
-        [sys.executable, "-m", "services.cli", "lab", "init", str(other), "--stations", "bed1",
-         "--router-host", "localhost", "--port", str(port)],
-        capture_output=True, text=True, env=python_env(), timeout=120)  # fmt: skip
-    assert out.returncode == 0, out.stderr
+    other = tmp_path / "other"  # a certificate from another lab's CA (made here: the
+    # command itself is run by the module's fixture)
+    from common.lab import init_lab
+    from services.cli import lab_roles
+
+    await asyncio.to_thread(init_lab, other, ["bed1"], lab_roles(), router_hosts=["localhost"],
+                            port=port)  # fmt: skip
     with pytest.raises(BusUnavailable, match="not trusted by root_ca_certificate"):
         await Bus.open(ZenohSettings(mode="client", config_file=str(other / "bed1/operator.json5")))
     foreign = json.loads("".join(x for x in (other / "bed1/operator.json5").read_text()
