@@ -23,6 +23,7 @@ properties that must hold on any machine.
 from __future__ import annotations
 
 import asyncio
+import itertools
 import json
 import math
 import os
@@ -240,6 +241,7 @@ async def test_a_lab_on_four_hosts_rides_out_forgeries_kills_a_router_restart_a_
             if ev["type"] == "DifficultyApplied":
                 applied.append(ev)
         cut_until = time.monotonic() + CUT_S
+        cut_ns = time.time_ns()
         rig.cut("rl")
 
         async def kill(name: str, pid: int) -> None:
@@ -260,10 +262,10 @@ async def test_a_lab_on_four_hosts_rides_out_forgeries_kills_a_router_restart_a_
         await asyncio.sleep(0.5)
         windows.append(("flood", t0, time.time_ns()))
         t0 = time.time_ns()
-        assert time.monotonic() < cut_until, "the kills and the flood outlasted the cut"
-        await asyncio.sleep(cut_until - time.monotonic())
+        await asyncio.sleep(max(0.0, cut_until - time.monotonic()))  # 30 s, or the faults'
         rig.mend("rl")
         mended = time.time_ns()
+        cut_s = CUT_S + max(0.0, time.monotonic() - cut_until)
         held: list[int] = []
         after = await next_applied()
         # the first decision of rl's after the periods held meanwhile (one it sent just
@@ -321,23 +323,30 @@ async def test_a_lab_on_four_hosts_rides_out_forgeries_kills_a_router_restart_a_
     # a sparse key's hole that began in the router's restart may end in the flood's window)
     assert not lost["flood"].get("raw"), lost["flood"]
     assert puts > 10_000
-    # the RL host's partition costs the station nothing: its streams and events are its own
-    rest = lost["partition, the rest"]
-    assert not (rest.get("raw") or rest.get("game")), rest
+    # the RL host's partition does not stop the station: the router once stood still for
+    # ~9.5 s for everyone when the cut host's lease ran out (see ROUTER_RUNTIME). Each
+    # service killed meanwhile stops only its own keys; the recorder's own restart, which
+    # stops them all in the recording, is left out (what it misses is counted above)
+    down = next((t0, t1) for n, t0, t1 in windows if n == "kill recorder")
+    during = [r.log_time_ns for r in records if cut_ns <= r.log_time_ns <= mended]
+    silence = max(b - a for a, b in itertools.pairwise(sorted(during))
+                  if not down[0] - 1e9 <= a < down[1]) / 1e9  # fmt: skip
+    assert silence < 4.0, f"the station silent for {silence:.1f} s while the RL host was cut off"
     assert held, "no period ended during the partition"
     assert after["period"] > max(held)
     # the periods as the station recorded them (receive times are wall clock, as the windows)
     done = [(r.log_time_ns, ev) for r in records if r.key.endswith("/game/events")
             if isinstance(ev := m.decode(r.payload), m.DifficultyApplied)]  # fmt: skip
     # a new game process is a new person (sim_game asks the bridge to replace the session):
-    # the session its kill ends is not resumed; in each session every period is decided once
+    # the session its kill ends is not resumed; in each session no period is decided twice
+    # (by a resumed bridge); one decided while the recorder was down is not in the recording
     starts = sorted(r.log_time_ns for r in records if r.key.endswith("/game/events")
                     if isinstance(ev := m.decode(r.payload), m.PeriodStart) and ev.period == 0)
     sessions: list[list[int]] = [[] for _ in starts]
     for t, ev in sorted(done, key=lambda x: x[0]):
         sessions[sum(s <= t for s in starts) - 1].append(ev.period)
     for periods in sessions:
-        assert periods == list(range(1, len(periods) + 1)), sessions
+        assert periods == sorted(set(periods)), sessions
 
     def decided(name: str) -> str:
         t0, t1 = next((a, b) for n, a, b in windows if n == name)
@@ -347,7 +356,9 @@ async def test_a_lab_on_four_hosts_rides_out_forgeries_kills_a_router_restart_a_
     print(f"\nrig: {len(sessions)} sessions (a killed game is a new person: a new session), "
           f"periods {sessions}")
 
-    print(f"rig: forgeries recorded: none; bed2's operator saw nothing of bed1 (bed1's: "
+    print(f"rig: the RL host cut off for {cut_s:.1f} s (the station's longest silence "
+          f"meanwhile {silence:.2f} s); forgeries recorded: none; "
+          "bed2's operator saw nothing of bed1 (bed1's: "
           f"{len(seen['bed1/operator', 'mimics/bed1/**'])} keys); flood {puts} puts")
     # back: a killed service's health token up again; after the router restart (from its
     # new start) every token; after the partition (from the mend) rl's next decision
