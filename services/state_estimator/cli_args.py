@@ -66,4 +66,18 @@ def add_evaluate_arguments(parser: argparse.ArgumentParser) -> argparse.Argument
     )
     p.add_argument("--workers", type=int, default=1, metavar="N", help="processes (default 1)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    t = p.add_argument_group(
+        "a feature table (DATASET is one .csv: one row per observation)",
+        "leave-one-subject-out on a researcher's own table, every method; the adaptive "
+        "ones both frozen and updated with each tested row's label",
+    )
+    t.add_argument("--subject-column", metavar="S", help="the column naming the subject")
+    t.add_argument("--label-column", metavar="L", help="the column holding the class")
+    t.add_argument("--features", metavar="A,B", help="the feature columns (default: every "
+                   "numeric column but the subject, label and --exclude ones)")  # fmt: skip
+    t.add_argument("--exclude", metavar="A,B", help="columns not to use as features")
+    t.add_argument("--normalise", choices=("none", "subject", "rest"), default="none",
+                   help="z-score each subject's features by its own rows (subject) or by its "
+                   "rest rows (rest, with --rest-label); default none")  # fmt: skip
+    t.add_argument("--rest-label", metavar="V", help="the rest rows' label (--normalise rest)")
     return parser

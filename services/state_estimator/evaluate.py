@@ -124,6 +124,8 @@ class SubjectScore:
     skipped: int
     train_rows: int
     train_dropped: int
+    # (label, correct, classified) per true class, for the balanced accuracy
+    per_class: tuple[tuple[str, int, int], ...] = ()
 
     @property
     def accuracy(self) -> float:
@@ -172,6 +174,23 @@ class Scores:
         return float(np.mean(accs)) if accs else _NAN
 
     @property
+    def subject_sd(self) -> float:
+        accs = [s.accuracy for s in self.subjects if s.n]
+        return float(np.std(accs)) if accs else _NAN
+
+    @property
+    def balanced_accuracy(self) -> float:
+        """The mean over the true classes of each class's pooled recall."""
+        correct: dict[str, int] = {}
+        n: dict[str, int] = {}
+        for s in self.subjects:
+            for label, c, k in s.per_class:
+                correct[label] = correct.get(label, 0) + c
+                n[label] = n.get(label, 0) + k
+        recalls = [correct[c] / n[c] for c in n if n[c]]
+        return float(np.mean(recalls)) if recalls else _NAN
+
+    @property
     def per_subject(self) -> dict[str, float]:
         return {s.subject: s.accuracy for s in self.subjects}
 
@@ -182,7 +201,9 @@ class Scores:
             "group": self.group,
             "adaptive": self.adaptive,
             "accuracy": self.accuracy,
+            "balanced_accuracy": self.balanced_accuracy,
             "subject_mean": self.subject_mean,
+            "subject_sd": self.subject_sd,
             "correct": self.correct,
             "n": self.n,
             "skipped": self.skipped,
@@ -339,10 +360,11 @@ def _is_adaptive(method: str, model: Any) -> bool:
 
 def _test_subject(
     table: _Table, rows: np.ndarray, model: Any, *, update: bool
-) -> tuple[int, int, int]:
-    """Classify ``rows`` in period order: ``(correct, classified, skipped)``."""
+) -> tuple[int, int, int, tuple[tuple[str, int, int], ...]]:
+    """Classify ``rows`` in period order: ``(correct, classified, skipped, per class)``."""
     rows = rows[np.argsort(table.period[rows], kind="stable")]
     correct = n = skipped = 0
+    per: dict[str, list[int]] = {}
     for r in rows:
         if not table.valid[r]:
             skipped += 1
@@ -352,10 +374,13 @@ def _test_subject(
         pred = str(np.asarray(model.predict(x)).ravel()[0])
         n += 1
         correct += pred == truth
+        tally = per.setdefault(str(truth), [0, 0])
+        tally[0] += pred == truth
+        tally[1] += 1
         if update:
             # the subject's answer arrives after the period: update with the true label
             model.partial_fit(x, table.y[r : r + 1])
-    return correct, n, skipped
+    return correct, n, skipped, tuple((k, c, m) for k, (c, m) in sorted(per.items()))
 
 
 def _subjects_in_order(subject: np.ndarray) -> list[str]:
@@ -384,9 +409,11 @@ def leave_one_subject_out(
         train = np.flatnonzero(table.subject != s)
         model, used, dropped = _fit(table, train, method, vote, make)
         adaptive = _is_adaptive(method, model)
-        correct, n, skipped = _test_subject(table, test, model, update=adaptive and adaptive_update)
+        correct, n, skipped, per = _test_subject(
+            table, test, model, update=adaptive and adaptive_update
+        )
         pop = str(table.population[test[0]])
-        out.append(SubjectScore(s, pop, correct, n, skipped, used, dropped))
+        out.append(SubjectScore(s, pop, correct, n, skipped, used, dropped, per))
     return Scores(method, vote, _group_key(group), tuple(out), adaptive=adaptive)
 
 
@@ -420,9 +447,9 @@ def train_on_test_on(
     for s in _subjects_in_order(te.subject):
         rows = np.flatnonzero(te.subject == s)
         model = copy.deepcopy(trained) if update else trained
-        correct, n, skipped = _test_subject(te, rows, model, update=update)
+        correct, n, skipped, per = _test_subject(te, rows, model, update=update)
         pop = str(te.population[rows[0]])
-        out.append(SubjectScore(s, pop, correct, n, skipped, used, dropped))
+        out.append(SubjectScore(s, pop, correct, n, skipped, used, dropped, per))
     return Scores(method, vote, _group_key(group), tuple(out), adaptive=adaptive)
 
 
@@ -828,12 +855,120 @@ def train_main(args: argparse.Namespace, *, out: TextIO | None = None) -> int:
     return 0
 
 
+def _is_table(paths: Sequence[str]) -> bool:
+    return len(paths) == 1 and str(paths[0]).lower().endswith(".csv")
+
+
+def evaluate_table(
+    table: Any,
+    methods: Sequence[str] = METHOD_ORDER,
+    votes: Sequence[bool] = (False, True),
+    *,
+    progress: Callable[[int, int], None] | None = None,
+    workers: int = 1,
+    factory: Factory | None = None,
+) -> list[tuple[str, Scores]]:
+    """Every method × vote, LOSO on a feature table's features: ``[(mode, scores)]``,
+    ``mode`` ``"static"`` for LDA/QDA and ``"updated"``/``"frozen"`` for the adaptive
+    methods (updated with each tested row's true label, or not)."""
+    group = tuple(table.names)
+    run = evaluate(table, methods, [group], votes, progress=progress, workers=workers,
+                   factory=factory)  # fmt: skip
+    out: list[tuple[str, Scores]] = []
+    adaptive = [m for m in methods if m in ADAPTIVE_METHODS]
+    frozen = None
+    if adaptive:
+        frozen = evaluate(table, adaptive, [group], votes, adaptive_update=False,
+                          workers=workers, factory=factory)  # fmt: skip
+    for s in run.scores:
+        if s.method in ADAPTIVE_METHODS:
+            out.append(("updated", s))
+            assert frozen is not None
+            f = frozen.get(s.method, s.vote, s.group)
+            if f is not None:
+                out.append(("frozen", f))
+        else:
+            out.append(("static", s))
+    return out
+
+
+def render_table_scores(table: Any, rows: Sequence[tuple[str, Scores]]) -> str:
+    """One line per configuration: accuracy, balanced accuracy, the per-subject spread."""
+    classes = sorted(set(_strings(table.y).tolist()))
+    head = (
+        f"leave-one-subject-out on {table.source}: {len(set(_strings(table.subject).tolist()))} "
+        f"subjects, {len(table.y)} rows, {len(classes)} classes ({', '.join(classes)}), "
+        f"{len(table.names)} features, normalised: {table.normalise}\n"
+    )
+    lines = [
+        "| method | vote | mode | accuracy | balanced | per subject mean ± SD | min–max | n |",
+        "|---|---|---|---:|---:|---:|---:|---:|",
+    ]
+    for mode, s in rows:
+        accs = [x.accuracy for x in s.subjects if x.n]
+        if s.error:
+            lines.append(f"| {s.method} | {'yes' if s.vote else 'no'} | {mode} | "
+                         f"failed: {s.error} | | | | |")  # fmt: skip
+            continue
+        lines.append(
+            f"| {s.method} | {'yes' if s.vote else 'no'} | {mode} | {s.accuracy:.3f} | "
+            f"{s.balanced_accuracy:.3f} | {s.subject_mean:.3f} ± {s.subject_sd:.3f} | "
+            f"{min(accs):.2f}–{max(accs):.2f} | {s.n} |"
+        )
+    chance = f"chance: {1 / len(classes):.3f} (balanced)\n"
+    return head + "\n".join(lines) + "\n" + chance
+
+
+def evaluate_table_main(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
+    from services.state_estimator.table import read_table
+
+    if not args.subject_column or not args.label_column:
+        raise ValueError("a table needs --subject-column and --label-column")
+    for flag, given in (("--train-on", args.train_on), ("--groups", args.groups)):
+        if given:
+            raise ValueError(f"{flag} is for simulated datasets; a table has its own features")
+    table = read_table(
+        args.dataset[0], subject_column=args.subject_column, label_column=args.label_column,
+        features=_split_list([args.features]) if args.features else None,
+        exclude=_split_list([args.exclude]) or () if args.exclude else (),
+        normalise=args.normalise, rest_label=args.rest_label,
+    )  # fmt: skip
+    methods = _split_list(args.methods) or list(METHOD_ORDER)
+    votes = (True,) if args.vote_only else (False,) if args.no_vote else (False, True)
+    progress = None if args.no_progress else TextProgress(err)
+    tic = time.perf_counter()
+    rows = evaluate_table(table, methods, votes, progress=progress, workers=args.workers)
+    if args.json:
+        doc = {
+            "protocol": "leave-one-subject-out", "source": table.source,
+            "subjects": len(set(table.subject.tolist())), "rows": len(table.y),
+            "classes": sorted(set(table.y.tolist())), "features": list(table.names),
+            "left_out": list(table.left_out), "normalise": table.normalise,
+            "configurations": [{**s.as_dict(), "group": "table", "mode": mode}
+                               for mode, s in rows],
+        }  # fmt: skip
+        print(json.dumps(_nan_to_none(doc), indent=2), file=out)
+    else:
+        print(render_table_scores(table, rows), file=out, end="")
+        if table.left_out:
+            print(f"not used as features: {', '.join(table.left_out)}", file=out)
+    print(f"evaluate: {len(rows)} configuration(s) in "
+          f"{_duration(time.perf_counter() - tic)}", file=err)  # fmt: skip
+    return 0
+
+
 def evaluate_main(
     args: argparse.Namespace, *, out: TextIO | None = None, err: TextIO | None = None
 ) -> int:
     """``mimics evaluate``: the study's tables (or ``--json``) of a dataset."""
     out = sys.stdout if out is None else out
     err = sys.stderr if err is None else err
+    if _is_table(args.dataset):
+        return evaluate_table_main(args, out, err)
+    table_flags = ("subject_column", "label_column", "features", "exclude", "rest_label")
+    given = [f"--{f.replace('_', '-')}" for f in table_flags if getattr(args, f, None)]
+    if given or getattr(args, "normalise", "none") != "none":
+        raise ValueError(f"{', '.join(given) or '--normalise'} is for a .csv feature table")
     if (args.train_on is None) != (args.test_on is None):
         raise ValueError("--train-on and --test-on go together")
     if args.train_on is not None and args.train_on == args.test_on:
