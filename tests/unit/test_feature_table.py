@@ -16,7 +16,8 @@ from services.state_estimator.table import read_table
 from tests.support import DATA
 
 GDD = DATA / "gdd_exergame" / "features_all.csv"
-#: the paper's five selected features (selected on the whole table by its authors)
+#: the paper's five selected features as columns of features_all.csv (selected on the whole
+#: table by its authors; its own pnn50 is relative to rest, ``oo_pnn50`` in selected_5.csv)
 FIVE = ["cvxT_max", "cvxP_max", "CvxT_Range", "EDA_Mobility", "pnn50"]
 
 
@@ -34,6 +35,13 @@ def test_the_real_table_is_read_with_its_text_columns_left_out() -> None:
     assert "Stress" in t.left_out and "LABEL_HL" in t.left_out  # H/L text; excluded
     assert "Stress" not in t.names and "bpm" in t.names and len(t.names) == 97
     assert list(t.period[t.subject == "SBJ_01"]) == [0, 1, 2, 3]
+
+
+def test_the_papers_own_selected_table_reads_as_is() -> None:
+    t = read_table(DATA / "gdd_exergame" / "selected_5.csv", subject_column="SubjectID",
+                   label_column="LABEL")  # fmt: skip
+    assert t.names == ("$cvxT_{max}$", "$cvxP_{max}$", "$CvxT_{Range}$", "$EDA_{Mobility}$",
+                       "$oo_{pnn50}$") and len(t.y) == 92  # fmt: skip
 
 
 def test_per_subject_normalisation_is_each_persons_own_z_score() -> None:
