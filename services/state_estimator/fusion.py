@@ -5,7 +5,9 @@ Definitions
 Voters
     For each column ``i`` of ``X`` one binary classifier ``Cᵢ`` (from
     ``factory()``, the chosen method) is fitted on that column alone. Its vote
-    is ``+1`` when it predicts ``classes_[1]`` (its decision > 0), else ``−1``.
+    is ``+1`` when it predicts ``classes_[1]`` (its decision > 0), else ``−1``. A
+    variable its classifier cannot be fitted on (no spread) gets an :class:`Abstain`
+    voter: decision 0, weight 0.
 Weights
     ``kᵢ = max(0, 2·accᵢ − 1)`` with ``accᵢ`` the training accuracy of ``Cᵢ``
     (re-substitution on the training set): 100 % → 1, 75 % → 0.5, ≤ 50 % → 0
@@ -35,7 +37,26 @@ import numpy as np
 from services.state_estimator.multiclass import available_if_base_partial_fit
 from services.state_estimator.shrinkage import check_binary_classes, check_X, encode_binary
 
-__all__ = ["Vote", "WeightedVote", "weighted_decision"]
+__all__ = ["Abstain", "Vote", "WeightedVote", "weighted_decision"]
+
+
+class Abstain:
+    """The voter of a variable its classifier cannot be fitted on (no spread in a class,
+    e.g. a feature a person's z-scoring made 0 for everyone): decision 0, weight 0, and it
+    learns nothing online, so the vote goes on without it instead of failing."""
+
+    def fit(self, X: np.ndarray, y: np.ndarray) -> Abstain:
+        self.classes_ = np.unique(np.asarray(y))
+        return self
+
+    def partial_fit(self, X: np.ndarray, y: np.ndarray) -> Abstain:
+        return self
+
+    def decision_function(self, X: np.ndarray) -> np.ndarray:
+        return np.zeros(len(X))
+
+    def predict(self, X: np.ndarray) -> np.ndarray:
+        return np.full(len(X), self.classes_[0])
 
 
 class WeightedVote:
@@ -55,7 +76,12 @@ class WeightedVote:
         estimators, acc = [], []
         for i in range(X.shape[1]):
             col = X[:, i : i + 1]
-            est = self.factory().fit(col, y)
+            try:
+                est = self.factory().fit(col, y)
+            except ValueError:  # a degenerate variable (no spread): it does not vote
+                estimators.append(Abstain().fit(col, y))
+                acc.append(0.5)
+                continue
             estimators.append(est)
             acc.append(float(np.mean(est.predict(col) == y)))
         self.classes_ = classes

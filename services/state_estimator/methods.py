@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from services.state_estimator.adim import ADIM
-from services.state_estimator.fusion import WeightedVote
+from services.state_estimator.fusion import Abstain, WeightedVote
 from services.state_estimator.kalda import KALDA
 from services.state_estimator.lda import LDA
 from services.state_estimator.multiclass import OneVsRest, Pairwise
@@ -48,7 +48,7 @@ FORMAT = "mimics.state_estimator.model"
 FORMAT_VERSION = 1
 
 _CLASSES: dict[str, type] = {
-    c.__name__: c for c in (LDA, QDA, KALDA, ADIM, WeightedVote, OneVsRest, Pairwise)
+    c.__name__: c for c in (LDA, QDA, KALDA, ADIM, WeightedVote, OneVsRest, Pairwise, Abstain)
 }
 # the constructor parameter holding the sub-model factory, for the composites
 _FACTORY_PARAM = {
@@ -138,12 +138,18 @@ def _encode(est: Any, arrays: dict[str, np.ndarray]) -> dict[str, Any]:
     return node
 
 
+def _model_child(node: dict[str, Any]) -> dict[str, Any]:
+    """The child a composite's factory is read from: one that is not an abstaining voter."""
+    children = node["children"]
+    return next((c for c in children if c["class"] != "Abstain"), children[0])
+
+
 def _factory(node: dict[str, Any]) -> Callable[[], Any]:
     cls = _class_of(node)
     fparam = _FACTORY_PARAM.get(node["class"])
     if fparam is None:
         return partial(cls, **node["params"])
-    return partial(cls, **{fparam: _factory(node["children"][0])}, **node["params"])
+    return partial(cls, **{fparam: _factory(_model_child(node))}, **node["params"])
 
 
 def _class_of(node: dict[str, Any]) -> type:
@@ -158,7 +164,7 @@ def _decode(node: dict[str, Any], npz: Any) -> Any:
     params = dict(node["params"])
     fparam = _FACTORY_PARAM.get(node["class"])
     if fparam is not None:
-        params[fparam] = _factory(node["children"][0])
+        params[fparam] = _factory(_model_child(node))
     est = cls(**params)
     for k, key in node["arrays"].items():
         setattr(est, k, np.array(npz[key]))  # a writeable copy: adaptive models update in place

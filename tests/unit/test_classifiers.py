@@ -416,3 +416,32 @@ def test_single_sample_partial_fit_is_fast_at_p33(cls):
             m.partial_fit(X[i : i + 1], y[i : i + 1])
         best = min(best, (time.perf_counter() - t0) / 400)
     assert best < 1e-3, f"{best * 1e6:.0f} µs per sample"
+
+
+@pytest.mark.parametrize("method", ["lda", "kalda"])
+def test_a_voter_that_cannot_be_fitted_abstains_and_the_vote_goes_on(tmp_path: Path, method: str):
+    """A variable with no spread (as per-subject z-scoring leaves a feature constant within
+    a person) made the whole vote fail; now its voter abstains: weight 0, decision 0, the
+    vote's predictions those of the other variables, and the model saves and loads."""
+    from services.state_estimator.fusion import Abstain
+    from services.state_estimator.methods import load_model, make, save_model
+
+    rng = np.random.default_rng(3)
+    y = np.repeat(np.array(["a", "b"]), 40)
+    good = rng.normal(size=(80, 2)) + (y == "b")[:, None] * 1.5
+    X = np.column_stack([good[:, 0], np.zeros(80), good[:, 1]])
+    vote = make(method, vote=True).fit(X, y)
+    # LDA refuses a singular covariance; KALDA's regularised least squares fits it anyway
+    assert isinstance(vote.estimators_[1], Abstain) == (method == "lda")
+    assert vote.weights_[1] == 0.0
+    without = make(method, vote=True).fit(good, y)
+    assert np.array_equal(vote.predict(X), without.predict(good))
+    assert np.allclose(vote.decision_function(X), without.decision_function(good))
+    if method == "kalda":  # online: the others learn, the abstainer does not fail
+        vote.partial_fit(X[:5], y[:5])
+    save_model(tmp_path / "m.npz", vote)
+    back = load_model(tmp_path / "m.npz").estimator
+    assert type(back.estimators_[1]) is type(vote.estimators_[1])
+    assert np.array_equal(back.predict(X), vote.predict(X))
+    fresh = back.factory()  # the factory is the method's, not the abstainer's
+    assert type(fresh).__name__ == method.upper()
