@@ -23,6 +23,9 @@ NEEDED = {
     "nk_bio_eventrelated_100hz.csv": 874_067,
     "nk_ecg_1000hz.csv": 625_379,
     "gdd_exergame/features_all.csv": 137_431,
+    "gdd_exergame/selected_3.csv": 5_875,  # the paper's selected features (test_feature_table,
+    "gdd_exergame/selected_5.csv": 9_021,  # tests/bench/gdd_table.py)
+    "gdd_exergame/selected_7.csv": 11_961,
 }
 
 
