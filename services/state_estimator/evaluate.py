@@ -81,7 +81,7 @@ __all__ = [
 ]
 
 METHOD_LABELS: dict[str, str] = {"lda": "LDA", "qda": "QDA", "kalda": "KALDA", "adim": "ADIM"}
-ADAPTIVE_METHODS: frozenset[str] = frozenset({"kalda", "adim"})
+ADAPTIVE_METHODS: frozenset[str] = frozenset({"kalda", "adim", "pca-kalda"})
 GROUP_LABELS: dict[str, str] = {
     "performance": "performance",
     "haptics": "haptics",

@@ -3,7 +3,9 @@
 Definitions
 -----------
 ``METHODS``
-    ``{"lda": LDA, "qda": QDA, "kalda": KALDA, "adim": ADIM}``.
+    ``{"lda": LDA, "qda": QDA, "kalda": KALDA, "adim": ADIM}``, and ``pca-lda``,
+    ``pca-kalda``: the same on the principal components of the inputs
+    (:class:`~services.state_estimator.pca.PCAReduced`, ``variance = 0.8``).
 ``make(method, *, vote=False, n_classes=2, multiclass="pairwise", **params)``
     The base classifier ``METHODS[method](**params)``; with ``vote=True`` a
     :class:`WeightedVote` of univariate ones; for ``n_classes ≥ 3`` wrapped in
@@ -38,23 +40,31 @@ from services.state_estimator.fusion import Abstain, WeightedVote
 from services.state_estimator.kalda import KALDA
 from services.state_estimator.lda import LDA
 from services.state_estimator.multiclass import OneVsRest, Pairwise
+from services.state_estimator.pca import PCAReduced
 from services.state_estimator.qda import QDA
 
 __all__ = ["FORMAT_VERSION", "METHODS", "LoadedModel", "load_model", "make", "save_model"]
 
-METHODS: dict[str, type] = {"lda": LDA, "qda": QDA, "kalda": KALDA, "adim": ADIM}
+METHODS: dict[str, type] = {
+    "lda": LDA, "qda": QDA, "kalda": KALDA, "adim": ADIM,
+    # the same classifiers on the principal components of their inputs (pca.PCAReduced)
+    "pca-lda": LDA, "pca-kalda": KALDA,
+}  # fmt: skip
+PCA_METHODS = frozenset({"pca-lda", "pca-kalda"})
 
 FORMAT = "mimics.state_estimator.model"
 FORMAT_VERSION = 1
 
 _CLASSES: dict[str, type] = {
-    c.__name__: c for c in (LDA, QDA, KALDA, ADIM, WeightedVote, OneVsRest, Pairwise, Abstain)
+    c.__name__: c
+    for c in (LDA, QDA, KALDA, ADIM, WeightedVote, OneVsRest, Pairwise, Abstain, PCAReduced)
 }
 # the constructor parameter holding the sub-model factory, for the composites
 _FACTORY_PARAM = {
     "WeightedVote": "factory",
     "OneVsRest": "estimator_factory",
     "Pairwise": "estimator_factory",
+    "PCAReduced": "factory",
 }
 
 
@@ -70,15 +80,20 @@ def make(
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; expected one of {sorted(METHODS)}")
     cls = METHODS[method]
-    allowed = set(inspect.signature(cls).parameters)
+    allowed = set(inspect.signature(cls).parameters) | (
+        {"variance"} if method in PCA_METHODS else set()
+    )
     unknown = set(params) - allowed
     if unknown:
         raise ValueError(
             f"{method} has no parameter(s) {sorted(unknown)}; it takes {sorted(allowed)}"
         )
+    variance = params.pop("variance", 0.8)
     factory: Callable[[], Any] = partial(cls, **params)
-    if vote:
+    if vote:  # with PCA, a vote of the components
         factory = partial(WeightedVote, factory)
+    if method in PCA_METHODS:
+        factory = partial(PCAReduced, factory, variance=variance)
     if n_classes == 2:
         return factory()
     if n_classes < 2:

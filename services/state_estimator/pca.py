@@ -27,8 +27,12 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+
+from services.state_estimator.multiclass import available_if_base_partial_fit
+from services.state_estimator.shrinkage import check_X
 
 
 @dataclass(frozen=True)
@@ -117,3 +121,59 @@ def principal_components(
         rotated_explained=(rotated**2).sum(axis=0) / total, loadings=L, rotated=rotated,
         rotation=R,
     )  # fmt: skip
+
+
+class PCAReduced:
+    """A classifier on the principal components of its inputs (``pca-lda``, ``pca-kalda``).
+
+    ``fit`` standardises the training rows (mean, SD with ``ddof = 1``), keeps the
+    components that explain more than ``variance`` of their variance (as
+    :func:`principal_components`, without the rotation: an orthogonal rotation of the
+    inputs changes nothing an LDA decides) and fits ``factory()`` on the component
+    scores. ``partial_fit``, where the base has it, projects each sample on the training
+    components and forwards it: the components stay those of training, as the vote's
+    weights do. Fitted: ``mean_``, ``scale_``, ``components_`` (k × p), ``estimators_``
+    (the one base classifier), ``classes_``.
+    """
+
+    def __init__(self, factory: Any, variance: float = 0.8) -> None:
+        self.factory = factory
+        self.variance = variance
+
+    def _base_factory(self) -> Any:
+        return self.factory()
+
+    def fit(self, X: np.ndarray, y: np.ndarray) -> PCAReduced:
+        X = check_X(X)
+        if not 0.0 < self.variance <= 1.0:
+            raise ValueError(f"variance must be in (0, 1], got {self.variance}")
+        if len(X) < 3:
+            raise ValueError(f"{len(X)} training row(s); PCA needs 3 or more")
+        self.mean_ = X.mean(axis=0)
+        sd = X.std(axis=0, ddof=1)
+        self.scale_ = np.where(sd > 0, sd, 1.0)  # a flat input: 0 after centring, no axis
+        Z = (X - self.mean_) / self.scale_
+        _, s, vt = np.linalg.svd(Z, full_matrices=False)
+        share = s**2 / max(float((s**2).sum()), 1e-300)
+        k = min(int(np.searchsorted(np.cumsum(share), self.variance - 1e-12) + 1), len(s))
+        self.components_ = vt[:k]
+        self.estimators_ = [self.factory().fit(Z @ self.components_.T, y)]
+        self.classes_ = self.estimators_[0].classes_
+        self.n_features_in_ = X.shape[1]
+        return self
+
+    def _scores(self, X: np.ndarray) -> np.ndarray:
+        X = check_X(X, self.n_features_in_)
+        return ((X - self.mean_) / self.scale_) @ self.components_.T
+
+    def predict(self, X: np.ndarray) -> np.ndarray:
+        return self.estimators_[0].predict(self._scores(X))  # type: ignore[no-any-return]
+
+    def decision_function(self, X: np.ndarray) -> np.ndarray:
+        return self.estimators_[0].decision_function(self._scores(X))  # type: ignore[no-any-return]
+
+    @available_if_base_partial_fit
+    def partial_fit(self, X: np.ndarray, y: np.ndarray) -> PCAReduced:
+        """Project on the training components, then the base's ``partial_fit``."""
+        self.estimators_[0].partial_fit(self._scores(X), y)
+        return self

@@ -70,3 +70,49 @@ def test_bad_input_is_one_line() -> None:
         principal_components(X[:2], NAMES)
     with pytest.raises(ValueError, match="variance must be"):
         principal_components(X, NAMES, variance=1.5)
+
+
+@pytest.mark.parametrize("label", ["LABEL", "LABEL_HL"])
+def test_pca_lda_equals_scikit_learns_pipeline_on_real_people(label: str) -> None:
+    """pca-lda by leave-one-subject-out on the real exergame table (97 features, each
+    person's own z-score) against scikit-learn's StandardScaler → PCA(0.8) → LDA in the
+    same folds (measured: 0.848 and 0.913 for both)."""
+    from sklearn.decomposition import PCA
+    from sklearn.discriminant_analysis import LinearDiscriminantAnalysis
+    from sklearn.model_selection import LeaveOneGroupOut, cross_val_predict
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+
+    from services.state_estimator.evaluate import leave_one_subject_out
+    from services.state_estimator.table import read_table
+    from tests.support import DATA
+
+    other = "LABEL_HL" if label == "LABEL" else "LABEL"
+    t = read_table(DATA / "gdd_exergame" / "features_all.csv", subject_column="SubjectID",
+                   label_column=label, exclude=[other], normalise="subject")  # fmt: skip
+    ours = leave_one_subject_out(t, "pca-lda", group=t.names)
+    pipe = make_pipeline(StandardScaler(), PCA(0.8, svd_solver="full"),
+                         LinearDiscriminantAnalysis())  # fmt: skip
+    theirs = cross_val_predict(pipe, t.X, t.y, groups=t.subject, cv=LeaveOneGroupOut())
+    assert abs(ours.accuracy - float(np.mean(theirs == t.y))) <= 0.03
+    assert ours.accuracy > 0.8
+
+
+def test_pca_kalda_adapts_and_saves(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from services.state_estimator.methods import load_model, make, save_model
+    from services.state_estimator.pca import PCAReduced
+
+    X = _data()
+    y = np.where(X[:, 0] + X[:, 3] / 5 > np.median(X[:, 0] + X[:, 3] / 5), "hi", "lo")
+    model = make("pca-kalda", vote=True).fit(X[:150], y[:150])
+    assert isinstance(model, PCAReduced) and model.components_.shape == (2, 6)
+    before = model.predict(X[150:])
+    assert np.mean(before == y[150:]) > 0.65  # chance: 0.5
+    model.partial_fit(X[150:160], y[150:160])  # projected, then the vote's KALDAs learn
+    save_model(tmp_path / "m.npz", model)
+    back = load_model(tmp_path / "m.npz").estimator
+    assert isinstance(back, PCAReduced) and back.variance == 0.8
+    assert np.array_equal(back.predict(X), model.predict(X))
+    assert not hasattr(make("pca-lda"), "partial_fit")  # LDA does not adapt: neither does it
+    with pytest.raises(ValueError, match="no parameter"):
+        make("lda", variance=0.9)
