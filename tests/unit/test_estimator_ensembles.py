@@ -168,7 +168,7 @@ def test_make():
     mv = make("kalda", vote=True, n_classes=3, uc=0.02)
     assert isinstance(mv.estimator_factory(), WeightedVote)
     assert mv.estimator_factory().factory().uc == 0.02
-    assert set(METHODS) == {"lda", "qda", "kalda", "adim"}
+    assert set(METHODS) == {"lda", "qda", "kalda", "adim", "pca-lda", "pca-kalda"}
     with pytest.raises(ValueError, match="unknown method"):
         make("svm")
     with pytest.raises(ValueError, match="no parameter"):
