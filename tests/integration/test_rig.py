@@ -10,9 +10,9 @@ One session with controller ``rl``, the agent under its own ``mimics up`` on its
 - the RL host cut off for 30 s (longer than zenoh's 10 s lease): the periods ending
   meanwhile are held by the bridge's deadline; the agent comes back by itself and decides.
   While it is cut off (faults overlap, and the suite's time is everyone's):
+  - a flood from an authorised but hostile client (bed1's game identity, on the monitor host);
   - every service of the station SIGKILLed in turn: each is back by ``up``'s supervision
     (its health token, seen from the monitor host) and the loop goes on;
-  - a flood from an authorised but hostile client (bed1's game identity, on the monitor host);
 - then the remote agent SIGKILLed, and the router SIGKILLed and started again.
 
 What each fault cost is measured from the station's recording (messages lost per key
@@ -251,16 +251,18 @@ async def test_a_lab_on_four_hosts_rides_out_forgeries_kills_a_router_restart_a_
             await asyncio.sleep(0.5)  # its data flowing again, before the next fault
             windows.append((f"kill {name}", t0, time.time_ns()))
 
-        # the game first: a new game is a new person, whose session starts while the agent's
-        # token still stands (for the lease), so that its periods end during the cut
-        for name in ("sim_game", *(n for n in STATION if n != "sim_game")):
-            await kill(name, _services(station.pid)[name])
+        # the flood first, on a station in its steady state (a hole a restarted recorder
+        # leaves would otherwise end in the flood's window)
         t0 = time.time_ns()
         flood = client("bed1/sim_game", "flood", "mimics/bed1/sim/subject", "3",
                        stdout=subprocess.PIPE)  # fmt: skip
         puts = json.loads((await asyncio.to_thread(flood.communicate, None, 60))[0])["puts"]
         await asyncio.sleep(0.5)
         windows.append(("flood", t0, time.time_ns()))
+        # then the game: a new game is a new person, whose session starts while the agent's
+        # token still stands (for the lease), so that its periods end during the cut
+        for name in ("sim_game", *(n for n in STATION if n != "sim_game")):
+            await kill(name, _services(station.pid)[name])
         t0 = time.time_ns()
         await asyncio.sleep(max(0.0, cut_until - time.monotonic()))  # 30 s, or the faults'
         rig.mend("rl")
