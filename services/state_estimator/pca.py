@@ -84,6 +84,18 @@ def varimax(
     return L @ R, R
 
 
+def _components(Z: np.ndarray, variance: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """Of standardised rows ``Z``: the eigenvalues of their correlation matrix (largest
+    first, one per variable), the eigenvectors as rows, and how many explain more than
+    ``variance`` together."""
+    _, s, vt = np.linalg.svd(Z, full_matrices=False)
+    eig = s**2 / (len(Z) - 1)
+    eig = np.concatenate([eig, np.zeros(Z.shape[1] - len(eig))])[: Z.shape[1]]
+    share = eig / max(float(eig.sum()), 1e-300)
+    k = min(int(np.searchsorted(np.cumsum(share), variance - 1e-12) + 1), len(s))
+    return eig, vt, k
+
+
 def principal_components(
     X: np.ndarray, names: Sequence[str], *, variance: float = 0.8
 ) -> RotatedComponents:
@@ -101,13 +113,7 @@ def principal_components(
     flat = [n for n, s in zip(names, sd, strict=True) if not s > 0]
     if flat:
         raise ValueError(f"no spread in {', '.join(flat)}: leave it out")
-    Z = (X - X.mean(axis=0)) / sd
-    _, s, vt = np.linalg.svd(Z, full_matrices=False)
-    eig = s**2 / (len(Z) - 1)  # of the correlation matrix; they sum to p
-    eig = np.concatenate([eig, np.zeros(len(names) - len(eig))])[: len(names)]
-    share = eig / eig.sum()
-    k = int(np.searchsorted(np.cumsum(share), variance - 1e-12) + 1)
-    k = min(k, len(s))
+    eig, vt, k = _components((X - X.mean(axis=0)) / sd, variance)  # eig sums to p
     V = vt[:k].T
     V = V * np.where(np.abs(V).max(axis=0) == V.max(axis=0), 1.0, -1.0)  # largest positive
     L = V * np.sqrt(eig[:k])
@@ -153,9 +159,7 @@ class PCAReduced:
         sd = X.std(axis=0, ddof=1)
         self.scale_ = np.where(sd > 0, sd, 1.0)  # a flat input: 0 after centring, no axis
         Z = (X - self.mean_) / self.scale_
-        _, s, vt = np.linalg.svd(Z, full_matrices=False)
-        share = s**2 / max(float((s**2).sum()), 1e-300)
-        k = min(int(np.searchsorted(np.cumsum(share), self.variance - 1e-12) + 1), len(s))
+        _, vt, k = _components(Z, self.variance)
         self.components_ = vt[:k]
         self.estimators_ = [self.factory().fit(Z @ self.components_.T, y)]
         self.classes_ = self.estimators_[0].classes_
