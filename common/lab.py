@@ -226,13 +226,6 @@ def traffic_rules(prefix: str) -> dict[str, object]:
     return {"qos": {"network": qos}, "downsampling": [cap]}
 
 
-#: how long the router waits to queue an event for a client whose queue is full before it
-#: closes that client's session (zenoh's default: 5 s). An event is queued in the task that
-#: receives it from its publisher: on the multi-host rig a cut-off RL host whose queue
-#: had filled held the router's receiving for seconds, and every station key with it
-BLOCK_WAIT_BEFORE_CLOSE_US = 1_000_000
-
-
 def router_config(
     listen: Iterable[str],
     ca: Path,
@@ -257,8 +250,6 @@ def router_config(
                     "root_ca_certificate": str(ca),
                     "enable_mtls": True,
                 },
-                "tx": {"queue": {"congestion_control": {"block": {
-                    "wait_before_close": BLOCK_WAIT_BEFORE_CLOSE_US}}}},
             }
         },
         "access_control": dict(access_control),
