@@ -906,9 +906,10 @@ def render_table_scores(table: Any, rows: Sequence[tuple[str, Scores]]) -> str:
     ]
     for mode, s in rows:
         accs = [x.accuracy for x in s.subjects if x.n]
-        if s.error:
-            lines.append(f"| {s.method} | {'yes' if s.vote else 'no'} | {mode} | "
-                         f"failed: {s.error} | | | | |")  # fmt: skip
+        if s.error or not accs:
+            why = f"failed: {s.error}" if s.error else "nothing classified"
+            lines.append(f"| {s.method} | {'yes' if s.vote else 'no'} | {mode} | {why} "
+                         "| | | | |")  # fmt: skip
             continue
         lines.append(
             f"| {s.method} | {'yes' if s.vote else 'no'} | {mode} | {s.accuracy:.3f} | "
@@ -930,7 +931,7 @@ def evaluate_table_main(args: argparse.Namespace, out: TextIO, err: TextIO) -> i
     table = read_table(
         args.dataset[0], subject_column=args.subject_column, label_column=args.label_column,
         features=_split_list([args.features]) if args.features else None,
-        exclude=_split_list([args.exclude]) or () if args.exclude else (),
+        exclude=_split_list([args.exclude]) if args.exclude else (),
         normalise=args.normalise, rest_label=args.rest_label,
     )  # fmt: skip
     methods = _split_list(args.methods) or list(METHOD_ORDER)
@@ -966,8 +967,8 @@ def evaluate_main(
     if _is_table(args.dataset):
         return evaluate_table_main(args, out, err)
     table_flags = ("subject_column", "label_column", "features", "exclude", "rest_label")
-    given = [f"--{f.replace('_', '-')}" for f in table_flags if getattr(args, f, None)]
-    if given or getattr(args, "normalise", "none") != "none":
+    given = [f"--{f.replace('_', '-')}" for f in table_flags if getattr(args, f)]
+    if given or args.normalise != "none":
         raise ValueError(f"{', '.join(given) or '--normalise'} is for a .csv feature table")
     if (args.train_on is None) != (args.test_on is None):
         raise ValueError("--train-on and --test-on go together")
