@@ -187,3 +187,47 @@ def run_in_worker(
         return None
     finally:
         w.stop()
+
+
+# -- a lab's router, for the benchmarks that compare TLS + access control with TCP ---------
+
+_REPO = Path(__file__).resolve().parents[2]
+
+
+def _cli_env() -> dict[str, str]:
+    return {**os.environ, "PYTHONPATH": str(_REPO), "PYTHONUNBUFFERED": "1"}
+
+
+def make_lab(root: Path, port: int) -> Path:
+    """``mimics lab init`` for station bed1, its router on ``tls/127.0.0.1:port``."""
+    import subprocess
+    import sys
+
+    lab = root / "lab"
+    out = subprocess.run(
+        [sys.executable, "-m", "services.cli", "lab", "init", str(lab), "--stations", "bed1",
+         "--router-host", "localhost", "--port", str(port), "--listen", f"tls/127.0.0.1:{port}"],
+        env=_cli_env(), cwd=_REPO, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    if out.returncode != 0:
+        raise RuntimeError(f"mimics lab init failed: {out.stderr.strip()}")
+    return lab
+
+
+def start_router(*args: str) -> Any:
+    """``mimics router ARGS``, once it listens. Its stderr is read on to the end by a
+    thread: a pipe nobody reads fills, and the router then blocks on its next log line."""
+    import subprocess
+    import sys
+    import threading
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "services.cli", "router", *args],
+        env=_cli_env(), cwd=_REPO, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    assert proc.stderr is not None
+    line = proc.stderr.readline()
+    if "listening" not in line:
+        raise RuntimeError(f"the router did not start: {line}{proc.stderr.read()}")
+    threading.Thread(target=proc.stderr.read, daemon=True).start()
+    return proc

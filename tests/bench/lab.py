@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import subprocess
 import sys
 import tempfile
 import time
@@ -31,7 +30,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from benchlib import free_port, machine, median, table, write_json
+from benchlib import free_port, machine, make_lab, median, start_router, table, write_json
 
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
@@ -39,21 +38,8 @@ sys.path.insert(0, str(REPO))
 from common import messages as m  # noqa: E402
 from common.bus import Bus  # noqa: E402
 from common.config import ZenohSettings  # noqa: E402
-from tests.support import python_env  # noqa: E402
 
 PREFIX = "mimics"
-
-
-def _router(*args: str) -> subprocess.Popen[str]:
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "services.cli", "router", *args],
-        env=python_env(), cwd=REPO, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    assert proc.stderr is not None
-    line = proc.stderr.readline()
-    if "listening" not in line:
-        raise RuntimeError(f"router did not start: {line}{proc.stderr.read()}")
-    return proc
 
 
 def _sessions(kind: str, lab: Path, tcp: str) -> dict[str, ZenohSettings]:
@@ -125,17 +111,9 @@ async def round_trips(s: dict[str, ZenohSettings], n: int) -> list[float]:
 async def run(args: argparse.Namespace) -> dict[str, Any]:
     port_tls, port_tcp = free_port(), free_port()
     tcp = f"tcp/127.0.0.1:{port_tcp}"
-    lab = Path(tempfile.mkdtemp(prefix="mimics-lab-bench-")) / "lab"
-    out = subprocess.run(
-        [sys.executable, "-m", "services.cli", "lab", "init", str(lab), "--stations", "bed1",
-         "--router-host", "localhost", "--port", str(port_tls),
-         "--listen", f"tls/127.0.0.1:{port_tls}"],
-        env=python_env(), cwd=REPO, capture_output=True, text=True,
-    )  # fmt: skip
-    if out.returncode != 0:
-        raise RuntimeError(out.stderr)
+    lab = make_lab(Path(tempfile.mkdtemp(prefix="mimics-lab-bench-")), port_tls)
     tls_config = str(lab / "router" / "router.json5")
-    routers = [_router("--listen", tcp), _router("--zenoh-config", tls_config)]
+    routers = [start_router("--listen", tcp), start_router("--zenoh-config", tls_config)]
     n_tp, n_rt, rounds = (5000, 200, 2) if args.quick else (30000, 1000, 5)
     res: dict[str, dict[str, list[float]]] = {k: {"tp": [], "rt": []} for k in ("tcp", "tls")}
     try:

@@ -30,7 +30,16 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from benchlib import CaseFailed, free_port, machine, run_in_worker, table, write_json
+from benchlib import (
+    CaseFailed,
+    free_port,
+    machine,
+    make_lab,
+    run_in_worker,
+    start_router,
+    table,
+    write_json,
+)
 from benchlib import Worker as _Worker
 
 LEVELS = (1, 10)
@@ -527,31 +536,6 @@ def report(summary: dict[str, Any], transport: str, n_periods: int, period_s: fl
         print(f"  {controller}: " + "; ".join(parts) + f"; exit codes {codes}")
 
 
-def start_lab(root: Path) -> tuple[str, Any]:
-    """``mimics lab init`` for station bed1 and its router on 127.0.0.1: (lab dir, router)."""
-    import subprocess
-
-    repo = Path(__file__).resolve().parents[2]
-    env = {**os.environ, "PYTHONPATH": str(repo)}
-    port = free_port()
-    lab = root / "lab"
-    subprocess.run(
-        [sys.executable, "-m", "services.cli", "lab", "init", str(lab), "--stations", "bed1",
-         "--router-host", "localhost", "--port", str(port), "--listen", f"tls/127.0.0.1:{port}"],
-        check=True, capture_output=True, env=env, cwd=repo, timeout=120,
-    )  # fmt: skip
-    router = subprocess.Popen(
-        [sys.executable, "-m", "services.cli", "router", "--zenoh-config",
-         str(lab / "router" / "router.json5")],
-        env=env, cwd=repo, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    assert router.stderr is not None
-    line = router.stderr.readline()
-    if "listening" not in line:
-        raise RuntimeError(f"the lab's router did not start: {line}{router.stderr.read()}")
-    return str(lab), router
-
-
 def main(argv: list[str] | None = None) -> int:
     import shutil
     import tempfile
@@ -579,7 +563,11 @@ def main(argv: list[str] | None = None) -> int:
     for transport in transports:
         runs: dict[str, dict[str, Any] | None] = {}
         with tempfile.TemporaryDirectory(prefix="mimics-loop-") as tmp:
-            lab, router = start_lab(Path(tmp)) if transport == "tls" else ("", None)
+            lab, router = "", None
+            if transport == "tls":
+                port = free_port()
+                lab = str(make_lab(Path(tmp), port))
+                router = start_router("--zenoh-config", f"{lab}/router/router.json5")
             try:
                 for controller in CONTROLLERS:
                     runs[controller] = loop_case(controller, n_periods, period_s, lab)
