@@ -335,7 +335,7 @@ async def test_a_lab_on_four_hosts_rides_out_forgeries_kills_a_router_restart_a_
                   if not down[0] - 1e9 <= a < down[1]) / 1e9  # fmt: skip
     assert silence < 4.0, f"the station silent for {silence:.1f} s while the RL host was cut off"
     assert held, "no period ended during the partition"
-    assert after["period"] > max(held)
+    assert after["period"] > held[-1]  # held: in order, across the new session the kill began
     # the periods as the station recorded them (receive times are wall clock, as the windows)
     done = [(r.log_time_ns, ev) for r in records if r.key.endswith("/game/events")
             if isinstance(ev := m.decode(r.payload), m.DifficultyApplied)]  # fmt: skip
