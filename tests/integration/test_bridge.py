@@ -7,6 +7,7 @@ import contextlib
 import json
 import socket
 import subprocess
+import time
 from collections.abc import AsyncIterator, Awaitable, Callable
 from pathlib import Path
 
@@ -130,7 +131,10 @@ async def test_bridge_runs_the_protocol_and_arbitrates(bus: Bus, station: Statio
             assert applied.level - applied.previous in (1, 2)  # harder by 1 or 2, never stay
             setd = await _recv(ws, p.SetDifficulty)
             assert setd.level == applied.level and setd.source == "protocol"
-            assert "ada:1" in (await control()).settings["ignored"]
+            # the command came over zenoh, the answer over the WebSocket: either may be first
+            until = time.monotonic() + 10
+            while "ada:1" not in (ignored := (await control()).settings["ignored"]):
+                assert time.monotonic() < until, ignored
 
         # the game drops; it reconnects with its session id and the session resumes
         async with connect(url) as ws:

@@ -152,9 +152,10 @@ async def test_a_lab_on_four_hosts_rides_out_forgeries_kills_a_router_restart_a_
                 await asyncio.sleep(0.05)
             pytest.fail("the router did not start")
 
-        def client(who: str, *args: str, **popen: Any) -> subprocess.Popen[str]:
-            return rig.run("monitor", [py, "-m", "tests.rig_client", str(lab / f"{who}.json5"),
-                                       *args], text=True, **popen)  # fmt: skip
+        def client(who: str, *args: str, nice: int = 0, **popen: Any) -> subprocess.Popen[str]:
+            return rig.run("monitor", ["nice", "-n", str(nice), py, "-m", "tests.rig_client",
+                                       str(lab / f"{who}.json5"), *args],
+                           text=True, **popen)  # fmt: skip
 
         routers: list[subprocess.Popen[str]] = []
         router = await start_router()
@@ -254,8 +255,11 @@ async def test_a_lab_on_four_hosts_rides_out_forgeries_kills_a_router_restart_a_
         # the flood first, on a station in its steady state (a hole a restarted recorder
         # leaves would otherwise end in the flood's window)
         t0 = time.time_ns()
+        # niced: the rig's four hosts share two cores, and a flooder on a host of its own
+        # takes no CPU from the station (unniced, beside a second test worker, it starved
+        # the station's publishers of CPU: 134 raw chunks dropped at their source in CI)
         flood = client("bed1/sim_game", "flood", "mimics/bed1/sim/subject", "3",
-                       stdout=subprocess.PIPE)  # fmt: skip
+                       nice=19, stdout=subprocess.PIPE)  # fmt: skip
         puts = json.loads((await asyncio.to_thread(flood.communicate, None, 60))[0])["puts"]
         await asyncio.sleep(0.5)
         windows.append(("flood", t0, time.time_ns()))
