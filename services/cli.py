@@ -216,6 +216,15 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         raise ConfigError(f"evaluate: {exc}") from None
 
 
+def cmd_pca(args: argparse.Namespace) -> int:
+    from services.state_estimator.pca_report import pca_main
+
+    try:
+        return pca_main(args)
+    except ValueError as exc:
+        raise ConfigError(f"pca: {exc}") from None
+
+
 def cmd_simulate_dataset(args: argparse.Namespace) -> int:
     from services.offline.simulate_dataset import simulate_main
 
@@ -572,6 +581,8 @@ COMMANDS: tuple[Command, ...] = (
             "fit a state-estimator model on a dataset, save it (npz)"),
     Command("evaluate", estimator_args.add_evaluate_arguments, cmd_evaluate,
             "leave-one-subject-out accuracy of the estimators"),
+    Command("pca", estimator_args.add_pca_arguments, cmd_pca,
+            "per subject: principal components + varimax of the physiology (Table 5)"),
     Command("evaluate-loop", offline_args.add_evaluate_loop_arguments, cmd_evaluate_loop,
             "closed-loop outcome offline: share of periods in the optimal band per controller"),
     Command("fit-performance", offline_args.add_fit_performance_arguments, cmd_fit_performance,

@@ -50,7 +50,20 @@ def add_simulate_arguments(parser: argparse.ArgumentParser) -> argparse.Argument
     )
     parser.add_argument("--adaptive", action="store_true", help="adaptive assistance on")
     parser.add_argument("--robot-rate", type=float, default=200.0, help="robot rate, Hz (200)")
+    parser.add_argument("--schedule", type=_levels, default=None, metavar="L1,L2",
+                        help="fixed levels, one period each (e.g. 1,3,5,7), whatever the "
+                        "subject answers; --periods is then their number")  # fmt: skip
     return parser
+
+
+def _levels(text: str) -> tuple[int, ...]:
+    try:
+        out = tuple(int(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected levels like 1,3,5,7, got {text!r}") from None
+    if not out:
+        raise argparse.ArgumentTypeError(f"expected levels like 1,3,5,7, got {text!r}")
+    return out
 
 
 def _csv(choices: Sequence[str]) -> Callable[[str], tuple[str, ...]]:

@@ -20,6 +20,11 @@ The starting level (``start_level=None``) is the subject's capability at the
 start, rounded, plus -1, 0 or +1 at random: near the optimal-challenge band, so
 that both answers occur.
 
+With a ``schedule`` (e.g. ``(1, 3, 5, 7)``) every subject plays those levels instead,
+one period each, in that order, whatever it answers: the design of a study of fixed
+levels of increasing demand (such as the exergame table in ``tests/data/gdd_exergame``),
+for a simulated twin of its table (``dataset.csv``, label ``level``).
+
 The measurements are those of the running station, made by a
 :class:`~services.offline.station.SimStation`: the simulated amplifier and robot
 express the player, the real feature cores give the rest and period features as
@@ -90,6 +95,7 @@ class SimConfig:
     amp_rate: float = 256.0
     step_s: float = 0.125
     levels: tuple[int, int] = GAME_LEVELS  # the game's levels
+    schedule: tuple[int, ...] = ()  # fixed levels, one period each (empty: answer-driven)
 
     def __post_init__(self) -> None:
         pop = POPULATION_ALIASES.get(self.population)
@@ -113,6 +119,13 @@ class SimConfig:
         if self.period_s < 10 * self.step_s:
             raise ValueError(f"period_s must be at least {10 * self.step_s:g} s")
         lo, hi = self.levels
+        bad = [v for v in self.schedule if not (isinstance(v, int) and lo <= v <= hi)]
+        if bad:
+            raise ValueError(f"schedule levels must be integers in [{lo}, {hi}], got {bad[0]!r}")
+        if self.schedule and len(self.schedule) != self.n_periods:
+            raise ValueError(
+                f"a schedule of {len(self.schedule)} levels for {self.n_periods} periods"
+            )
         if self.start_level is not None and not (
             isinstance(self.start_level, int) and lo <= self.start_level <= hi
         ):
@@ -163,7 +176,9 @@ def simulate_subject(index: int, config: SimConfig) -> dict[str, Any]:
     game = SimGame(c.levels, seed=int(rng.integers(2**31)), params=params, answer_delay_s=0.0)
     subject = game.subject
     lo, hi = subject.levels
-    if c.start_level is None:
+    if c.schedule:
+        start = c.schedule[0]
+    elif c.start_level is None:
         start = int(min(hi, max(lo, round(subject.capability) + int(rng.integers(-1, 2)))))
     else:
         start = int(c.start_level)
@@ -194,6 +209,8 @@ def simulate_subject(index: int, config: SimConfig) -> dict[str, Any]:
         chall.append(m.challenge)
         move = int(rng.integers(1, 3)) * (1 if answer == "harder" else -1)
         level = int(min(r_hi, max(r_lo, level + move)))
+        if c.schedule and p < len(c.schedule):
+            level = c.schedule[p]
     n = len(y)
     return {
         "X": np.asarray(X, dtype=np.float64).reshape(n, len(ALL_NAMES)),
@@ -231,6 +248,7 @@ def simulate_dataset(
     workers: int | None = None,
     progress: Progress | None = None,
     first_index: int = 0,
+    schedule: Sequence[int] | None = None,
 ) -> Dataset:
     """Virtual subjects through the data-collection protocol (see the module docstring).
 
@@ -254,6 +272,8 @@ def simulate_dataset(
         Processes (spawn); default ``os.cpu_count()``; 1 runs in this process.
     progress : callable, optional
         ``progress(done, total, subject, elapsed_s)`` after each subject.
+    schedule : sequence of int, optional
+        Fixed levels, one period each (``n_periods`` is then their number).
 
     Returns
     -------
@@ -265,12 +285,14 @@ def simulate_dataset(
         raise ValueError(f"n_subjects must be a positive integer, got {n_subjects!r}")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    sched = tuple(int(v) for v in schedule) if schedule else ()
     config = SimConfig(
         population=population,
         seed=seed,
         rest_s=float(rest_s),
         period_s=float(period_s),
-        n_periods=n_periods,
+        n_periods=len(sched) if sched else n_periods,
+        schedule=sched,
         start_level=start_level,
         adaptive=bool(adaptive),
         robot_rate=float(robot_rate),
@@ -371,8 +393,10 @@ def simulate_main(argv: Sequence[str] | argparse.Namespace | None = None) -> int
         robot_rate=float(getattr(args, "robot_rate", 200.0)),
         workers=args.workers,
         progress=progress,
+        schedule=getattr(args, "schedule", None),
     )
     path = ds.save(out / "dataset.npz")
+    ds.to_csv(out / "dataset.csv")
     summary = _summary(ds)
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
     (out / "README.txt").write_text(_readme(summary))
@@ -421,7 +445,14 @@ def _readme(s: dict[str, Any]) -> str:
         f"robot {cfg.get('robot_rate')} Hz\n"
         f"{s['rows']} rows of {s['subjects']} subjects; labels {s['labels']}; "
         f"valid fraction {s['valid_fraction']:.3f}\n"
-        "Protocol: rest, then task periods; after each the subject answers harder or\n"
-        "easier and the level moves 1 or 2 levels that way within 7 levels around the\n"
-        "start (see the docstring of services/offline/simulate_dataset.py).\n"
+        + (
+            f"Protocol: rest, then the fixed levels {list(cfg['schedule'])}, one period each,\n"
+            "whatever the subject answers (it still answers harder or easier: y).\n"
+            if cfg.get("schedule")
+            else "Protocol: rest, then task periods; after each the subject answers harder or\n"
+            "easier and the level moves 1 or 2 levels that way within 7 levels around the\n"
+            "start (see the docstring of services/offline/simulate_dataset.py).\n"
+        )
+        + "dataset.csv: the same rows as a feature table (mimics evaluate dataset.csv\n"
+        "  --subject-column subject --label-column difficulty|answer --exclude period,challenge).\n"
     )

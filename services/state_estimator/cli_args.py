@@ -10,9 +10,19 @@ from __future__ import annotations
 
 import argparse
 
-__all__ = ["GROUP_ORDER", "METHOD_ORDER", "add_evaluate_arguments", "add_train_arguments"]
+__all__ = [
+    "GROUP_ORDER",
+    "METHOD_ORDER",
+    "STUDY_METHODS",
+    "add_evaluate_arguments",
+    "add_pca_arguments",
+    "add_train_arguments",
+]
 
-METHOD_ORDER: tuple[str, ...] = ("lda", "qda", "kalda", "adim")
+#: the methods of the study's two accuracy tables: ``evaluate``'s default on datasets
+STUDY_METHODS: tuple[str, ...] = ("lda", "qda", "kalda", "adim")
+#: every method: ``evaluate``'s default on a feature table, ``train``'s choices
+METHOD_ORDER: tuple[str, ...] = (*STUDY_METHODS, "pca-lda", "pca-kalda", "mlp")
 GROUP_ORDER: tuple[str, ...] = (
     "performance",
     "haptics",
@@ -29,9 +39,13 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
     p = parser
     p.add_argument("dataset", nargs="+", metavar="DATASET", help=_DATASET_HELP)
     p.add_argument(
-        "--method", required=True, choices=METHOD_ORDER, help="classifier (lda, qda, kalda, adim)"
+        "--method",
+        required=True,
+        choices=METHOD_ORDER,
+        help=f"classifier ({', '.join(METHOD_ORDER)})",
     )
-    p.add_argument("--vote", action="store_true", help="a weighted vote of univariate classifiers")
+    p.add_argument("--vote", action="store_true",
+                   help="a weighted vote of univariate classifiers (not with mlp)")  # fmt: skip
     p.add_argument("--group", required=True, choices=GROUP_ORDER, help="input variables")
     p.add_argument("--out", required=True, metavar="MODEL.npz", help="where to save the model")
     return parser
@@ -48,7 +62,8 @@ def add_evaluate_arguments(parser: argparse.ArgumentParser) -> argparse.Argument
         "--methods",
         nargs="+",
         metavar="M",
-        help=f"methods, space- or comma-separated (default: {','.join(METHOD_ORDER)})",
+        help=f"methods, space- or comma-separated, of {','.join(METHOD_ORDER)} (default: "
+        f"{','.join(STUDY_METHODS)} on datasets, all of them on a table)",
     )
     p.add_argument(
         "--groups",
@@ -80,4 +95,20 @@ def add_evaluate_arguments(parser: argparse.ArgumentParser) -> argparse.Argument
                    help="z-score each subject's features by its own rows (subject) or by its "
                    "rest rows (rest, with --rest-label); default none")  # fmt: skip
     t.add_argument("--rest-label", metavar="V", help="the rest rows' label (--normalise rest)")
+    return parser
+
+
+def add_pca_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add the ``pca`` options to ``parser``."""
+    p = parser
+    p.add_argument("data", nargs="+", metavar="DATA",
+                   help=f"{_DATASET_HELP}, or one .csv feature table")  # fmt: skip
+    p.add_argument("--features", metavar="A,B", help="the variables (default: the study's six "
+                   "physiological ones on datasets; every numeric column on a table)")  # fmt: skip
+    p.add_argument("--variance", type=float, default=0.8, metavar="F",
+                   help="keep the components explaining more than this share (0.8)")  # fmt: skip
+    p.add_argument("--subjects", metavar="A,B", help="only these subjects")
+    p.add_argument("--subject-column", metavar="S", help="a table's subject column")
+    p.add_argument("--label-column", metavar="L", help="a table's label column (its levels)")
+    p.add_argument("--json", action="store_true", help="strict JSON instead of the tables")
     return parser

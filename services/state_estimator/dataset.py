@@ -180,6 +180,28 @@ class Dataset:
             np.savez_compressed(f, **arrays)
         return p
 
+    #: the columns of :meth:`to_csv` before the variables (which hold ``difficulty``
+    #: and ``period`` themselves)
+    CSV_COLUMNS: tuple[str, ...] = ("subject", "population", "answer", "challenge")
+
+    def to_csv(self, path: str | os.PathLike[str]) -> Path:
+        """The rows as a feature table for ``mimics evaluate TABLE.csv``: the columns of
+        :attr:`CSV_COLUMNS` (``answer`` is ``y``; ``challenge`` is the latent ground truth,
+        never a feature), then every variable (empty where NaN)."""
+        import csv
+
+        p = Path(path)
+        with p.open("w", newline="", encoding="utf-8") as f:
+            w = csv.writer(f)
+            w.writerow([*self.CSV_COLUMNS, *self.names])
+            for i in range(len(self.y)):
+                w.writerow([
+                    self.subject[i], self.population[i], self.y[i],
+                    "" if math.isnan(self.challenge[i]) else repr(float(self.challenge[i])),
+                    *("" if math.isnan(v) else repr(float(v)) for v in self.X[i]),
+                ])  # fmt: skip
+        return p
+
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> Dataset:
         """Read a file written by :meth:`save`; ValueError for anything else."""

@@ -54,6 +54,7 @@ from common.sim.populations import POPULATION_ALIASES
 from services.state_estimator.cli_args import (
     GROUP_ORDER,
     METHOD_ORDER,
+    STUDY_METHODS,
     add_evaluate_arguments,
     add_train_arguments,
 )
@@ -80,7 +81,13 @@ __all__ = [
     "train_on_test_on",
 ]
 
-METHOD_LABELS: dict[str, str] = {"lda": "LDA", "qda": "QDA", "kalda": "KALDA", "adim": "ADIM"}
+METHOD_LABELS: dict[str, str] = {
+    "lda": "LDA", "qda": "QDA", "kalda": "KALDA", "adim": "ADIM",
+    "pca-lda": "PCA-LDA", "pca-kalda": "PCA-KALDA", "mlp": "MLP (LM)",
+}  # fmt: skip
+#: methods without a weighted vote (methods.NO_VOTE; kept here so that the light
+#: evaluate code needs no numerical import): their vote configurations are not run
+NO_VOTE_METHODS: frozenset[str] = frozenset({"mlp"})
 ADAPTIVE_METHODS: frozenset[str] = frozenset({"kalda", "adim", "pca-kalda"})
 GROUP_LABELS: dict[str, str] = {
     "performance": "performance",
@@ -311,6 +318,7 @@ class _Table:
     population: np.ndarray  # (n,) str
     period: np.ndarray  # (n,) sort key
     valid: np.ndarray  # (n,) bool: no NaN in the group's columns
+    names: tuple[str, ...] = ()  # the group's columns
 
     @staticmethod
     def of(dataset: Any, group: str | Sequence[str]) -> _Table:
@@ -329,7 +337,8 @@ class _Table:
         if len(period) != n:
             raise ValueError(f"dataset period has {len(period)} rows, X has {n}")
         valid = np.isfinite(Xg).all(axis=1) if Xg.shape[1] else np.zeros(n, dtype=bool)
-        return _Table(Xg, y, subject, population, period, valid)
+        names = tuple(np.asarray(dataset.names)[_columns(dataset, group)].tolist())
+        return _Table(Xg, y, subject, population, period, valid, names)
 
 
 # ---------------------------------------------------------------------------
@@ -345,9 +354,15 @@ def _fit(
     dropped = len(rows) - len(keep)
     classes = sorted(set(table.y[keep].tolist()))
     if len(classes) < 2:
+        why = ""
+        if len(rows) and dropped > len(rows) / 2:  # say which variables emptied the rows
+            nan = (~np.isfinite(table.X[rows])).mean(axis=0)
+            worst = [f"{table.names[j]} ({100 * nan[j]:.0f} %)"
+                     for j in np.argsort(-nan, kind="stable")[:4] if nan[j] > 0]  # fmt: skip
+            why = f"; {dropped} of {len(rows)} have invalid inputs, most in " + ", ".join(worst)
         raise ValueError(
             f"{len(keep)} valid training period(s) hold {len(classes)} class(es)"
-            f" ({', '.join(classes) or 'none'}); need two"
+            f" ({', '.join(classes) or 'none'}); need two{why}"
         )
     model = factory(method, vote=vote, n_classes=len(classes))
     model.fit(table.X[keep], table.y[keep])
@@ -547,7 +562,7 @@ def _check_names(kind: str, given: Iterable[str], known: Iterable[str]) -> tuple
 
 def evaluate(
     dataset: Any,
-    methods: Sequence[str] = METHOD_ORDER,
+    methods: Sequence[str] = STUDY_METHODS,
     groups: Sequence[str] = GROUP_ORDER,
     votes: Sequence[bool] = (False, True),
     *,
@@ -579,7 +594,8 @@ def evaluate(
         _Table.of(dataset, g)
         if test is not None:
             _Table.of(test, g)
-    jobs = [(m, v, g) for v in votes for m in methods for g in groups]
+    jobs = [(m, v, g) for v in votes for m in methods for g in groups
+            if not (v and m in NO_VOTE_METHODS)]  # fmt: skip
     total = len(jobs)
     tic = time.perf_counter()
     if progress is not None:
@@ -977,7 +993,7 @@ def evaluate_main(
             f"--train-on and --test-on are both {args.train_on!r}; "
             "leave them out for leave-one-subject-out within one population"
         )
-    methods = _split_list(args.methods) or list(METHOD_ORDER)
+    methods = _split_list(args.methods) or list(STUDY_METHODS)
     groups = _split_list(args.groups) or list(GROUP_ORDER)
     votes = (True,) if args.vote_only else (False,) if args.no_vote else (False, True)
     dataset = load_dataset(args.dataset)

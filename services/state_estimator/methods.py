@@ -3,13 +3,16 @@
 Definitions
 -----------
 ``METHODS``
-    ``{"lda": LDA, "qda": QDA, "kalda": KALDA, "adim": ADIM}``, and ``pca-lda``,
+    ``{"lda": LDA, "qda": QDA, "kalda": KALDA, "adim": ADIM}``; ``pca-lda``,
     ``pca-kalda``: the same on the principal components of the inputs
-    (:class:`~services.state_estimator.pca.PCAReduced`, ``variance = 0.8``).
+    (:class:`~services.state_estimator.pca.PCAReduced`, ``variance = 0.8``); ``mlp``:
+    the Levenberg–Marquardt perceptron (:class:`~services.state_estimator.mlp.MLP`).
 ``make(method, *, vote=False, n_classes=2, multiclass="pairwise", **params)``
     The base classifier ``METHODS[method](**params)``; with ``vote=True`` a
     :class:`WeightedVote` of univariate ones; for ``n_classes ≥ 3`` wrapped in
-    :class:`Pairwise` (default) or :class:`OneVsRest` (``multiclass="ovr"``).
+    :class:`Pairwise` (default) or :class:`OneVsRest` (``multiclass="ovr"``). The MLP
+    has as many outputs as classes (``NATIVE_MULTICLASS``: never wrapped) and no vote
+    (``NO_VOTE``: a vote of one-input networks is not the study's method).
 Model file (``save_model`` / ``load_model``)
     One ``.npz`` written and read with ``allow_pickle=False``: every fitted
     attribute (names ending in ``_``) that is an array is stored as its own
@@ -39,25 +42,38 @@ from services.state_estimator.adim import ADIM
 from services.state_estimator.fusion import Abstain, WeightedVote
 from services.state_estimator.kalda import KALDA
 from services.state_estimator.lda import LDA
+from services.state_estimator.mlp import MLP
 from services.state_estimator.multiclass import OneVsRest, Pairwise
 from services.state_estimator.pca import PCAReduced
 from services.state_estimator.qda import QDA
 
-__all__ = ["FORMAT_VERSION", "METHODS", "LoadedModel", "load_model", "make", "save_model"]
+__all__ = [
+    "FORMAT_VERSION",
+    "METHODS",
+    "NATIVE_MULTICLASS",
+    "NO_VOTE",
+    "LoadedModel",
+    "load_model",
+    "make",
+    "save_model",
+]
 
 METHODS: dict[str, type] = {
     "lda": LDA, "qda": QDA, "kalda": KALDA, "adim": ADIM,
     # the same classifiers on the principal components of their inputs (pca.PCAReduced)
     "pca-lda": LDA, "pca-kalda": KALDA,
+    "mlp": MLP,
 }  # fmt: skip
 PCA_METHODS = frozenset({"pca-lda", "pca-kalda"})
+NATIVE_MULTICLASS = frozenset({"mlp"})
+NO_VOTE = frozenset({"mlp"})
 
 FORMAT = "mimics.state_estimator.model"
 FORMAT_VERSION = 1
 
 _CLASSES: dict[str, type] = {
     c.__name__: c
-    for c in (LDA, QDA, KALDA, ADIM, WeightedVote, OneVsRest, Pairwise, Abstain, PCAReduced)
+    for c in (LDA, QDA, KALDA, ADIM, MLP, WeightedVote, OneVsRest, Pairwise, Abstain, PCAReduced)
 }
 # the constructor parameter holding the sub-model factory, for the composites
 _FACTORY_PARAM = {
@@ -88,13 +104,17 @@ def make(
         raise ValueError(
             f"{method} has no parameter(s) {sorted(unknown)}; it takes {sorted(allowed)}"
         )
+    if vote and method in NO_VOTE:
+        raise ValueError(f"{method} has no weighted vote: it is one network of all its inputs")
     variance = params.pop("variance", 0.8)
     factory: Callable[[], Any] = partial(cls, **params)
     if vote:  # with PCA, a vote of the components
         factory = partial(WeightedVote, factory)
     if method in PCA_METHODS:
         factory = partial(PCAReduced, factory, variance=variance)
-    if n_classes == 2:
+    if n_classes == 2 or method in NATIVE_MULTICLASS:
+        if n_classes < 2:
+            raise ValueError(f"n_classes must be at least 2, got {n_classes}")
         return factory()
     if n_classes < 2:
         raise ValueError(f"n_classes must be at least 2, got {n_classes}")

@@ -7,8 +7,9 @@ reads (``X``, ``names``, ``y``, ``subject``, ``population``, ``period``), in the
 table's row order (a subject's rows are tested in the order they appear).
 
 Features: ``features`` names them; otherwise every column but the subject and label
-columns and ``exclude`` whose cells are all numbers (or empty, read as NaN). A column
-that is named but holds text is an error naming its first bad cell.
+columns and ``exclude`` whose cells are all numbers (or empty, read as NaN), except a
+column empty in every row (listed with the columns not used). A column that is named
+but holds text is an error naming its first bad cell.
 
 Normalisation, per subject and feature, before anything is fitted:
 
@@ -124,6 +125,13 @@ def read_table(
             if v is None:
                 raise ValueError(f"{path} line {line}: column {h!r}: {r[col[h]]!r} is not a number")
             X[i, j] = v
+    if not features:  # a column empty in every row is no feature (named ones are kept)
+        empty = ~np.isfinite(X).any(axis=0) if len(X) else np.zeros(len(names), dtype=bool)
+        left_out += [n for n, e in zip(names, empty, strict=True) if e]
+        names = [n for n, e in zip(names, empty, strict=True) if not e]
+        X = X[:, ~empty]
+        if not names:
+            raise ValueError(f"{path}: every numeric column is empty")
     subject = np.asarray([r[col[subject_column]].strip() for _, r in rows], dtype=str)
     y = np.asarray([r[col[label_column]].strip() for _, r in rows], dtype=str)
     for line, r in rows:

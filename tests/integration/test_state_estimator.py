@@ -10,6 +10,7 @@ from typing import Any
 
 import msgspec
 import numpy as np
+import pytest
 
 from common import messages as m
 from common.bus import Bus
@@ -43,6 +44,7 @@ def _model(tmp_path, method: str, vote: bool):  # type: ignore[no-untyped-def]
     caught = names.index("caught_pct")
     X[:, caught] = rng.uniform(0, 100, 200)
     X[:, names.index("caught_placed_pct")] = X[:, caught]
+    X[:, names.index("period")] = rng.integers(1, 4, 200)  # the periods sent, 1-3
     y = np.where(X[:, caught] > 50, "harder", "easier")
     est = make(method, vote=vote).fit(X, y)
     path = tmp_path / f"{method}{'-vote' if vote else ''}.npz"
@@ -262,3 +264,22 @@ async def test_the_estimator_reads_the_labs_performance_curve(
         **base, "performance_curve": str(tmp_path / "missing.json")}})  # fmt: skip
     assert await asyncio.wait_for(run_service(StateEstimator, bad, install_signals=False), 10) == 2
     assert "missing.json': no such file" in caplog.text
+
+
+@pytest.mark.parametrize("method", ["pca-lda", "pca-kalda", "mlp"])
+async def test_the_studys_other_estimators_classify_online(
+    bus: Bus, station: StationConfig, tmp_path, method: str
+) -> None:  # type: ignore[no-untyped-def]
+    """A model of the methods ``mimics train`` offers beside the study's tables, loaded
+    from its file by the service: the same verdicts on the same period as offline."""
+    path = _model(tmp_path, method, vote=False)
+    config = msgspec.structs.replace(station, service={"state_estimator": {
+        "model_path": str(path), "deadline_s": 2.5, "estimator": method}})  # fmt: skip
+    k = config.keys()
+    states = bus.subscribe(k.state(method), m.UserState)
+    async with _running(bus, config):
+        events, physio, haptic, trials = await _inputs(bus, k)
+        for period, ce, label in ((1, 0.95, "too_easy"), (2, 0.05, "too_hard")):
+            await _period(events, physio, haptic, trials, period=period, ce=ce)
+            st = await states.next(5)
+            assert (st.period, st.label) == (period, label), st

@@ -302,3 +302,27 @@ def _latent(challenge: float):
 
     lat = VirtualSubject(SubjectParams.sample("healthy", seed=1, subject="virt-1")).latent()
     return msgspec.structs.replace(lat, challenge=challenge)
+
+
+def test_a_fixed_schedule_and_the_dataset_as_a_feature_table(tmp_path) -> None:
+    """Every subject plays the schedule's levels in order whatever it answers, and the
+    CSV reads back through the table reader with the same values and labels."""
+    from services.state_estimator.table import read_table
+
+    ds = simulate_dataset(2, "healthy", seed=5, workers=1, rest_s=20.0, period_s=20.0,
+                          schedule=(1, 4, 7))  # fmt: skip
+    assert len(ds) == 6
+    for s in ds.subjects():
+        np.testing.assert_array_equal(ds.of_subject(s).difficulty, [1, 4, 7])
+    with pytest.raises(ValueError, match="schedule levels"):
+        simulate_dataset(1, "healthy", workers=1, schedule=(0, 3))
+    path = ds.to_csv(tmp_path / "sim.csv")
+    t = read_table(path, subject_column="subject", label_column="difficulty",
+                   exclude=("period", "challenge"))  # fmt: skip
+    assert "difficulty" not in t.names and "challenge" not in t.names
+    assert {"population", "answer"} <= set(t.left_out)  # text: not features
+    np.testing.assert_array_equal(t.y.astype(float), ds.difficulty.astype(float))
+    cols = [ds.names.index(n) for n in t.names]
+    np.testing.assert_array_equal(t.X, ds.X[:, cols])  # repr() round-trips every float
+    empty = [n for n in ds.names if not np.isfinite(ds.X[:, ds.names.index(n)]).any()]
+    assert set(empty) <= set(t.left_out)  # 20-s periods: no LF/HF, say so, do not use

@@ -521,3 +521,26 @@ def test_hold_or_step_holds_a_weak_or_contradicted_vote():
     assert hold_or_step(1.0, 10.0, soft=2.1) == 1  # the hard vote's size does not matter
     assert hold_or_step(8.0, 10.0, soft=-2.1) == 0  # contradicted
     assert hold_or_step(0.01, math.nan) == 1 and hold_or_step(-0.01, math.nan) == -1
+
+
+@pytest.mark.parametrize("method", ["pca-lda", "pca-kalda", "mlp"])
+def test_train_offers_the_studys_other_estimators(tmp_path: Any, method: str) -> None:
+    """``mimics train --method pca-lda|pca-kalda|mlp``: a model file that loads and
+    predicts as the fitted model did; the MLP has no weighted vote."""
+    from services.state_estimator.methods import load_model
+
+    ds = make_dataset(SUBJECTS, periods=12, separation=4.0, seed=5)
+    ds.save(tmp_path / "dataset.npz")
+    parser, _ = _parsers()
+    path = tmp_path / f"{method}.npz"
+    argv = [str(tmp_path), "--method", method, "--group", "performance", "--out", str(path)]
+    out = io.StringIO()
+    assert ev.train_main(parser.parse_args(argv), out=out) == 0
+    assert ev.METHOD_LABELS[method] in out.getvalue()
+    loaded = load_model(path)
+    assert loaded.meta["method"] == method
+    X = ds.select("performance").X
+    assert np.mean(loaded.estimator.predict(X) == ds.y) > 0.85
+    if method == "mlp":
+        with pytest.raises(ValueError, match="no weighted vote"):
+            ev.train_main(parser.parse_args([*argv, "--vote"]), out=out)

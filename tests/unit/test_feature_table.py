@@ -115,7 +115,9 @@ def test_every_method_runs_on_the_table_adaptive_ones_frozen_and_updated() -> No
     rows = evaluate_table(t, votes=(False,))
     modes = [(m, s.method) for m, s in rows]
     assert modes == [("static", "lda"), ("static", "qda"), ("updated", "kalda"),
-                     ("frozen", "kalda"), ("updated", "adim"), ("frozen", "adim")]  # fmt: skip
+                     ("frozen", "kalda"), ("updated", "adim"), ("frozen", "adim"),
+                     ("static", "pca-lda"), ("updated", "pca-kalda"), ("frozen", "pca-kalda"),
+                     ("static", "mlp")]  # fmt: skip
     for _, s in rows:
         assert s.error is None and s.n == 92
         assert 0.5 < s.balanced_accuracy <= 1.0 and np.isfinite(s.subject_sd)

@@ -26,6 +26,7 @@ NEEDED = {
     "gdd_exergame/selected_3.csv": 5_875,  # the paper's selected features (test_feature_table,
     "gdd_exergame/selected_5.csv": 9_021,  # tests/bench/gdd_table.py)
     "gdd_exergame/selected_7.csv": 11_961,
+    "sim_exergame/healthy_4levels.csv": 66_136,  # the real table's design, simulated
 }
 
 
