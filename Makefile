@@ -34,7 +34,9 @@ bench: $(STAMP)
 	$(BIN)/python tests/bench/bus.py --out bench-results/bus.json
 	$(BIN)/python tests/bench/acquisition.py --out bench-results/acquisition.json
 	$(BIN)/python tests/bench/haptics.py --out bench-results/haptics.json
+	$(BIN)/python tests/bench/intention.py --out bench-results/intention.json
 	$(BIN)/python tests/bench/estimator.py --out bench-results/estimator.json
+	$(BIN)/python tests/bench/mlp.py --out bench-results/mlp.json
 	$(BIN)/python tests/bench/band.py --out bench-results/band.json
 	$(BIN)/python tests/bench/rl.py --out bench-results/rl.json
 	$(BIN)/python tests/bench/loop.py --out bench-results/loop.json

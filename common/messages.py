@@ -246,6 +246,11 @@ class TrialParameters(Message, kw_only=True):
 
     ``trial = -1`` is a period's aggregate (catching and placing efficiency, the means
     of the trial parameters), published at its ``PeriodEnd``.
+
+    ``intent_*``: the movement intention of the trial's transport
+    (``services/haptics/intention.py``), baskets as indices into the table's baskets
+    (``TaskGeometry.baskets``, left first); -1, NaN and None when there is none (no
+    transport, a period aggregate, a recording from before).
     """
 
     trial: int
@@ -255,6 +260,11 @@ class TrialParameters(Message, kw_only=True):
     success: bool
     names: list[str]
     values: list[float]
+    intent_target: int = -1  # the basket decided on when the hand reached one (-1: none)
+    intent_probability: float = math.nan  # the filter's top probability then
+    intent_lead_ms: float = math.nan  # ms before reaching since the decision was that basket
+    intent_reached: int = -1  # the basket the hand reached first (-1: none)
+    intent_correct: bool | None = None  # intent_target == intent_reached; None: none reached
 
     def __post_init__(self) -> None:
         _check_same_length("TrialParameters", names=self.names, values=self.values)
@@ -269,6 +279,8 @@ class AssistanceState(Message, kw_only=True):
     force_max: float  # N, the configured clamp
     mode: str = "adaptive"
     stale: bool = False  # robot stream stale or invalid: force fading or faded to zero
+    intent_target: int = -1  # the candidate (basket) the intention filter has decided on
+    intent_probability: float = math.nan  # its top probability (NaN: no candidates now)
 
 
 class UserState(Message, kw_only=True):
@@ -322,6 +334,38 @@ class CompactState(Message, kw_only=True):
 
     def __post_init__(self) -> None:
         _check_same_length("CompactState", names=self.names, values=self.values)
+
+
+class FuzzyState(Message, kw_only=True):
+    """Arousal, valence and effort of one task period by Mamdani fuzzy inference.
+
+    ``arousal`` and ``effort`` lie in [0, 1], ``valence`` in [-1, 1]
+    (``services/state_estimator/fuzzy.py``). Each is NaN, its ``*_valid`` False, when any
+    of its inputs is missing or invalid (no rest baseline; no robot, so no effort): never
+    a guess. ``names``/``values``/``valid`` are the inputs, relative to the person's
+    reference (NaN where invalid); ``reason`` says what was missing.
+    """
+
+    period: int
+    arousal: float = math.nan
+    valence: float = math.nan
+    effort: float = math.nan
+    arousal_valid: bool = False
+    valence_valid: bool = False
+    effort_valid: bool = False
+    names: list[str] = []
+    values: list[float] = []
+    valid: list[bool] = []
+    reason: str = ""
+
+    def __post_init__(self) -> None:
+        _check_same_length("FuzzyState", names=self.names, values=self.values, valid=self.valid)
+        for name, lo in (("arousal", 0.0), ("valence", -1.0), ("effort", 0.0)):
+            value, ok = getattr(self, name), getattr(self, f"{name}_valid")
+            if ok and not lo <= value <= 1.0:
+                raise ValueError(f"FuzzyState: {name} {value} is valid but outside [{lo}, 1]")
+            if not ok and not math.isnan(value):
+                raise ValueError(f"FuzzyState: {name} is invalid but {value}, not NaN")
 
 
 # ---------------------------------------------------------------------------
@@ -541,6 +585,7 @@ AnyMessage = (
     | AssistanceState
     | UserState
     | CompactState
+    | FuzzyState
     | DifficultyCommand
     | AssistanceCommand
     | PeriodStart

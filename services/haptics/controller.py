@@ -35,6 +35,18 @@ Modes (switched by ``command/assistance``; any combination may be on):
     or the ball sticking to the gripper). The controller only records it; the shell
     applies it to the task (simulated) or tells the game.
 
+Movement intention (:mod:`services.haptics.intention`): every new sample also goes
+through an :class:`~services.haptics.intention.IntentionFilter` whose candidates are
+the task's (``TaskContext.candidates``: the baskets while a ball is carried). With
+``follow_intention`` (the default), once the filter has decided on a candidate the
+adaptive assistance of the movement aims at it instead of the scripted target: a
+movement that starts after the decision starts toward it, one under way turns to it
+(:meth:`AdaptiveAssistance.update_target`: same onset, same clock), and reaching any
+candidate (or the aim) is the movement's success. Before a decision, and with
+``follow_intention=False`` always, the assistance aims at the scripted target as it
+always did. Each movement with candidates logs which one the hand reached first, what
+the filter had decided then, and how long before (``Movement.intent_*``).
+
 The forces of the active modes add up; the sum is clamped, rate limited and faded out
 on a stale or invalid robot stream by the limiter. A *frozen* stream (a row exactly
 equal to the previous one: real sensors always carry noise) does not count as a new
@@ -51,6 +63,12 @@ import numpy as np
 
 from services.haptics.assistance import AdaptiveAssistance, AssistanceSettings
 from services.haptics.channels import POS, VEL
+from services.haptics.intention import (
+    NO_INTENTION,
+    Intention,
+    IntentionFilter,
+    IntentionSettings,
+)
 from services.haptics.modes import CatchingAssist, Tunnel
 from services.haptics.safety import ForceLimiter, LimiterSettings
 
@@ -77,6 +95,10 @@ class TaskContext:
     ball: tuple[float, float, float] | None = None
     phase: str = "wait"  # "wait" | "rolling" | "caught" | "carrying"
     line: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
+    #: the targets the patient may be heading for (the baskets while carrying), in the
+    #: table's order; the intention filter chooses among them
+    candidates: tuple[tuple[float, float, float], ...] = ()
+    load_kg: float = 0.0  # the load the robot renders (the carried ball)
 
 
 @dataclass(frozen=True, slots=True)
@@ -99,6 +121,11 @@ class ControllerSettings:
     tunnel_radius_m: float = 0.02
     tunnel_stiffness: float = 500.0
     tunnel_damping: float = 20.0
+    #: aim the adaptive assistance at the candidate the intention filter decided on
+    #: (False: always at the scripted target, the behaviour before the filter)
+    follow_intention: bool = True
+    #: the intention filter's settings; None runs no filter (no intention reported)
+    intention: IntentionSettings | None = field(default_factory=IntentionSettings)
 
     def __post_init__(self) -> None:
         unknown = [m for m in self.modes if m not in MODES]
@@ -120,6 +147,14 @@ class Movement:
     success: bool
     completion_time: float  # s, the completion time it was given (its reference's)
     assisted: bool
+    # the movement intention, for movements with candidates (else the defaults):
+    scripted: int = -1  # the scripted target's index among the candidates (-1: not one)
+    reached: int = -1  # the candidate the hand reached first (within the reach radius)
+    intent_target: int = -1  # the candidate decided on when it did (-1: undecided)
+    intent_probability: float = math.nan  # the filter's top probability then
+    intent_lead_s: float = math.nan  # s before reaching since the decision was that one
+    intent_correct: bool | None = None  # intent_target == reached; None: none reached
+    followed: bool = False  # the assistance turned to an intended target
 
 
 @dataclass(frozen=True, slots=True)
@@ -135,6 +170,8 @@ class ControllerState:
     fault: str
     movements: int
     successes: int
+    intent_target: int = -1  # the candidate the intention filter has decided on, or -1
+    intent_probability: float = math.nan  # its top probability (NaN: no candidates)
 
 
 class AssistanceController:
@@ -154,6 +191,9 @@ class AssistanceController:
         Movements started, and reached within the radius.
     movement_log_ : deque of Movement
         The last 1000 movements, assisted or not.
+    intention : IntentionFilter
+    intent_ : Intention
+        The filter's output at the last new sample.
     """
 
     def __init__(self, settings: ControllerSettings | None = None) -> None:
@@ -179,6 +219,20 @@ class AssistanceController:
         self._tf0 = math.nan  # the completion time it was given
         self._kind = "reach"
         self.movement_log_: deque[Movement] = deque(maxlen=1000)
+        self._ended: deque[Movement] = deque(maxlen=256)  # for drain_movements
+        self.intention = IntentionFilter(s.intention) if s.intention is not None else None
+        self.intent_: Intention = NO_INTENTION
+        self._cands: tuple[tuple[float, float, float], ...] = ()
+        self._aim: tuple[float, float, float] | None = None  # what the assistance aims at
+        self._start_pos: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self._scripted = -1
+        self._reached = -1
+        self._followed = False
+        self._intent_at = (-1, math.nan, math.nan, None)  # target, p, lead, correct
+        self._run_target = -1  # the candidate decided on since _run_t0 (-1: undecided)
+        self._run_t0 = math.nan
+        self._with_cands = False  # the current movement has candidates
+        self._last_p = math.nan  # the top probability at the last sample with candidates
         self._ball_phase = "wait"
         self._tunnel: Tunnel | None = None
         self._tunnel_line: object = None
@@ -221,9 +275,24 @@ class AssistanceController:
         # the raw bytes: a frozen stream repeats them exactly (NaN included), and comparing
         # 80 bytes costs a fraction of np.array_equal at 1 kHz
         raw = row.tobytes()
+        cands = ctx.candidates
+        intention = self.intention
+        if intention is None:
+            cands = ()
+        elif cands is not self._cands and cands != self._cands:
+            self._cands = cands
+            intention.set_targets(cands)
         if raw != self._last_raw:
             self._sample_t = t
             self._last_raw = raw
+            if intention is not None:
+                # a new sample: the force commanded over the tick that led to it is still
+                # in the limiter's output array
+                vals = row.tolist()
+                self.intent_ = intention.update(
+                    t, vals[0:3], vals[6:9], assist=self._out.tolist(), load_kg=ctx.load_kg
+                )
+                self._follow_decision(t)
         want = self._want
         want[:] = 0.0
         # a NaN or inf anywhere makes the sum non-finite (a finite overflow only errs safe)
@@ -248,9 +317,14 @@ class AssistanceController:
                 self._end_movement(t, success=False)
             self._target = target
             self._armed_at = t if target is not None else None
+            if self.intention is not None:
+                self.intention.reset_evidence()  # a new movement: no intention yet
+            self._run_target, self._run_t0 = -1, math.nan
         elif target is not None and target != self._target:
-            if self._assisting:
+            if self._assisting and self._aim == self._target:
                 self.adaptive.update_target(np.asarray(target, dtype=float))  # drifted a little
+            if self._aim == self._target:
+                self._aim = target
             self._target = target
         if self._armed_at is not None and target is not None and finite:
             onset = math.hypot(*vel.tolist()) > s.onset_speed
@@ -259,34 +333,88 @@ class AssistanceController:
             elif onset or t - self._armed_at >= s.onset_timeout_s:
                 self._armed_at = None
                 self._start_movement(t, pos, target, _movement_kind(ctx.phase))
-        arrived = (
-            self._moving
-            and target is not None
-            and finite
-            and t > self._t0
-            and math.dist(pos.tolist(), target) < s.reach_radius_m
+        if not (self._moving and target is not None and finite and t > self._t0):
+            return
+        p = pos.tolist()
+        r = s.reach_radius_m
+        if self._reached < 0:
+            for i, c in enumerate(self._cands):
+                if math.dist(p, c) < r:
+                    self._reach_candidate(t, i)
+                    break
+        aim = self._aim if self._aim is not None else target
+        arrived = math.dist(p, aim) < r or (
+            s.follow_intention and self._cands and self._reached >= 0
         )
         if arrived:
             self._end_movement(t, success=True)
+
+    def _follow_decision(self, t: float) -> None:
+        """Keep the current run of one decided candidate, and turn the aim to it."""
+        it = self.intent_
+        if not self._cands:
+            return
+        self._last_p = it.probability
+        k = it.target if it.decided else -1
+        if k != self._run_target:
+            self._run_target, self._run_t0 = k, t
+        if k < 0 or not self._s.follow_intention:
+            return
+        goal = self._cands[k]
+        if self._moving and goal != self._aim:
+            self._aim = goal
+            self._followed = True
+            self._x0 = math.dist(self._start_pos, goal)
+            if self._assisting:
+                self.adaptive.update_target(np.asarray(goal, dtype=float))
+
+    def _reach_candidate(self, t: float, i: int) -> None:
+        self._reached = i
+        it = self.intent_
+        if self._run_target == i:
+            self._intent_at = (i, it.probability, t - self._run_t0, True)
+        else:
+            self._intent_at = (self._run_target, it.probability, math.nan, False)
 
     def _start_movement(
         self, t: float, pos: np.ndarray, target: tuple[float, float, float], kind: str
     ) -> None:
         self.movements_ += 1
         self._moving, self._t0, self._kind = True, t, kind
-        self._x0 = math.dist(pos.tolist(), target)
+        cands = self._cands
+        self._with_cands = bool(cands)
+        self._scripted = cands.index(target) if target in cands else -1
+        self._reached, self._followed = -1, False
+        self._intent_at = (-1, math.nan, math.nan, None)
+        aim = target
+        k = self._run_target
+        if self._s.follow_intention and cands and k >= 0:
+            aim = cands[k]  # decided before the onset: start toward it
+            self._followed = aim != target
+        self._aim = aim
+        self._start_pos = (float(pos[0]), float(pos[1]), float(pos[2]))
+        self._x0 = math.dist(self._start_pos, aim)
         self.adaptive = self.adaptives_[kind]
         self._tf0 = float(self.adaptive.completion_time_)
         self._assisting = "adaptive" in self.modes_
         if self._assisting:
-            self.adaptive.start_trial(t, pos, np.asarray(target, dtype=float))
+            self.adaptive.start_trial(t, pos, np.asarray(aim, dtype=float))
 
     def _end_movement(self, t: float, *, success: bool) -> None:
         self._moving = False
         self.successes_ += success
-        self.movement_log_.append(
-            Movement(self._kind, self._t0, t - self._t0, success, self._tf0, self._assisting)
-        )
+        if self._with_cands and self._reached < 0:  # none reached: what it thought last
+            self._intent_at = (self._run_target, self._last_p, math.nan, None)
+        target, prob, lead, correct = self._intent_at
+        mv = Movement(
+            self._kind, self._t0, t - self._t0, success, self._tf0, self._assisting,
+            scripted=self._scripted, reached=self._reached, intent_target=target,
+            intent_probability=prob, intent_lead_s=lead, intent_correct=correct,
+            followed=self._followed,
+        )  # fmt: skip
+        self.movement_log_.append(mv)
+        self._ended.append(mv)
+        self._aim = None
         if not self._assisting:
             return
         self._assisting = False
@@ -326,8 +454,15 @@ class AssistanceController:
 
     # -- reporting --------------------------------------------------------------
 
+    def drain_movements(self) -> list[Movement]:
+        """The movements ended since the last call (at most the last 256), oldest first."""
+        out = list(self._ended)
+        self._ended.clear()
+        return out
+
     def state(self) -> ControllerState:
         lim = self.limiter
+        it = self.intent_
         return ControllerState(
             stiffness=float(self.adaptive.stiffness_),
             completion_time=float(self.adaptive.completion_time_),
@@ -338,6 +473,8 @@ class AssistanceController:
             fault=str(lim.reason_),
             movements=self.movements_,
             successes=self.successes_,
+            intent_target=it.target if it.decided else -1,
+            intent_probability=float(it.probability),
         )
 
 

@@ -34,7 +34,12 @@ import numpy as np
 
 from common.clock import REAL, StationClock
 from services.haptics.channels import N_CHANNELS
-from services.haptics.controller import AssistanceController, ControllerState, TaskContext
+from services.haptics.controller import (
+    AssistanceController,
+    ControllerState,
+    Movement,
+    TaskContext,
+)
 from services.haptics.devices.base import HapticDevice
 
 __all__ = ["ControlLoop", "LoopBlock", "context_of"]
@@ -55,21 +60,27 @@ class LoopBlock:
     events: list[object]
     state: ControllerState
     context: TaskContext | None = None  # the task as the block's last tick saw it
+    movements: list[Movement] = field(default_factory=list)  # ended during the block
 
 
 def context_of(device: HapticDevice) -> TaskContext:
     """The task context of a device that runs its own task (the simulated robot);
-    an empty one for any other device (a replay: no targets, no assistance)."""
+    an empty one for any other device (a replay: no targets, no assistance). While a
+    ball is carried the candidates are the table's baskets and the load is the ball."""
     task = getattr(device, "task", None)
     if task is None:
         return TaskContext()
     phase = task.phase
     ball = task.ball_position(device.t) if phase == "rolling" else None  # type: ignore[attr-defined]
+    carrying = phase == "carrying"
+    g = task.geometry
     return TaskContext(
         target=tuple(device.target),  # type: ignore[attr-defined]
         ball=ball,
         phase=phase,
         line=task.reference_line,
+        candidates=g.baskets if carrying else (),
+        load_kg=g.ball_mass_kg if carrying else 0.0,
     )
 
 
@@ -178,6 +189,7 @@ class ControlLoop:
         zero = np.zeros(3)
         events: list[object] = []
         drain = getattr(dev, "drain_events", None)
+        moves = getattr(ctl, "drain_movements", None)
         mono0 = time.monotonic_ns()
         wall0 = self.clock.time_ns()
         k = i = 0
@@ -222,6 +234,7 @@ class ControlLoop:
                             events=events,
                             state=ctl.state(),
                             context=ctx,
+                            movements=moves() if moves is not None else [],
                         )
                     )
                     events = []

@@ -5,8 +5,10 @@ robot and the :class:`~services.haptics.controller.AssistanceController` at the
 device rate; this shell drains its blocks every ``chunk_s`` and publishes:
 
 - ``raw/<device>``: the robot rows (channels of :mod:`services.haptics.channels`);
-- ``haptics/assistance``: stiffness, completion time, force, modes, stale, per block;
-- ``haptics/trial``: the parameters of each ball (``trial`` >= 0) and, at each
+- ``haptics/assistance``: stiffness, completion time, force, modes, stale and the live
+  intention (the basket decided on, its probability), per block;
+- ``haptics/trial``: the parameters of each ball (``trial`` >= 0, with the movement
+  intention of its transport: the basket decided on, how early, whether right) and, at each
   ``PeriodEnd``, the period's aggregate (``trial = -1``: catching and placing
   efficiency and the means of the trial parameters);
 - ``features/haptic``: the haptic variables over the rest and task periods
@@ -23,6 +25,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
+from collections import deque
 from typing import Annotated, Literal
 
 import msgspec
@@ -41,6 +44,7 @@ from services.haptics.controller import (
     AssistanceController,
     ControllerSettings,
     ControllerState,
+    Movement,
 )
 from services.haptics.devices.base import HapticDevice
 from services.haptics.devices.replay import ReplayRobot
@@ -66,6 +70,7 @@ class HapticsSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, k
     level: Annotated[float, msgspec.Meta(ge=1, le=10)] = 5.0
     replay_path: str = ""
     modes: tuple[str, ...] = ("adaptive",)
+    follow_intention: bool = True  # assistance turns to the basket the patient heads for
     force_max_n: Annotated[float, msgspec.Meta(gt=0, le=100)] = 40.0
     force_rate_n_s: Annotated[float, msgspec.Meta(gt=0)] = 2000.0
     fade_s: Annotated[float, msgspec.Meta(gt=0, le=0.05)] = 0.05
@@ -107,6 +112,7 @@ class Haptics(Service):
         self.controller = AssistanceController(
             ControllerSettings(
                 modes=tuple(s.modes),
+                follow_intention=s.follow_intention,
                 limiter=LimiterSettings(
                     max_force=s.force_max_n,
                     max_rate=s.force_rate_n_s,
@@ -127,6 +133,7 @@ class Haptics(Service):
         self.game_levels = GAME_LEVELS  # until the bridge announces the session's
         self.period_start_s = 0.0
         self.period_trials: list[Trial] = []
+        self.transports: deque[Movement] = deque(maxlen=64)  # for the trials' intention
         self.next_sliding_s = s.sliding_window_s
         self.last_t0_ns: int | None = None
         self.last_first_sample = 0
@@ -254,6 +261,7 @@ class Haptics(Service):
         self.last_t0_ns, self.last_first_sample = block.t0_ns, block.first_sample
         rows = block.data.astype(np.float64)
         line = block.context.line if block.context is not None else None
+        self.transports.extend(mv for mv in block.movements if mv.kind == "transport")
         self.assembler.feed(rows, block.events, line)  # type: ignore[arg-type]
         for tr in self.assembler.completed():
             self._publish_trial(tr)
@@ -274,6 +282,8 @@ class Haptics(Service):
                 force_max=st.force_max,
                 mode=",".join(st.modes),
                 stale=st.stale or bool(st.fault),
+                intent_target=st.intent_target,
+                intent_probability=st.intent_probability,
             )
         )
 
@@ -283,16 +293,35 @@ class Haptics(Service):
             log.warning("haptics: trial %d not evaluated: %s", tr.index, tr.error)
             return
         self.period_trials.append(tr)
-        self.trials.put(
-            to_trial_parameters(
-                tr.result,
-                trial=tr.index,
-                period=tr.period,
-                t_start_ns=self._wall_ns(tr.t_spawn),
-                t_end_ns=self._wall_ns(tr.t_end),
-            )
+        msg = to_trial_parameters(
+            tr.result,
+            trial=tr.index,
+            period=tr.period,
+            t_start_ns=self._wall_ns(tr.t_spawn),
+            t_end_ns=self._wall_ns(tr.t_end),
         )
+        mv = self._transport_of(tr)
+        if mv is not None:
+            msg = msgspec.structs.replace(
+                msg,
+                intent_target=mv.intent_target,
+                intent_probability=mv.intent_probability,
+                intent_lead_ms=mv.intent_lead_s * 1e3,
+                intent_reached=mv.reached,
+                intent_correct=mv.intent_correct,
+            )
+        self.trials.put(msg)
         self.trials_published += 1
+
+    def _transport_of(self, tr: Trial) -> Movement | None:
+        """The controller's transport movement of a trial: started between its grasp and
+        its end (the controller and the assembler count time the same way, k / rate)."""
+        if not math.isfinite(tr.t_grasp):
+            return None
+        for mv in reversed(self.transports):
+            if tr.t_grasp - 1e-9 <= mv.t_start <= tr.t_end + 1e-9:
+                return mv
+        return None
 
     def _publish_period(self, period: int) -> None:
         a = self.assembler

@@ -94,6 +94,12 @@ async def test_haptics_streams_trials_windows_and_obeys_commands(
         assert caught, "a healthy default subject places some balls"
         work = caught[0].values[caught[0].names.index("work_toward_j")]
         assert math.isfinite(work) and work > 0
+        # the movement intention of the transport: the basket reached, picked well before
+        placed = caught[0]
+        assert placed.intent_correct is True and placed.intent_target == placed.intent_reached
+        assert placed.intent_target in (0, 1) and placed.intent_probability >= 0.9
+        assert placed.intent_lead_ms > 100.0
+        assert agg.intent_target == -1 and agg.intent_correct is None
     finally:
         stop.set()
         assert await asyncio.wait_for(runner, 10) == 0

@@ -64,6 +64,18 @@ def examples() -> list[m.Message]:
             confidence=0.8,
         ),
         m.CompactState(**env, period=2, names=["challenge"], values=[0.3]),
+        m.FuzzyState(
+            **env,
+            period=2,
+            arousal=0.6,
+            valence=-0.2,
+            arousal_valid=True,
+            valence_valid=True,
+            names=["scl_change_pct", "force_change_pct"],
+            values=[25.0, math.nan],
+            valid=[True, False],
+            reason="missing haptic",
+        ),
         m.DifficultyCommand(**env, source="rl", level=5, period=2, reason="q"),
         m.AssistanceCommand(
             **env, source="therapist", mode="guidance", enabled=True, params={"k": 1.5}
