@@ -38,6 +38,7 @@ bench: $(STAMP)
 	$(BIN)/python tests/bench/estimator.py --out bench-results/estimator.json
 	$(BIN)/python tests/bench/mlp.py --out bench-results/mlp.json
 	$(BIN)/python tests/bench/band.py --out bench-results/band.json
+	$(BIN)/python tests/bench/fuzzy_step.py --out bench-results/fuzzy_step.json
 	$(BIN)/python tests/bench/rl.py --out bench-results/rl.json
 	$(BIN)/python tests/bench/loop.py --out bench-results/loop.json
 	$(BIN)/python tests/bench/lab.py --out bench-results/lab.json

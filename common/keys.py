@@ -41,7 +41,8 @@ KEY_TABLE: tuple[KeyPattern, ...] = (
     KeyPattern("haptics/trial", m.TrialParameters, "event", "per trial; -1: period aggregate"),
     KeyPattern("haptics/assistance", m.AssistanceState, "stream", "stiffness, completion time"),
     KeyPattern("state/compact", m.CompactState, "event", "the numbers the RL agent needs"),
-    KeyPattern("state/{estimator}", m.UserState, "event", "lda, kalda, fusion, fuzzy, …"),
+    KeyPattern("state/fuzzy", m.FuzzyState, "event", "arousal, valence, effort (Mamdani)"),
+    KeyPattern("state/{estimator}", m.UserState, "event", "lda, kalda, fusion, …"),
     KeyPattern("command/difficulty", m.DifficultyCommand, "event", "carries its source"),
     KeyPattern("command/assistance", m.AssistanceCommand, "event", "assistance modes on/off"),
     KeyPattern("game/events", m.GameEvent, "event", "spawn, catch, place, miss, periods, …"),
@@ -62,7 +63,7 @@ def template_expr(template: str) -> str:
 
 def lookup(relative: str) -> KeyPattern:
     """The table row a relative key belongs to; ``ValueError`` if none."""
-    for row in KEY_TABLE:  # state/compact precedes state/{estimator}
+    for row in KEY_TABLE:  # state/compact and state/fuzzy precede state/{estimator}
         if row.regex.match(relative):
             return row
     known = ", ".join(r.pattern for r in KEY_TABLE)
@@ -133,6 +134,9 @@ class Keys:
 
     def state_compact(self) -> str:
         return f"{self.root}/state/compact"
+
+    def state_fuzzy(self) -> str:
+        return f"{self.root}/state/fuzzy"
 
     def command_difficulty(self) -> str:
         return f"{self.root}/command/difficulty"

@@ -105,9 +105,10 @@ was not slower than ``lm`` here, but 5 times slower than ours. A 11–30–4 net
 weights) on 100 rows × 4 outputs fits in 0.04–0.2 s CPU.
 
 Threads: at this size one BLAS thread is faster than two; on a loaded 2-core machine
-OpenBLAS's default threads made the same fits 10–60 times slower (wall). A caller
-fitting often should limit BLAS to one thread (``OPENBLAS_NUM_THREADS=1`` or
-``threadpoolctl``); this module does not change global state.
+OpenBLAS's default threads made the same fits 10–60 times slower (wall). This module
+changes no global state; importing ``common`` (which every service, command and test
+does before numpy) sets ``OPENBLAS_NUM_THREADS=1`` unless the environment says
+otherwise (``common/__init__.py``).
 """
 
 from __future__ import annotations

@@ -16,7 +16,12 @@ model's variables with the loaded model:
   it cannot classify;
 - ``state/compact``: the few numbers the RL agent observes, with the person's band
   estimate (``band_mean``, ``band_sd``, ``p_in_band``);
-- ``command/difficulty`` (when ``controller = "ada"``): the next level.
+- ``command/difficulty`` (when ``controller = "ada"``): the next level;
+- ``state/fuzzy`` (unless ``fuzzy = false``): a ``FuzzyState``, the period's arousal,
+  valence and effort by Mamdani fuzzy inference (:mod:`~services.state_estimator.fuzzy`),
+  once the physiology of the period, the rest baseline and the haptic family are in (or
+  at the deadline, NaN where an input is missing). A failure there is logged and
+  counted (``fuzzy_failed``), never fatal, and never delays the verdict.
 
 It classifies as soon as every family the model needs has arrived, or at the deadline
 (``deadline_s`` after ``PeriodEnd``) with what is there: a weighted-vote model votes
@@ -45,6 +50,7 @@ from common.band import BandSettings, counts_of
 from common.config import ConfigError
 from common.service import Input, Output, Service
 from services.state_estimator.ada import AdaController, ada_band
+from services.state_estimator.fuzzy import INPUT_NAMES, FuzzyEstimator, fuzzy_inputs
 from services.state_estimator.settings import DEFAULT_MODEL, EstimatorSettings
 from services.state_estimator.variables import (
     HAPTIC_NAMES,
@@ -100,6 +106,7 @@ class _Period:
     answer: str | None = None
     options: tuple[str, ...] = ("harder", "same", "easier")
     decided: bool = False
+    fuzzy_done: bool = False  # its FuzzyState published (or given up on)
 
 
 def _counts(p: _Period) -> tuple[int, int, int] | None:
@@ -122,6 +129,7 @@ class StateEstimator(Service):
     state = Output("state/{estimator}", m.UserState)
     compact = Output("state/compact", m.CompactState)
     command = Output("command/difficulty", m.DifficultyCommand)
+    fuzzy = Output("state/fuzzy", m.FuzzyState)
 
     async def start(self) -> None:
         from services.state_estimator.methods import load_model
@@ -154,6 +162,9 @@ class StateEstimator(Service):
         self.classified = self.unknown = self.learned = 0
         self.ada: AdaController | None = None  # this session's (this person's)
         self.decided = 0
+        self.fuzzy_estimator = FuzzyEstimator() if s.fuzzy else None
+        self.haptic_ref: m.FeatureVector | None = None  # this session's effort reference
+        self.fuzzy_published = self.fuzzy_failed = 0
         log.info(
             "state estimator: %s (%s, %d variables%s) from %s, publishing %s",
             self.method,
@@ -202,6 +213,7 @@ class StateEstimator(Service):
             band=self.band,
         )
         self.learned = 0
+        self.haptic_ref = None  # a new person moves their own way
         log.info("state estimator: a new session from level %d", start.difficulty)
 
     def _follow(self, start: m.PeriodStart) -> None:
@@ -254,15 +266,63 @@ class StateEstimator(Service):
                 waited = p.classified_at is not None and now - p.classified_at >= s.answer_wait_s
                 if p.done and not p.decided and waited:
                     self._decide(p)
+                if due and not p.fuzzy_done:
+                    self._try_fuzzy(p, at_deadline=True)
             await asyncio.sleep(self.clock.real_s(0.2))
 
     # -- the verdict ----------------------------------------------------------------
 
     def _try(self, p: _Period) -> None:
-        if p.done or p.ended_at is None:
+        if p.ended_at is None:
             return
-        if not self._missing(p):
+        if not p.done and not self._missing(p):
             self._classify(p, at_deadline=False)
+        self._try_fuzzy(p, at_deadline=False)  # after the verdict: it never delays it
+
+    # -- arousal, valence and effort (fuzzy.py) -------------------------------------------
+
+    def _try_fuzzy(self, p: _Period, *, at_deadline: bool) -> None:
+        """Publish the period's FuzzyState once its inputs are in, or at the deadline."""
+        if self.fuzzy_estimator is None or p.fuzzy_done:
+            return
+        missing = [f for f, v in (("physio", p.physio), ("rest", self.rest),
+                                  ("haptic", p.haptic)) if v is None]  # fmt: skip
+        if missing and not at_deadline:
+            return
+        p.fuzzy_done = True
+        try:
+            self._publish_fuzzy(p, missing)
+        except Exception:  # never fatal: the verdict and the command go on without it
+            self.fuzzy_failed += 1
+            log.exception("state estimator: period %d: fuzzy inference failed", p.period)
+
+    def _publish_fuzzy(self, p: _Period, missing: list[str]) -> None:
+        assert self.fuzzy_estimator is not None
+        if self.haptic_ref is None and p.haptic is not None:
+            ref = fuzzy_inputs(None, None, p.haptic, p.haptic)
+            if math.isfinite(ref["force_change_pct"]) and math.isfinite(ref["speed_change_pct"]):
+                self.haptic_ref = p.haptic  # the session's first period the robot measured
+        x = fuzzy_inputs(p.physio, self.rest, p.haptic, self.haptic_ref)
+        e = self.fuzzy_estimator.estimate(x)
+        values = [x[n] for n in INPUT_NAMES]
+        valid = [math.isfinite(v) for v in values]
+        bad = [n for n, ok in zip(INPUT_NAMES, valid, strict=True) if not ok]
+        reason = "; ".join(
+            part for part in (
+                "missing " + ",".join(missing) if missing else "",
+                "invalid " + ",".join(bad) if bad else "",
+            ) if part
+        )  # fmt: skip
+        ok = e.valid
+        self.fuzzy.put(
+            m.FuzzyState(
+                period=p.period,
+                arousal=e.arousal, valence=e.valence, effort=e.effort,
+                arousal_valid=ok[0], valence_valid=ok[1], effort_valid=ok[2],
+                names=list(INPUT_NAMES), values=values, valid=valid, reason=reason,
+            )
+        )  # fmt: skip
+        self.fuzzy_published += 1
 
     def _missing(self, p: _Period) -> list[str]:
         """The families the model needs that have not arrived for ``p``."""
@@ -436,6 +496,8 @@ class StateEstimator(Service):
             "unknown": str(self.unknown),
             "learned": str(self.learned),
             "levels": f"{self.levels[0]}..{self.levels[1]}",  # the session's, once announced
+            "fuzzy": str(self.fuzzy_published) if self.fuzzy_estimator is not None else "off",
+            "fuzzy_failed": str(self.fuzzy_failed),
             **self._session_figures(),
         }
 

@@ -36,8 +36,13 @@ class EstimatorSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True,
     # the game's performance curve for ada's band estimate (`mimics fit-performance`);
     # "" = the packaged one, the simulated game's
     performance_curve: str = ""
+    # arousal, valence and effort of each task period by fuzzy inference, on state/fuzzy
+    # (fuzzy.py); false: not computed nor published
+    fuzzy: bool = True
 
     def __post_init__(self) -> None:
+        if self.estimator in ("compact", "fuzzy"):  # keys of their own: state/compact, state/fuzzy
+            raise ValueError(f"estimator {self.estimator!r} names another key; choose another")
         lo, hi = self.levels
         if not lo < hi:
             raise ValueError(f"levels must be (low, high) with low < high, got {self.levels}")

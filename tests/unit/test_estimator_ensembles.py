@@ -168,7 +168,7 @@ def test_make():
     mv = make("kalda", vote=True, n_classes=3, uc=0.02)
     assert isinstance(mv.estimator_factory(), WeightedVote)
     assert mv.estimator_factory().factory().uc == 0.02
-    assert set(METHODS) == {"lda", "qda", "kalda", "adim", "pca-lda", "pca-kalda"}
+    assert set(METHODS) == {"lda", "qda", "kalda", "adim", "pca-lda", "pca-kalda", "mlp"}
     with pytest.raises(ValueError, match="unknown method"):
         make("svm")
     with pytest.raises(ValueError, match="no parameter"):
@@ -183,7 +183,7 @@ CASES = [
     *[(m, {}, False, 2, "pairwise") for m in METHODS],
     ("kalda", {"uc": 0.01, "v": "adaptive"}, False, 2, "pairwise"),
     ("lda", {"shrinkage": "auto"}, False, 2, "pairwise"),
-    *[(m, {}, True, 2, "pairwise") for m in METHODS],
+    *[(m, {}, True, 2, "pairwise") for m in METHODS if m != "mlp"],  # the MLP: no vote
     *[(m, {}, False, 3, mc) for m in METHODS for mc in ("pairwise", "ovr")],
     *[("kalda", {}, True, 3, mc) for mc in ("pairwise", "ovr")],
 ]
