@@ -121,6 +121,9 @@ def _gaps(
     return out
 
 
+# 60-80 s alone; a 2-core machine loaded by other work (benchmarks, a second suite) has
+# taken it past the suite's 120 s default, with nothing stuck
+@pytest.mark.timeout(240)
 async def test_a_lab_on_four_hosts_rides_out_forgeries_kills_a_router_restart_a_flood_and_a_partition(  # noqa: E501
     tmp_path: Path,
 ) -> None:
