@@ -37,6 +37,7 @@ bench: $(STAMP)
 	$(BIN)/python tests/bench/intention.py --out bench-results/intention.json
 	$(BIN)/python tests/bench/estimator.py --out bench-results/estimator.json
 	$(BIN)/python tests/bench/mlp.py --out bench-results/mlp.json
+	$(BIN)/python tests/bench/hr_model.py --out bench-results/hr_model.json
 	$(BIN)/python tests/bench/band.py --out bench-results/band.json
 	$(BIN)/python tests/bench/fuzzy_step.py --out bench-results/fuzzy_step.json
 	$(BIN)/python tests/bench/rl.py --out bench-results/rl.json

@@ -225,6 +225,12 @@ def cmd_pca(args: argparse.Namespace) -> int:
         raise ConfigError(f"pca: {exc}") from None
 
 
+def cmd_hr_model(args: argparse.Namespace) -> int:
+    from services.state_estimator.hr_model_cli import main as hr_model_main
+
+    return hr_model_main(args)  # bad input: ConfigError, one line, exit code 2
+
+
 def cmd_simulate_dataset(args: argparse.Namespace) -> int:
     from services.offline.simulate_dataset import simulate_main
 
@@ -583,6 +589,8 @@ COMMANDS: tuple[Command, ...] = (
             "leave-one-subject-out accuracy of the estimators"),
     Command("pca", estimator_args.add_pca_arguments, cmd_pca,
             "per subject: principal components + varimax of the physiology (Table 5)"),
+    Command("hr-model", estimator_args.add_hr_model_arguments, cmd_hr_model,
+            "the study's heart-rate model: fit it on a recording (power, speed), predict"),
     Command("evaluate-loop", offline_args.add_evaluate_loop_arguments, cmd_evaluate_loop,
             "closed-loop outcome offline: share of periods in the optimal band per controller"),
     Command("fit-performance", offline_args.add_fit_performance_arguments, cmd_fit_performance,

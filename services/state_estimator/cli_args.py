@@ -112,3 +112,53 @@ def add_pca_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParse
     p.add_argument("--label-column", metavar="L", help="a table's label column (its levels)")
     p.add_argument("--json", action="store_true", help="strict JSON instead of the tables")
     return parser
+
+
+__all__ += ["add_hr_model_arguments"]
+
+_HR_COLUMNS = (
+    ("--time-column", "T", "time, s (regular steps, no gaps)"),
+    ("--hr-column", "H", "heart rate, bpm"),
+    ("--power-column", "P", "the power the walker or rider expends, W"),
+    ("--speed-column", "S", "walking speed (any unit; the model keeps it)"),
+)
+
+
+def add_hr_model_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add the ``hr-model`` actions (``fit``, ``predict``) and their options to ``parser``."""
+    sub = parser.add_subparsers(dest="hr_model_command", required=True, metavar="ACTION")
+    fit = sub.add_parser(
+        "fit", help="identify the heart-rate model on a recording, predict the rest",
+        description="Identify the study's heart-rate model (PT1 of speed, DT2 of its "
+        "changes, PT1 of power, a fatigue low-pass) on the first --identify-s seconds of "
+        "a CSV recording, then predict the rest with the parameters fixed: the "
+        "parameters, R² of the fit and of the prediction, the prediction residual's RMS. "
+        "Give --power-column, --speed-column or both.",
+    )  # fmt: skip
+    fit.add_argument("file", metavar="FILE.csv", help="one row per sample, a header row")
+    for flag, meta, what in _HR_COLUMNS:
+        fit.add_argument(flag, metavar=meta, required=flag in ("--time-column", "--hr-column"),
+                         help=f"the column of {what}")  # fmt: skip
+    fit.add_argument("--identify-s", type=float, default=780.0, metavar="S",
+                     help="identify on the first S seconds (default 780, the study's 13 "
+                     "minutes), predict the rest; 0: identify on the whole recording")  # fmt: skip
+    fit.add_argument("--seed", type=int, default=0, help="the global search's seed (0)")
+    fit.add_argument("--out", metavar="MODEL.json", help="save the model here (versioned JSON)")
+    fit.add_argument("--json", action="store_true", help="strict JSON instead of the text")
+    fit.add_argument("--no-progress", action="store_true", help="no progress on stderr")
+    pred = sub.add_parser(
+        "predict", help="a saved model's heart rate on a recording, and the residual",
+        description="The heart rate a saved model predicts from the recording's inputs (from "
+        "rest at its first row), and the residual recorded − predicted when the heart "
+        "rate is given: a CSV to --out (or to stdout), figures on stdout (or on stderr).",
+    )  # fmt: skip
+    pred.add_argument("model", metavar="MODEL.json", help="from `mimics hr-model fit --out`")
+    pred.add_argument("file", metavar="FILE.csv", help="one row per sample, a header row")
+    for flag, meta, what in _HR_COLUMNS:
+        pred.add_argument(flag, metavar=meta,
+                          help=f"the column of {what} (default: the model's)")  # fmt: skip
+    pred.add_argument("--no-hr", action="store_true",
+                      help="the file has no heart rate: predict only, no residual")  # fmt: skip
+    pred.add_argument("--out", metavar="OUT.csv", help="write the predictions here")
+    pred.add_argument("--json", action="store_true", help="the figures as strict JSON")
+    return parser

@@ -22,7 +22,7 @@ from tests.support import REPO, python_env, spawn
 
 SUBCOMMANDS = [
     "up", "run", "router", "status", "record", "replay", "inspect", "monitor", "schema",
-    "features", "fit-performance", "lab",
+    "features", "fit-performance", "lab", "pca", "hr-model", "train", "evaluate",
 ]
 
 

@@ -27,6 +27,7 @@ NEEDED = {
     "gdd_exergame/selected_5.csv": 9_021,  # tests/bench/gdd_table.py)
     "gdd_exergame/selected_7.csv": 11_961,
     "sim_exergame/healthy_4levels.csv": 66_136,  # the real table's design, simulated
+    "hr_power_ride/workout_1.csv": 44_284,  # the heart-rate model (test_hr_model, bench)
 }
 
 
