@@ -166,8 +166,20 @@ class AdaptiveAssistance:
         tx, ty, tz = self._target
         return math.hypot(tx - sx, ty - sy, (tz - sz) * self._mask_z)
 
-    def start_trial(self, t0: float, hand_pos: np.ndarray, target_pos: np.ndarray) -> None:
-        """Begin a reach from ``hand_pos`` to ``target_pos`` at time ``t0`` (s)."""
+    def start_trial(
+        self,
+        t0: float,
+        hand_pos: np.ndarray,
+        target_pos: np.ndarray,
+        hand_vel: np.ndarray | None = None,
+    ) -> None:
+        """Begin a reach from ``hand_pos`` to ``target_pos`` at time ``t0`` (s).
+
+        ``hand_vel`` (m/s): a reach that starts on the way (re-planned toward a new
+        target while the hand moves): the reference starts at the hand's speed toward
+        the target instead of at rest, so the hand neither lags nor leads it at once.
+        Called during a trial, it starts the trial again (the stiffness is kept).
+        """
         if not math.isfinite(t0):
             raise ValueError(f"t0 must be finite, got {t0}")
         start, target = _xyz(hand_pos, "hand_pos"), _xyz(target_pos, "target_pos")
@@ -175,11 +187,25 @@ class AdaptiveAssistance:
             raise ValueError("hand_pos and target_pos must be finite to start a trial")
         self._start, self._target = start, target
         self._t0 = self._t_prev = float(t0)
-        self._tracker.reset(self.completion_time_)
         d = self._reach()
         self._u = self._axis(start, d) if d > self._settings.min_distance else (0.0, 0.0, 0.0)
+        speed = 0.0
+        if hand_vel is not None:
+            vx, vy, vz = _xyz(hand_vel, "hand_vel")
+            ux, uy, uz = self._u
+            speed = ux * vx + uy * vy + uz * vz
+            if not math.isfinite(speed):
+                raise ValueError("hand_vel must be finite")
+        self._tracker.reset(self.completion_time_, velocity=speed)
         self.distance_, self.reference_, self.lag_ = d, d, 0.0
         self.in_trial_ = True
+
+    def cap_stiffness(self, value: float) -> None:
+        """``K_x <- min(K_x, value)``: drop what it grew beyond ``value`` (N/m, >= 0)."""
+        v = float(value)
+        if not (math.isfinite(v) and v >= 0.0):
+            raise ValueError(f"the stiffness cap must be a finite number >= 0, got {value!r}")
+        self.stiffness_ = min(self.stiffness_, v)
 
     def _axis(self, hand: tuple[float, float, float], dist: float) -> tuple[float, float, float]:
         tx, ty, tz = self._target

@@ -37,15 +37,30 @@ Modes (switched by ``command/assistance``; any combination may be on):
 
 Movement intention (:mod:`services.haptics.intention`): every new sample also goes
 through an :class:`~services.haptics.intention.IntentionFilter` whose candidates are
-the task's (``TaskContext.candidates``: the baskets while a ball is carried). With
-``follow_intention`` (the default), once the filter has decided on a candidate the
-adaptive assistance of the movement aims at it instead of the scripted target: a
-movement that starts after the decision starts toward it, one under way turns to it
-(:meth:`AdaptiveAssistance.update_target`: same onset, same clock), and reaching any
-candidate (or the aim) is the movement's success. Before a decision, and with
-``follow_intention=False`` always, the assistance aims at the scripted target as it
-always did. Each movement with candidates logs which one the hand reached first, what
-the filter had decided then, and how long before (``Movement.intent_*``).
+the task's (``TaskContext.candidates``: the baskets while a ball is carried); its
+known input is the force actually commanded over the tick before the sample
+(:meth:`AssistanceController.commanded` when the shell sent another one). The filter
+scores what the patient drives, without the assistance's own push, so an assistance
+that turned to a candidate cannot confirm its own aim. With ``follow_intention`` (the
+default), once the filter has decided on a candidate the adaptive assistance of the
+movement aims at it instead of the scripted target: a movement that starts after the
+decision starts toward it, and one under way turns to it. A decided candidate is
+followed until its probability falls below ``intention_release`` (hysteresis against
+the filter's threshold, 0.9); then, without a decision, the assistance aims at the
+scripted target again, until the filter decides on another candidate. At every turn
+the reference starts again from the hand, at its speed toward the new aim, over the
+completion time (:meth:`AdaptiveAssistance.start_trial` with ``hand_vel``), and the
+stiffness is capped at what it was when the movement started: what it grew while the
+hand lagged behind the abandoned aim (the patient heading elsewhere, or pushing
+against it) is dropped. A movement that turned gives no completion time (its time
+since the turn starts at the filter's decision, not at the patient's). Reaching any
+candidate (or the aim) is the movement's success. With ``follow_intention=False``
+the assistance always aims at the scripted target, as it did before the filter. Each
+movement with candidates logs which one the hand reached first, what the filter had
+decided then, and how long before (``Movement.intent_*``); a target that changes while
+the hand is within ``place_radius_m`` of a candidate (the ball let go in a basket, as
+the task counts a place) counts as reaching that one, though the movement's success
+stays the reach radius.
 
 The forces of the active modes add up; the sum is clamped, rate limited and faded out
 on a stale or invalid robot stream by the limiter. A *frozen* stream (a row exactly
@@ -124,6 +139,12 @@ class ControllerSettings:
     #: aim the adaptive assistance at the candidate the intention filter decided on
     #: (False: always at the scripted target, the behaviour before the filter)
     follow_intention: bool = True
+    #: a followed candidate is let go once its probability falls below this (and the
+    #: aim goes back to the scripted target); below the filter's decision threshold
+    intention_release: float = 0.5
+    #: a target that changes with the hand this near a candidate counts as having
+    #: reached it (the task's place radius: ``TaskGeometry.basket_radius``), m
+    place_radius_m: float = 0.06
     #: the intention filter's settings; None runs no filter (no intention reported)
     intention: IntentionSettings | None = field(default_factory=IntentionSettings)
 
@@ -131,10 +152,16 @@ class ControllerSettings:
         unknown = [m for m in self.modes if m not in MODES]
         if unknown:
             raise ValueError(f"unknown assistance modes {unknown}; expected some of {MODES}")
-        for name in ("reach_radius_m", "target_moved_m", "tunnel_radius_m"):
+        for name in ("reach_radius_m", "target_moved_m", "tunnel_radius_m", "place_radius_m"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a positive number, got {v!r}")
+        threshold = self.intention.threshold if self.intention is not None else 1.0
+        if not 0 <= self.intention_release < threshold:
+            raise ValueError(
+                f"intention_release must lie in [0, {threshold}) (the filter's threshold), "
+                f"got {self.intention_release!r}"
+            )
 
 
 @dataclass(frozen=True, slots=True)
@@ -149,12 +176,13 @@ class Movement:
     assisted: bool
     # the movement intention, for movements with candidates (else the defaults):
     scripted: int = -1  # the scripted target's index among the candidates (-1: not one)
-    reached: int = -1  # the candidate the hand reached first (within the reach radius)
+    reached: int = -1  # the candidate the hand reached first (reach or place radius)
     intent_target: int = -1  # the candidate decided on when it did (-1: undecided)
     intent_probability: float = math.nan  # the filter's top probability then
     intent_lead_s: float = math.nan  # s before reaching since the decision was that one
     intent_correct: bool | None = None  # intent_target == reached; None: none reached
     followed: bool = False  # the assistance turned to an intended target
+    turns: int = 0  # times the assistance's aim changed on the way
 
 
 @dataclass(frozen=True, slots=True)
@@ -228,10 +256,13 @@ class AssistanceController:
         self._scripted = -1
         self._reached = -1
         self._followed = False
+        self._turns = 0
+        self._k_start = 0.0  # the stiffness when the movement started
         self._intent_at = (-1, math.nan, math.nan, None)  # target, p, lead, correct
         self._run_target = -1  # the candidate decided on since _run_t0 (-1: undecided)
         self._run_t0 = math.nan
         self._with_cands = False  # the current movement has candidates
+        self._move_cands: tuple[tuple[float, float, float], ...] = ()  # ... these
         self._last_p = math.nan  # the top probability at the last sample with candidates
         self._ball_phase = "wait"
         self._tunnel: Tunnel | None = None
@@ -241,6 +272,7 @@ class AssistanceController:
         self._want = np.zeros(3)
         self._part = np.zeros(3)
         self._out = np.zeros(3)
+        self._applied = [0.0, 0.0, 0.0]  # the force commanded over the last tick
 
     # -- commands ---------------------------------------------------------------
 
@@ -264,6 +296,14 @@ class AssistanceController:
         if mode == "adaptive" and not enabled and self._assisting:
             self._assisting = False  # the movement goes on unassisted; it adapts nothing
 
+    def commanded(self, force: np.ndarray) -> None:
+        """The force actually sent after the last :meth:`step`, when it is not the one
+        returned (the shell sent a zero force after a failed tick): the intention filter
+        takes it as the assistance over the next sample, and the limiter ramps from it."""
+        f = [float(v) for v in np.asarray(force, dtype=float).reshape(3)]
+        self._applied = f
+        self.limiter.set_output(f)
+
     # -- the tick ---------------------------------------------------------------
 
     def step(self, t: float, row: np.ndarray, ctx: TaskContext) -> np.ndarray:
@@ -286,13 +326,13 @@ class AssistanceController:
             self._sample_t = t
             self._last_raw = raw
             if intention is not None:
-                # a new sample: the force commanded over the tick that led to it is still
-                # in the limiter's output array
+                # a new sample: the assistance is the force commanded over the tick that
+                # led to it
                 vals = row.tolist()
                 self.intent_ = intention.update(
-                    t, vals[0:3], vals[6:9], assist=self._out.tolist(), load_kg=ctx.load_kg
+                    t, vals[0:3], vals[6:9], assist=self._applied, load_kg=ctx.load_kg
                 )
-                self._follow_decision(t)
+                self._follow_decision(t, vals)
         want = self._want
         want[:] = 0.0
         # a NaN or inf anywhere makes the sum non-finite (a finite overflow only errs safe)
@@ -305,7 +345,9 @@ class AssistanceController:
                 want += self._catching(pos, vel, ctx)
             if "tunnel" in self.modes_:
                 want += self._tunnel_force(pos, vel, ctx)
-        return self.limiter.step(t, want, pos, vel, sample_time=self._sample_t, out=self._out)
+        out = self.limiter.step(t, want, pos, vel, sample_time=self._sample_t, out=self._out)
+        self._applied = out.tolist()
+        return out
 
     def _track_movement(
         self, t: float, pos: np.ndarray, vel: np.ndarray, ctx: TaskContext, finite: bool
@@ -314,6 +356,8 @@ class AssistanceController:
         target = ctx.target
         if target != self._target and not _near(target, self._target, s.target_moved_m):
             if self._moving:
+                if self._with_cands and self._reached < 0 and finite:
+                    self._placed(t, pos.tolist())
                 self._end_movement(t, success=False)
             self._target = target
             self._armed_at = t if target is not None else None
@@ -349,24 +393,56 @@ class AssistanceController:
         if arrived:
             self._end_movement(t, success=True)
 
-    def _follow_decision(self, t: float) -> None:
-        """Keep the current run of one decided candidate, and turn the aim to it."""
+    def _follow_decision(self, t: float, vals: list[float]) -> None:
+        """Keep the current run of one decided candidate, and turn the aim: to a decided
+        candidate, or back to the scripted target once the followed one has lapsed."""
         it = self.intent_
-        if not self._cands:
+        cands = self._cands
+        if not cands:
             return
         self._last_p = it.probability
         k = it.target if it.decided else -1
         if k != self._run_target:
             self._run_target, self._run_t0 = k, t
-        if k < 0 or not self._s.follow_intention:
+        if not (self._s.follow_intention and self._moving):
             return
-        goal = self._cands[k]
-        if self._moving and goal != self._aim:
-            self._aim = goal
-            self._followed = True
-            self._x0 = math.dist(self._start_pos, goal)
-            if self._assisting:
-                self.adaptive.update_target(np.asarray(goal, dtype=float))
+        aim, target = self._aim, self._target
+        if k >= 0:
+            goal = cands[k]
+        elif aim is not None and aim != target and aim in cands:
+            # following a candidate that is no longer decided: hold it until it lapses
+            j = cands.index(aim)
+            if it.probabilities[j] >= self._s.intention_release:
+                return
+            goal = target
+        else:
+            return
+        if goal is not None and goal != aim:
+            self._turn(t, goal, vals)
+
+    def _turn(self, t: float, goal: tuple[float, float, float], vals: list[float]) -> None:
+        """Aim the movement under way at ``goal``: the reference starts again from the
+        hand, and the stiffness grown against the old aim is dropped."""
+        self._aim = goal
+        self._followed = self._followed or goal != self._target
+        self._turns += 1
+        if not self._assisting:
+            return
+        a = self.adaptive
+        a.cap_stiffness(self._k_start)
+        pos, vel = vals[0:3], vals[3:6]
+        if math.isfinite(math.fsum(pos + vel)):
+            a.start_trial(t, np.asarray(pos), np.asarray(goal, dtype=float), np.asarray(vel))
+        else:  # no hand to start from: re-plan on the same clock
+            a.update_target(np.asarray(goal, dtype=float))
+
+    def _placed(self, t: float, p: list[float]) -> None:
+        """The target changed under way: a hand within the place radius of a candidate
+        has let the ball go in it (the task's place), so that one counts as reached."""
+        # the movement's candidates: the task's are gone with the place
+        d, i = min((math.dist(p, c), i) for i, c in enumerate(self._move_cands))
+        if d < self._s.place_radius_m:
+            self._reach_candidate(t, i)
 
     def _reach_candidate(self, t: float, i: int) -> None:
         self._reached = i
@@ -383,8 +459,9 @@ class AssistanceController:
         self._moving, self._t0, self._kind = True, t, kind
         cands = self._cands
         self._with_cands = bool(cands)
+        self._move_cands = cands
         self._scripted = cands.index(target) if target in cands else -1
-        self._reached, self._followed = -1, False
+        self._reached, self._followed, self._turns = -1, False, 0
         self._intent_at = (-1, math.nan, math.nan, None)
         aim = target
         k = self._run_target
@@ -396,6 +473,7 @@ class AssistanceController:
         self._x0 = math.dist(self._start_pos, aim)
         self.adaptive = self.adaptives_[kind]
         self._tf0 = float(self.adaptive.completion_time_)
+        self._k_start = float(self.adaptive.stiffness_)
         self._assisting = "adaptive" in self.modes_
         if self._assisting:
             self.adaptive.start_trial(t, pos, np.asarray(aim, dtype=float))
@@ -410,7 +488,7 @@ class AssistanceController:
             self._kind, self._t0, t - self._t0, success, self._tf0, self._assisting,
             scripted=self._scripted, reached=self._reached, intent_target=target,
             intent_probability=prob, intent_lead_s=lead, intent_correct=correct,
-            followed=self._followed,
+            followed=self._followed, turns=self._turns,
         )  # fmt: skip
         self.movement_log_.append(mv)
         self._ended.append(mv)
@@ -418,7 +496,7 @@ class AssistanceController:
         if not self._assisting:
             return
         self._assisting = False
-        if success:
+        if success and not self._turns:
             tau = _time_at_fraction(self._s.reach_radius_m / self._x0)
             self.adaptive.end_trial(True, self._t0 + (t - self._t0) / tau)
         else:

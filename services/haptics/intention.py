@@ -30,7 +30,11 @@ forces are moved to the measurement side::
     H = [[1, 0, 0], [0, B, M + m]],   R = diag(σ_p², σ_F²)
 
 The force is a measurement of acceleration (and velocity): it shows the patient's push
-the moment it starts, before the position has moved. ``σ_F`` covers the sensor noise
+the moment it starts, before the position has moved. (On the simulated robot the force
+read with a sample is the one that accelerated the end-effector over the tick before
+it: its semi-implicit Euler computes the hand's force from the state at the tick's
+start. The model takes it as simultaneous; 1 ms of lag, harmless next to the 100 ms
+look-ahead below.) ``σ_F`` covers the sensor noise
 (0.1 N on the simulated robot) plus what the model leaves out on a real device (the
 arm's own inertia between the sensor and the end-effector, the sensor's dynamics);
 ``σ_p`` is the encoder noise (20 µm). Predict and update are the standard equations
@@ -47,29 +51,56 @@ cycle (predict, both updates) leaves ``P`` unchanged to 1e-13 relative, the next
 samples with the same step and load reuse its gains without recomputing ``P`` (the
 steady-state filter, identical to that precision) until a step, a load or a missing
 measurement differs. A non-finite
-position or force skips that measurement (the prediction goes on); a gap longer than
-``max_gap_s`` starts the filter again from the next sample.
+position or force skips that measurement (the prediction goes on); once more than
+``max_gap_s`` has passed since the last sample with a valid measurement (samples that
+never came, or came with neither a position nor a force), the filter starts again, state
+and evidence, from the next valid position.
+
+``M`` and ``B`` must be the robot's: on the simulated robot ``ArmSettings.robot_mass_kg``
+and ``robot_damping`` (:mod:`services.haptics.arm`); the haptics service builds the
+filter's settings from the device's (:meth:`IntentionSettings.for_robot`).
 
 Target posterior
 ----------------
-From the filtered state the predicted displacement over a short horizon ``h``,
-``d = v h + a h²/2`` (the force's lead enters through ``a``), and its speed
-``|d|/h``. For candidate target ``g_k`` with unit direction ``u_k = (g_k − p)/|g_k − p|``
-the direction of ``d`` is scored as a von Mises–Fisher observation of concentration
-``κ`` around ``u_k``, ``log L_k = κ cos θ_k`` with ``cos θ_k = d·u_k/|d|``. Successive
+The evidence is scored on what the *patient* drives, not on the net motion. The robot's
+own push (``F_assist``, known) is taken out of the acceleration,
+``a_p = a − F_assist/(M + m)``, and the predicted displacement over a short horizon
+``h`` is ``d = v h + a_p h²/2``: where the hand would go over ``h`` if the assistance
+stopped now (the force's lead enters through ``a_p``); its speed is ``|d|/h``. Scored
+on the net motion, an assistance that has turned to one candidate confirms its own aim
+with its push, and a patient who pushes against it stalls the hand and shows nothing.
+With ``a_p`` the push shows at once: pushing with ``F`` against a hand carried at ``v``
+wins once ``F/(M + m) > 2 v/h`` (6.4 N at 0.1 m/s). Without assistance ``a_p = a``.
+(The velocity still holds what the assistance did before; taking out its whole past
+contribution through the robot's admittance alone would credit the arm's own
+viscosity to the patient, and turn any carried hand's direction around.)
+
+For candidate target ``g_k`` with unit direction ``u_k = (g_k − p)/|g_k − p|`` the
+direction of ``d`` is scored as a von Mises–Fisher observation of concentration ``κ``
+around ``u_k``, ``log L_k = κ cos θ_k`` with ``cos θ_k = d·u_k/|d|``. Successive
 samples at 1 kHz are far from independent, so the evidence is accumulated as a rate,
 one independent look every ``τ_c`` (``ρ = κ/τ_c`` per second), weighted by how much
 the hand moves, ``w = s²/(s² + s_0²)`` (a still hand's direction is noise)::
 
     ℓ_k ← e^(−λΔ) ℓ_k + ρ w cos θ_k Δ,      k = 0 .. K−1
     ℓ_∅ ← e^(−λΔ) ℓ_∅ + ρ w cos θ_∅ Δ        "none of them": a movement ``θ_∅`` off
+    ℓ_i ← max(ℓ_i, max_j ℓ_j − C)             every hypothesis, the span
     P(k) = exp ℓ_k / (exp ℓ_∅ + Σ_i exp ℓ_i)  (uniform prior over the K + 1)
 
 The "none of them" hypothesis wins while the hand heads more than ``θ_∅`` away from
 every candidate, so a movement elsewhere decides nothing. ``λ`` lets old evidence
-fade (a change of mind is followed). The intended target is ``argmax_k P(k)``; it is
-*decided* once its probability reaches ``threshold``. Candidates closer than
-``min_distance_m`` to the hand get ``cos θ = 1`` (the hand is there).
+fade, and the span ``C`` bounds how far behind the best any hypothesis can fall, so a
+change of mind has at most ``C`` to make up however long the first choice lasted
+(without it, every second spent heading for one basket puts the other ~160 and ``∅``
+~40 behind, and making that up takes about as long again, the assistance pushing
+toward the abandoned basket all the while). ``C = 8`` caps the top probability at
+``1/(1 + K e^−8)`` (0.9993 with two baskets), far above the threshold, and leaves the
+first decision of a movement as it was (the losers are then within a few units of the
+best). A sample on which no measurement was applied (no valid position nor force: the
+state is only extrapolated) adds no evidence; the evidence only fades. The intended
+target is ``argmax_k P(k)``; it is *decided* once its probability reaches
+``threshold``. Candidates closer than ``min_distance_m`` to the hand get
+``cos θ = 1`` (the hand is there).
 
 Settings and the figures they give on the virtual arm are in
 ``services/haptics/README.md`` (``tests/bench/intention.py``).
@@ -79,7 +110,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import NamedTuple
 
 __all__ = ["NO_INTENTION", "Intention", "IntentionFilter", "IntentionSettings"]
@@ -91,7 +122,8 @@ G = 9.81
 class IntentionSettings:
     """Constants of :class:`IntentionFilter` (SI units; see the module docstring)."""
 
-    #: ``M``, kg: the mass the robot renders (``ArmSettings.robot_mass_kg``)
+    #: ``M``, kg: the mass the robot renders. The default is the simulated robot's
+    #: (``ArmSettings.robot_mass_kg``); build from the robot with :meth:`for_robot`
     mass_kg: float = 3.0
     #: ``B``, N s/m: the robot's rendered damping (``ArmSettings.robot_damping``)
     damping: float = 4.0
@@ -116,6 +148,9 @@ class IntentionSettings:
     null_angle_deg: float = 60.0
     #: ``λ``, 1/s: forgetting of old evidence
     forgetting: float = 0.5
+    #: ``C``: no hypothesis's log-evidence falls more than this below the best one's
+    #: (inf: unbounded, as before the span)
+    evidence_span: float = 8.0
     #: ``P(k)`` at which the target is decided
     threshold: float = 0.9
     #: candidates nearer than this to the hand count as straight ahead, m
@@ -134,17 +169,24 @@ class IntentionSettings:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be a number >= 0, got {v!r}")
+        if not self.evidence_span > 0:
+            raise ValueError(f"evidence_span must be > 0 (inf: none), got {self.evidence_span!r}")
         if not 0 <= self.null_angle_deg <= 180:
             raise ValueError(f"null_angle_deg must lie in [0, 180], got {self.null_angle_deg}")
         if not 0 < self.threshold <= 1:
             raise ValueError(f"threshold must lie in (0, 1], got {self.threshold}")
+
+    def for_robot(self, mass_kg: float, damping: float) -> IntentionSettings:
+        """These settings with the robot's rendered mass (kg) and damping (N s/m)."""
+        return replace(self, mass_kg=float(mass_kg), damping=float(damping))
 
 
 class Intention(NamedTuple):
     """What the filter says after a sample (a tuple: cheap to make 1000 times a second)."""
 
     t: float
-    #: unit vector of the predicted movement, robot frame; (0, 0, 0) while still
+    #: unit vector of the patient's predicted movement (without the assistance's push,
+    #: as the evidence is scored), robot frame; (0, 0, 0) while still
     direction: tuple[float, float, float]
     #: the most probable candidate (index into the targets), -1 without candidates
     target: int
@@ -189,6 +231,7 @@ class IntentionFilter:
         self._s0sq = s.speed_half_m_s**2
         self._still = 1e-3 * s.horizon_s
         self._threshold = s.threshold
+        self._span = s.evidence_span
         self.targets_: tuple[tuple[float, float, float], ...] = ()
         self._ell: list[float] = [0.0]
         self.reset()
@@ -200,6 +243,8 @@ class IntentionFilter:
         posterior over the current candidates is uniform again."""
         self._started = False
         self._t = -math.inf
+        self._t_meas = -math.inf  # the last sample with a valid measurement
+        self._ua = (0.0, 0.0, 0.0)  # F_assist / (M + m) of the last sample, m/s²
         nan = math.nan
         self._x = [nan] * 9  # (p, v, a) of x, then of y, then of z
         self._p = (0.0,) * 6
@@ -263,18 +308,23 @@ class IntentionFilter:
         s = self._s
         px, py, pz = position[0], position[1], position[2]
         pos_ok = math.isfinite(px + py + pz)
-        if not self._started or t - self._t > s.max_gap_s:
+        if not self._started or t - self._t_meas > s.max_gap_s:
             if not pos_ok:
                 return self.last_
+            if self._started:  # a gap without measurements: its evidence is stale too
+                self.reset_evidence()
             self._start(float(t), float(px), float(py), float(pz))
             self.last_ = self._intention(t)
             return self.last_
         dt = t - self._t
-        zx = force[0] + assist[0]
-        zy = force[1] + assist[1]
-        zz = force[2] + assist[2] - load_kg * G
+        ax, ay, az = assist[0], assist[1], assist[2]
+        zx = force[0] + ax
+        zy = force[1] + ay
+        zz = force[2] + az - load_kg * G
         force_ok = math.isfinite(zx + zy + zz)
         m = s.mass_kg + load_kg
+        if math.isfinite(ax + ay + az):
+            self._ua = (ax / m, ay / m, az / m)
         full = pos_ok and force_ok and dt > 0
         st = self._steady
         if full and st is not None and abs(dt - st[0]) <= 1e-9 * st[0] and m == st[1]:
@@ -295,8 +345,11 @@ class IntentionFilter:
                 abs(a - b) <= 1e-13 * abs(b) for a, b in zip(self._p, before, strict=True)
             ):
                 self._steady = (dt, m, self._gain_p, self._gain_f)
+        measured = pos_ok or force_ok
+        if measured:
+            self._t_meas = t
         if dt > 0 and self.targets_:
-            self._evidence(dt)
+            self._evidence(dt, measured)
         self.last_ = self._intention(t)
         return self.last_
 
@@ -323,9 +376,10 @@ class IntentionFilter:
         s = self._s
         self._x = [px, 0.0, 0.0, py, 0.0, 0.0, pz, 0.0, 0.0]
         self._p = (self._rp, 0.0, 0.0, s.velocity_sd0**2, 0.0, s.acceleration_sd0**2)
-        self._t = t
+        self._t = self._t_meas = t
         self._started = True
         self._steady = None
+        self._ua = (0.0, 0.0, 0.0)
 
     def _predict(self, d: float) -> None:
         """``s⁻ = A s``, ``P⁻ = A P Aᵀ + Q`` (``P`` symmetric, kept as its 6 entries)."""
@@ -393,18 +447,24 @@ class IntentionFilter:
             x[j + 2] += k2 * e
 
     def _displacement(self) -> tuple[float, float, float]:
+        """``d = v h + a_p h²/2``: the patient's, without the assistance's acceleration."""
         hz = self._s.horizon_s
         hh = 0.5 * hz * hz
         x = self._x
-        return (x[1] * hz + x[2] * hh, x[4] * hz + x[5] * hh, x[7] * hz + x[8] * hh)
+        ux, uy, uz = self._ua
+        return (
+            x[1] * hz + (x[2] - ux) * hh,
+            x[4] * hz + (x[5] - uy) * hh,
+            x[7] * hz + (x[8] - uz) * hh,
+        )
 
-    def _evidence(self, dt: float) -> None:
+    def _evidence(self, dt: float, measured: bool) -> None:
         s = self._s
         dx, dy, dz = self._displacement()
         n = math.sqrt(dx * dx + dy * dy + dz * dz)
         decay = math.exp(-s.forgetting * dt) if s.forgetting else 1.0
         ell = self._ell
-        if not (n > 0.0 and math.isfinite(n)):
+        if not (measured and n > 0.0 and math.isfinite(n)):
             for i in range(len(ell)):
                 ell[i] *= decay
             return
@@ -420,6 +480,10 @@ class IntentionFilter:
             c = n if r < dmin else (dx * ux + dy * uy + dz * uz) / r
             ell[i] = ell[i] * decay + gain * c
         ell[-1] = ell[-1] * decay + gain * n * self._cos_null
+        floor = max(ell) - self._span
+        for i, v in enumerate(ell):
+            if v < floor:
+                ell[i] = floor
 
     def _intention(self, t: float) -> Intention:
         dx, dy, dz = self._displacement()

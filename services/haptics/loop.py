@@ -16,7 +16,10 @@ late each tick started is recorded (:meth:`ControlLoop.timing`) for the benchmar
 the stats line.
 
 A device or controller error is logged (the first few), counted, answered with a
-zero force, and the loop carries on; a device that has *ended* (a replay) ends it.
+zero force (and the controller told so, :meth:`AssistanceController.commanded`: its
+intention filter takes the zero as the force applied over the next tick, its limiter
+ramps back from it), and the loop carries on; a device that has *ended* (a replay)
+ends it.
 """
 
 from __future__ import annotations
@@ -190,6 +193,7 @@ class ControlLoop:
         events: list[object] = []
         drain = getattr(dev, "drain_events", None)
         moves = getattr(ctl, "drain_movements", None)
+        commanded = getattr(ctl, "commanded", None)
         mono0 = time.monotonic_ns()
         wall0 = self.clock.time_ns()
         k = i = 0
@@ -217,6 +221,10 @@ class ControlLoop:
                         dev.command(zero)
                     except Exception as exc2:
                         self._error("zero force refused: %s", exc2)
+                    if commanded is not None:
+                        # not the force the controller returned (if it returned one): its
+                        # intention filter and limiter go on from the zero sent
+                        commanded(zero)
                 rows[i] = row
                 forces[i] = force
                 if drain is not None:

@@ -122,6 +122,17 @@ class ForceLimiter:
         self.n_faults_ = 0
         return self
 
+    def set_output(self, force: list[float] | tuple[float, float, float]) -> None:
+        """The force actually commanded instead of the last one returned (a zero after
+        a failed tick): the next output is rate limited, or faded, from it."""
+        fx, fy, fz = (float(v) for v in force)
+        if not math.isfinite(fx + fy + fz):
+            raise ValueError(f"the commanded force must be finite, got {force!r}")
+        self._out[0], self._out[1], self._out[2] = fx, fy, fz
+        self.output_[:] = self._out
+        if self.fault_:
+            self._fade_from = (fx, fy, fz)
+
     def _check_sample(self, pos: np.ndarray, vel: np.ndarray, ts: float) -> str:
         """Validate a new sample; return the fault reason or ``""``."""
         px, py, pz = pos.tolist() if isinstance(pos, np.ndarray) else pos

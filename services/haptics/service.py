@@ -23,6 +23,7 @@ controller runs in the loop thread (``ControlLoop.call``).
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import logging
 import math
 from collections import deque
@@ -89,6 +90,22 @@ class HapticsSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, k
             raise ValueError("sliding_window_s must not exceed horizon_s")
 
 
+def _for_robot(settings: ControllerSettings, device: HapticDevice) -> ControllerSettings:
+    """``settings`` with what the controller must know of the robot and its task: the
+    mass and damping the robot renders (the intention filter's admittance model) and the
+    task's place radius. The simulated robot gives its arm's and task's; any other
+    device keeps the defaults (which are the simulated robot's)."""
+    if not isinstance(device, SimulatedRobot):
+        return settings
+    arm = device.arm.settings
+    intention = settings.intention
+    if intention is not None:
+        intention = intention.for_robot(arm.robot_mass_kg, arm.robot_damping)
+    return dataclasses.replace(
+        settings, intention=intention, place_radius_m=device.task.geometry.basket_radius
+    )
+
+
 class Haptics(Service):
     """Rehabilitation robot (simulated or replayed) → raw rows, trials, variables, assistance."""
 
@@ -110,15 +127,18 @@ class Haptics(Service):
         info = self.device.info
         self.stream_info = to_stream_info(info)
         self.controller = AssistanceController(
-            ControllerSettings(
-                modes=tuple(s.modes),
-                follow_intention=s.follow_intention,
-                limiter=LimiterSettings(
-                    max_force=s.force_max_n,
-                    max_rate=s.force_rate_n_s,
-                    fade_time=s.fade_s,
-                    period=1.0 / info.rate,
+            _for_robot(
+                ControllerSettings(
+                    modes=tuple(s.modes),
+                    follow_intention=s.follow_intention,
+                    limiter=LimiterSettings(
+                        max_force=s.force_max_n,
+                        max_rate=s.force_rate_n_s,
+                        fade_time=s.fade_s,
+                        period=1.0 / info.rate,
+                    ),
                 ),
+                self.device,
             )
         )
         self.assembler = TrialAssembler(info.rate, horizon_s=s.horizon_s)

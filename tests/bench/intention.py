@@ -16,7 +16,20 @@ See ``tests/bench/README.md`` for how to read the figures.
    controller's reach radius) − the start of the last unbroken stretch during which
    the filter had decided on that target; **right at arrival** = decided on it when
    the hand arrived; **first right** = its first decision was that target.
-2. **Cost of one online step**, interleaved in this process (the order rotates
+2. **A change of mind, assisted.** The same groups carry the ball on the virtual arm in
+   closed loop with the :class:`~services.haptics.controller.AssistanceController`
+   (adaptive assistance, 1 kHz): each subject heads for one basket and, once its hand
+   has covered 40 % of the way, turns to the other (its reaction time later the arm
+   re-plans). Half the time the scripted basket is the first, half the final one.
+   Four runs of every transport: following the intention (the default), not following
+   (``follow_intention=False``), not following with the scripted basket the final one
+   (the assistance aimed from the start at where the subject ends up), and unassisted
+   (no mode on: the subject's own pace). Per run: **arrival** at the final basket
+   (within 2 cm, ms after the turn; none before the task's 8 s carry timeout is not
+   arrived), when the filter **decided** the final basket (ms after the turn), the
+   **impulse against** the subject (``∫ max(0, −F·u) dt`` after the re-plan, ``u``
+   toward the final basket, N s), the peak force against it and the peak stiffness.
+3. **Cost of one online step**, interleaved in this process (the order rotates
    every pass), medians of the passes: ``IntentionFilter.update`` against a bare
    numpy Kalman step of the same model (9 states, 6 measurements, the textbook
    matrix equations) and against ``AssistanceController.step`` with and without the
@@ -213,6 +226,120 @@ def summarise(results: list[dict[str, Any]], floor_ms: float = 200.0) -> dict[st
 
 
 # ---------------------------------------------------------------------------
+# A change of mind, assisted
+# ---------------------------------------------------------------------------
+
+TURN_AT = 0.4  # of the way to the first basket covered when the subject turns
+CARRY_TIMEOUT_S = 8.0  # TaskGeometry.carry_timeout_s
+
+
+def change_of_mind(
+    subject: SubjectState,
+    seed: int,
+    *,
+    scripted: int,
+    first: int,
+    follow: bool,
+    assisted: bool = True,
+) -> dict[str, Any]:
+    """One assisted transport from a catch point: the subject heads for basket
+    ``first``, turns to the other at :data:`TURN_AT` of the way; the task says
+    ``scripted``. Times in ms from the turn."""
+    from services.haptics.controller import AssistanceController, ControllerSettings, TaskContext
+
+    rng = np.random.default_rng(seed)
+    start, baskets, load = layout("baskets", rng)
+    final = 1 - first
+    arm = VirtualArm(subject=subject, rng=rng, position=start)
+    modes = ("adaptive",) if assisted else ()
+    ctl = AssistanceController(ControllerSettings(modes=modes, follow_intention=follow))
+    ctx = TaskContext(
+        target=baskets[scripted], phase="carrying", line=(start, baskets[scripted]),
+        candidates=baskets, load_kg=load,
+    )  # fmt: skip
+    row = np.zeros(10)
+    force = np.zeros(3)
+    goal = np.asarray(baskets[final])
+    d_first = math.dist(start, baskets[first])
+    t_turn = math.nan
+    replan = math.inf
+    arrive = decided = math.nan
+    impulse = against = k_max = 0.0
+    dt_s = 1.0 / RATE
+    for i in range(round(CARRY_TIMEOUT_S * RATE)):
+        t = (i + 1) * dt_s
+        if math.isnan(t_turn) and math.dist(arm.position, start) >= TURN_AT * d_first:
+            t_turn = t
+            replan = t + arm.settings.reaction_s + 0.2 * subject.impairment
+        aim = baskets[final] if not math.isnan(t_turn) else baskets[first]
+        arm.step(dt_s, aim, force, holding=True, load_kg=load)
+        arm.measure(row)
+        force = ctl.step(t, row, ctx).copy()
+        k_max = max(k_max, float(ctl.adaptive.stiffness_))
+        it = ctl.intent_
+        if math.isnan(decided) and t > t_turn and it.decided and it.target == final:
+            decided = t
+        if t >= replan:
+            u = goal - row[0:3]
+            push = -float(force @ u) / float(np.linalg.norm(u))
+            if push > 0:
+                impulse += push * dt_s
+                against = max(against, push)
+        if math.dist(row[0:3].tolist(), baskets[final]) < RADIUS_M:
+            arrive = t
+            break
+    return dict(
+        impairment=subject.impairment,
+        scripted_first=scripted == first,
+        arrived=not math.isnan(arrive),
+        arrive_ms=(arrive - t_turn) * 1e3,
+        decided_ms=(decided - t_turn) * 1e3,
+        impulse_against_ns=impulse,
+        force_against_max_n=against,
+        stiffness_max=k_max,
+    )
+
+
+def run_change_of_mind(group: str, *, subjects: int, seed: int = 0) -> dict[str, Any]:
+    """Every subject of ``group`` twice (scripted basket first, scripted basket final),
+    under the four assistances; the per-run results and their medians."""
+    gi = list(GROUPS).index(group)
+    rng = np.random.default_rng([seed, gi, 99])
+    names = ("follow", "no follow", "no follow, scripted final", "unassisted")
+    runs: dict[str, list[dict[str, Any]]] = {n: [] for n in names}
+    for si, imp in enumerate(impairments(group, subjects, rng)):
+        subject = SubjectState(impairment=imp)
+        for variant in range(2):
+            rr = np.random.default_rng([seed, gi, 99, si, variant])
+            first = int(rr.integers(2))
+            s_seed = int(rr.integers(2**31))
+            scripted = first if variant == 0 else 1 - first
+            cases = ((scripted, True, True), (scripted, False, True), (1 - first, False, True),
+                     (scripted, True, False))  # fmt: skip
+            for name, (sc, follow, assisted) in zip(names, cases, strict=True):
+                runs[name].append(change_of_mind(
+                    subject, s_seed, scripted=sc, first=first, follow=follow, assisted=assisted
+                ))  # fmt: skip
+    summary = {}
+    for name, res in runs.items():
+        arrived = [r for r in res if r["arrived"]]
+
+        def med(key: str, rs: list[dict[str, Any]] = res) -> float:
+            return float(np.median([r[key] for r in rs])) if rs else math.nan
+
+        summary[name] = dict(
+            runs=len(res),
+            arrived=len(arrived),
+            arrive_ms_median=med("arrive_ms", arrived),
+            decided_ms_median=med("decided_ms", [r for r in res if math.isfinite(r["decided_ms"])]),
+            impulse_against_ns_median=med("impulse_against_ns"),
+            force_against_max_n_median=med("force_against_max_n"),
+            stiffness_max_median=med("stiffness_max"),
+        )
+    return dict(summary=summary, runs=runs)
+
+
+# ---------------------------------------------------------------------------
 # Cost of one step
 # ---------------------------------------------------------------------------
 
@@ -386,6 +513,28 @@ def main() -> None:
         ["layout", "group", "impair.", "arrived", "movement ms", "lead ms median (IQR)",
          "decided after onset ms", "lead >= 200 ms", "right at arrival", "first right",
          "ever wrong"], rows, left=2,
+    ))  # fmt: skip
+    rows = []
+    doc["change_of_mind"] = {}
+    for group in GROUPS:
+        t0 = time.monotonic()
+        com = run_change_of_mind(group, subjects=subjects, seed=args.seed)
+        doc["change_of_mind"][group] = com
+        for name, s in com["summary"].items():
+            rows.append([
+                group, name, f"{s['arrived']}/{s['runs']}", f"{s['arrive_ms_median']:.0f}",
+                f"{s['decided_ms_median']:.0f}",
+                f"{s['impulse_against_ns_median']:.2f}", f"{s['force_against_max_n_median']:.1f}",
+                f"{s['stiffness_max_median']:.0f}",
+            ])  # fmt: skip
+        print(f"  change of mind/{group}: {time.monotonic() - t0:.1f} s", file=sys.stderr,
+              flush=True)  # fmt: skip
+    print()
+    print("A change of mind, assisted: arrival at the final basket after the turn, and the "
+          "assistance against the subject (medians)")  # fmt: skip
+    print(table(
+        ["group", "assistance", "arrived", "arrival ms", "decided ms", "impulse against N s",
+         "peak against N", "peak stiffness N/m"], rows, left=2,
     ))  # fmt: skip
     costs = step_costs(passes, seconds)
     doc["step"] = costs
