@@ -53,6 +53,10 @@ def add_simulate_arguments(parser: argparse.ArgumentParser) -> argparse.Argument
     parser.add_argument("--schedule", type=_levels, default=None, metavar="L1,L2",
                         help="fixed levels, one period each (e.g. 1,3,5,7), whatever the "
                         "subject answers; --periods is then their number")  # fmt: skip
+    parser.add_argument("--answers", choices=("binary", "three", "ternary"), default="binary",
+                        help="binary: harder/easier, the study's protocol (default); three: "
+                        "harder/same/easier, 'same' holds the level and is a label "
+                        "(ternary: the same)")  # fmt: skip
     return parser
 
 

@@ -7,14 +7,17 @@ time, faster than real time and without the network:
 
 1. a rest baseline of ``rest_s`` (2 min), resting;
 2. ``n_periods`` (6) task periods of ``period_s`` (2 min). After each, the subject
-   answers "harder or easier?". "Same" is not offered: the answer is drawn from the
-   subject's answer probabilities conditioned on not "same" (exactly what
-   re-drawing :meth:`~common.sim.subject.VirtualSubject.answer` until it is not
-   "same" gives, without the loop);
+   answers "harder or easier?". "Same" is not offered (``answers="binary"``, the
+   study's protocol): the answer is drawn from the subject's answer probabilities
+   conditioned on not "same" (exactly what re-drawing
+   :meth:`~common.sim.subject.VirtualSubject.answer` until it is not "same" gives,
+   without the loop). With ``answers="three"`` "same" is offered and the answer is
+   drawn from all three probabilities (one uniform draw, as ``answer`` does);
 3. the difficulty then moves 1 or 2 levels (equally likely) in the answered
    direction, within a range of 7 consecutive levels around the starting level:
    ``[start - 3, start + 3]``, shifted to fit inside the game's levels (with the
    game's 7 levels, all of them); at an edge of the range it moves less, or stays.
+   After "same" it stays (and no move is drawn).
 
 The starting level (``start_level=None``) is the subject's capability at the
 start, rounded, plus -1, 0 or +1 at random: near the optimal-challenge band, so
@@ -65,10 +68,18 @@ from common.ball_game import GAME_LEVELS
 from common.game_protocol import SetDifficulty
 from common.sim.populations import POPULATION_ALIASES, short_name
 from services.offline.cli_args import add_simulate_arguments
-from services.state_estimator.dataset import _FIELDS, FORMAT, LABELS, VERSION, Dataset
+from services.state_estimator.dataset import (
+    _FIELDS,
+    ALL_LABELS,
+    FORMAT,
+    LABELS,
+    VERSION,
+    Dataset,
+)
 from services.state_estimator.variables import ALL_NAMES, period_variables
 
 __all__ = [
+    "ANSWER_MODES",
     "SimConfig",
     "add_simulate_arguments",
     "level_range",
@@ -78,6 +89,9 @@ __all__ = [
 ]
 
 _RANGE_LEVELS = 7
+#: ``answers``: the study's harder/easier, or harder/same/easier ("ternary": the same,
+#: as ``mimics evaluate-loop`` names it)
+ANSWER_MODES: tuple[str, ...] = ("binary", "three", "ternary")
 
 
 @dataclass(frozen=True)
@@ -96,8 +110,13 @@ class SimConfig:
     step_s: float = 0.125
     levels: tuple[int, int] = GAME_LEVELS  # the game's levels
     schedule: tuple[int, ...] = ()  # fixed levels, one period each (empty: answer-driven)
+    answers: str = "binary"  # "three": "same" is offered too (and holds the level)
 
     def __post_init__(self) -> None:
+        if self.answers not in ANSWER_MODES:
+            raise ValueError(f"answers must be binary or three, got {self.answers!r}")
+        if self.answers == "ternary":
+            object.__setattr__(self, "answers", "three")
         pop = POPULATION_ALIASES.get(self.population)
         if pop is None:
             raise ValueError(
@@ -200,15 +219,15 @@ def simulate_subject(index: int, config: SimConfig) -> dict[str, Any]:
         m = station.task(p, level, c.period_s)
         row_vars = period_variables(m.physio, station.rest_features, m.haptic, m.performance())
         probs = subject.answer_probabilities()
-        p_h, p_e = probs["harder"], probs["easier"]
-        answer = "harder" if float(rng.random()) * (p_h + p_e) < p_h else "easier"
+        answer = _draw_answer(probs, float(rng.random()), c.answers)
         X.append(row_vars.values)
         y.append(answer)
         periods.append(p)
         diffs.append(m.level)
         chall.append(m.challenge)
-        move = int(rng.integers(1, 3)) * (1 if answer == "harder" else -1)
-        level = int(min(r_hi, max(r_lo, level + move)))
+        if answer != "same":  # "same" holds the level (and draws no move)
+            move = int(rng.integers(1, 3)) * (1 if answer == "harder" else -1)
+            level = int(min(r_hi, max(r_lo, level + move)))
         if c.schedule and p < len(c.schedule):
             level = c.schedule[p]
     n = len(y)
@@ -224,6 +243,24 @@ def simulate_subject(index: int, config: SimConfig) -> dict[str, Any]:
         "start": start,
         "elapsed_s": time.perf_counter() - t_wall,
     }
+
+
+def _draw_answer(probs: dict[str, float], u: float, answers: str) -> str:
+    """The answer for the uniform draw ``u``: binary, ``P(harder | not same)``; three,
+    the cumulative probabilities in the order easier, same, harder
+    (:data:`common.sim.subject.ANSWERS`, as ``VirtualSubject.answer``)."""
+    if answers == "binary":
+        p_h, p_e = probs["harder"], probs["easier"]
+        return "harder" if u * (p_h + p_e) < p_h else "easier"
+    from common.sim.subject import ANSWERS
+
+    total = sum(probs[a] for a in ANSWERS)
+    acc = 0.0
+    for a in ANSWERS:
+        acc += probs[a] / total
+        if u < acc:
+            return a
+    return ANSWERS[-1]
 
 
 def _worker(task: tuple[int, SimConfig]) -> tuple[int, dict[str, Any]]:
@@ -249,6 +286,7 @@ def simulate_dataset(
     progress: Progress | None = None,
     first_index: int = 0,
     schedule: Sequence[int] | None = None,
+    answers: str = "binary",
 ) -> Dataset:
     """Virtual subjects through the data-collection protocol (see the module docstring).
 
@@ -274,6 +312,9 @@ def simulate_dataset(
         ``progress(done, total, subject, elapsed_s)`` after each subject.
     schedule : sequence of int, optional
         Fixed levels, one period each (``n_periods`` is then their number).
+    answers : str
+        ``"binary"`` (the study's harder/easier) or ``"three"`` (harder/same/easier:
+        labels include ``"same"``, which holds the level).
 
     Returns
     -------
@@ -296,6 +337,7 @@ def simulate_dataset(
         start_level=start_level,
         adaptive=bool(adaptive),
         robot_rate=float(robot_rate),
+        answers=answers,
     )
     if workers is None:
         workers = os.cpu_count() or 1
@@ -394,6 +436,7 @@ def simulate_main(argv: Sequence[str] | argparse.Namespace | None = None) -> int
         workers=args.workers,
         progress=progress,
         schedule=getattr(args, "schedule", None),
+        answers=getattr(args, "answers", "binary"),
     )
     path = ds.save(out / "dataset.npz")
     ds.to_csv(out / "dataset.csv")
@@ -411,17 +454,18 @@ def simulate_main(argv: Sequence[str] | argparse.Namespace | None = None) -> int
 def _summary(ds: Dataset) -> dict[str, Any]:
     cfg = ds.info.get("config", {})
     sub_s = ds.info.get("subject_s", [])
+    labels = ALL_LABELS if cfg.get("answers") == "three" else LABELS
     return {
         "format": FORMAT,
         "version": VERSION,
         "rows": len(ds),
         "subjects": len(ds.subjects()),
         "variables": len(ds.names),
-        "labels": {lab: int((ds.y == lab).sum()) for lab in LABELS},
+        "labels": {lab: int((ds.y == lab).sum()) for lab in labels},
         "valid_fraction": float(ds.valid.mean()) if len(ds) else math.nan,
         "mean_challenge": {
             lab: float(np.nanmean(ds.challenge[ds.y == lab])) if (ds.y == lab).any() else None
-            for lab in LABELS
+            for lab in labels
         },
         "config": cfg,
         "seconds_per_subject": float(np.mean(sub_s)) if sub_s else None,
@@ -431,12 +475,15 @@ def _summary(ds: Dataset) -> dict[str, Any]:
 
 def _readme(s: dict[str, Any]) -> str:
     cfg = s.get("config", {})
+    three = cfg.get("answers") == "three"
     return (
         "Simulated data-collection dataset (mimics simulate-dataset)\n"
         "\n"
         "dataset.npz: load with services.state_estimator.dataset.Dataset.load(path)\n"
         "  (or numpy.load(path, allow_pickle=False)): X (rows x 33 variables, NaN where\n"
-        "  invalid), names, y ('harder' = task too easy, 'easier' = too hard), subject,\n"
+        "  invalid), names, y ('harder' = task too easy, 'easier' = too hard"
+        + (", 'same' = suitable" if three else "")
+        + "), subject,\n"
         "  population, period, difficulty, challenge (latent, ground truth), info (JSON).\n"
         "\n"
         f"population {cfg.get('population')}, seed {cfg.get('seed')}, "
@@ -452,6 +499,11 @@ def _readme(s: dict[str, Any]) -> str:
             else "Protocol: rest, then task periods; after each the subject answers harder or\n"
             "easier and the level moves 1 or 2 levels that way within 7 levels around the\n"
             "start (see the docstring of services/offline/simulate_dataset.py).\n"
+            + (
+                "'Same' was offered too (--answers three): after it the level stays.\n"
+                if three
+                else ""
+            )
         )
         + "dataset.csv: the same rows as a feature table (mimics evaluate dataset.csv\n"
         "  --subject-column subject --label-column difficulty|answer --exclude period,challenge).\n"

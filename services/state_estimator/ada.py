@@ -41,7 +41,7 @@ from common.band import (
     BandSettings,
     PerformanceCurve,
 )
-from services.state_estimator.verdict import Verdict, is_vote, verdict
+from services.state_estimator.verdict import Verdict, is_three_state, is_vote, verdict
 
 __all__ = ["ADA_BAND", "AdaController", "AdaMove", "ada_band", "signed_strength"]
 
@@ -147,6 +147,10 @@ class AdaController:
         self.tie = float(tie)
         self.levels = (int(levels[0]), int(levels[1]))
         self.vote = is_vote(self.model)
+        # a three-state model learns "same" too (a binary one: "same" teaches nothing)
+        self.labels: tuple[str, ...] = ("harder", "easier") + (
+            ("same",) if is_three_state(self.model) else ()
+        )
         self.adapt = bool(adapt) and hasattr(self.model, "partial_fit")
         self.max_step = int(max_step)
         self.band = BandEstimate(self.levels, ADA_BAND if band is None else band, start=start)
@@ -211,8 +215,9 @@ class AdaController:
 
     def learn(self, x: np.ndarray, answer: str | None) -> bool:
         """Learn the period's row from the answer ("harder": it was too easy); False when
-        there is nothing to learn (no answer, "same", not adaptive, nothing valid)."""
-        if not self.adapt or answer not in ("harder", "easier"):
+        there is nothing to learn (no answer, "same" for a binary model, not adaptive,
+        nothing valid). A three-state model learns "same" too."""
+        if not self.adapt or answer not in self.labels:
             return False
         row = np.asarray(x, dtype=float)[None, :]
         finite = np.isfinite(row)

@@ -13,6 +13,7 @@ import argparse
 __all__ = [
     "GROUP_ORDER",
     "METHOD_ORDER",
+    "MULTICLASS",
     "STUDY_METHODS",
     "add_evaluate_arguments",
     "add_pca_arguments",
@@ -48,7 +49,17 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
                    help="a weighted vote of univariate classifiers (not with mlp)")  # fmt: skip
     p.add_argument("--group", required=True, choices=GROUP_ORDER, help="input variables")
     p.add_argument("--out", required=True, metavar="MODEL.npz", help="where to save the model")
+    _add_multiclass(p)
     return parser
+
+
+MULTICLASS: tuple[str, ...] = ("pairwise", "ovr")
+
+
+def _add_multiclass(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--multiclass", choices=MULTICLASS, default="pairwise",
+                   help="three labels or more (a dataset with 'same'): the binary classifiers "
+                   "pairwise with a majority vote (default) or one-vs-rest")  # fmt: skip
 
 
 def add_evaluate_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -81,6 +92,7 @@ def add_evaluate_arguments(parser: argparse.ArgumentParser) -> argparse.Argument
     )
     p.add_argument("--workers", type=int, default=1, metavar="N", help="processes (default 1)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    _add_multiclass(p)
     t = p.add_argument_group(
         "a feature table (DATASET is one .csv: one row per observation)",
         "leave-one-subject-out on a researcher's own table, every method; the adaptive "

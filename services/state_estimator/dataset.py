@@ -2,11 +2,17 @@
 
 A :class:`Dataset` holds one row per task period: the 33 variables of
 :mod:`.variables` (NaN where invalid) and the subject's answer after the period,
-``"harder"`` (the task was too easy) or ``"easier"`` (too hard).
+``"harder"`` (the task was too easy) or ``"easier"`` (too hard); in a three-label
+dataset (``mimics simulate-dataset --answers three``) also ``"same"`` (suitably
+challenged).
 
 Files (:meth:`Dataset.save` / :meth:`Dataset.load`) are ``.npz`` archives that load
 with ``allow_pickle=False``: numbers as float64/int64, strings as fixed-width
 unicode arrays, plus ``format`` (``"mimics-estimator-dataset"``) and ``version``.
+A three-label file has the same format and version: only ``y`` may hold ``"same"``.
+A binary file is unchanged and still reads with older code; a three-label one read
+by code from before the three states fails with its label error ("labels must be
+easier or harder, got ['same']"), which names the cause.
 
 Simulated datasets are made by ``mimics simulate-dataset``
 (:mod:`services.offline.simulate_dataset`); :func:`dataset_from_mcap` reads the rows
@@ -35,6 +41,7 @@ from services.state_estimator.variables import (
 )
 
 __all__ = [
+    "ALL_LABELS",
     "FORMAT",
     "LABELS",
     "VERSION",
@@ -47,6 +54,9 @@ FORMAT = "mimics-estimator-dataset"
 VERSION = 1
 #: the two labels; "harder" = the task was too easy, "easier" = too hard
 LABELS: tuple[str, str] = ("easier", "harder")
+#: every label a dataset may hold: the two, and "same" (suitably challenged) in a
+#: three-label dataset; the order of ``np.unique``, so of a model's ``classes_``
+ALL_LABELS: tuple[str, str, str] = ("easier", "harder", "same")
 _FIELDS = ("X", "y", "subject", "population", "period", "difficulty", "challenge")
 
 
@@ -62,7 +72,8 @@ def _str_array(values: Iterable[object]) -> np.ndarray:
 class Dataset:
     """Period rows: ``X`` (n, n_vars) float64 (NaN where invalid) and their labels.
 
-    ``y`` are the answers (``"harder"``/``"easier"``), ``subject``/``population``
+    ``y`` are the answers (``"harder"``/``"easier"``, and ``"same"`` in a three-label
+    dataset), ``subject``/``population``
     strings, ``period`` and ``difficulty`` ints, ``challenge`` the latent challenge
     (NaN for recorded data). Arrays are normalised and checked on construction.
     """
@@ -98,9 +109,9 @@ class Dataset:
         for k, v in cols.items():
             if len(v) != n:
                 raise ValueError(f"Dataset: {k} has {len(v)} rows, X has {n}")
-        bad = sorted(set(cols["y"].tolist()) - set(LABELS))
+        bad = sorted(set(cols["y"].tolist()) - set(ALL_LABELS))
         if bad:
-            raise ValueError(f"Dataset: labels must be {' or '.join(LABELS)}, got {bad}")
+            raise ValueError(f"Dataset: labels must be {', '.join(ALL_LABELS)}, got {bad}")
         object.__setattr__(self, "X", X)
         object.__setattr__(self, "names", names)
         for k, v in cols.items():
@@ -113,6 +124,11 @@ class Dataset:
     def valid(self) -> np.ndarray:
         """Boolean (n, n_vars): the finite values."""
         return np.isfinite(self.X)
+
+    @property
+    def labels(self) -> tuple[str, ...]:
+        """The labels present, sorted (``("easier", "harder")`` for a binary dataset)."""
+        return tuple(sorted(set(self.y.tolist())))
 
     def subjects(self) -> list[str]:
         """The subjects, in order of first appearance."""

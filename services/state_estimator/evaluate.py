@@ -25,6 +25,16 @@ Accuracy
     classified (``skipped``) and not used for an update. The overall accuracy pools
     every classified period of every subject; ``subject_mean`` is the mean of the
     per-subject accuracies (subjects with no classified period left out).
+Three classes
+    A dataset whose labels include ``"same"`` (``simulate-dataset --answers three``)
+    is evaluated as it is: ``make(..., n_classes=3)`` wraps the binary classifiers in
+    :class:`~.multiclass.Pairwise` (default) or :class:`~.multiclass.OneVsRest`
+    (``mimics evaluate --multiclass ovr``), and the adaptive update goes through the
+    wrapper's ``partial_fit``. The balanced accuracy (mean per-class recall, chance
+    1/3) and the confusion matrix (``confusion[truth][predicted]``, in the JSON for
+    every configuration) say whether "same" is ever predicted; the tables' cells then
+    show accuracy / balanced accuracy. A training fold that holds two classes only
+    gives a binary model (it never predicts the third).
 Train on / test on
     :func:`train_on_test_on` fits once on one dataset (one population's subjects) and
     tests on each subject of another; adaptive methods restart from the trained model
@@ -133,6 +143,8 @@ class SubjectScore:
     train_dropped: int
     # (label, correct, classified) per true class, for the balanced accuracy
     per_class: tuple[tuple[str, int, int], ...] = ()
+    # (truth, predicted, count) of the classified periods, sorted
+    confusion: tuple[tuple[str, str, int], ...] = ()
 
     @property
     def accuracy(self) -> float:
@@ -198,6 +210,25 @@ class Scores:
         return float(np.mean(recalls)) if recalls else _NAN
 
     @property
+    def confusion(self) -> dict[str, dict[str, int]]:
+        """Pooled ``confusion[truth][predicted]`` counts over the classes seen (either way)."""
+        counts: dict[tuple[str, str], int] = {}
+        for s in self.subjects:
+            for t, p, k in s.confusion:
+                counts[(t, p)] = counts.get((t, p), 0) + k
+        labels = sorted({c for tp in counts for c in tp})
+        return {t: {p: counts.get((t, p), 0) for p in labels} for t in labels}
+
+    @property
+    def recall(self) -> dict[str, float]:
+        """Each true class's pooled recall (NaN for a class never classified)."""
+        out: dict[str, float] = {}
+        for t, row in self.confusion.items():
+            n = sum(row.values())
+            out[t] = row.get(t, 0) / n if n else _NAN
+        return out
+
+    @property
     def per_subject(self) -> dict[str, float]:
         return {s.subject: s.accuracy for s in self.subjects}
 
@@ -216,6 +247,8 @@ class Scores:
             "skipped": self.skipped,
             "train_dropped": self.train_dropped,
             "error": self.error,
+            "confusion": self.confusion,
+            "recall": self.recall,
             "subjects": [
                 {
                     "subject": s.subject,
@@ -373,13 +406,18 @@ def _is_adaptive(method: str, model: Any) -> bool:
     return method in ADAPTIVE_METHODS and hasattr(model, "partial_fit")
 
 
-def _test_subject(
-    table: _Table, rows: np.ndarray, model: Any, *, update: bool
-) -> tuple[int, int, int, tuple[tuple[str, int, int], ...]]:
-    """Classify ``rows`` in period order: ``(correct, classified, skipped, per class)``."""
+_Tally = tuple[int, int, int, tuple[tuple[str, int, int], ...], tuple[tuple[str, str, int], ...]]
+
+
+def _test_subject(table: _Table, rows: np.ndarray, model: Any, *, update: bool) -> _Tally:
+    """Classify ``rows`` in period order: ``(correct, classified, skipped, per class,
+    confusion)``. An update with a label the model was not trained on (a fold whose
+    training rows lacked a class) is left out: the model cannot learn a new class."""
     rows = rows[np.argsort(table.period[rows], kind="stable")]
     correct = n = skipped = 0
     per: dict[str, list[int]] = {}
+    confusion: dict[tuple[str, str], int] = {}
+    known = {str(c) for c in np.asarray(model.classes_).tolist()} if update else set()
     for r in rows:
         if not table.valid[r]:
             skipped += 1
@@ -392,10 +430,14 @@ def _test_subject(
         tally = per.setdefault(str(truth), [0, 0])
         tally[0] += pred == truth
         tally[1] += 1
-        if update:
+        confusion[(str(truth), pred)] = confusion.get((str(truth), pred), 0) + 1
+        if update and str(truth) in known:
             # the subject's answer arrives after the period: update with the true label
             model.partial_fit(x, table.y[r : r + 1])
-    return correct, n, skipped, tuple((k, c, m) for k, (c, m) in sorted(per.items()))
+    return (
+        correct, n, skipped, tuple((k, c, m) for k, (c, m) in sorted(per.items())),
+        tuple((t, p, k) for (t, p), k in sorted(confusion.items())),
+    )  # fmt: skip
 
 
 def _subjects_in_order(subject: np.ndarray) -> list[str]:
@@ -424,11 +466,11 @@ def leave_one_subject_out(
         train = np.flatnonzero(table.subject != s)
         model, used, dropped = _fit(table, train, method, vote, make)
         adaptive = _is_adaptive(method, model)
-        correct, n, skipped, per = _test_subject(
+        correct, n, skipped, per, conf = _test_subject(
             table, test, model, update=adaptive and adaptive_update
         )
         pop = str(table.population[test[0]])
-        out.append(SubjectScore(s, pop, correct, n, skipped, used, dropped, per))
+        out.append(SubjectScore(s, pop, correct, n, skipped, used, dropped, per, conf))
     return Scores(method, vote, _group_key(group), tuple(out), adaptive=adaptive)
 
 
@@ -462,9 +504,9 @@ def train_on_test_on(
     for s in _subjects_in_order(te.subject):
         rows = np.flatnonzero(te.subject == s)
         model = copy.deepcopy(trained) if update else trained
-        correct, n, skipped, per = _test_subject(te, rows, model, update=update)
+        correct, n, skipped, per, conf = _test_subject(te, rows, model, update=update)
         pop = str(te.population[rows[0]])
-        out.append(SubjectScore(s, pop, correct, n, skipped, used, dropped, per))
+        out.append(SubjectScore(s, pop, correct, n, skipped, used, dropped, per, conf))
     return Scores(method, vote, _group_key(group), tuple(out), adaptive=adaptive)
 
 
@@ -636,6 +678,10 @@ def evaluate(
             "train_subjects": len(set(_strings(dataset.subject).tolist())),
             "train_periods": len(dataset.y),
         }
+    labels = sorted(set(_strings(dataset.y).tolist()) | (
+        set(_strings(test.y).tolist()) if test is not None else set()))  # fmt: skip
+    if len(labels) > 2:  # a binary evaluation's output is as it was
+        info["classes"] = labels
     return EvaluationResult(
         scores,
         protocol=protocol,
@@ -660,12 +706,14 @@ def _known_methods(factory: Factory | None) -> tuple[str, ...]:
 # ---------------------------------------------------------------------------
 
 
-def _cell(s: Scores | None, *, show_n: bool) -> str:
+def _cell(s: Scores | None, *, show_n: bool, balanced: bool = False) -> str:
     if s is None:
         return ""
     if s.error is not None or not s.n:
         return "–"
     text = f"{100 * s.accuracy:.1f} %"
+    if balanced:
+        text += f" / {100 * s.balanced_accuracy:.1f} %"
     return f"{text} (n={s.n})" if show_n else text
 
 
@@ -681,6 +729,8 @@ def render_tables(result: EvaluationResult, *, show_n: bool = True) -> str:
     groups = [g for g in GROUP_ORDER if any(s.group == g for s in result.scores)]
     groups += list(dict.fromkeys(s.group for s in result.scores if s.group not in groups))
     votes = [v for v in (False, True) if any(s.vote == v for s in result.scores)]
+    classes = list(result.info.get("classes", ()))
+    multi = len(classes) > 2
     lines: list[str] = []
     for vote in votes:
         if lines:
@@ -694,7 +744,7 @@ def render_tables(result: EvaluationResult, *, show_n: bool = True) -> str:
             row = [METHOD_LABELS.get(m, m.upper())]
             for g in groups:
                 s = result.get(m, vote, g)
-                row.append(_cell(s, show_n=show_n))
+                row.append(_cell(s, show_n=show_n, balanced=multi))
                 if s is None:
                     continue
                 where = f"{METHOD_LABELS.get(m, m)}, {GROUP_LABELS.get(g, g)}"
@@ -723,7 +773,44 @@ def render_tables(result: EvaluationResult, *, show_n: bool = True) -> str:
         f"Accuracy = correct / classified periods; {result.protocol}, "
         f"{result.n_subjects} test subject(s), {result.n_periods} period(s); {update}.",
     ]
+    if multi:
+        lines += _multiclass_notes(result, classes)
     return "\n".join(lines) + "\n"
+
+
+def _multiclass_notes(result: EvaluationResult, classes: Sequence[str]) -> list[str]:
+    """How to read a table of K classes: chance, the majority class, and the per-class
+    recalls of the configuration with the best balanced accuracy (a configuration that
+    always says the majority class has recall 100 % there and 0 elsewhere)."""
+    k = len(classes)
+    how = result.info.get("multiclass", "pairwise")
+    lines = [
+        f"{k} classes ({', '.join(classes)}), {how} over the binary classifiers: cells are "
+        f"accuracy / balanced accuracy (the mean per-class recall); chance "
+        f"{100 / k:.1f} % balanced.",
+    ]
+    ok = [s for s in result.scores if s.error is None and s.n]
+    if not ok:
+        return lines
+    truth = {c: sum(ok[0].confusion.get(c, {}).values()) for c in classes}
+    top = max(truth, key=lambda c: truth[c])
+    if sum(truth.values()):
+        lines.append(f"- the majority class {top!r} is {100 * truth[top] / sum(truth.values()):.1f}"
+                     f" % of the periods ({ok[0].method}, {ok[0].group}): always saying it "
+                     "scores that accuracy")  # fmt: skip
+    best = max(ok, key=lambda s: -1.0 if math.isnan(s.balanced_accuracy) else s.balanced_accuracy)
+    where = f"{METHOD_LABELS.get(best.method, best.method)}{' vote' if best.vote else ''}, "
+    where += GROUP_LABELS.get(best.group, best.group)
+    recall = ", ".join(f"{c} {100 * best.recall.get(c, _NAN):.1f} %" for c in classes)
+    lines.append(f"- best balanced accuracy {100 * best.balanced_accuracy:.1f} % ({where}); "
+                 f"its recalls: {recall}")  # fmt: skip
+    for c in classes:
+        r = [s.recall.get(c, _NAN) for s in ok]
+        r = [v for v in r if math.isfinite(v)]
+        if r:
+            lines.append(f"- recall of {c!r}, median over the configurations: "
+                         f"{100 * float(np.median(r)):.1f} %")  # fmt: skip
+    return lines
 
 
 def _nan_to_none(obj: Any) -> Any:
@@ -840,8 +927,9 @@ def add_arguments(
 def train_main(args: argparse.Namespace, *, out: TextIO | None = None) -> int:
     """``mimics train``: fit one configuration on the whole dataset and save it."""
     out = sys.stdout if out is None else out
-    from services.state_estimator.methods import make, save_model
+    from services.state_estimator.methods import save_model
 
+    make = _multiclass_factory(args)
     path = Path(args.out)
     if not path.parent.is_dir():
         raise ValueError(f"--out: directory not found: {path.parent}")
@@ -854,6 +942,11 @@ def train_main(args: argparse.Namespace, *, out: TextIO | None = None) -> int:
         "vote": bool(args.vote),
         "group": args.group,
         "classes": [str(c) for c in np.asarray(model.classes_).tolist()],
+        **(
+            {"multiclass": args.multiclass}
+            if len(model.classes_) > 2 and getattr(args, "multiclass", None)
+            else {}
+        ),
         "train_periods": used,
         "train_dropped": dropped,
         "subjects": sorted(set(table.subject.tolist())),
@@ -861,6 +954,8 @@ def train_main(args: argparse.Namespace, *, out: TextIO | None = None) -> int:
     }
     save_model(path, model, meta, variables=names)
     kind = "weighted vote" if args.vote else "multivariate"
+    if len(meta["classes"]) > 2:
+        kind += f", {len(meta['classes'])} classes {args.multiclass}"
     print(
         f"train: {METHOD_LABELS[args.method]} ({kind}) on {args.group} ({len(names)} variables), "
         f"{used} periods of {len(set(table.subject.tolist()))} subjects"
@@ -869,6 +964,15 @@ def train_main(args: argparse.Namespace, *, out: TextIO | None = None) -> int:
         file=out,
     )
     return 0
+
+
+def _multiclass_factory(args: argparse.Namespace) -> Factory:
+    """``methods.make`` with the command line's ``--multiclass`` (used for 3+ classes)."""
+    from functools import partial
+
+    from services.state_estimator.methods import make
+
+    return partial(make, multiclass=getattr(args, "multiclass", "pairwise"))
 
 
 def _is_table(paths: Sequence[str]) -> bool:
@@ -954,7 +1058,8 @@ def evaluate_table_main(args: argparse.Namespace, out: TextIO, err: TextIO) -> i
     votes = (True,) if args.vote_only else (False,) if args.no_vote else (False, True)
     progress = None if args.no_progress else TextProgress(err)
     tic = time.perf_counter()
-    rows = evaluate_table(table, methods, votes, progress=progress, workers=args.workers)
+    rows = evaluate_table(table, methods, votes, progress=progress, workers=args.workers,
+                          factory=_multiclass_factory(args))  # fmt: skip
     if args.json:
         doc = {
             "protocol": "leave-one-subject-out", "source": table.source,
@@ -1012,7 +1117,10 @@ def evaluate_main(
         adaptive_update=not args.no_adaptive_update,
         progress=progress,
         workers=args.workers,
+        factory=_multiclass_factory(args),
     )
+    if "classes" in result.info:  # three labels: which wrapper made them
+        result = dataclasses.replace(result, info={**result.info, "multiclass": args.multiclass})
     if args.train_on is not None:
         result = dataclasses.replace(
             result,

@@ -13,7 +13,10 @@ model's variables with the loaded model:
   answer "harder") or ``too_hard`` ("easier"), with the decision value, the weighted
   votes of a vote model, and ``difficulty_delta`` ±1 (0 when a vote is too close to
   call: :func:`~services.state_estimator.verdict.hold_or_step`); ``unknown`` with the reason when
-  it cannot classify;
+  it cannot classify. A three-state model (trained on harder / same / easier) says
+  ``too_hard``, ``suitable`` or ``too_easy`` instead (``classes`` in that order),
+  ``suitable`` with ``difficulty_delta`` 0 (the level holds), the other two ±1; its
+  decision is score(harder) − score(easier) (:mod:`~services.state_estimator.verdict`);
 - ``state/compact``: the few numbers the RL agent observes, with the person's band
   estimate (``band_mean``, ``band_sd``, ``p_in_band``);
 - ``command/difficulty`` (when ``controller = "ada"``): the next level;
@@ -60,7 +63,14 @@ from services.state_estimator.variables import (
     PeriodRow,
     period_variables,
 )
-from services.state_estimator.verdict import Verdict, is_vote, verdict
+from services.state_estimator.verdict import (
+    THREE_CLASSES,
+    Verdict,
+    is_three_state,
+    is_vote,
+    state_of,
+    verdict,
+)
 
 log = logging.getLogger("mimics.state_estimator")
 
@@ -153,6 +163,8 @@ class StateEstimator(Service):
         self.names: list[str] = list(loaded.variables)
         self.method = str(self.meta.get("method", type(self.model).__name__.lower()))
         self.vote = is_vote(self.model)
+        self.three = is_three_state(self.model)
+        self.classes = list(THREE_CLASSES) if self.three else list(CLASSES)
         self.estimator_name = s.estimator
         self.state_key = self.keys.state(s.estimator)
         self.adaptive = hasattr(self.model, "partial_fit")
@@ -168,7 +180,7 @@ class StateEstimator(Service):
         log.info(
             "state estimator: %s (%s, %d variables%s) from %s, publishing %s",
             self.method,
-            "weighted vote" if self.vote else "multivariate",
+            ("three states" if self.three else "weighted vote" if self.vote else "multivariate"),
             len(self.names),
             ", adaptive" if self.adaptive and s.adapt else "",
             path,
@@ -388,7 +400,7 @@ class StateEstimator(Service):
                 ",".join(missing),
             )
         decision, votes, delta = v.decision, v.votes, v.delta
-        label = CLASSES[1] if decision > 0 else CLASSES[0]
+        label = state_of(v)
         names = self.names if self.vote else []
         vote_values = [float(v) for v in votes] if self.vote else []
         self.state.put(
@@ -396,7 +408,7 @@ class StateEstimator(Service):
                 estimator=self.estimator_name,
                 period=p.period,
                 label=label,
-                classes=list(CLASSES),
+                classes=list(self.classes),
                 difficulty_delta=delta,
                 confidence=v.confidence,
                 decision=float(decision),
@@ -450,7 +462,7 @@ class StateEstimator(Service):
         lo, hi = self.levels
         level = int(min(hi, max(lo, move.level)))
         said = "no verdict" if v is None else (
-            f"{'too easy' if v.decision > 0 else 'too hard'} ({move.strength:+.2f})"
+            f"{state_of(v).replace('_', ' ')} ({move.strength:+.2f})"
         )  # fmt: skip
         self.command.put(
             m.DifficultyCommand(
@@ -470,7 +482,7 @@ class StateEstimator(Service):
                 estimator=self.estimator_name,
                 period=p.period,
                 label="unknown",
-                classes=[*CLASSES, "unknown"],
+                classes=[*self.classes, "unknown"],
                 reason=reason,
             )
         )

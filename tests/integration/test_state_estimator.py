@@ -283,3 +283,65 @@ async def test_the_studys_other_estimators_classify_online(
             await _period(events, physio, haptic, trials, period=period, ce=ce)
             st = await states.next(5)
             assert (st.period, st.label) == (period, label), st
+
+
+def _three_state_model(tmp_path):  # type: ignore[no-untyped-def]
+    """A three-state KALDA (pairwise) of the performance+haptics group: "easier" when
+    the subject caught under a third of the balls, "harder" over two thirds, else "same"."""
+    names = GROUPS["performance+haptics"]
+    rng = np.random.default_rng(1)
+    base = np.array([5.0, 2.0, 0.0, 100.0, 0.0] + [0.5] * len(HAPTIC_NAMES))
+    X = base + rng.normal(scale=0.1, size=(300, len(names)))
+    caught = names.index("caught_pct")
+    X[:, caught] = rng.uniform(0, 100, 300)
+    X[:, names.index("caught_placed_pct")] = X[:, caught]
+    X[:, names.index("period")] = rng.integers(1, 4, 300)
+    y = np.where(X[:, caught] > 67, "harder", np.where(X[:, caught] < 33, "easier", "same"))
+    est = make("kalda", n_classes=3).fit(X, y)
+    path = tmp_path / "kalda-three.npz"
+    save_model(path, est, {"method": "kalda", "group": "performance+haptics",
+                           "classes": sorted(set(y.tolist()))}, variables=names)  # fmt: skip
+    return path
+
+
+async def test_a_three_state_model_holds_the_level_when_suitable(
+    bus: Bus, station: StationConfig, tmp_path
+) -> None:  # type: ignore[no-untyped-def]
+    """A model trained on harder / same / easier: "suitable" holds (delta 0, strength 0
+    in the compact state) and learns the answer "same"; "too easy" steps up."""
+    path = _three_state_model(tmp_path)
+    config = msgspec.structs.replace(station, service={"state_estimator": {
+        "model_path": str(path), "deadline_s": 2.5, "estimator": "three",
+        "answer_wait_s": 2.0}})  # fmt: skip
+    k = config.keys()
+    states = bus.subscribe(k.state("three"), m.UserState)
+    compact = bus.subscribe(k.state_compact(), m.CompactState)
+    commands = bus.subscribe(k.command_difficulty(), m.DifficultyCommand)
+    async with _running(bus, config):
+        events, physio, haptic, trials = await _inputs(bus, k)
+        physio.put(_fv("physio", PHYSIO_NAMES, [0.0] * 20, "rest", 0))
+
+        await _period(events, physio, haptic, trials, period=1, ce=0.5)
+        st = await states.next(5)
+        assert st.classes == ["too_hard", "suitable", "too_easy"]
+        assert (st.period, st.label, st.difficulty_delta) == (1, "suitable", 0), st
+        assert math.isfinite(st.decision) and st.confidence == 0.0
+        events.put(m.PreferenceAnswer(period=1, answer="same"))
+        cmd = await commands.next(5)
+        assert cmd.period == 1 and "suitable" in cmd.reason and "answer same" in cmd.reason
+        assert cmd.level == 5, cmd  # held
+        cs = await compact.next(5)
+        assert cs.values[cs.names.index("state")] == 0.0
+        assert cs.values[cs.names.index("strength")] == 0.0
+
+        await _period(events, physio, haptic, trials, period=2, ce=0.95)
+        st = await states.next(5)
+        assert (st.label, st.difficulty_delta) == ("too_easy", 1), st
+        assert st.decision > 0 and st.updates == 1  # period 1's "same" was learnt
+        events.put(m.PreferenceAnswer(period=2, answer="harder"))
+        assert (await commands.next(5)).level > 5
+
+        await _period(events, physio, haptic, trials, period=3, ce=0.05, with_haptic=False)
+        st = await states.next(5)  # a multivariate three-state model needs every variable
+        assert st.label == "unknown" and st.classes == ["too_hard", "suitable", "too_easy",
+                                                         "unknown"]  # fmt: skip

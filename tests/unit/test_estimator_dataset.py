@@ -163,7 +163,7 @@ def test_save_load_round_trip_without_pickle(tmp_path) -> None:
     with pytest.raises(ValueError, match="labels"):
         Dataset(**{**{k: getattr(ds, k) for k in (
             "X", "names", "subject", "population", "period", "difficulty", "challenge")},
-            "y": ["same"] * 6})  # fmt: skip
+            "y": ["maybe"] * 6})  # fmt: skip
 
 
 # ---------------------------------------------------------------------- simulation
