@@ -186,6 +186,7 @@ def _apply(data: dict[str, Any], parts: list[str], value: Any, text: str) -> Non
 SERVICE_NAMES = (
     "acquisition",
     "haptics",
+    "gait",
     "state_estimator",
     "rl_agent",
     "scenario_bridge",

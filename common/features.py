@@ -18,6 +18,8 @@ from common.messages import FeatureVector
 __all__ = [
     "ECG_NAMES",
     "EDA_NAMES",
+    "GAIT_NAMES",
+    "GAIT_UNITS",
     "HAPTIC_NAMES",
     "HAPTIC_UNITS",
     "PARAMETER_NAMES",
@@ -89,6 +91,22 @@ HAPTIC_NAMES: tuple[str, ...] = (
 )
 HAPTIC_UNITS: dict[str, str] = dict(
     zip(HAPTIC_NAMES, ("N", "m/s", "m/s2", "J", "Hz", "Hz", "Hz", "Hz"), strict=True)
+)
+
+# ---- gait (gait, features/gait) ----------------------------------------------------
+
+GAIT_NAMES: tuple[str, ...] = (
+    "speed_mean_kmh",
+    "guidance_mean",
+    "bws_mean",
+    "power_pos_mean_w",
+    "torque_abs_mean_nm",
+    "cadence_mean_spm",
+    "effort_share",
+    "gait_deviation_deg",
+)
+GAIT_UNITS: dict[str, str] = dict(
+    zip(GAIT_NAMES, ("km/h", "1", "1", "W", "N m", "steps/min", "1", "deg"), strict=True)
 )
 
 # ---- trial parameters (haptics, haptics/trial) --------------------------------------

@@ -45,6 +45,7 @@ KEY_TABLE: tuple[KeyPattern, ...] = (
     KeyPattern("state/{estimator}", m.UserState, "event", "lda, kalda, fusion, …"),
     KeyPattern("command/difficulty", m.DifficultyCommand, "event", "carries its source"),
     KeyPattern("command/assistance", m.AssistanceCommand, "event", "assistance modes on/off"),
+    KeyPattern("command/gait", m.GaitCommand, "event", "speed, guidance, BWS; its source"),
     KeyPattern("game/events", m.GameEvent, "event", "spawn, catch, place, miss, periods, …"),
     KeyPattern("sim/subject", m.SubjectLatent, "stream", "the virtual subject (simulation only)"),
     KeyPattern("control/{service}", m.ControlRequest, "query", "get/set runtime settings"),
@@ -143,6 +144,9 @@ class Keys:
 
     def command_assistance(self) -> str:
         return f"{self.root}/command/assistance"
+
+    def command_gait(self) -> str:
+        return f"{self.root}/command/gait"
 
     def game_events(self) -> str:
         return f"{self.root}/game/events"

@@ -31,6 +31,7 @@ __all__ = [
     "DifficultyApplied",
     "DifficultyCommand",
     "FeatureVector",
+    "GaitCommand",
     "GameEvent",
     "KeyStats",
     "Message",
@@ -393,6 +394,20 @@ class AssistanceCommand(Message, kw_only=True):
     params: dict[str, float] = {}
 
 
+class GaitCommand(Message, kw_only=True):
+    """A controller's gait setpoints for the gait robot: belt speed (km/h), guidance force
+    and body-weight support (fractions, 0.6 = 60 %). NaN leaves a setpoint unchanged. The
+    gait service applies only the active ``source`` (and refuses ``protocol`` from the bus),
+    through the robot's safety: beyond a limit refused, beyond a step clipped, ramped."""
+
+    source: ControllerSource
+    speed_kmh: float = math.nan
+    guidance: float = math.nan
+    bws: float = math.nan
+    period: int = -1
+    reason: str = ""
+
+
 # ---------------------------------------------------------------------------
 # Game events (all on game/events)
 # ---------------------------------------------------------------------------
@@ -588,6 +603,7 @@ AnyMessage = (
     | FuzzyState
     | DifficultyCommand
     | AssistanceCommand
+    | GaitCommand
     | PeriodStart
     | PeriodEnd
     | Spawn

@@ -41,6 +41,7 @@ from services.state_estimator import cli_args as estimator_args
 SERVICES: dict[str, str] = {
     "acquisition": "services.acquisition.service:Acquisition",
     "haptics": "services.haptics.service:Haptics",
+    "gait": "services.gait.service:Gait",
     "state_estimator": "services.state_estimator.service:StateEstimator",
     "rl_agent": "services.rl_agent.service:RlAgent",
     "scenario_bridge": "services.scenario_bridge.service:ScenarioBridge",
@@ -477,7 +478,7 @@ def lab_roles() -> dict[str, Any]:
             token=name,
         )
     roles["operator"] = Rights(
-        puts=("command/difficulty", "command/assistance"),
+        puts=("command/difficulty", "command/assistance", "command/gait"),
         reads=("**",),
         asks=("control/*", "stats/*", "info/*"),
     )

@@ -36,22 +36,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal, get_args
 
 from common.ball_game import GAME_LEVELS
+from common.sources import ACTIVE_SOURCES, SOURCES, ActiveSource
+from common.sources import check_source as _check_source
 from services.scenario_bridge.session import check_levels
 
 __all__ = ["SOURCES", "ActiveSource", "Arbiter", "ArbitrationSettings", "Decision"]
-
-CommandSource = Literal["protocol", "ada", "rl", "manual"]
-ActiveSource = Literal["protocol", "ada", "rl", "manual", "fixed"]
-SOURCES: tuple[str, ...] = get_args(CommandSource)
-ACTIVE_SOURCES: tuple[str, ...] = get_args(ActiveSource)
-
-
-def _check_source(source: str, allowed: tuple[str, ...], what: str) -> None:
-    if source not in allowed:
-        raise ValueError(f"{what} must be one of {allowed}, got {source!r}")
 
 
 @dataclass(frozen=True, slots=True)

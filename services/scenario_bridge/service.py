@@ -41,6 +41,7 @@ from common import game_protocol as p
 from common import messages as m
 from common.config import ConfigError, StationConfig
 from common.service import Input, Output, Service
+from common.sources import forged
 from services.scenario_bridge import persist
 from services.scenario_bridge.arbitration import Arbiter, ArbitrationSettings, Decision
 from services.scenario_bridge.outbox import Outbox
@@ -843,7 +844,7 @@ class ScenarioBridge(Service):
         )
 
     async def on_commands(self, cmd: m.DifficultyCommand) -> None:
-        if cmd.source == "protocol":
+        if forged(cmd.source):  # common.sources: the rule the gait robot follows too
             # the protocol controller lives in this bridge; a "protocol" command on the bus
             # is someone else's, dressed up as the bridge's own decision
             self.forged += 1

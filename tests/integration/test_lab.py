@@ -15,6 +15,7 @@ import sys
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from common import messages as m
@@ -75,7 +76,7 @@ def test_lab_init_writes_private_keys_and_no_secret_in_a_config(
 ) -> None:
     root, _ = lab
     keys = sorted(root.rglob("*-key.pem"))
-    assert len(keys) == 1 + 1 + 2 * 10 + 1  # the CA, the router, 10 roles x 2, the admin
+    assert len(keys) == 1 + 1 + 2 * 11 + 1  # the CA, the router, 11 roles x 2, the admin
     for key in keys:
         check_private(key)  # mode 0600
     assert oct(root.stat().st_mode & 0o777) == "0o700"
@@ -296,3 +297,33 @@ async def test_a_flood_from_an_authorised_client_costs_no_real_data(lab: tuple[P
               f"raw/physio {sent} sent, {len(seqs)} received")  # fmt: skip
     finally:
         await _close(rec, acq, bad)
+
+
+async def test_the_gait_robot_publishes_its_keys_only_and_only_the_operator_commands_it(
+    lab: tuple[Path, int],
+) -> None:
+    """gait's identity reaches readers on raw/gait but not on command/difficulty; a gait
+    command from an identity without the right (the sim game) never reaches the robot."""
+    gait, op, sim = await _open(lab, "bed1/gait", "bed1/operator", "bed1/sim_game")
+    try:
+        raw = op.subscribe(f"{PREFIX}/bed1/raw/gait", m.SampleChunk)
+        diff = op.subscribe(f"{PREFIX}/bed1/command/difficulty", m.DifficultyCommand)
+        cmds = gait.subscribe(f"{PREFIX}/bed1/command/gait", m.GaitCommand)
+        rows = gait.publisher(f"{PREFIX}/bed1/raw/gait", m.SampleChunk, congestion="block")
+        forged = gait.publisher(
+            f"{PREFIX}/bed1/command/difficulty", m.DifficultyCommand, congestion="block"
+        )
+        mine = op.publisher(f"{PREFIX}/bed1/command/gait", m.GaitCommand, congestion="block")
+        theirs = sim.publisher(f"{PREFIX}/bed1/command/gait", m.GaitCommand, congestion="block")
+        assert await rows.wait_matched(10) and await mine.wait_matched(10)
+        theirs.put(m.GaitCommand(source="manual", speed_kmh=3.0, reason="sim game"))
+        forged.put(m.DifficultyCommand(source="manual", level=9, reason="gait"))
+        block = m.NDArray.from_numpy(np.zeros((4, 14), np.float32))
+        rows.put(m.SampleChunk(device="gait", t0_ns=1, rate=200.0, first_sample=0, data=block))
+        mine.put(m.GaitCommand(source="manual", speed_kmh=1.5, reason="operator"))
+        assert (await raw.next(10)).device == "gait"
+        assert (await cmds.next(10)).reason == "operator"
+        await asyncio.sleep(0.5)  # what was refused would have come by now
+        assert cmds.take_pending() == [] and diff.take_pending() == []
+    finally:
+        await _close(gait, op, sim)

@@ -80,6 +80,7 @@ def examples() -> list[m.Message]:
         m.AssistanceCommand(
             **env, source="therapist", mode="guidance", enabled=True, params={"k": 1.5}
         ),
+        m.GaitCommand(**env, source="ada", speed_kmh=1.5, guidance=math.nan, period=2),
         m.PeriodStart(**env, period=1, kind="task", difficulty=3, duration_s=60.0),
         m.PeriodEnd(**env, period=1, kind="task", difficulty=3),
         m.Spawn(**env, ball=10, period=1, difficulty=3, speed=0.4, x=0.1),
