@@ -7,8 +7,9 @@ one JSON line (``{"type", "t_ns", ...}``) until killed.
 ``python -m tests.rig_client CONFIG.json5 forge KEY``: publishes forged messages on ``KEY``
 (a ``PeriodEnd`` of period 99 on ``game/events``, a level-1 ``DifficultyCommand`` on
 ``command/difficulty``) once a second, printing ``sent``, until killed.
-``python -m tests.rig_client CONFIG.json5 flood KEY SECONDS``: publishes 2 kB of zeros on
-``KEY`` as fast as it can for ``SECONDS``, then prints ``{"puts": N}`` and exits.
+``python -m tests.rig_client CONFIG.json5 flood KEY SECONDS [RATE]``: publishes 2 kB of zeros
+on ``KEY`` for ``SECONDS``, as fast as it can or at ``RATE`` puts a second, then prints
+``{"puts": N}`` and exits.
 ``python -m tests.rig_client CONFIG.json5 subscribe KEY SECONDS``: subscribes to ``KEY``
 for ``SECONDS``, then prints ``{"keys": [...]}`` (every key a sample came on) and exits.
 """
@@ -40,8 +41,12 @@ async def main(config: str, action: str, key: str, *rest: str) -> None:
         elif action == "flood":
             pub = bus.publisher(key, None, congestion="drop")
             await pub.wait_matched(10)
-            junk, n, until = b"\x00" * 2000, 0, time.monotonic() + float(rest[0])
-            while time.monotonic() < until:
+            junk, n, start = b"\x00" * 2000, 0, time.monotonic()
+            until, rate = start + float(rest[0]), float(rest[1]) if len(rest) > 1 else 0.0
+            while (now := time.monotonic()) < until:
+                if rate and n > rate * (now - start):  # ahead of the rate: wait a batch
+                    await asyncio.sleep(200 / rate)
+                    continue
                 for _ in range(200):
                     pub.put_bytes(junk)
                 n += 200

@@ -258,10 +258,12 @@ async def test_a_lab_on_four_hosts_rides_out_forgeries_kills_a_router_restart_a_
         # the flood first, on a station in its steady state (a hole a restarted recorder
         # leaves would otherwise end in the flood's window)
         t0 = time.time_ns()
-        # niced: the rig's four hosts share two cores, and a flooder on a host of its own
-        # takes no CPU from the station (unniced, beside a second test worker, it starved
-        # the station's publishers of CPU: 134 raw chunks dropped at their source in CI)
-        flood = client("bed1/sim_game", "flood", "mimics/bed1/sim/subject", "3",
+        # 20 000 puts a second (40 MB/s: 100 x the router's cap on the key, ~1000 x the game's
+        # rate), niced. The rig's four hosts share two cores: an unbounded flood (110 000-
+        # 270 000 puts/s) measured the CPU the flooder and the router took from the station
+        # beside a second test worker (66-134 raw chunks dropped at their source in CI), not
+        # the router's defence; a flooder on a host of its own takes no CPU from the station
+        flood = client("bed1/sim_game", "flood", "mimics/bed1/sim/subject", "3", "20000",
                        nice=19, stdout=subprocess.PIPE)  # fmt: skip
         puts = json.loads((await asyncio.to_thread(flood.communicate, None, 60))[0])["puts"]
         await asyncio.sleep(0.5)
