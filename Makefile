@@ -35,6 +35,7 @@ bench: $(STAMP)
 	$(BIN)/python tests/bench/acquisition.py --out bench-results/acquisition.json
 	$(BIN)/python tests/bench/haptics.py --out bench-results/haptics.json
 	$(BIN)/python tests/bench/intention.py --out bench-results/intention.json
+	$(BIN)/python tests/bench/gait.py --out bench-results/gait.json
 	$(BIN)/python tests/bench/estimator.py --out bench-results/estimator.json
 	$(BIN)/python tests/bench/mlp.py --out bench-results/mlp.json
 	$(BIN)/python tests/bench/hr_model.py --out bench-results/hr_model.json
