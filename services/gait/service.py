@@ -101,8 +101,10 @@ class Gait(Service):
         self.lokomat = SimulatedLokomat(
             walker, seed=s.seed, settings=settings, name=s.device, clock=self.clock.time_ns
         )
-        while self.lokomat.setpoint.speed_kmh < s.start_speed_kmh:  # step by step, ramped
-            self.lokomat.command(speed_kmh=s.start_speed_kmh)
+        step = self.lokomat.settings.speed_step_kmh
+        while (now := self.lokomat.setpoint.speed_kmh) < s.start_speed_kmh:  # within the step
+            # limit (a larger step is refused under step_policy = "refuse"), ramped
+            self.lokomat.command(speed_kmh=min(s.start_speed_kmh, now + step))
         self.gate = CommandGate(self.lokomat, active=s.controller)
         info = self.lokomat.info
         self.stream_info = to_stream_info(info)

@@ -38,7 +38,8 @@ velocities, which the robot knows (its reference gait at the streamed phase and 
 
 * ``share = P_pat / (P_pat + P_rob)``: the patient's share of the work;
 * ``effort = P_pat / P_ref``: the patient's power relative to its power during the warm-up's
-  1.6 km/h full-guidance block (a per-person scale: body mass and capability cancel).
+  last block (1.6 km/h, guidance 0.7: `REF_BLOCK`; a per-person scale: body mass and
+  capability cancel).
 
 The latent effort (``info["latent_effort"]``) is the ground truth for evaluation only.
 

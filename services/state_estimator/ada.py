@@ -41,7 +41,13 @@ from common.band import (
     BandSettings,
     PerformanceCurve,
 )
-from services.state_estimator.verdict import Verdict, is_three_state, is_vote, verdict
+from services.state_estimator.verdict import (
+    Verdict,
+    check_answer_classes,
+    is_three_state,
+    is_vote,
+    verdict,
+)
 
 __all__ = ["ADA_BAND", "AdaController", "AdaMove", "ada_band", "signed_strength"]
 
@@ -143,6 +149,7 @@ class AdaController:
         band: BandSettings | None = None,
         tie: float = 0.05,
     ) -> None:
+        check_answer_classes(model)  # ValueError: a model the verdict would misread
         self.model = copy.deepcopy(model)
         self.tie = float(tie)
         self.levels = (int(levels[0]), int(levels[1]))

@@ -66,6 +66,7 @@ from services.state_estimator.variables import (
 from services.state_estimator.verdict import (
     THREE_CLASSES,
     Verdict,
+    check_answer_classes,
     is_three_state,
     is_vote,
     state_of,
@@ -154,6 +155,10 @@ class StateEstimator(Service):
             raise ConfigError(f"service.state_estimator: model {path}: {exc}") from None
         if not loaded.variables:
             raise ConfigError(f"service.state_estimator: model {path} names no variables")
+        try:
+            check_answer_classes(loaded.estimator)
+        except ValueError as exc:
+            raise ConfigError(f"service.state_estimator: model {path}: {exc}") from None
         try:  # ada's model, reading the balls on the lab's curve when it has one
             self.band: BandSettings = ada_band(s.performance_curve, tuple(s.levels))  # type: ignore[arg-type]
         except ValueError as exc:

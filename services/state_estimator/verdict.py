@@ -41,6 +41,7 @@ __all__ = [
     "THREE_STATES",
     "THREE_STATE_STRENGTH",
     "Verdict",
+    "check_answer_classes",
     "hold_or_step",
     "is_three_state",
     "is_vote",
@@ -91,6 +92,20 @@ def is_three_state(model: Any) -> bool:
         return False
     labels = [str(c) for c in np.asarray(classes).tolist()]
     return len(labels) == 3 and set(labels) == set(THREE_STATES)
+
+
+def check_answer_classes(model: Any) -> None:
+    """Refuse a model the online verdict would misread: its classes must be the two
+    answers (easier, harder) or the three (and same). A model of ``harder`` and ``same``
+    (a three-label dataset missing an answer) would read D > 0 as "too easy" where it
+    means "same"; one of a table's levels has no answer to step by."""
+    classes = getattr(model, "classes_", None)
+    labels = sorted(str(c) for c in np.asarray(classes).tolist()) if classes is not None else []
+    if labels not in (["easier", "harder"], ["easier", "harder", "same"]):
+        raise ValueError(
+            f"its classes {labels} are not the answers easier/harder (and same): a model "
+            "the online verdict can read is trained on a dataset's answers"
+        )
 
 
 def is_vote(model: Any) -> bool:

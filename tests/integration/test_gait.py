@@ -127,3 +127,22 @@ async def test_gait_streams_features_and_obeys_only_the_active_source(
     finally:
         stop.set()
         assert await asyncio.wait_for(runner, 10) == 0
+
+
+async def test_a_start_speed_beyond_one_step_starts_under_the_refuse_policy(
+    bus: Bus, station: StationConfig
+) -> None:
+    """``step_policy = "refuse"`` with a start speed two steps away: the service walks up
+    to it in allowed steps instead of dying on its own first command."""
+    config = _config(station, step_policy="refuse", start_speed_kmh=1.0)
+    k = config.keys()
+    watch = bus.watch_alive(k.health("gait"))
+    stop = asyncio.Event()
+    runner = asyncio.create_task(run_service(Gait, config, stop=stop, install_signals=False))
+    try:
+        assert (await watch.next(15))[1] is True
+        settings = (await _control(bus, k.control("gait"))).settings
+        assert float(settings["speed_set_kmh"]) == 1.0, settings
+    finally:
+        stop.set()
+        assert await asyncio.wait_for(runner, 10) == 0

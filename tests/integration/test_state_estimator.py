@@ -345,3 +345,21 @@ async def test_a_three_state_model_holds_the_level_when_suitable(
         st = await states.next(5)  # a multivariate three-state model needs every variable
         assert st.label == "unknown" and st.classes == ["too_hard", "suitable", "too_easy",
                                                          "unknown"]  # fmt: skip
+
+
+async def test_a_model_the_verdict_would_misread_is_refused_at_start(
+    bus: Bus, station: StationConfig, tmp_path, caplog
+) -> None:  # type: ignore[no-untyped-def]
+    """A model of "harder" and "same" (a three-answer dataset missing one answer) would read
+    D > 0 as too easy where it means same: the service refuses it in one line, exit 2."""
+    names = GROUPS["performance+haptics"]
+    rng = np.random.default_rng(1)
+    X = rng.normal(size=(40, len(names)))
+    y = np.where(X[:, 0] > 0, "harder", "same")
+    path = tmp_path / "two-of-three.npz"
+    save_model(path, make("lda").fit(X, y), {"method": "lda"}, variables=names)
+    config = msgspec.structs.replace(station, service={"state_estimator": {
+        "model_path": str(path)}})  # fmt: skip
+    code = await asyncio.wait_for(run_service(StateEstimator, config, install_signals=False), 10)
+    assert code == 2
+    assert "classes ['harder', 'same'] are not the answers" in caplog.text
