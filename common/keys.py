@@ -37,6 +37,7 @@ class KeyPattern:
 KEY_TABLE: tuple[KeyPattern, ...] = (
     KeyPattern("raw/{device}", m.SampleChunk, "stream", "chunks of ~10–50 ms; seq per publisher"),
     KeyPattern("info/{device}", m.StreamInfo, "query", "channel names, units, rate (queryable)"),
+    KeyPattern("features/hr_model", m.FeatureVector, "event", "predicted HR, residual; period"),
     KeyPattern("features/{family}", m.FeatureVector, "event", "window: rest, period or sliding"),
     KeyPattern("haptics/trial", m.TrialParameters, "event", "per trial; -1: period aggregate"),
     KeyPattern("haptics/assistance", m.AssistanceState, "stream", "stiffness, completion time"),

@@ -100,6 +100,7 @@ __all__ = [
     "gain_bounds",
     "identify",
     "model_document",
+    "period_prediction",
     "r_squared",
     "read_model_document",
     "simulate",
@@ -315,6 +316,36 @@ class HeartRateModel:
             x[i] = a[i] * x[i] + (1.0 - a[i]) * u
         return (self.hr_rest + p.k_speed * x[0] + self._accel * (x[1] - x[2])
                 + p.k_power * x[3] + x[4])  # fmt: skip
+
+
+def period_prediction(
+    model: HeartRateModel,
+    duration_s: float,
+    *,
+    speed: float = 0.0,
+    power: float = 0.0,
+    step_s: float = 1.0,
+) -> float:
+    """Step ``model`` through a window of ``duration_s`` with ``speed`` and ``power`` held
+    over it; the mean predicted heart rate over the window, bpm (the service's per period).
+
+    The window is cut into ``n = max(1, round(duration_s / step_s))`` equal steps and the
+    prediction is the mean of the heart rate at their ends: exactly :func:`simulate` of the
+    held inputs from the model's current state (from rest after ``reset``). The state
+    carries over to the next call, so the slow fatigue element accumulates over a session.
+    Held means are an approximation of the inputs within the window (the model is exact for
+    inputs held over a step; a window's means are what the estimator receives).
+    """
+    if not (duration_s > 0 and math.isfinite(duration_s)):
+        raise ValueError(f"heart-rate model: window of {duration_s} s, not > 0")
+    if not (step_s > 0 and math.isfinite(step_s)):
+        raise ValueError(f"heart-rate model: step {step_s} s, not > 0")
+    n = max(1, round(duration_s / step_s))
+    dt = duration_s / n
+    total = 0.0
+    for _ in range(n):
+        total += model.step(dt, speed, power)
+    return total / n
 
 
 # ---------------------------------------------------------------------------

@@ -24,7 +24,12 @@ model's variables with the loaded model:
   valence and effort by Mamdani fuzzy inference (:mod:`~services.state_estimator.fuzzy`),
   once the physiology of the period, the rest baseline and the haptic family are in (or
   at the deadline, NaN where an input is missing). A failure there is logged and
-  counted (``fuzzy_failed``), never fatal, and never delays the verdict.
+  counted (``fuzzy_failed``), never fatal, and never delays the verdict;
+- ``features/hr_model`` (when ``hr_model_path`` names a model of ``mimics hr-model fit
+  --out``): per rest and task period, once its ``features/physio`` and ``features/gait``
+  are in, the heart rate the model predicts from the period's mean speed and power
+  (:func:`~services.state_estimator.hr_model.period_prediction`) and the residual, the
+  recorded mean heart rate minus the predicted one (:meth:`StateEstimator._hr_publish`).
 
 It classifies as soon as every family the model needs has arrived, or at the deadline
 (``deadline_s`` after ``PeriodEnd``) with what is there: a weighted-vote model votes
@@ -54,6 +59,7 @@ from common.config import ConfigError
 from common.service import Input, Output, Service
 from services.state_estimator.ada import AdaController, ada_band
 from services.state_estimator.fuzzy import INPUT_NAMES, FuzzyEstimator, fuzzy_inputs
+from services.state_estimator.hr_model import HeartRateModel, period_prediction
 from services.state_estimator.settings import DEFAULT_MODEL, EstimatorSettings
 from services.state_estimator.variables import (
     HAPTIC_NAMES,
@@ -84,6 +90,10 @@ COMPACT_NAMES = [
 
 
 FAMILIES = ("physio", "rest", "haptic", "performance")
+HR_MODEL_NAMES = ["hr_predicted_bpm", "hr_residual_bpm"]
+#: the gait variables (common.features.GAIT_NAMES) the heart-rate model's inputs are read
+#: from: the model must have been fitted on speed in km/h and power in W
+HR_MODEL_INPUTS = {"speed": "speed_mean_kmh", "power": "power_pos_mean_w"}
 
 
 def _families_of(names: list[str]) -> set[str]:
@@ -137,10 +147,12 @@ class StateEstimator(Service):
     trials = Input("haptics/trial", m.TrialParameters, delivery="fifo")
     performance = Input("features/performance", m.FeatureVector, delivery="fifo")
     events = Input("game/events", m.GameEvent, delivery="fifo")
+    gait = Input("features/gait", m.FeatureVector, delivery="fifo")  # read with hr_model_path
     state = Output("state/{estimator}", m.UserState)
     compact = Output("state/compact", m.CompactState)
     command = Output("command/difficulty", m.DifficultyCommand)
     fuzzy = Output("state/fuzzy", m.FuzzyState)
+    hr_features = Output("features/hr_model", m.FeatureVector)
 
     async def start(self) -> None:
         from services.state_estimator.methods import load_model
@@ -182,6 +194,19 @@ class StateEstimator(Service):
         self.fuzzy_estimator = FuzzyEstimator() if s.fuzzy else None
         self.haptic_ref: m.FeatureVector | None = None  # this session's effort reference
         self.fuzzy_published = self.fuzzy_failed = 0
+        self.hr_model: HeartRateModel | None = None
+        self.hr_inputs: tuple[str, ...] = ()
+        self.hr_pending: dict[tuple[str, int], dict[str, m.FeatureVector]] = {}
+        self.hr_published = self.hr_failed = 0
+        if s.hr_model_path:
+            from services.state_estimator import hr_model as hm
+            from services.state_estimator.hr_model_cli import load_model as load_hr_model
+
+            try:
+                params, self.hr_inputs = hm.read_model_document(load_hr_model(s.hr_model_path))
+            except ValueError as exc:  # the message names the file
+                raise ConfigError(f"service.state_estimator: hr_model_path: {exc}") from None
+            self.hr_model = HeartRateModel(params)
         log.info(
             "state estimator: %s (%s, %d variables%s) from %s, publishing %s",
             self.method,
@@ -231,6 +256,9 @@ class StateEstimator(Service):
         )
         self.learned = 0
         self.haptic_ref = None  # a new person moves their own way
+        if self.hr_model is not None:  # a new person starts at rest
+            self.hr_model.reset()
+            self.hr_pending.clear()
         log.info("state estimator: a new session from level %d", start.difficulty)
 
     def _follow(self, start: m.PeriodStart) -> None:
@@ -242,10 +270,14 @@ class StateEstimator(Service):
             self.levels = levels
 
     async def on_physio(self, fv: m.FeatureVector) -> None:
+        self._hr_arrived("physio", fv)
         if fv.window == "rest":
             self.rest = fv
         elif fv.window == "period":
             self._arrived(fv.period, "physio", fv)
+
+    async def on_gait(self, fv: m.FeatureVector) -> None:
+        self._hr_arrived("gait", fv)
 
     async def on_haptic(self, fv: m.FeatureVector) -> None:
         if fv.window == "period":
@@ -340,6 +372,57 @@ class StateEstimator(Service):
             )
         )  # fmt: skip
         self.fuzzy_published += 1
+
+    # -- the heart-rate model (hr_model.py) ------------------------------------------------
+
+    def _hr_arrived(self, family: str, fv: m.FeatureVector) -> None:
+        """A rest or task period's physio or gait features; both in: publish its prediction."""
+        if self.hr_model is None or fv.window not in ("rest", "period"):
+            return
+        key = (fv.window, fv.period)
+        got = self.hr_pending.setdefault(key, {})
+        got[family] = fv
+        if len(got) < 2:
+            while len(self.hr_pending) > 20:  # bounded: a family that never comes
+                del self.hr_pending[next(iter(self.hr_pending))]
+            return
+        del self.hr_pending[key]
+        try:
+            self._hr_publish(got["physio"], got["gait"])
+        except Exception:  # never fatal: the verdict and the command go on without it
+            self.hr_failed += 1
+            log.exception("state estimator: %s %d: heart-rate model failed", *key)
+
+    def _hr_publish(self, physio: m.FeatureVector, gait: m.FeatureVector) -> None:
+        """Step the model through the period with its mean inputs held over its duration
+        (the gait window's ``t_end − t_start``); its state carries over to the next period.
+        A period whose inputs are invalid is published invalid and not stepped."""
+        assert self.hr_model is not None
+        g = gait.as_dict()
+        inputs = {k: g.get(HR_MODEL_INPUTS[k], math.nan) for k in self.hr_inputs}
+        duration = (gait.t_end_ns - gait.t_start_ns) / 1e9
+        bad = [HR_MODEL_INPUTS[k] for k, v in inputs.items() if not math.isfinite(v)]
+        predicted, flag = math.nan, ""
+        if bad:
+            flag = "invalid " + ",".join(bad)
+        elif duration <= 0:
+            flag = "window_too_short"
+        else:
+            predicted = period_prediction(self.hr_model, duration, **inputs)
+        hr = physio.as_dict().get("mean_hr_bpm", math.nan)
+        residual = hr - predicted
+        values = [predicted, residual]
+        valid = [math.isfinite(v) for v in values]
+        flags = [flag, flag or ("" if valid[1] else "invalid mean_hr_bpm")]
+        self.hr_features.put(
+            m.FeatureVector(
+                family="hr_model", window=gait.window, t_start_ns=gait.t_start_ns,
+                t_end_ns=gait.t_end_ns, names=list(HR_MODEL_NAMES),
+                values=[v if ok else math.nan for v, ok in zip(values, valid, strict=True)],
+                valid=valid, flags=flags, period=gait.period,
+            )
+        )  # fmt: skip
+        self.hr_published += 1
 
     def _missing(self, p: _Period) -> list[str]:
         """The families the model needs that have not arrived for ``p``."""
@@ -515,6 +598,8 @@ class StateEstimator(Service):
             "levels": f"{self.levels[0]}..{self.levels[1]}",  # the session's, once announced
             "fuzzy": str(self.fuzzy_published) if self.fuzzy_estimator is not None else "off",
             "fuzzy_failed": str(self.fuzzy_failed),
+            "hr_model": str(self.hr_published) if self.hr_model is not None else "off",
+            "hr_model_failed": str(self.hr_failed),
             **self._session_figures(),
         }
 

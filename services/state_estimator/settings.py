@@ -39,6 +39,9 @@ class EstimatorSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True,
     # arousal, valence and effort of each task period by fuzzy inference, on state/fuzzy
     # (fuzzy.py); false: not computed nor published
     fuzzy: bool = True
+    # a heart-rate model (`mimics hr-model fit --out FILE`): per period the predicted heart
+    # rate from features/gait and the residual, on features/hr_model; "" = off
+    hr_model_path: str = ""
 
     def __post_init__(self) -> None:
         if self.estimator in ("compact", "fuzzy"):  # keys of their own: state/compact, state/fuzzy

@@ -336,3 +336,32 @@ def test_predict_refuses_bad_models_and_missing_inputs(tmp_path, capsys) -> None
     code, _, err = _run(["hr-model", "fit", data, "--time-column", "t", "--hr-column", "hr"],
                         capsys)  # fmt: skip
     assert code == 2 and "give --power-column, --speed-column or both" in err
+
+
+def test_a_periods_held_means_give_the_batch_simulations_mean_and_the_state_carries_over() -> None:
+    """The service's core: a period's mean speed and power held over its duration give
+    the mean of :func:`simulate` over those steps; the next period starts from the state
+    the first left (the fatigue element accumulates); the residual is recorded − predicted."""
+    p = hm.HrParams(hr_rest=62.0, k_speed=4.0, k_accel=3.0, k_power=0.12, k_fatigue_speed=1.0,
+                    k_fatigue_power=0.05, t_fatigue=900.0)  # fmt: skip
+    model = hm.HeartRateModel(p)
+    rest = hm.period_prediction(model, 120.0, speed=0.0, power=0.0)
+    assert rest == pytest.approx(62.0)  # at rest the model stays at HR_rest
+    task = hm.period_prediction(model, 300.0, speed=3.0, power=60.0)
+    held = hm.simulate(p, 1.0, speed=np.r_[np.zeros(120), np.full(300, 3.0)],
+                       power=np.r_[np.zeros(120), np.full(300, 60.0)])  # fmt: skip
+    assert task == pytest.approx(float(held[120:].mean()), abs=1e-9)
+    # a second task period carries the state over: higher than from rest (fatigue, lags)
+    again = hm.period_prediction(model, 300.0, speed=3.0, power=60.0)
+    assert again > task
+    fresh = hm.HeartRateModel(p)
+    assert hm.period_prediction(fresh, 300.0, speed=3.0, power=60.0) < again
+    recorded = task + 5.0
+    assert recorded - task == pytest.approx(5.0)  # residual > 0: above what the load explains
+    # an uneven duration is cut into equal steps near 1 s
+    odd = hm.HeartRateModel(p)
+    got = hm.period_prediction(odd, 10.4, speed=2.0)
+    want = hm.simulate(p, 10.4 / 10, speed=np.full(10, 2.0)).mean()
+    assert got == pytest.approx(float(want), abs=1e-9)
+    with pytest.raises(ValueError, match="window"):
+        hm.period_prediction(odd, 0.0, speed=1.0)
