@@ -57,6 +57,10 @@ def add_simulate_arguments(parser: argparse.ArgumentParser) -> argparse.Argument
                         help="binary: harder/easier, the study's protocol (default); three: "
                         "harder/same/easier, 'same' holds the level and is a label "
                         "(ternary: the same)")  # fmt: skip
+    parser.add_argument("--station-type", choices=("arm", "gait"), default="arm",
+                        help="arm: the ball game, amplifier and haptic robot (default); "
+                        "gait: a virtual walker in the simulated Lokomat at gait levels 1-7 "
+                        "(gait_station.py; --robot-rate is the Lokomat's)")  # fmt: skip
     return parser
 
 

@@ -45,6 +45,15 @@ subject's randomness comes from ``SeedSequence(seed, spawn_key=(index,))``, so a
 dataset does not depend on the number of workers.
 
 The rows are a :class:`~services.state_estimator.dataset.Dataset`.
+
+``station="gait"`` (``--station-type gait``) runs the same protocol on the gait station
+instead (:mod:`services.offline.gait_station`): a virtual walker in the simulated
+Lokomat, rest standing, task periods at the 7 gait levels (speed, guidance) of
+:data:`~services.offline.gait_station.GAIT_LEVELS`, the answers drawn from the
+walker's answer probabilities; the rows then have the gait station's variables
+(:data:`~services.state_estimator.variables.GAIT_VARIABLES`: ``level``, the
+rest-relative physiological variables and the gait variables) and its input groups
+(``level``, ``gait``, ``psychophysiology``, ``level+gait``, ``all``).
 """
 
 from __future__ import annotations
@@ -76,7 +85,7 @@ from services.state_estimator.dataset import (
     VERSION,
     Dataset,
 )
-from services.state_estimator.variables import ALL_NAMES, period_variables
+from services.state_estimator.variables import ALL_NAMES, GAIT_VARIABLES, period_variables
 
 __all__ = [
     "ANSWER_MODES",
@@ -92,6 +101,8 @@ _RANGE_LEVELS = 7
 #: ``answers``: the study's harder/easier, or harder/same/easier ("ternary": the same,
 #: as ``mimics evaluate-loop`` names it)
 ANSWER_MODES: tuple[str, ...] = ("binary", "three", "ternary")
+#: ``station``: the arm station (game, amplifier, robot) or the gait station (Lokomat)
+STATIONS: tuple[str, ...] = ("arm", "gait")
 
 
 @dataclass(frozen=True)
@@ -111,8 +122,13 @@ class SimConfig:
     levels: tuple[int, int] = GAME_LEVELS  # the game's levels
     schedule: tuple[int, ...] = ()  # fixed levels, one period each (empty: answer-driven)
     answers: str = "binary"  # "three": "same" is offered too (and holds the level)
+    station: str = "arm"  # "gait": the Lokomat and a virtual walker (gait_station.py)
 
     def __post_init__(self) -> None:
+        if self.station not in STATIONS:
+            raise ValueError(f"station must be arm or gait, got {self.station!r}")
+        if self.station == "gait" and self.adaptive:
+            raise ValueError("adaptive assistance is the arm robot's; not for the gait station")
         if self.answers not in ANSWER_MODES:
             raise ValueError(f"answers must be binary or three, got {self.answers!r}")
         if self.answers == "ternary":
@@ -265,6 +281,10 @@ def _draw_answer(probs: dict[str, float], u: float, answers: str) -> str:
 
 def _worker(task: tuple[int, SimConfig]) -> tuple[int, dict[str, Any]]:
     index, config = task
+    if config.station == "gait":
+        from services.offline.gait_station import simulate_gait_subject
+
+        return index, simulate_gait_subject(index, config)
     return index, simulate_subject(index, config)
 
 
@@ -287,6 +307,7 @@ def simulate_dataset(
     first_index: int = 0,
     schedule: Sequence[int] | None = None,
     answers: str = "binary",
+    station: str = "arm",
 ) -> Dataset:
     """Virtual subjects through the data-collection protocol (see the module docstring).
 
@@ -315,6 +336,9 @@ def simulate_dataset(
     answers : str
         ``"binary"`` (the study's harder/easier) or ``"three"`` (harder/same/easier:
         labels include ``"same"``, which holds the level).
+    station : str
+        ``"arm"`` (the game, amplifier and robot) or ``"gait"`` (the Lokomat and a
+        virtual walker; ``robot_rate`` is then the Lokomat's rate).
 
     Returns
     -------
@@ -338,6 +362,7 @@ def simulate_dataset(
         adaptive=bool(adaptive),
         robot_rate=float(robot_rate),
         answers=answers,
+        station=station,
     )
     if workers is None:
         workers = os.cpu_count() or 1
@@ -373,7 +398,8 @@ def simulate_dataset(
         "level_ranges": [list(r["range"]) for r in order],
         "start_levels": [int(r["start"]) for r in order],
     }
-    return Dataset(names=ALL_NAMES, info=info, **cat)
+    names = GAIT_VARIABLES if config.station == "gait" else ALL_NAMES
+    return Dataset(names=names, info=info, **cat)
 
 
 # ---------------------------------------------------------------------- command line
@@ -437,6 +463,7 @@ def simulate_main(argv: Sequence[str] | argparse.Namespace | None = None) -> int
         progress=progress,
         schedule=getattr(args, "schedule", None),
         answers=getattr(args, "answers", "binary"),
+        station=getattr(args, "station_type", "arm"),
     )
     path = ds.save(out / "dataset.npz")
     ds.to_csv(out / "dataset.csv")
@@ -467,6 +494,7 @@ def _summary(ds: Dataset) -> dict[str, Any]:
             lab: float(np.nanmean(ds.challenge[ds.y == lab])) if (ds.y == lab).any() else None
             for lab in labels
         },
+        "station": cfg.get("station", "arm"),
         "config": cfg,
         "seconds_per_subject": float(np.mean(sub_s)) if sub_s else None,
         "wall_s": ds.info.get("wall_s"),
@@ -476,11 +504,24 @@ def _summary(ds: Dataset) -> dict[str, Any]:
 def _readme(s: dict[str, Any]) -> str:
     cfg = s.get("config", {})
     three = cfg.get("answers") == "three"
+    gait = cfg.get("station") == "gait"
     return (
         "Simulated data-collection dataset (mimics simulate-dataset)\n"
         "\n"
+        + (
+            "Station: gait (--station-type gait): a virtual walker in the simulated Lokomat;\n"
+            "  rest standing, task periods at gait levels 1-7 (speed 1.0-3.0 km/h,\n"
+            "  guidance 1.0-0.4: services/offline/gait_station.py); difficulty = level.\n"
+            "  Variables: level, the rest-relative physiological variables and the gait\n"
+            "  variables; groups for mimics evaluate --groups: level, gait,\n"
+            "  psychophysiology, level+gait, all.\n"
+            if gait
+            else "Station: arm (the ball game, the amplifier and the haptic robot).\n"
+        )
+        + "\n"
         "dataset.npz: load with services.state_estimator.dataset.Dataset.load(path)\n"
-        "  (or numpy.load(path, allow_pickle=False)): X (rows x 33 variables, NaN where\n"
+        "  (or numpy.load(path, allow_pickle=False)): "
+        f"X (rows x {s['variables']} variables, NaN where\n"
         "  invalid), names, y ('harder' = task too easy, 'easier' = too hard"
         + (", 'same' = suitable" if three else "")
         + "), subject,\n"
@@ -489,7 +530,7 @@ def _readme(s: dict[str, Any]) -> str:
         f"population {cfg.get('population')}, seed {cfg.get('seed')}, "
         f"rest {cfg.get('rest_s')} s, {cfg.get('n_periods')} periods of "
         f"{cfg.get('period_s')} s, adaptive assistance {cfg.get('adaptive')}, "
-        f"robot {cfg.get('robot_rate')} Hz\n"
+        f"{'Lokomat' if gait else 'robot'} {cfg.get('robot_rate')} Hz\n"
         f"{s['rows']} rows of {s['subjects']} subjects; labels {s['labels']}; "
         f"valid fraction {s['valid_fraction']:.3f}\n"
         + (

@@ -53,7 +53,54 @@ from common.ball_game import level_spec
 from common.sim.subject import BAND
 from services.sim_game.game import SimGame
 
-__all__ = ["PeriodMeasurement", "SimStation", "StationSettings"]
+__all__ = [
+    "PeriodMeasurement",
+    "SimStation",
+    "StationSettings",
+    "feed_physio",
+    "physio_devices",
+    "physio_window",
+]
+
+
+# -- the physiological measurement, shared with the gait station (gait_station.py) --------
+
+
+def physio_devices(amp_rate: float, step_s: float, seed: int, horizon_s: float) -> tuple[Any, Any]:
+    """The simulated amplifier (started at 0, chunks of ``step_s``) and its feature core."""
+    from services.acquisition.devices.simulated import SimulatedAmplifier
+    from services.acquisition.features import PhysioFeatureExtractor
+
+    amp = SimulatedAmplifier(rate=amp_rate, seed=int(seed), chunk_s=step_s, name="sim-amp")
+    amp.start(start_ns=0)
+    ext = PhysioFeatureExtractor(
+        rate=amp_rate,
+        channels={"ECG": 0, "EDA": 1, "RSP": 2, "TEMP": 3},
+        horizon_s=float(horizon_s) + 10.0,
+    )
+    return amp, ext
+
+
+def feed_physio(amp: Any, ext: Any, now_s: float) -> None:
+    """The amplifier's chunks due up to ``now_s`` into the feature core."""
+    for ch in amp.read(now_ns=round(now_s * 1e9)):
+        ext(ch.data, ch.first_sample)
+
+
+def physio_window(ext: Any, t0: float, t1: float, *, kind: str, period: int) -> Any:
+    """The ``physio`` FeatureVector of ``[t0, t1]`` (window ``rest`` or ``period``)."""
+    from common.features import to_feature_vector
+
+    w = ext.window(t0, t1)
+    t_start_ns, t_end_ns = w.bounds_ns(0)
+    return to_feature_vector(
+        w,
+        family="physio",
+        window="rest" if kind == "rest" else "period",  # type: ignore[arg-type]
+        t_start_ns=t_start_ns,
+        t_end_ns=t_end_ns,
+        period=period,
+    )
 
 
 @dataclass(frozen=True)
@@ -149,23 +196,13 @@ class SimStation:
         self.robot: Any = None
         if not s.measure:
             return
-        from services.acquisition.devices.simulated import SimulatedAmplifier
-        from services.acquisition.features import PhysioFeatureExtractor
         from services.haptics.controller import AssistanceController, ControllerSettings
         from services.haptics.devices.simulated import SimulatedRobot
         from services.haptics.safety import LimiterSettings
         from services.haptics.trials import TrialAssembler
 
         lv = game.level  # the robot's task starts at the game's level
-        self.amp = SimulatedAmplifier(
-            rate=s.amp_rate, seed=int(seeds[0]), chunk_s=self.dt, name="sim-amp"
-        )
-        self.amp.start(start_ns=0)
-        self.ext = PhysioFeatureExtractor(
-            rate=s.amp_rate,
-            channels={"ECG": 0, "EDA": 1, "RSP": 2, "TEMP": 3},
-            horizon_s=float(horizon_s) + 10.0,
-        )
+        self.amp, self.ext = physio_devices(s.amp_rate, self.dt, int(seeds[0]), horizon_s)
         rate = s.robot_rate
         self.robot = SimulatedRobot(
             rate=rate,
@@ -233,8 +270,7 @@ class SimStation:
             now = self.t
             frames.extend(game.step(now))
             if measure:
-                for ch in self.amp.read(now_ns=round(now * 1e9)):
-                    self.ext(ch.data, ch.first_sample)
+                feed_physio(self.amp, self.ext, now)
                 if with_robot:
                     blocks.append(self._robot_step())
             if kind == "task":
@@ -292,17 +328,7 @@ class SimStation:
         t0, t1 = m.t_start_s, m.t_end_s
         if t1 <= t0:
             return
-        window = "rest" if m.kind == "rest" else "period"
-        w = self.ext.window(t0, t1)
-        t_start_ns, t_end_ns = w.bounds_ns(0)
-        m.physio = to_feature_vector(
-            w,
-            family="physio",
-            window=window,  # type: ignore[arg-type]
-            t_start_ns=t_start_ns,
-            t_end_ns=t_end_ns,
-            period=m.period,
-        )
+        m.physio = physio_window(self.ext, t0, t1, kind=m.kind, period=m.period)
         if m.kind == "rest":
             self.rest_features = m.physio
             return

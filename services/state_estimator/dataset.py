@@ -136,7 +136,7 @@ class Dataset:
 
     def select(self, group: str | Sequence[str]) -> Dataset:
         """The columns of a group of :data:`~.variables.GROUPS` (or a list of names)."""
-        wanted = group_names(group) if isinstance(group, str) else tuple(group)
+        wanted = group_names(group, self.names) if isinstance(group, str) else tuple(group)
         missing = [n for n in wanted if n not in self.names]
         if missing:
             raise ValueError(f"variables not in the dataset: {', '.join(missing)}")

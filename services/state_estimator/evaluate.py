@@ -306,17 +306,21 @@ def _default_factory() -> Factory:
     return methods.make  # type: ignore[no-any-return]
 
 
-def _groups() -> Mapping[str, Sequence[str]]:
+def _groups(names: Sequence[str] | None = None) -> Mapping[str, Sequence[str]]:
     from services.state_estimator import variables
 
-    return variables.GROUPS  # type: ignore[no-any-return]
+    return variables.groups_for(names)  # type: ignore[no-any-return]
 
 
-def group_variables(group: str | Sequence[str]) -> tuple[str, ...]:
-    """The variable names of a group (``variables.GROUPS[group]``); a sequence as is."""
+def group_variables(
+    group: str | Sequence[str], names: Sequence[str] | None = None
+) -> tuple[str, ...]:
+    """The variable names of a group (``variables.GROUPS[group]``, or of
+    ``variables.GAIT_GROUPS`` for a dataset with a gait station's variable ``names``);
+    a sequence as is."""
     if not isinstance(group, str):
         return tuple(group)
-    groups = _groups()
+    groups = _groups(names)
     if group not in groups:
         raise ValueError(f"unknown group {group!r}; known groups: {', '.join(groups)}")
     return tuple(groups[group])
@@ -328,7 +332,7 @@ def _group_key(group: str | Sequence[str]) -> str:
 
 def _columns(dataset: Any, group: str | Sequence[str]) -> np.ndarray:
     names = list(dataset.names)
-    wanted = group_variables(group)
+    wanted = group_variables(group, names)
     missing = [v for v in wanted if v not in names]
     if missing:
         raise ValueError(
@@ -936,7 +940,7 @@ def train_main(args: argparse.Namespace, *, out: TextIO | None = None) -> int:
     dataset = load_dataset(args.dataset)
     table = _Table.of(dataset, args.group)
     model, used, dropped = _fit(table, np.arange(len(table.y)), args.method, bool(args.vote), make)
-    names = group_variables(args.group)
+    names = group_variables(args.group, dataset.names)
     meta = {
         "method": args.method,
         "vote": bool(args.vote),
@@ -1099,9 +1103,12 @@ def evaluate_main(
             "leave them out for leave-one-subject-out within one population"
         )
     methods = _split_list(args.methods) or list(STUDY_METHODS)
-    groups = _split_list(args.groups) or list(GROUP_ORDER)
     votes = (True,) if args.vote_only else (False,) if args.no_vote else (False, True)
     dataset = load_dataset(args.dataset)
+    from services.state_estimator.variables import GAIT_GROUPS, is_gait
+
+    default_groups = GAIT_GROUPS if is_gait(dataset.names) else GROUP_ORDER
+    groups = _split_list(args.groups) or list(default_groups)  # a gait station's: its own
     test = None
     if args.train_on is not None:
         train = select_population(dataset, args.train_on)

@@ -37,18 +37,23 @@ from dataclasses import dataclass
 import numpy as np
 
 from common.checks import check_counts
-from common.features import HAPTIC_NAMES, PHYSIO_NAMES, NamedValues
+from common.features import GAIT_NAMES, HAPTIC_NAMES, PHYSIO_NAMES, NamedValues
 from common.messages import FeatureVector
 
 __all__ = [
     "ALL_NAMES",
+    "GAIT_GROUPS",
+    "GAIT_VARIABLES",
     "GROUPS",
     "HAPTIC_NAMES",
     "PERFORMANCE_NAMES",
     "PHYSIO_REL_NAMES",
     "Performance",
     "PeriodRow",
+    "gait_period_variables",
     "group_names",
+    "groups_for",
+    "is_gait",
     "period_variables",
 ]
 
@@ -71,12 +76,41 @@ GROUPS: Mapping[str, tuple[str, ...]] = {
 }
 
 
-def group_names(group: str) -> tuple[str, ...]:
-    """The variables of ``group`` (one of :data:`GROUPS`); ValueError otherwise."""
+#: the gait station's rows (``mimics simulate-dataset --station-type gait``,
+#: :mod:`services.offline.gait_station`): the level played (the performance-like
+#: variable), the 20 rest-relative physiological variables, the 8 gait variables of
+#: :mod:`services.gait.variables` over the period (29)
+GAIT_VARIABLES: tuple[str, ...] = ("level", *PHYSIO_REL_NAMES, *GAIT_NAMES)
+GAIT_GROUPS: Mapping[str, tuple[str, ...]] = {
+    "level": ("level",),
+    "gait": GAIT_NAMES,
+    "psychophysiology": PHYSIO_REL_NAMES,
+    "level+gait": ("level", *GAIT_NAMES),
+    "all": GAIT_VARIABLES,
+}
+
+
+def is_gait(names: object) -> bool:
+    """Whether variable ``names`` are a gait station's (``level`` and the gait variables)."""
+    if names is None:
+        return False
+    have = {str(n) for n in names}  # type: ignore[attr-defined]
+    return "level" in have and set(GAIT_NAMES) <= have
+
+
+def groups_for(names: object = None) -> Mapping[str, tuple[str, ...]]:
+    """The input groups of a dataset with these variable ``names``: :data:`GAIT_GROUPS`
+    for a gait station's rows, :data:`GROUPS` otherwise (and without names)."""
+    return GAIT_GROUPS if is_gait(names) else GROUPS
+
+
+def group_names(group: str, names: object = None) -> tuple[str, ...]:
+    """The variables of ``group`` (one of :func:`groups_for` ``(names)``); ValueError otherwise."""
+    groups = groups_for(names)
     try:
-        return GROUPS[group]
+        return groups[group]
     except (KeyError, TypeError):
-        raise ValueError(f"unknown group {group!r}; known: {', '.join(GROUPS)}") from None
+        raise ValueError(f"unknown group {group!r}; known: {', '.join(groups)}") from None
 
 
 def _finite(x: object) -> bool:
@@ -249,3 +283,47 @@ def period_variables(
         for f, ok in zip(flags, valid, strict=True)
     ]
     return PeriodRow(names=ALL_NAMES, values=values, valid=valid, flags=tuple(flags))
+
+
+def gait_period_variables(
+    physio_period: FeatureVector | None,
+    physio_rest: FeatureVector | None,
+    gait: NamedValues | None,
+    level: float | None,
+) -> PeriodRow:
+    """The :data:`GAIT_VARIABLES` of one gait period: the level, the rest-relative
+    physiological variables (exactly as :func:`period_variables` makes them) and the
+    gait variables (``gait`` a :class:`~services.gait.variables.GaitResult` or any
+    named values with :data:`~common.features.GAIT_NAMES`; None: missing)."""
+    arm = period_variables(physio_period, physio_rest, None, None)
+    idx = {n: i for i, n in enumerate(arm.names)}
+    values = np.full(len(GAIT_VARIABLES), np.nan)
+    flags: list[str] = []
+    if level is None:
+        flags.append("missing")
+    elif _finite(level):
+        values[0] = float(level)
+        flags.append("")
+    else:
+        flags.append("undefined")
+    for j, name in enumerate(PHYSIO_REL_NAMES, 1):
+        values[j] = arm.values[idx[name]]
+        flags.append(arm.flags[idx[name]])
+    got: dict[str, tuple[float, str]] = {}
+    if gait is not None:
+        gflags = getattr(gait, "flags", None) or [()] * len(gait.names)
+        for n, v, ok, fl in zip(gait.names, gait.values, gait.valid, gflags, strict=True):
+            why = ",".join(fl) if isinstance(fl, tuple | list) else str(fl or "")
+            got[n] = (float(v), "") if ok and _finite(v) else (math.nan, why or "invalid")
+    off = 1 + len(PHYSIO_REL_NAMES)
+    for j, name in enumerate(GAIT_NAMES):
+        v, fl = got.get(name, (math.nan, "missing"))
+        if not fl:
+            values[off + j] = v
+        flags.append(fl)
+    valid = np.isfinite(values)
+    flags = [
+        f if not ok and f else ("" if ok else "not_finite")
+        for f, ok in zip(flags, valid, strict=True)
+    ]
+    return PeriodRow(names=GAIT_VARIABLES, values=values, valid=valid, flags=tuple(flags))

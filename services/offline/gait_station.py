@@ -1,0 +1,322 @@
+"""A simulated gait station in simulated time: the Lokomat, the walker in it, the cores.
+
+:class:`GaitSimStation` is :class:`~services.offline.station.SimStation` for the gait
+robot: a :class:`~services.gait.lokomat.SimulatedLokomat` with a
+:class:`~common.sim.walker.VirtualWalker` in it, the simulated amplifier expressing
+the walker through its :meth:`~common.sim.walker.VirtualWalker.latent` (the amplifier
+and its feature core are SimStation's: :func:`~services.offline.station.physio_devices`,
+:func:`~services.offline.station.feed_physio`,
+:func:`~services.offline.station.physio_window`), and the gait core
+(:func:`~services.gait.variables.gait_features`) over each task period's rows. It plays
+rest and task periods; what happens between them is the caller's
+(:func:`simulate_gait_subject`, for ``mimics simulate-dataset --station-type gait``).
+
+Every ``step_s`` (0.125 s) the walker's latent state goes to the amplifier (256 Hz) and
+the Lokomat is ticked ``rate x step_s`` times (200 Hz: 25 ticks; the walker is stepped
+at each tick at the belt's actual speed, guidance and support).
+
+Levels
+------
+A gait "level" is a (speed, guidance) setting of the Lokomat, from easy to hard, in
+one table, :data:`GAIT_LEVELS` (7 levels: the belt 1.0 -> 3.0 km/h in equal steps,
+the guidance force 1.0 -> 0.4; no body-weight support at any level, so that the
+hardest levels challenge impaired walkers: with the walker's demand model a healthy
+walker stays below its band even at level 7, about -0.1 challenge, while walkers of
+impairment ~0.4-0.65 cross theirs between levels 5 and 7):
+
+=====  ==========  ========
+level  speed km/h  guidance
+=====  ==========  ========
+1      1.00        1.0
+2      1.33        0.9
+3      1.67        0.8
+4      2.00        0.7
+5      2.33        0.6
+6      2.67        0.5
+7      3.00        0.4
+=====  ==========  ========
+
+A period's setting is commanded at its start within the Lokomat's safety rules
+(repeated commands within its step limits); the belt and the guidance then ramp
+(0.2 km/h/s, 0.2 /s), so a period starts with a few seconds of ramp, as on the robot.
+
+Rest
+----
+The rest period is **standing** (the belt stopped, ``stop_belt``), the guidance and
+support left as they are: the walker's physiology relaxes toward its resting state,
+which is the baseline the physiological variables are relative to (as the arm
+station's rest). Standing, not a slow walk, so that the baseline does not depend on a
+level, and the rest-relative variables measure the whole response to walking.
+
+Period variables
+----------------
+:func:`~services.state_estimator.variables.gait_period_variables`: ``level`` (the
+performance-like variable: the level played), the rest-relative physiological
+variables (``d_<name>``) and :data:`~common.features.GAIT_NAMES`
+(:data:`~services.state_estimator.variables.GAIT_VARIABLES`, 29).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from services.offline.station import feed_physio, physio_devices, physio_window
+
+__all__ = [
+    "GAIT_LEVELS",
+    "GAIT_LEVEL_RANGE",
+    "GaitLevel",
+    "GaitPeriod",
+    "GaitSimStation",
+    "GaitStationSettings",
+    "simulate_gait_subject",
+]
+
+
+@dataclass(frozen=True)
+class GaitLevel:
+    """One gait level: the Lokomat's belt speed (km/h), guidance and support (fractions)."""
+
+    level: int
+    speed_kmh: float
+    guidance: float
+    bws: float = 0.0
+
+
+#: the gait levels, easy to hard (see the module docstring)
+GAIT_LEVELS: tuple[GaitLevel, ...] = tuple(
+    GaitLevel(i + 1, round(1.0 + 2.0 * i / 6, 4), round(1.0 - 0.1 * i, 4)) for i in range(7)
+)
+GAIT_LEVEL_RANGE: tuple[int, int] = (GAIT_LEVELS[0].level, GAIT_LEVELS[-1].level)
+
+
+def gait_level(level: int) -> GaitLevel:
+    """The setting of ``level`` (clipped to :data:`GAIT_LEVEL_RANGE`)."""
+    lo, hi = GAIT_LEVEL_RANGE
+    return GAIT_LEVELS[int(min(hi, max(lo, int(level)))) - lo]
+
+
+@dataclass(frozen=True)
+class GaitStationSettings:
+    """The Lokomat's and the amplifier's rates and the step (whole samples per step)."""
+
+    rate: float = 200.0  # the Lokomat's stream
+    amp_rate: float = 256.0
+    step_s: float = 0.125
+
+    def __post_init__(self) -> None:
+        if not self.step_s > 0:
+            raise ValueError(f"step_s must be positive, got {self.step_s!r}")
+        for name, rate in (("rate", self.rate), ("amp_rate", self.amp_rate)):
+            if not rate > 0:
+                raise ValueError(f"{name} must be positive, got {rate!r}")
+            n = rate * self.step_s
+            if abs(n - round(n)) > 1e-9:
+                raise ValueError(f"{name} x step_s must be a whole number of samples, got {n}")
+
+
+@dataclass
+class GaitPeriod:
+    """One played gait period: the features and the walker's truth."""
+
+    period: int
+    kind: str  # "rest" or "task"
+    level: int
+    t_start_s: float
+    t_end_s: float
+    challenge: float  # the walker's challenge averaged over the period (band units)
+    time_in_band: float  # share of the period's steps with |challenge| <= 1
+    physio: Any = None  # FeatureVector (window "period" or "rest")
+    gait: Any = None  # GaitResult of the period's Lokomat rows; None at rest
+
+
+class GaitSimStation:
+    """The Lokomat with ``walker`` in it, the amplifier and the cores, in simulated time.
+
+    Parameters
+    ----------
+    walker : VirtualWalker
+    horizon_s : float
+        The longest session to be played (the amplifier features' history).
+    seeds : tuple of int
+        ``(amplifier, lokomat)`` device seeds.
+    settings : GaitStationSettings
+    """
+
+    def __init__(
+        self,
+        walker: Any,
+        *,
+        horizon_s: float,
+        seeds: tuple[int, int] = (0, 0),
+        settings: GaitStationSettings | None = None,
+    ) -> None:
+        from services.gait.lokomat import LokomatSettings, SimulatedLokomat
+
+        self.settings = s = settings if settings is not None else GaitStationSettings()
+        self.dt = s.step_s
+        self.step_no = 0
+        self.lokomat = SimulatedLokomat(
+            walker, seed=int(seeds[1]), settings=LokomatSettings(rate=s.rate)
+        )
+        self.lokomat.start(start_ns=0)
+        self.walker = self.lokomat.walker
+        self.amp, self.ext = physio_devices(s.amp_rate, self.dt, int(seeds[0]), horizon_s)
+        self.ticks_per_step = round(s.rate * self.dt)
+        self.tick = 0
+        self.rest_features: Any = None
+        self.level = GAIT_LEVEL_RANGE[0]
+
+    @property
+    def t(self) -> float:
+        """Simulated seconds since the start."""
+        return self.step_no * self.dt
+
+    def rest(self, period: int, duration_s: float) -> GaitPeriod:
+        """A rest period, standing (belt stopped); its physio window is the baseline."""
+        self.lokomat.stop_belt()
+        return self._play(period, "rest", duration_s)
+
+    def task(self, period: int, level: int, duration_s: float) -> GaitPeriod:
+        """A task period at gait ``level`` (:data:`GAIT_LEVELS`)."""
+        spec = gait_level(level)
+        self.level = spec.level
+        self._command(spec)
+        return self._play(period, "task", duration_s)
+
+    def _command(self, spec: GaitLevel) -> None:
+        lok = self.lokomat
+        for _ in range(64):  # within the step limits: a few commands reach any setting
+            cmd = lok.command(speed_kmh=spec.speed_kmh, guidance=spec.guidance, bws=spec.bws)
+            if not cmd.limited:
+                return
+
+    def _play(self, period: int, kind: str, duration_s: float) -> GaitPeriod:
+        walker, lok = self.walker, self.lokomat
+        t0 = self.t
+        blocks: list[np.ndarray] = []
+        ch_sum, inb, n = 0.0, 0, 0
+        for _ in range(round(duration_s / self.dt)):
+            self.amp.set_latent(walker.latent())
+            self.step_no += 1
+            block = np.empty((self.ticks_per_step, len(lok.info.channels)))
+            for i in range(self.ticks_per_step):
+                self.tick += 1
+                block[i] = lok.tick(self.tick)
+            feed_physio(self.amp, self.ext, self.t)
+            if kind == "task":
+                blocks.append(block)
+                c = float(walker.output.challenge)
+                ch_sum += c
+                inb += abs(c) <= 1.0
+                n += 1
+        t1 = self.t
+        m = GaitPeriod(
+            period=period,
+            kind=kind,
+            level=self.level,
+            t_start_s=t0,
+            t_end_s=t1,
+            challenge=ch_sum / n if n else float("nan"),
+            time_in_band=inb / n if n else float("nan"),
+        )
+        if t1 > t0:
+            m.physio = physio_window(self.ext, t0, t1, kind=kind, period=period)
+        if kind == "rest":
+            self.rest_features = m.physio
+        elif blocks:
+            from services.gait.variables import gait_features
+
+            m.gait = gait_features(np.concatenate(blocks), self.settings.rate)
+        return m
+
+
+def start_level(walker: Any) -> int:
+    """The level whose setting challenges ``walker`` least now (|challenge| smallest)."""
+    xs = [abs(walker.demand(g.speed_kmh, g.guidance, g.bws)[2]) for g in GAIT_LEVELS]
+    return GAIT_LEVELS[int(np.argmin(xs))].level
+
+
+@dataclass
+class _Rows:
+    X: list[np.ndarray] = field(default_factory=list)
+    y: list[str] = field(default_factory=list)
+    period: list[int] = field(default_factory=list)
+    level: list[int] = field(default_factory=list)
+    challenge: list[float] = field(default_factory=list)
+
+
+def simulate_gait_subject(index: int, config: Any) -> dict[str, Any]:
+    """One virtual walker through the protocol of ``mimics simulate-dataset`` on the gait
+    station (``config`` a :class:`~services.offline.simulate_dataset.SimConfig`): rest
+    (standing), then task periods at gait levels; after each the walker answers from
+    :meth:`~common.sim.walker.VirtualWalker.answer_probabilities` (binary or three) and
+    the level moves as in the arm protocol. The start level is the least challenging
+    for the walker (:func:`start_level`) plus -1, 0 or +1, or ``config.start_level``.
+    ``config.robot_rate`` is the Lokomat's rate. Returns the arrays of
+    :func:`~services.offline.simulate_dataset.simulate_subject` (``X`` with
+    :data:`~services.state_estimator.variables.GAIT_VARIABLES`)."""
+    import msgspec
+
+    from common.sim.populations import short_name
+    from common.sim.walker import VirtualWalker, WalkerParams
+    from services.offline.simulate_dataset import _draw_answer, _subject_seeds, level_range
+    from services.state_estimator.variables import GAIT_VARIABLES, gait_period_variables
+
+    t_wall = time.perf_counter()
+    c = config
+    ss_params, ss_amp, ss_lok, ss_proto = _subject_seeds(c.seed, index)
+    rng = np.random.default_rng(ss_proto)
+    name = f"{short_name(c.population)}-gait-{c.seed}-{index:03d}"
+    params = WalkerParams.sample(c.population, seed=int(ss_params.generate_state(1)[0]))
+    params = msgspec.structs.replace(params, subject=name)
+    walker = VirtualWalker(params)
+    lo, hi = GAIT_LEVEL_RANGE
+    if c.schedule:
+        start = int(c.schedule[0])
+    elif c.start_level is None:
+        start = int(min(hi, max(lo, start_level(walker) + int(rng.integers(-1, 2)))))
+    else:
+        start = int(c.start_level)
+    r_lo, r_hi = level_range(start, (lo, hi))
+    station = GaitSimStation(
+        walker,
+        horizon_s=c.rest_s + c.n_periods * c.period_s,
+        seeds=(int(ss_amp.generate_state(1)[0]), int(ss_lok.generate_state(1)[0])),
+        settings=GaitStationSettings(rate=c.robot_rate, amp_rate=c.amp_rate, step_s=c.step_s),
+    )
+    if c.rest_s > 0:
+        station.rest(0, c.rest_s)
+    rows = _Rows()
+    level = start
+    for p in range(1, c.n_periods + 1):
+        m = station.task(p, level, c.period_s)
+        row = gait_period_variables(m.physio, station.rest_features, m.gait, m.level)
+        answer = _draw_answer(station.walker.answer_probabilities(), float(rng.random()), c.answers)
+        rows.X.append(row.values)
+        rows.y.append(answer)
+        rows.period.append(p)
+        rows.level.append(m.level)
+        rows.challenge.append(m.challenge)
+        if answer != "same":
+            move = int(rng.integers(1, 3)) * (1 if answer == "harder" else -1)
+            level = int(min(r_hi, max(r_lo, level + move)))
+        if c.schedule and p < len(c.schedule):
+            level = c.schedule[p]
+    n = len(rows.y)
+    return {
+        "X": np.asarray(rows.X, dtype=np.float64).reshape(n, len(GAIT_VARIABLES)),
+        "y": np.asarray(rows.y),
+        "subject": np.asarray([name] * n),
+        "population": np.asarray([params.population] * n),
+        "period": np.asarray(rows.period, dtype=np.int64),
+        "difficulty": np.asarray(rows.level, dtype=np.int64),
+        "challenge": np.asarray(rows.challenge, dtype=np.float64),
+        "range": (r_lo, r_hi),
+        "start": start,
+        "elapsed_s": time.perf_counter() - t_wall,
+    }
