@@ -344,6 +344,24 @@ class SubjectState:
     task_s: float = 0.0  # time spent playing (not resting), for habituation
 
 
+def answer_distribution(x: float, band: float, noise: float) -> dict[str, float]:
+    """P(easier), P(same), P(harder) for a challenge ``x`` (band units): "easier" beyond
+    ``+band``, "harder" below ``-band`` (logistic, temperature ``0.25 + noise``), "same"
+    the rest, then a uniform lapse of probability ``noise``. The arm's and the walker's
+    subjects answer by it."""
+    temp = 0.25 + noise
+    p_easier = _sig((x - band) / temp)
+    p_harder = _sig((-x - band) / temp)
+    p_same = max(0.0, 1.0 - p_easier - p_harder)
+    total = p_easier + p_harder + p_same
+    lapse = noise / 3.0
+    return {
+        "easier": (1.0 - noise) * p_easier / total + lapse,
+        "same": (1.0 - noise) * p_same / total + lapse,
+        "harder": (1.0 - noise) * p_harder / total + lapse,
+    }
+
+
 class VirtualSubject:
     """A simulated person playing the game, stepped in simulated time.
 
@@ -499,19 +517,7 @@ class VirtualSubject:
         mixed with a uniform lapse of probability ``answer_noise``.
         """
         x = self.recent_challenge / self.unit + self.params.answer_bias
-        noise = self.params.answer_noise
-        temp = 0.25 + noise
-        band = self.params.band
-        p_easier = _sig((x - band) / temp)
-        p_harder = _sig((-x - band) / temp)
-        p_same = max(0.0, 1.0 - p_easier - p_harder)
-        total = p_easier + p_harder + p_same
-        lapse = noise / 3.0
-        return {
-            "easier": (1.0 - noise) * p_easier / total + lapse,
-            "same": (1.0 - noise) * p_same / total + lapse,
-            "harder": (1.0 - noise) * p_harder / total + lapse,
-        }
+        return answer_distribution(x, self.params.band, self.params.answer_noise)
 
     def answer(self, rng: np.random.Generator | None = None) -> Answer:
         """Answer "should it be harder or easier?": ``"harder"``, ``"easier"`` or ``"same"``.

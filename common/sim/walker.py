@@ -84,6 +84,7 @@ from common.sim.subject import (
     _relax,
     _sig,
     _squash,
+    answer_distribution,
     sample_subject,
 )
 
@@ -544,19 +545,7 @@ class VirtualWalker:
         The arm subject's ordered logit (band 1, temperature ``0.25 + answer_noise``,
         a uniform lapse of probability ``answer_noise``).
         """
-        x = self.recent_challenge
-        noise = self.params.answer_noise
-        temp = 0.25 + noise
-        p_easier = _sig((x - 1.0) / temp)
-        p_harder = _sig((-x - 1.0) / temp)
-        p_same = max(0.0, 1.0 - p_easier - p_harder)
-        total = p_easier + p_harder + p_same
-        lapse = noise / 3.0
-        return {
-            "easier": (1.0 - noise) * p_easier / total + lapse,
-            "same": (1.0 - noise) * p_same / total + lapse,
-            "harder": (1.0 - noise) * p_harder / total + lapse,
-        }
+        return answer_distribution(self.recent_challenge, 1.0, self.params.answer_noise)
 
     def answer(self, rng: np.random.Generator | None = None) -> Answer:
         """Answer "should it be harder or easier?" (the walker's own generator by default)."""

@@ -64,7 +64,12 @@ from typing import Any
 
 import numpy as np
 
-from services.offline.station import feed_physio, physio_devices, physio_window
+from services.offline.station import (
+    check_whole_samples,
+    feed_physio,
+    physio_devices,
+    physio_window,
+)
 
 __all__ = [
     "GAIT_LEVELS",
@@ -109,14 +114,7 @@ class GaitStationSettings:
     step_s: float = 0.125
 
     def __post_init__(self) -> None:
-        if not self.step_s > 0:
-            raise ValueError(f"step_s must be positive, got {self.step_s!r}")
-        for name, rate in (("rate", self.rate), ("amp_rate", self.amp_rate)):
-            if not rate > 0:
-                raise ValueError(f"{name} must be positive, got {rate!r}")
-            n = rate * self.step_s
-            if abs(n - round(n)) > 1e-9:
-                raise ValueError(f"{name} x step_s must be a whole number of samples, got {n}")
+        check_whole_samples(self.step_s, rate=self.rate, amp_rate=self.amp_rate)
 
 
 @dataclass

@@ -103,6 +103,19 @@ def physio_window(ext: Any, t0: float, t1: float, *, kind: str, period: int) -> 
     )
 
 
+def check_whole_samples(step_s: float, **rates: float) -> None:
+    """ValueError unless ``step_s`` is positive and each rate gives whole samples a step
+    (the stations advance every device by whole samples)."""
+    if not step_s > 0:
+        raise ValueError(f"step_s must be positive, got {step_s!r}")
+    for name, rate in rates.items():
+        if not rate > 0:
+            raise ValueError(f"{name} must be positive, got {rate!r}")
+        n = rate * step_s
+        if abs(n - round(n)) > 1e-9:
+            raise ValueError(f"{name} x step_s must be a whole number of samples, got {n}")
+
+
 @dataclass(frozen=True)
 class StationSettings:
     """Device rates and the simulation step (every rate x ``step_s`` whole samples)."""
@@ -115,14 +128,7 @@ class StationSettings:
     robot: bool = True  # False: no robot, so no haptic family (a station without one)
 
     def __post_init__(self) -> None:
-        if not self.step_s > 0:
-            raise ValueError(f"step_s must be positive, got {self.step_s!r}")
-        for name, rate in (("robot_rate", self.robot_rate), ("amp_rate", self.amp_rate)):
-            if not rate > 0:
-                raise ValueError(f"{name} must be positive, got {rate!r}")
-            n = rate * self.step_s
-            if abs(n - round(n)) > 1e-9:
-                raise ValueError(f"{name} x step_s must be a whole number of samples, got {n}")
+        check_whole_samples(self.step_s, robot_rate=self.robot_rate, amp_rate=self.amp_rate)
 
 
 @dataclass

@@ -276,13 +276,17 @@ def period_variables(
             values[off + j] = v
         flags.append(fl)
 
+    return _row(ALL_NAMES, values, flags)
+
+
+def _row(names: tuple[str, ...], values: np.ndarray, flags: list[str]) -> PeriodRow:
     valid = np.isfinite(values)
     # a flagless NaN cannot happen, but never let one pass as valid
     flags = [
         f if not ok and f else ("" if ok else "not_finite")
         for f, ok in zip(flags, valid, strict=True)
     ]
-    return PeriodRow(names=ALL_NAMES, values=values, valid=valid, flags=tuple(flags))
+    return PeriodRow(names=names, values=values, valid=valid, flags=tuple(flags))
 
 
 def gait_period_variables(
@@ -321,9 +325,4 @@ def gait_period_variables(
         if not fl:
             values[off + j] = v
         flags.append(fl)
-    valid = np.isfinite(values)
-    flags = [
-        f if not ok and f else ("" if ok else "not_finite")
-        for f, ok in zip(flags, valid, strict=True)
-    ]
-    return PeriodRow(names=GAIT_VARIABLES, values=values, valid=valid, flags=tuple(flags))
+    return _row(GAIT_VARIABLES, values, flags)
