@@ -36,6 +36,16 @@ def _model_file(tmp_path):  # type: ignore[no-untyped-def]
     return path
 
 
+async def _session_started(bus: Bus, k) -> None:  # type: ignore[no-untyped-def]
+    """Until the estimator reports a session (its figures appear in control), 10 s bound."""
+    for _ in range(200):
+        reply = await bus.query(k.control("state_estimator"), m.ControlReply, timeout=3)
+        if reply and "decided" in reply[0].message.settings:
+            return
+        await asyncio.sleep(0.05)
+    raise AssertionError("the estimator never started the session")
+
+
 async def test_each_period_publishes_the_predicted_heart_rate_and_the_residual(
     bus: Bus, station: StationConfig, tmp_path
 ) -> None:  # type: ignore[no-untyped-def]
@@ -58,6 +68,10 @@ async def test_each_period_publishes_the_predicted_heart_rate_and_the_residual(
         events, physio, gait = pubs
         events.put(m.PeriodStart(period=0, kind="rest", difficulty=5, duration_s=120.0))
         events.put(m.PeriodEnd(period=0, kind="rest", difficulty=5))
+        # a session's start clears what is pending; the inputs are separate queues, so the
+        # features must not be handled before the start (in a real session they come 2 min
+        # after it)
+        await _session_started(bus, k)
         physio.put(_fv("physio", PHYSIO_NAMES, {"mean_hr_bpm": 63.0}, "rest", 0, T0, 120))
         gait.put(_fv("gait", GAIT_NAMES, {"speed_mean_kmh": 0.0, "power_pos_mean_w": 0.0},
                      "rest", 0, T0, 120))  # fmt: skip
