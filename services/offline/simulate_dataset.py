@@ -49,7 +49,7 @@ The rows are a :class:`~services.state_estimator.dataset.Dataset`.
 ``station="gait"`` (``--station-type gait``) runs the same protocol on the gait station
 instead (:mod:`services.offline.gait_station`): a virtual walker in the simulated
 Lokomat, rest standing, task periods at the 7 gait levels (speed, guidance) of
-:data:`~services.offline.gait_station.GAIT_LEVELS`, the answers drawn from the
+:data:`~common.gait_levels.GAIT_LEVELS`, the answers drawn from the
 walker's answer probabilities; the rows then have the gait station's variables
 (:data:`~services.state_estimator.variables.GAIT_VARIABLES`: ``level``, the
 rest-relative physiological variables and the gait variables) and its input groups

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from common.features import GAIT_NAMES
-from services.offline.gait_station import GAIT_LEVELS, GaitSimStation
+from common.gait_levels import GAIT_LEVELS
+from services.offline.gait_station import GaitSimStation
 from services.offline.simulate_dataset import SimConfig, simulate_dataset, simulate_main
 from services.state_estimator import evaluate as ev
 from services.state_estimator.dataset import Dataset
