@@ -7,6 +7,10 @@ ignored) and hands what passes to the Lokomat core's safety
 (:meth:`services.gait.lokomat.SimulatedLokomat.command`: a value beyond a limit refused,
 nothing applied; a step beyond the step limit clipped and named). :meth:`CommandGate.manual`
 is the operator's set through ``control/gait``: no source to screen, the same safety.
+:meth:`CommandGate.level` is the ``level`` controller's: the bridge's difficulty level
+(a :class:`~common.gait_levels.GaitLevel`) reached in steps each within the step limits —
+the bridge's arbitration already bounds how far a level moves per decision
+(``max_step``), so a level is one decision however many robot steps it takes.
 Counts of every outcome are kept for ``control/gait``. Pure: no zenoh, no asyncio.
 """
 
@@ -16,10 +20,16 @@ import math
 from dataclasses import dataclass
 from typing import Literal
 
+from common.gait_levels import GaitLevel
 from common.sources import ACTIVE_SOURCES, SOURCES, check_source, screen
 from services.gait.lokomat import Command, SimulatedLokomat
 
-__all__ = ["CommandGate", "Outcome"]
+__all__ = ["GAIT_CONTROLLERS", "CommandGate", "GaitController", "Outcome"]
+
+#: who is in charge of the robot: a source on ``command/gait`` (common/sources.py), no one
+#: (``fixed``) or ``level``: the bridge's difficulty level, read from ``game/events``
+GaitController = Literal["protocol", "ada", "rl", "manual", "fixed", "level"]
+GAIT_CONTROLLERS: tuple[str, ...] = (*ACTIVE_SOURCES, "level")
 
 Result = Literal["applied", "limited", "refused", "forged", "ignored", "unchanged"]
 
@@ -41,7 +51,7 @@ class CommandGate:
     """See the module docstring. ``active_`` is the source in charge (or ``fixed``)."""
 
     def __init__(self, lokomat: SimulatedLokomat, active: str = "protocol") -> None:
-        check_source(active, ACTIVE_SOURCES, "active")
+        check_source(active, GAIT_CONTROLLERS, "active")
         self.lokomat = lokomat
         self.active_ = active
         self.counts_: dict[str, int] = dict.fromkeys(
@@ -51,7 +61,7 @@ class CommandGate:
         self.last_: Outcome | None = None
 
     def set_active(self, source: str) -> None:
-        check_source(source, ACTIVE_SOURCES, "active")
+        check_source(source, GAIT_CONTROLLERS, "active")
         self.active_ = source
 
     def offer(self, source: str, speed_kmh: float, guidance: float, bws: float) -> Outcome:
@@ -70,6 +80,27 @@ class CommandGate:
         if self.active_ != "protocol":
             return self._count(Outcome("ignored", self.lokomat.setpoint))
         return self._apply(speed_kmh, math.nan, math.nan)
+
+    def level(self, spec: GaitLevel) -> Outcome:
+        """The ``level`` controller's move to ``spec`` (read from the bridge's events, never
+        a command on the bus): applied only while ``level`` is active; in steps within the
+        step limits (so also under ``step_policy = "refuse"``), each through the safety."""
+        if self.active_ != "level":
+            return self._count(Outcome("ignored", self.lokomat.setpoint))
+        lk, st = self.lokomat, self.lokomat.settings
+        target = {"speed_kmh": spec.speed_kmh, "guidance": spec.guidance, "bws": spec.bws}
+        steps = {"speed_kmh": st.speed_step_kmh, "guidance": st.guidance_step, "bws": st.bws_step}
+        try:
+            for _ in range(64):  # a few steps reach any setting within the limits
+                cur = lk.setpoint
+                now = {k: getattr(cur, k) for k in target}
+                if all(abs(now[k] - v) <= 1e-12 for k, v in target.items()):
+                    break
+                lk.command(**{k: now[k] + max(-steps[k], min(steps[k], v - now[k]))
+                              for k, v in target.items()})  # fmt: skip
+        except ValueError as exc:  # a level table beyond the robot's limits: nothing more
+            return self._count(Outcome("refused", lk.setpoint, str(exc)))
+        return self._count(Outcome("applied", lk.setpoint))
 
     def manual(
         self, *, speed_kmh: float = math.nan, guidance: float = math.nan, bws: float = math.nan

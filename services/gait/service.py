@@ -36,10 +36,10 @@ from common.bus import IncomingQuery
 from common.config import ConfigError
 from common.devices.base import DeviceChunk, to_sample_chunk, to_stream_info
 from common.features import to_feature_vector
+from common.gait_levels import GAIT_LEVEL_RANGE, gait_level
 from common.service import Input, Output, Service
 from common.sim.walker import VirtualWalker, WalkerParams
-from common.sources import ActiveSource
-from services.gait.commands import CommandGate, Outcome
+from services.gait.commands import CommandGate, GaitController, Outcome
 from services.gait.lokomat import BWS_LIMIT, SPEED_LIMIT_KMH, LokomatSettings, SimulatedLokomat
 from services.gait.variables import gait_features
 
@@ -58,7 +58,7 @@ class GaitSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_o
     population: str = "chronic_stroke"  # the walker is drawn from this preset with `seed`
     impairment: Annotated[float, msgspec.Meta(ge=0, le=1)] | None = None  # None: the draw's
     walker_noise: Annotated[float, msgspec.Meta(ge=0)] = 1.0
-    controller: ActiveSource = "protocol"
+    controller: GaitController = "protocol"
     start_speed_kmh: Annotated[float, msgspec.Meta(ge=0, le=SPEED_LIMIT_KMH)] = 1.0
     start_guidance: Annotated[float, msgspec.Meta(ge=0, le=1)] = 1.0
     start_bws: Annotated[float, msgspec.Meta(ge=0, le=BWS_LIMIT)] = 0.3
@@ -102,7 +102,9 @@ class Gait(Service):
             walker, seed=s.seed, settings=settings, name=s.device, clock=self.clock.time_ns
         )
         step = self.lokomat.settings.speed_step_kmh
-        while (now := self.lokomat.setpoint.speed_kmh) < s.start_speed_kmh:  # within the step
+        while s.controller != "level" and (  # a level session starts standing, at its rest
+            (now := self.lokomat.setpoint.speed_kmh) < s.start_speed_kmh
+        ):  # within the step
             # limit (a larger step is refused under step_policy = "refuse"), ramped
             self.lokomat.command(speed_kmh=min(s.start_speed_kmh, now + step))
         self.gate = CommandGate(self.lokomat, active=s.controller)
@@ -119,6 +121,7 @@ class Gait(Service):
         self.next_subject = 0
         self.windows_published = 0
         self.refusals_logged = 0
+        self.levels_warned = False
         log.info(
             "gait: simulated Lokomat %s at %g Hz, walker %s (impairment %.2f), controller %s",
             s.device,
@@ -140,6 +143,11 @@ class Gait(Service):
     async def on_events(self, event: m.GameEvent) -> None:
         if isinstance(event, m.PeriodStart):
             self.period, self.period_start = event, self._sample_at(event.t_ns)
+            if self.gate.active_ == "level":
+                self._follow_level(event)
+        elif isinstance(event, m.DifficultyApplied) and self.gate.active_ == "level":
+            if self.period is not None and self.period.kind == "task":  # mid-period (manual)
+                self._to_level(event.level, f"level {event.level} by {event.source}")
         elif isinstance(event, m.PeriodEnd) and self.period is not None:
             kind = "rest" if self.period.kind == "rest" else "period"
             self._publish_window(self.period_start, self._sample_at(event.t_ns), kind, event.period)
@@ -150,6 +158,23 @@ class Gait(Service):
                 speed = self.lokomat.setpoint.speed_kmh + step * self.settings.protocol_step_kmh
                 speed = min(max(speed, 0.0), SPEED_LIMIT_KMH)
                 self._report(self.gate.protocol(speed), f"protocol ({event.answer})")
+
+    def _follow_level(self, start: m.PeriodStart) -> None:
+        """``level``: stand through a rest (the baseline is standing, as offline); walk a task
+        period at its level's setting (:data:`common.gait_levels.GAIT_LEVELS`)."""
+        levels = start.levels
+        if levels is not None and levels != GAIT_LEVEL_RANGE and not self.levels_warned:
+            self.levels_warned = True
+            log.warning("gait: the session's levels %d..%d are not the gait levels %d..%d: "
+                        "clipped to them", *levels, *GAIT_LEVEL_RANGE)  # fmt: skip
+        if start.kind == "rest":
+            self.lokomat.stop_belt()
+            log.info("gait: rest period %d: standing", start.period)
+        else:
+            self._to_level(start.difficulty, f"level {start.difficulty} (period {start.period})")
+
+    def _to_level(self, level: int, who: str) -> None:
+        self._report(self.gate.level(gait_level(level)), who)
 
     def _report(self, out: Outcome, who: str) -> None:
         key = self.keys.command_gait()

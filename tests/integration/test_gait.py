@@ -146,3 +146,53 @@ async def test_a_start_speed_beyond_one_step_starts_under_the_refuse_policy(
     finally:
         stop.set()
         assert await asyncio.wait_for(runner, 10) == 0
+
+
+async def _until(bus: Bus, k, raw, **want: str) -> dict[str, str]:  # type: ignore[no-untyped-def]
+    """control/gait's settings once they show ``want`` (waiting on the stream, 10 s bound)."""
+    async with asyncio.timeout(10):
+        while True:
+            st = (await _control(bus, k.control("gait"))).settings
+            if all(st[n] == v for n, v in want.items()):
+                return st
+            await raw.next(10)
+
+
+async def test_the_level_controller_follows_the_bridges_level_and_nothing_else(
+    bus: Bus, station: StationConfig
+) -> None:
+    """``controller = "level"`` (under the refuse policy, so in allowed steps): standing at
+    the start and through a rest, a task period at its level's speed and guidance (the gait
+    levels), a level applied mid-period; every command on the bus ignored or refused."""
+    config = _config(station, controller="level", step_policy="refuse")
+    k = config.keys()
+    watch = bus.watch_alive(k.health("gait"))
+    raw = bus.subscribe(k.raw("gait"), m.SampleChunk, delivery="latest", maxlen=1)
+    stop = asyncio.Event()
+    runner = asyncio.create_task(run_service(Gait, config, stop=stop, install_signals=False))
+    try:
+        assert (await watch.next(15))[1] is True
+        events = bus.publisher(k.game_events(), m.GameEvent, congestion="block")
+        cmds = bus.publisher(k.command_gait(), m.GaitCommand, congestion="block")
+        assert await events.wait_matched(5) and await cmds.wait_matched(5)
+        st = await _until(bus, k, raw, controller="level")
+        assert st["speed_set_kmh"] == "0.000"  # a level session starts standing
+
+        events.put(m.PeriodStart(period=0, kind="rest", difficulty=5, duration_s=10.0,
+                                 level_min=1, level_max=7))  # fmt: skip
+        events.put(m.PeriodEnd(period=0, kind="rest", difficulty=5))
+        events.put(m.PeriodStart(period=1, kind="task", difficulty=5, duration_s=10.0,
+                                 level_min=1, level_max=7))  # fmt: skip
+        st = await _until(bus, k, raw, speed_set_kmh="2.333", guidance_set="0.600")
+        assert st["bws_set"] == "0.000" and st["commands_refused"] == "0"
+        cmds.put(m.GaitCommand(source="rl", speed_kmh=1.0))  # not the level: ignored
+        cmds.put(m.GaitCommand(source="protocol", speed_kmh=1.0))  # forged: refused
+        events.put(m.DifficultyApplied(period=1, level=7, previous=5, source="manual"))
+        st = await _until(bus, k, raw, speed_set_kmh="3.000", guidance_set="0.400")
+        assert st["ignored"] == "rl:1" and st["commands_forged"] == "1"
+        events.put(m.PeriodEnd(period=1, kind="task", difficulty=7))
+        events.put(m.PeriodStart(period=2, kind="rest", difficulty=7, duration_s=10.0))
+        await _until(bus, k, raw, speed_set_kmh="0.000", guidance_set="0.400")
+    finally:
+        stop.set()
+        assert await asyncio.wait_for(runner, 10) == 0

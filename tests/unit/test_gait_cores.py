@@ -42,6 +42,24 @@ def test_gate_applies_only_the_active_source_and_refuses_protocol_from_the_bus()
                             "ignored": 2, "unchanged": 1}  # fmt: skip
 
 
+def test_the_level_is_reached_in_allowed_steps_only_while_level_is_active() -> None:
+    """A level two robot steps away is reached in steps each within the step limits (so
+    also under "refuse"); ignored while another controller is active."""
+    from common.gait_levels import gait_level
+    from services.gait.lokomat import LokomatSettings
+
+    lk = SimulatedLokomat(_lokomat().walker, seed=1,
+                          settings=LokomatSettings(step_policy="refuse"))  # fmt: skip
+    gate = CommandGate(lk, active="rl")
+    assert gate.level(gait_level(7)).result == "ignored" and lk.setpoint.speed_kmh == 0.0
+    gate.set_active("level")
+    out = gate.level(gait_level(7))  # 0 -> 3.0 km/h: six 0.5 km/h steps; guidance 1 -> 0.4
+    assert out.result == "applied"
+    assert (lk.setpoint.speed_kmh, lk.setpoint.guidance, lk.setpoint.bws) == (3.0, 0.4, 0.0)
+    assert gate.level(gait_level(99)).command.speed_kmh == 3.0  # clipped to the table
+    assert gate.offer("rl", 1.0, math.nan, math.nan).result == "ignored"
+
+
 def test_gait_features_follow_guidance_and_flag_short_or_still_windows() -> None:
     """Less guidance: a larger patient share, less robot torque, more deviation."""
     lk = _lokomat(0.6)
