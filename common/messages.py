@@ -542,6 +542,12 @@ class SubjectLatent(Message, kw_only=True):
     sim_time_s: float = 0.0
     band: float = math.nan  # the person's optimal-challenge half-band, levels (the truth)
     model: str = ""  # the member of the family of simulated people it was drawn from
+    # what its answers to "harder or easier?" follow: the challenge averaged over about the
+    # last minute of play (tau 60 s), in the units of ``challenge``, and its lapse rate
+    # (the walker answers answer_distribution(recent_challenge, 1, answer_noise)); NaN:
+    # not sent (a recording from before the fields)
+    recent_challenge: float = math.nan
+    answer_noise: float = math.nan
 
 
 # ---------------------------------------------------------------------------

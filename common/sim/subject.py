@@ -672,6 +672,8 @@ class VirtualSubject:
             sim_time_s=s.sim_time_s,
             band=self.band_levels,
             model=p.model,
+            recent_challenge=self.recent_challenge,  # levels, as challenge
+            answer_noise=p.answer_noise,
         )
 
     def snapshot(self) -> SubjectState:

@@ -728,7 +728,9 @@ class VirtualWalker:
     def latent(self, seq: int = 0, t_ns: int = 0) -> SubjectLatent:
         """The last output as a :class:`~common.messages.SubjectLatent`, for the simulated
         amplifier: ``difficulty`` is the belt speed (km/h), ``skill`` the capability (km/h),
-        ``challenge`` in band units, ``p_catch`` / ``p_place`` NaN (no balls)."""
+        ``challenge`` in band units, ``p_catch`` / ``p_place`` NaN (no balls);
+        ``recent_challenge`` and ``answer_noise`` are what its answers follow (the gait
+        game draws them from these: :meth:`answer_probabilities`)."""
         o, p = self._last, self.params
         return SubjectLatent(
             seq=seq,
@@ -757,6 +759,8 @@ class VirtualWalker:
             sim_time_s=o.sim_time_s,
             band=1.0,
             model="walker",
+            recent_challenge=self.recent_challenge,
+            answer_noise=p.answer_noise,
         )
 
     def snapshot(self) -> WalkerState:

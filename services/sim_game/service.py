@@ -1,22 +1,25 @@
 """The simulated game as a real WebSocket client of the scenario bridge.
 
 :class:`SimGameClient` connects to the bridge, says :class:`Hello`, plays a
-:class:`~services.sim_game.game.SimGame` on a real clock (``speed`` times real
-time: game seconds per wall second), sends its frames and hands the bridge's
-frames to the game. A dropped connection (or a refused one) is retried with
-exponential backoff, the ``Hello`` then carrying the session id from the last
-``Welcome`` so the bridge can resume the session; the game plays on meanwhile
-and what it produced while offline is sent on reconnection (bounded buffer).
+:class:`~services.sim_game.game.SimGame` (the ball game) or a
+:class:`~services.sim_game.gait_game.GaitGame` (the gait station's navigation task) on a
+real clock (``speed`` times real time: game seconds per wall second), sends its frames
+and hands the bridge's frames to the game. A dropped connection (or a refused one) is
+retried with exponential backoff, the ``Hello`` then carrying the session id from the
+last ``Welcome`` so the bridge can resume the session; the game plays on meanwhile and
+what it produced while offline is sent on reconnection (bounded buffer).
 ``EndSession`` ends the client; so does an ``Error`` of code ``version``.
 Malformed or unknown frames from the bridge are logged and skipped.
 
-:class:`SimGameService` runs the client inside a mimics service and publishes the
-player's latent state on ``sim/subject`` (so the simulated amplifier and robot
-express the same person); it ends (exit 0) when the bridge ends the session. It is
-the station's one publisher of ``sim/subject``: with ``mode = "scripted"`` it plays a
-protocol of its own (:mod:`~services.sim_game.script`) without any bridge. It runs
-on the station's clock: at ``[clock] scale`` 4 the game plays four game seconds a
-wall second (the client's ``speed``).
+:class:`SimGameService` runs the client inside a mimics service; it ends (exit 0) when
+the bridge ends the session. With ``game = "balls"`` it publishes the player's latent
+state on ``sim/subject`` (so the simulated amplifier and robot express the same person):
+it is the arm station's one publisher of ``sim/subject``, and with ``mode = "scripted"``
+it plays a protocol of its own (:mod:`~services.sim_game.script`) without any bridge.
+With ``game = "gait"`` the player is the gait service's walker: the service reads
+``sim/subject`` and publishes nothing on it. It runs on the station's clock: at
+``[clock] scale`` 4 the game plays four game seconds a wall second (the client's
+``speed``).
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ from websockets.exceptions import ConnectionClosed, InvalidHandshake
 
 from common import messages as m
 from common.ball_game import GAME_LEVELS
+from common.gait_levels import GAIT_LEVEL_RANGE
 from common.game_protocol import (
     PROTOCOL_VERSION,
     EndSession,
@@ -45,14 +49,17 @@ from common.game_protocol import (
     decode_bridge,
     encode,
 )
-from common.service import Output, Service
+from common.service import Input, Output, Service
 from common.sim.family import get_model, sample_person
+from services.sim_game.gait_game import GaitGame
 from services.sim_game.game import GAME_NAME, SimGame
 from services.sim_game.script import Script
 
 __all__ = ["SimGameClient", "SimGameService", "SimGameSettings"]
 
 log = logging.getLogger("mimics.sim_game")
+
+Game = SimGame | GaitGame
 
 
 class FatalBridgeError(RuntimeError):
@@ -66,7 +73,8 @@ class SimGameClient:
     ----------
     url : str
         The bridge's WebSocket URL, e.g. ``ws://127.0.0.1:8765``.
-    game : SimGame
+    game : SimGame or GaitGame
+        The game played; ``hello.game`` is its ``name`` (the ball game's ``mimics-sim-game``).
     speed : float
         Game seconds per wall-clock second (> 0); 1 is real time.
     tick_s : float
@@ -84,7 +92,7 @@ class SimGameClient:
     def __init__(
         self,
         url: str,
-        game: SimGame,
+        game: Game,
         *,
         speed: float = 1.0,
         tick_s: float = 0.02,
@@ -159,7 +167,7 @@ class SimGameClient:
     async def _handshake(self, ws: ClientConnection) -> bool:
         """Hello → Welcome; False to reconnect, FatalBridgeError to give up."""
         hello = Hello(
-            game=GAME_NAME,
+            game=getattr(self.game, "name", GAME_NAME),
             protocol=PROTOCOL_VERSION,
             levels=self.game.levels,
             session=self.session,
@@ -267,10 +275,15 @@ class SimGameSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, k
     ``mode = "game"`` plays against the scenario bridge at ``url``; ``"scripted"`` plays
     a protocol of its own (``rest_s``, then ``period_s`` periods through ``schedule``)
     with no bridge, so an amplifier and a robot can express a person without a game.
-    The game runs on the station's clock (``[clock] scale``).
+    ``game = "balls"`` is the ball game, whose player (``seed``, ``model``,
+    ``population``) it publishes on ``sim/subject``; ``"gait"`` the gait station's
+    navigation task, whose player is the gait service's walker, read from ``sim/subject``
+    (``model`` and ``population`` unused; ``mode = "game"`` only). The game runs on the
+    station's clock (``[clock] scale``).
     """
 
     mode: Literal["game", "scripted"] = "game"
+    game: Literal["balls", "gait"] = "balls"
     url: str = "ws://127.0.0.1:8765"
     seed: int = 0
     population: Literal["healthy", "subacute_stroke", "chronic_stroke"] = "healthy"
@@ -290,21 +303,35 @@ class SimGameSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, k
         outside = [x for x in self.schedule if not lo <= x <= hi]
         if outside:
             raise ValueError(f"schedule levels {outside} are outside levels {self.levels}")
+        if self.game == "gait":
+            if self.mode != "game":
+                # scripted exists to publish a player for the devices; the gait game's
+                # player is the gait service's walker, so a scripted one would do nothing
+                raise ValueError('game = "gait" plays only against the bridge (mode = "game")')
+            glo, ghi = GAIT_LEVEL_RANGE
+            if not glo <= lo < hi <= ghi:
+                raise ValueError(f"levels {self.levels} are outside the gait levels {glo}..{ghi}")
 
 
 class SimGameService(Service):
-    """The simulated ball-catching game: plays against the scenario bridge over WebSocket
-    (or, scripted, a protocol of its own); its player is the station's ``sim/subject``."""
+    """The simulated game: plays against the scenario bridge over WebSocket (or, scripted,
+    a protocol of its own). The ball game's player is the station's ``sim/subject``; the
+    gait game's player is read from it (the gait service's walker)."""
 
     name = "sim_game"
     Settings = SimGameSettings
 
-    subject = Output("sim/subject", m.SubjectLatent)
+    subject = Output("sim/subject", m.SubjectLatent)  # the ball game's player only
+    walker = Input("sim/subject", m.SubjectLatent, delivery="latest", maxlen=4)  # gait only
 
     async def start(self) -> None:
         s: SimGameSettings = self.settings
-        params = sample_person(s.model, s.population, s.seed, levels=s.levels)
-        self.game = SimGame(s.levels, seed=s.seed, params=params)
+        self.game: Game
+        if s.game == "gait":
+            self.game = GaitGame(s.levels, seed=s.seed)
+        else:
+            params = sample_person(s.model, s.population, s.seed, levels=s.levels)
+            self.game = SimGame(s.levels, seed=s.seed, params=params)
         self.client = SimGameClient(s.url, self.game, speed=self.clock.scale)
         self.script = (
             Script(rest_s=s.rest_s, period_s=s.period_s, schedule=s.schedule)
@@ -312,9 +339,18 @@ class SimGameService(Service):
             else None
         )
         where = s.url if self.script is None else "scripted, no bridge"
-        log.info("%s: player %s (%s), %s, clock x%g",
-                 self.instance, self.game.params.subject, s.population, where,
-                 self.clock.scale)  # fmt: skip
+        if isinstance(self.game, GaitGame):
+            log.info("%s: gait game, the walker from sim/subject, %s, clock x%g",
+                     self.instance, where, self.clock.scale)  # fmt: skip
+        else:
+            log.info("%s: player %s (%s), %s, clock x%g",
+                     self.instance, self.game.params.subject, s.population, where,
+                     self.clock.scale)  # fmt: skip
+
+    async def on_walker(self, latent: m.SubjectLatent) -> None:
+        # the ball game publishes its own player here: zenoh hands it back, and it is ignored
+        if isinstance(self.game, GaitGame):
+            self.game.observe(latent)
 
     async def run(self) -> None:
         if self.script is not None:
@@ -323,10 +359,12 @@ class SimGameService(Service):
         client = asyncio.get_running_loop().create_task(self.client.run(), name="client")
         period_s = self.clock.real_s(1.0 / self.settings.rate_hz)
         next_t = time.monotonic()
+        game = self.game
         try:
             while not client.done():
-                self.client.outbox.extend(self.game.step(self.client.now()))
-                self.subject.put(self.game.latent())
+                self.client.outbox.extend(game.step(self.client.now()))
+                if isinstance(game, SimGame):  # the gait game's player publishes itself
+                    self.subject.put(game.latent())
                 next_t += period_s
                 await asyncio.wait({client}, timeout=max(0.0, next_t - time.monotonic()))
             client.result()
@@ -337,6 +375,7 @@ class SimGameService(Service):
 
     async def _run_scripted(self, script: Script) -> None:
         """Play the script on the station's clock; the frames the game makes go nowhere."""
+        assert isinstance(self.game, SimGame)  # the settings allow only the ball game
         period_s = self.clock.real_s(1.0 / self.settings.rate_hz)
         t0 = self.clock.monotonic()
         next_t = time.monotonic()
@@ -351,17 +390,24 @@ class SimGameService(Service):
 
     def control_get(self) -> dict[str, str]:
         g = self.game
-        return {
+        out = {
             "mode": self.settings.mode,
+            "game": self.settings.game,
             "session": self.client.session,
             "connected": str(self.client.connected).lower(),
             "level": str(g.level),
             "period": str(g.period),
             "in_task": str(g.in_task).lower(),
-            "balls": str(g.balls),
-            "caught": str(g.counts["caught"]),
-            "bad_frames": str(self.client.bad_frames),
         }
+        if isinstance(g, GaitGame):
+            names = ("targets", "reached", "obstacles", "cleared", "answers_without_latent",
+                     "latents", "latents_rejected")  # fmt: skip
+            out.update({k: str(g.counts[k]) for k in names})
+            out["walking"] = str(g.walking).lower()
+        else:
+            out.update({"balls": str(g.balls), "caught": str(g.counts["caught"])})
+        out["bad_frames"] = str(self.client.bad_frames)
+        return out
 
     def control_set(self, name: str, value: str) -> None:
         if name != "difficulty" or self.script is None:
