@@ -41,7 +41,7 @@ Observations
     Whatever the feature coder takes; NaN is a ValueError and a tile coder clips
     values outside its box to the box (see :mod:`services.rl_agent.tiles`).
 Model file (``save`` / ``load``)
-    One ``.npz`` written and read with ``allow_pickle=False``: ``weights``
+    One ``.npz`` (compressed) written and read with ``allow_pickle=False``: ``weights``
     (``n_actions × n_features`` float64), optionally ``traces`` with the episode
     in progress, and ``__header__``, a JSON string with ``format``
     (``"mimics.rl_agent.agent"``), ``version`` (``FORMAT_VERSION``), the settings,
@@ -395,8 +395,8 @@ class LambdaAgent:
         arrays = {"weights": self.weights}
         if in_episode:
             arrays["traces"] = self.traces
-        with open(path, "wb") as fh:
-            np.savez(fh, __header__=np.array(json.dumps(header)), **arrays)
+        with open(path, "wb") as fh:  # compressed: a large table is mostly initial values
+            np.savez_compressed(fh, __header__=np.array(json.dumps(header)), **arrays)
 
     @classmethod
     def load(cls, path: str | Path) -> LambdaAgent:

@@ -35,7 +35,7 @@ from services.rl_agent.env import (
     reward_from,
 )
 
-__all__ = ["Decider", "Move"]
+__all__ = ["Decider", "Episode", "Move"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -51,6 +51,35 @@ class Move:
     level: int  # the next level: the move from the level played, within the levels
     band_mean: float = math.nan  # the band estimate after the answer (NaN: compact feedback)
     band_sd: float = math.nan
+
+
+class Episode:
+    """Where an agent is in its episode: start one, or reward the previous action and learn
+    (or only act, greedy, when its learning is off). Shared by the difficulty and the effort
+    deciders, so that both start, learn and switch learning the same way."""
+
+    def __init__(self) -> None:
+        self.in_episode = False
+        self.learning_episode = False  # the episode was started by agent.start (it can learn)
+
+    def advance(
+        self, agent: LambdaAgent, obs: np.ndarray, reward_of: Callable[[], float]
+    ) -> tuple[int, float, bool]:
+        """Start an episode or reward the previous action, learn or only act: the action,
+        the reward (NaN on an episode's first decision) and whether an episode started."""
+        reward = math.nan
+        new_episode = not self.in_episode or (agent.learning and not self.learning_episode)
+        if new_episode:  # the first state, after a gap, or learning just switched on
+            action = agent.start(obs) if agent.learning else agent.act(obs, greedy=True)
+            self.in_episode, self.learning_episode = True, agent.learning
+        else:
+            reward = float(reward_of())
+            if agent.learning:
+                action = agent.step(reward, obs)
+            else:
+                action = agent.act(obs, greedy=True)
+                self.learning_episode = False  # its trace history is stale now
+        return int(action), reward, new_episode
 
 
 class Decider:
@@ -71,8 +100,7 @@ class Decider:
         self.calibration = TargetCalibration(settings.target) if settings.calibrate else None
         self.feedback = BandFeedback(settings) if settings.feedback == "band" else None
         self._agent = agent
-        self.in_episode = False
-        self.learning_episode = False  # the episode was started by agent.start (it can learn)
+        self.episode = Episode()
         self.prev_ref = 0.0
 
     @property
@@ -90,6 +118,14 @@ class Decider:
                 self.feedback = BandFeedback(settings)
             else:
                 self.feedback.settings = settings
+
+    @property
+    def in_episode(self) -> bool:
+        return self.episode.in_episode
+
+    @in_episode.setter
+    def in_episode(self, value: bool) -> None:
+        self.episode.in_episode = value
 
     @property
     def agent(self) -> LambdaAgent:
@@ -198,17 +234,4 @@ class Decider:
 
     def _learn(self, obs: np.ndarray, reward_of: Callable[[], float]) -> tuple[int, float, bool]:
         """Start an episode or reward the previous action, learn or only act: the action."""
-        agent = self._agent
-        reward = math.nan
-        new_episode = not self.in_episode or (agent.learning and not self.learning_episode)
-        if new_episode:  # the first state, after a gap, or learning just switched on
-            action = agent.start(obs) if agent.learning else agent.act(obs, greedy=True)
-            self.in_episode, self.learning_episode = True, agent.learning
-        else:
-            reward = float(reward_of())
-            if agent.learning:
-                action = agent.step(reward, obs)
-            else:
-                action = agent.act(obs, greedy=True)
-                self.learning_episode = False  # its trace history is stale now
-        return int(action), reward, new_episode
+        return self.episode.advance(self._agent, obs, reward_of)

@@ -62,6 +62,15 @@ Reward
 ------
 ``r = effort_weight·min(effort, 3) − out_penalty·(share of the window's seconds outside the
 band) − shield_cost·shielded − change_cost·(an action other than hold)``.
+
+Shared with the online task
+---------------------------
+The observation (:func:`effort_observation`), the action → setting map
+(:func:`action_setpoint`), the band (:func:`hr_band`, :func:`tanaka_hr_max`), the shield's rule
+(:func:`shield_action`, on whatever forecast it is given) and the reward (:func:`effort_reward`)
+are pure functions that this environment and the service's online decider
+(:mod:`services.rl_agent.effort_online`) both call, so a policy trained here reads the same
+numbers at the station.
 """
 
 from __future__ import annotations
@@ -79,11 +88,18 @@ from services.rl_agent.spaces import Box, Discrete
 __all__ = [
     "ACTIONS",
     "GAIT_OBSERVATION_NAMES",
+    "LOAD",
     "WARMUP",
     "GaitEffortEnv",
     "GaitEnvSettings",
     "HrPredictor",
+    "action_setpoint",
+    "effort_observation",
+    "effort_reward",
+    "hr_band",
     "measure_window",
+    "shield_action",
+    "tanaka_hr_max",
 ]
 
 #: action index → (guidance steps, speed steps)
@@ -94,6 +110,10 @@ ACTIONS: tuple[tuple[str, int, int], ...] = (
     ("speed-", 0, -1),
     ("speed+", 0, 1),
 )
+#: action index → +1 loading (less guidance, faster), -1 unloading, 0 hold
+LOAD: tuple[int, ...] = (0, 1, -1, -1, 1)
+#: the shield's replacements for an action forecast above the band, least loading first
+SAFER: tuple[int, ...] = (0, 2, 3)  # hold, more guidance, slower
 #: the warm-up blocks: (seconds, speed km/h, guidance)
 WARMUP: tuple[tuple[float, float, float], ...] = (
     (60.0, 0.0, 1.0),
@@ -198,6 +218,86 @@ def measure_window(rows: np.ndarray, channels: Sequence[str], walk_ratio: float
             omega = np.deg2rad(der[k]) * f
             p_rob += np.maximum(rows[:, idx[f"torque_{joint}_{side}_nm"]] * omega, 0.0)
     return p_pat, float(np.mean(p_rob))
+
+
+def tanaka_hr_max(age_years: float) -> float:
+    """The age-predicted maximal heart rate, bpm: ``208 − 0.7·age`` (Tanaka et al. 2001)."""
+    return 208.0 - 0.7 * float(age_years)
+
+
+def hr_band(hr_rest: float, hr_max: float, band_high: float) -> tuple[float, float]:
+    """The safe band ``(lo, hi)``, bpm: ``lo = HR_rest``, ``hi = lo + band_high·(HR_max − lo)``
+    (Karvonen: a fraction of the heart-rate reserve)."""
+    return float(hr_rest), float(hr_rest + band_high * (hr_max - hr_rest))
+
+
+def action_setpoint(
+    action: int, speed_kmh: float, guidance: float, settings: GaitEnvSettings
+) -> tuple[float, float]:
+    """``(speed_kmh, guidance)`` that ``action`` asks for from the setting ``(speed_kmh,
+    guidance)``: one step of :data:`ACTIONS`, within the agent's own range."""
+    s = settings
+    _, dg, dv = ACTIONS[action]
+    g = min(s.guidance_max, max(s.guidance_min, guidance + dg * s.guidance_step))
+    v = min(s.speed_max, max(s.speed_min, speed_kmh + dv * s.speed_step))
+    return round(v, 6), round(g, 6)
+
+
+def shield_action(action: int, predicted_hr: Sequence[float], limit_bpm: float) -> int:
+    """The action applied in place of ``action`` given each action's forecast heart rate.
+
+    ``action`` itself when its forecast is at most ``limit_bpm`` (the band's top less the
+    margin); else the least loading action forecast safe (:data:`SAFER`: hold, more guidance,
+    slower), or, when none is, the one forecast lowest.
+    """
+    if predicted_hr[action] <= limit_bpm:
+        return action
+    for i in SAFER:
+        if predicted_hr[i] <= limit_bpm:
+            return i
+    return min(range(len(predicted_hr)), key=predicted_hr.__getitem__)
+
+
+def effort_observation(
+    *,
+    effort: float,
+    share: float,
+    hr_bpm: float,
+    hr_hold_bpm: float,
+    band: tuple[float, float],
+    speed_kmh: float,
+    guidance: float,
+    progress: float,
+    settings: GaitEnvSettings,
+) -> np.ndarray:
+    """The observation (:data:`GAIT_OBSERVATION_NAMES`, float32, clipped to its box).
+
+    ``effort`` (patient power over the reference power), ``share`` (the patient's share of the
+    work), the window's heart rate ``hr_bpm`` placed in the ``band`` (0 at its floor, 1 at its
+    ceiling), the headroom left above the heart rate forecast when holding (``hr_hold_bpm``),
+    the setting, and ``progress`` (decisions made / decisions in the session).
+    """
+    lo, hi = band
+    span = max(hi - lo, 1.0)
+    obs = np.array([
+        effort, share, (hr_bpm - lo) / span, (hi - hr_hold_bpm) / span,
+        speed_kmh / settings.speed_max, guidance, progress,
+    ])  # fmt: skip
+    return np.clip(obs, _OBS_LOW, _OBS_HIGH).astype(np.float32)
+
+
+def effort_reward(
+    effort: float, out_share: float, shielded: bool, changed: bool, settings: GaitEnvSettings
+) -> float:
+    """``effort_weight·min(effort, 3) − out_penalty·out_share − shield_cost·shielded −
+    change_cost·changed`` (``out_share``: the share of the window outside the band)."""
+    s = settings
+    return float(
+        s.effort_weight * min(effort, 3.0)
+        - s.out_penalty * out_share
+        - s.shield_cost * shielded
+        - s.change_cost * changed
+    )
 
 
 class GaitEffortEnv:
@@ -305,9 +405,7 @@ class GaitEffortEnv:
         self._hr_model_hr = math.nan
         for v, p in zip(sp, pw, strict=True):
             self._hr_model_hr = self._hr_model.step(1.0, v, p)
-        rest = float(self._hr_model.hr_rest)
-        hr_max = 208.0 - 0.7 * params.age_years
-        self.band = (rest, rest + s.band_high * (hr_max - rest))
+        self.band = hr_band(self._hr_model.hr_rest, tanaka_hr_max(params.age_years), s.band_high)
         self._resid = float(np.mean(hr[-30:])) - self._hr_model_hr
         v0 = float(options.get("speed_kmh", s.warmup[-1][1]))
         g0 = float(options.get("guidance", s.warmup[-1][2]))
@@ -351,12 +449,7 @@ class GaitEffortEnv:
         self._latent_mean = float(np.mean(lat))
         w = self._last
         self._hist.append((robot.setpoint.speed_kmh, robot.setpoint.guidance, w["p_pat"]))
-        reward = (
-            s.effort_weight * min(w["effort"], 3.0)
-            - s.out_penalty * w["out_share"]
-            - s.shield_cost * shielded
-            - s.change_cost * (applied != 0)
-        )
+        reward = effort_reward(w["effort"], w["out_share"], shielded, applied != 0, s)
         self._k += 1
         truncated = self._k >= s.n_decisions
         self._done = truncated
@@ -391,11 +484,8 @@ class GaitEffortEnv:
         }
 
     def _target(self, a: int) -> tuple[float, float]:
-        s, sp = self.settings, self._robot.setpoint  # type: ignore[union-attr]
-        _, dg, dv = ACTIONS[a]
-        g = min(s.guidance_max, max(s.guidance_min, sp.guidance + dg * s.guidance_step))
-        v = min(s.speed_max, max(s.speed_min, sp.speed_kmh + dv * s.speed_step))
-        return round(v, 6), round(g, 6)
+        sp = self._robot.setpoint  # type: ignore[union-attr]
+        return action_setpoint(a, sp.speed_kmh, sp.guidance, self.settings)
 
     def _power_at(self, v: float, g: float) -> float:
         """The patient's power at ``(v, g)``: a ridge-regularised linear fit on this session."""
@@ -413,25 +503,16 @@ class GaitEffortEnv:
         return self._hr_model.forecast(horizon, v, self._power_at(v, g)) + self._resid
 
     def _shield(self, a: int) -> int:
-        limit = self.band[1] - self.settings.margin_bpm
-        pred = {i: self.predicted_hr(i) for i in range(len(ACTIONS))}
-        if pred[a] <= limit:
-            return a
-        for i in (0, 2, 3):  # hold, more guidance, slower
-            if pred[i] <= limit:
-                return i
-        return min(pred, key=pred.__getitem__)
+        pred = [self.predicted_hr(i) for i in range(len(ACTIONS))]
+        return shield_action(a, pred, self.band[1] - self.settings.margin_bpm)
 
     def _obs(self) -> np.ndarray:
         s, w, sp = self.settings, self._last, self._robot.setpoint  # type: ignore[union-attr]
-        lo, hi = self.band
-        span = max(hi - lo, 1.0)
-        head = (hi - self.predicted_hr(0)) / span
-        obs = np.array([
-            w["effort"], w["share"], (w["hr"] - lo) / span, head,
-            sp.speed_kmh / s.speed_max, sp.guidance, self._k / s.n_decisions,
-        ])  # fmt: skip
-        return np.clip(obs, _OBS_LOW, _OBS_HIGH).astype(np.float32)
+        return effort_observation(
+            effort=w["effort"], share=w["share"], hr_bpm=w["hr"], hr_hold_bpm=self.predicted_hr(0),
+            band=self.band, speed_kmh=sp.speed_kmh, guidance=sp.guidance,
+            progress=self._k / s.n_decisions, settings=s,
+        )  # fmt: skip
 
     def _info(self, action: int, applied: int, shielded: bool) -> dict[str, Any]:
         out = self._robot.walker.output  # type: ignore[union-attr]

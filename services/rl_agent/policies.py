@@ -122,8 +122,10 @@ PRESETS: dict[str, dict[str, Any]] = {
 #: family's training models (binary answers, starts 2/4/6, 45 sessions each; prior of
 #: 1000 sessions): 90.6 → 90.6 % (subacute), 90.0 → 69.4 % (chronic), 89.4 → 89.4 %
 #: (healthy) of periods 3-6 in band, frozen → learning.
+#: ``effort`` (the gait task, ``effort_task.py``) does not either, by default: its policy comes
+#: from offline training (``mimics rl-train --task effort``), used greedily.
 ONLINE_LEARNING: dict[str, bool] = {
-    "band": False, "preference": True, "performance": True, "scl": True,
+    "band": False, "preference": True, "performance": True, "scl": True, "effort": False,
 }  # fmt: skip
 
 #: The reward settings each task is meant for (``EnvSettings``/``RlSettings`` fields).

@@ -28,6 +28,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import replace
 from typing import Any
 
+import msgspec
 import numpy as np
 
 from common.sim.family import TRAINING_MODELS, sample_person
@@ -139,11 +140,21 @@ def rl_train_main(args: argparse.Namespace, rl: Any = None) -> int:
 
     ``rl`` is the station's ``[service.rl_agent]`` (an ``RlSettings``; ``services.cli``
     reads it from ``--config``/``--set service.rl_agent.KEY=VALUE``); default the defaults.
+    ``--task`` (default ``rl.task``) picks a difficulty task; the effort task trains on walkers
+    in the simulated Lokomat, composed offline (``services.offline.gait_effort:
+    effort_train_main``, which ``services.cli`` calls for it): here it is a ValueError.
     """
-    if rl is None:
-        from services.rl_agent.settings import RlSettings
+    from services.rl_agent.settings import RlSettings
 
+    if rl is None:
         rl = RlSettings()
+    task = getattr(args, "task", None) or rl.task
+    if task == "effort":  # its walkers and robot are composed in services/offline
+        raise ValueError("the effort task trains with services.offline.gait_effort")
+    if task != rl.task:
+        rl = RlSettings(**{**msgspec.structs.asdict(rl), "task": task})
+    if args.population is None:
+        raise ValueError(f"--population is required for the {task} task")
     population = POPULATION_ALIASES[args.population]
     answers = getattr(args, "answers", "ternary")
     options = ("harder", "easier") if answers == "binary" else ("harder", "same", "easier")
@@ -162,8 +173,8 @@ def rl_train_main(args: argparse.Namespace, rl: Any = None) -> int:
         population,
         env,
         task=rl.task,
-        sessions=args.sessions,
-        subjects=args.subjects,
+        sessions=PRIOR_SESSIONS if args.sessions is None else args.sessions,
+        subjects=20 if args.subjects is None else args.subjects,
         seed=args.seed,
         agent_seed=rl.seed,
         progress=progress,

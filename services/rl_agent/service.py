@@ -1,4 +1,5 @@
-"""The RL agent shell: ``state/compact`` in, a ``DifficultyCommand`` (``source = rl``) out.
+"""The RL agent shell: ``state/compact`` in, a ``DifficultyCommand`` (``source = rl``) out;
+with the gait station's ``task = "effort"``, a period's gait features in, a ``GaitCommand`` out.
 
 It owns no algorithm. Each ``CompactState`` is one decision: the observation is built
 with :func:`~services.rl_agent.env.observation_from_compact` (the same function the
@@ -32,9 +33,24 @@ first waits for its state. A new session (the rest period 0's ``PeriodStart``, o
 the calibrated target. The bridge's deadline (20 s after the period's end) leaves
 room for both.
 
+**The effort task** (``task = "effort"``, the gait station: issue 16). The agent raises the
+walker's effort in a safe heart-rate band by setting the Lokomat's belt speed and guidance
+itself (``command/gait``, through the gait service's safety), not the game's difficulty: no
+``command/difficulty`` is published and ``state/compact`` is not read. Each task period is one
+decision (:class:`~services.rl_agent.effort_online.EffortDecider`): once the period's
+``features/gait`` and ``features/physio`` are in (either order) and, when the estimator
+publishes ``features/hr_model`` in this session, its heart-rate model's too, or
+``inputs_wait_s`` after the period's end (or its first feature) with what is in (without
+gait or physio: no command, counted as ``incomplete``). The rest period's
+``features/physio`` gives the band's floor. A period that cannot be observed is counted as a
+rejection on its features' key and logged. The rest period 0's ``PeriodStart`` (or a task
+period starting again from the start) begins a new session: a new person.
+
 ``control/rl_agent`` (a zenoh query carrying a ``ControlRequest``) shows the statistics, a
-policy snapshot and the calibrated ``target_subject``, and takes ``learning = on|off``,
-``reset = weights|traces``, ``save = PATH`` and ``load = PATH``.
+policy snapshot and the calibrated ``target_subject`` (with ``effort``: the band, the reference
+power, the setting, the shielded and incomplete counts), and takes ``learning = on|off``,
+``reset = weights|traces``, ``save = PATH`` and ``load = PATH`` (an agent of the other kind,
+difficulty or effort, is refused).
 """
 
 from __future__ import annotations
@@ -52,7 +68,10 @@ from common.config import ConfigError
 from common.service import Input, Output, Service
 from services.rl_agent.agent import LambdaAgent
 from services.rl_agent.decider import Decider
+from services.rl_agent.effort_online import EffortDecider, Unobservable
+from services.rl_agent.effort_task import EFFORT_MODEL, check_agent_task, make_effort_agent
 from services.rl_agent.env import ALL_ANSWERS
+from services.rl_agent.gait_env import ACTIONS as GAIT_ACTIONS
 from services.rl_agent.policies import make_difficulty_agent
 from services.rl_agent.settings import RlSettings
 
@@ -70,6 +89,16 @@ class _Pending:
     received: float  # monotonic
 
 
+@dataclass
+class _EffortPeriod:
+    """A task period's features (effort task), gathered until they are in or its deadline."""
+
+    since: float  # monotonic: its PeriodEnd or its first feature, whichever came first
+    gait: m.FeatureVector | None = None
+    physio: m.FeatureVector | None = None
+    hr_model: m.FeatureVector | None = None
+
+
 class RlAgent(Service):
     """Sarsa(λ) on the compact state → difficulty commands (see the module docstring)."""
 
@@ -78,17 +107,29 @@ class RlAgent(Service):
 
     compact = Input("state/compact", m.CompactState, delivery="fifo")
     events = Input("game/events", m.GameEvent, delivery="fifo")
+    # the effort task's (gait station): a task period's gait and physio features, the rest's
+    # heart rate, and the load-predicted heart rate when the estimator publishes it
+    gait = Input("features/gait", m.FeatureVector, delivery="fifo")
+    physio = Input("features/physio", m.FeatureVector, delivery="fifo")
+    hr_model = Input("features/hr_model", m.FeatureVector, delivery="fifo")
     command = Output("command/difficulty", m.DifficultyCommand)
+    gait_command = Output("command/gait", m.GaitCommand)  # the effort task's
 
     async def start(self) -> None:
         s: RlSettings = self.settings
-        try:
-            self.env_settings = s.env()
-        except ValueError as exc:
-            raise ConfigError(f"service.rl_agent: {exc}") from None
-        self.decider = Decider(make_difficulty_agent(s.seed, task=s.task), self.env_settings)
-        if s.model_path:
-            self._load(s.model_path, at_start=True)
+        self.effort: EffortDecider | None = None
+        self.effort_pending: dict[int, _EffortPeriod] = {}  # the effort task's periods
+        if s.task == "effort":
+            self._start_effort()
+        else:
+            try:
+                self.env_settings = s.env()
+            except ValueError as exc:
+                raise ConfigError(f"service.rl_agent: {exc}") from None
+            self.decider = Decider(make_difficulty_agent(s.seed, task=s.task), self.env_settings)
+        model = s.model_path or (str(EFFORT_MODEL) if self.effort is not None else "")
+        if model:  # the effort task's default is the packaged agent: an untrained one wanders
+            self._load(model, at_start=True)
         self.agent.learning = s.learns
         self.t0: float | None = None  # monotonic time of the session's first state
         self.last_at: float | None = None
@@ -96,12 +137,21 @@ class RlAgent(Service):
         self.reward_sum = 0.0
         self.rewards = 0
         self.last_reward = math.nan
-        self.waits_for_answer = self.env_settings.asks and s.answer_wait_s > 0
+        self.waits_for_answer = (
+            self.effort is None and self.env_settings.asks and s.answer_wait_s > 0
+        )
         self.pending: dict[int, _Pending] = {}  # states waiting for their answer
         # answers that came before their state, with the options their question offered
         self.answers: dict[int, tuple[str, tuple[str, ...]]] = {}
         self.decided_without_answer = 0
         self.period = "none"  # the last period the bridge announced
+        if self.effort is not None:
+            log.info(
+                "rl agent: Sarsa(λ) for effort (gait speed and guidance), HR band rest + "
+                "%.2f (HR_max %.0f - rest), margin %g bpm, learning %s",
+                s.hr_band_high, s.hr_max(), s.hr_margin_bpm, "on" if self.agent.learning else "off",
+            )  # fmt: skip
+            return
         log.info(
             "rl agent: Sarsa(λ) for %s, target %.2f ± %.2f%s, learning %s",
             s.task,
@@ -112,6 +162,8 @@ class RlAgent(Service):
         )
 
     async def on_compact(self, cs: m.CompactState) -> None:
+        if self.effort is not None:  # the effort task reads the period's features instead
+            return
         now = self.clock.monotonic()
         if self.t0 is None:
             self.t0 = now
@@ -140,6 +192,9 @@ class RlAgent(Service):
             self.pending[cs.period] = _Pending(cs, now)
 
     async def on_events(self, event: m.GameEvent) -> None:
+        if self.effort is not None:
+            self._effort_event(event)
+            return
         if isinstance(event, m.PeriodStart):
             self.period = f"{event.period} {event.kind}"
             if event.kind == "rest" and event.period == 0 and self.last_at is not None:
@@ -199,6 +254,9 @@ class RlAgent(Service):
     async def run(self) -> None:
         while True:  # states whose answer did not come in time
             now = self.clock.monotonic()
+            for period, ep in list(self.effort_pending.items()):
+                if now - ep.since >= self.settings.inputs_wait_s:
+                    self._effort_try(period, expired=True)
             for period, p in list(self.pending.items()):
                 if now - p.received >= self.settings.answer_wait_s:
                     del self.pending[period]
@@ -209,7 +267,147 @@ class RlAgent(Service):
 
     @property
     def agent(self) -> LambdaAgent:
-        return self.decider.agent
+        return self.effort.agent if self.effort is not None else self.decider.agent
+
+    # -- the effort task (gait) ----------------------------------------------------------
+
+    def _start_effort(self) -> None:
+        s: RlSettings = self.settings
+        try:
+            self.gait_settings = s.gait_env()
+            self.effort = EffortDecider(
+                make_effort_agent(s.seed), self.gait_settings, hr_max_bpm=s.hr_max(),
+                load_rise_bpm=s.load_rise_bpm, rest_hr_bpm=s.rest_hr_bpm,
+            )  # fmt: skip
+        except ValueError as exc:
+            raise ConfigError(f"service.rl_agent: {exc}") from None
+        self.effort_done: set[int] = set()  # this session's periods decided or given up
+        self.n_periods = s.decisions  # until the session announces its own
+        self.expect_hr_model = False  # features/hr_model seen this session: wait for it
+        self.shielded = self.incomplete = self.without_hr_model = 0
+        self.last_move = ""
+
+    def _effort_event(self, event: m.GameEvent) -> None:
+        """Periods: a new session (its rest, or a task period again from the start), the
+        session's number of task periods, and a task period's end (its deadline starts)."""
+        assert self.effort is not None
+        if isinstance(event, m.PeriodStart):
+            self.period = f"{event.period} {event.kind}"
+            again = event.kind == "task" and any(k >= event.period for k in self.effort_done)
+            if (event.kind == "rest" and event.period == 0) or again:
+                self._effort_new_session()
+            if event.kind == "task" and event.n_periods:
+                self.n_periods = event.n_periods
+        elif (
+            isinstance(event, m.PeriodEnd)
+            and event.kind == "task"
+            and event.period not in self.effort_done
+        ):
+            self.effort_pending.setdefault(event.period, _EffortPeriod(self.clock.monotonic()))
+
+    def _effort_new_session(self) -> None:
+        assert self.effort is not None
+        if self.effort_done or self.effort.rest_hr_ is not None:
+            log.info("rl agent: a new session: the walker is forgotten")
+        self.effort.new_session()
+        self.effort_pending.clear()
+        self.effort_done.clear()
+        self.expect_hr_model = False
+        self.n_periods = self.settings.decisions
+
+    async def on_gait(self, fv: m.FeatureVector) -> None:
+        if self.effort is not None and fv.window == "period":
+            self._effort_arrived(fv.period, "gait", fv)
+
+    async def on_physio(self, fv: m.FeatureVector) -> None:
+        if self.effort is None:
+            return
+        if fv.window == "rest":
+            try:
+                self.effort.rest(fv.as_dict(valid_only=False).get("mean_hr_bpm", math.nan))
+            except Unobservable as exc:
+                self._effort_rejected(fv.period, exc)
+            else:
+                lo, hi = self.effort.band or (math.nan, math.nan)
+                log.info("rl agent: resting heart rate %.1f bpm: band %.0f-%.0f bpm", lo, lo, hi)
+        elif fv.window == "period":
+            self._effort_arrived(fv.period, "physio", fv)
+
+    async def on_hr_model(self, fv: m.FeatureVector) -> None:
+        if self.effort is None:
+            return
+        self.expect_hr_model = True
+        if fv.window == "rest":
+            self.effort.predicted(fv.as_dict(valid_only=False).get("hr_predicted_bpm", math.nan))
+        elif fv.window == "period":
+            self._effort_arrived(fv.period, "hr_model", fv)
+
+    def _effort_arrived(self, period: int, family: str, fv: m.FeatureVector) -> None:
+        if period in self.effort_done:  # late: the period is decided (or given up)
+            return
+        p = self.effort_pending.setdefault(period, _EffortPeriod(self.clock.monotonic()))
+        setattr(p, family, fv)
+        while len(self.effort_pending) > 10:  # bounded: periods whose end never comes
+            del self.effort_pending[min(self.effort_pending)]
+        self._effort_try(period, expired=False)
+
+    def _effort_try(self, period: int, *, expired: bool) -> None:
+        """Decide ``period`` once its gait and physio features are in (and its heart-rate
+        model's, when the estimator publishes them), or at its deadline with what is in."""
+        p = self.effort_pending[period]
+        ready = p.gait is not None and p.physio is not None
+        if ready and (p.hr_model is not None or not self.expect_hr_model or expired):
+            del self.effort_pending[period]
+            self.effort_done.add(period)
+            if p.hr_model is None and self.expect_hr_model:
+                self.without_hr_model += 1
+            self._effort_decide(period, p)
+        elif expired:
+            del self.effort_pending[period]
+            self.effort_done.add(period)
+            self.incomplete += 1
+            missing = [f for f in ("gait", "physio") if getattr(p, f) is None]
+            log.warning(
+                "rl agent: period %d: no features/%s within %g s: no command",
+                period, " nor features/".join(missing), self.settings.inputs_wait_s,
+            )  # fmt: skip
+
+    def _effort_decide(self, period: int, p: _EffortPeriod) -> None:
+        assert self.effort is not None and p.gait is not None and p.physio is not None
+        try:
+            move = self.effort.decide(
+                period,
+                p.gait.as_dict(valid_only=False),
+                p.physio.as_dict(valid_only=False),
+                None if p.hr_model is None else p.hr_model.as_dict(valid_only=False),
+                n_periods=self.n_periods,
+            )
+        except Unobservable as exc:
+            self._effort_rejected(period, exc)
+            return
+        if move.new_episode:
+            self.episodes += 1
+        else:
+            self.reward_sum += move.reward
+            self.rewards += 1
+            self.last_reward = move.reward
+        self.shielded += move.shielded
+        self.last_move = move.reason
+        self.gait_command.put(
+            m.GaitCommand(
+                source="rl", speed_kmh=move.speed_kmh, guidance=move.guidance,
+                period=period, reason=move.reason,
+            )
+        )  # fmt: skip
+        self.decisions += 1
+        log.info("rl agent: period %d: %.2f km/h, guidance %.2f: %s",
+                 period, move.speed_kmh, move.guidance, move.reason)  # fmt: skip
+
+    def _effort_rejected(self, period: int, exc: Unobservable) -> None:
+        self.rejected += 1
+        self.bus.count_rejected(self.keys.features(exc.family), str(exc))
+        if self.rejected <= _MAX_LOGS:
+            log.warning("rl agent: period %d not observable, no command: %s", period, exc)
 
     def _decide(
         self, cs: m.CompactState, answer: str | None, options: Sequence[str] = ALL_ANSWERS
@@ -261,7 +459,8 @@ class RlAgent(Service):
     def control_get(self) -> dict[str, str]:
         st = self.agent.stats()
         mean_r = self.reward_sum / self.rewards if self.rewards else math.nan
-        return {
+        common = {
+            "task": self.settings.task,
             "learning": "on" if self.agent.learning else "off",
             "decisions": str(self.decisions),
             "rejected": str(self.rejected),
@@ -269,15 +468,18 @@ class RlAgent(Service):
             "updates": str(st.get("updates", 0)),
             "mean_reward": f"{mean_r:.3f}",
             "last_reward": f"{self.last_reward:.3f}",
+            "period": self.period,
+        }
+        if self.effort is not None:
+            return {**common, **self._effort_figures()}
+        return {
+            **common,
             "policy": self._policy_snapshot(),
             "target_subject": (
-                "off"
-                if self.decider.calibration is None
-                else f"{self.decider.target_subject:.3f}"
+                "off" if self.decider.calibration is None else f"{self.decider.target_subject:.3f}"
             ),
             "band": self._band_summary(),
             "waiting": str(len(self.pending)),
-            "period": self.period,
             "decided_without_answer": str(self.decided_without_answer),
             # what it follows: the session's once the bridge announced it, else the settings
             "session": "levels {}..{}, {} periods of {:g} s".format(
@@ -286,6 +488,33 @@ class RlAgent(Service):
                 self.env_settings.interval_s,
             ),
         }
+
+    def _effort_figures(self) -> dict[str, str]:
+        e = self.effort
+        assert e is not None
+        band, sp = e.band, e.setpoint_
+        shown = "none" if band is None else f"{band[0]:.1f}-{band[1]:.1f} bpm"
+        return {
+            "band": f"{shown} (HR_max {e.hr_max_bpm:.0f})",
+            "reference_w": "none" if e.reference_w_ is None else f"{e.reference_w_:.2f}",
+            "setpoint": "none" if sp is None else f"{sp[0]:.2f} km/h, guidance {sp[1]:.2f}",
+            "shielded": str(self.shielded),
+            "incomplete": str(self.incomplete),
+            "decided_without_hr_model": str(self.without_hr_model),
+            "waiting": str(len(self.effort_pending)),
+            "session": f"{e.decisions_} of {self.n_periods} task periods",
+            "last": self.last_move,
+            "policy": self._effort_policy_snapshot(),
+        }
+
+    def _effort_policy_snapshot(self) -> str:
+        """The greedy action at a few efforts: share 0.9, heart rate mid-band with as much
+        headroom, 1.6 km/h, guidance 0.7, mid session."""
+        out = []
+        for x in (0.8, 1.0, 1.2, 1.5, 2.0):
+            obs = np.array([x, 0.9, 0.5, 0.5, 0.5, 0.7, 0.5], dtype=np.float32)
+            out.append(f"{x:.1f}:{GAIT_ACTIONS[int(self.agent.act(obs, greedy=True))][0]}")
+        return " ".join(out)
 
     def _band_summary(self) -> str:
         fb = self.decider.feedback
@@ -313,7 +542,12 @@ class RlAgent(Service):
                 raise ValueError("learning must be on or off")
             self.agent.learning = value == "on"
         elif name == "reset":
-            if value == "weights":
+            if value == "weights" and self.effort is not None:
+                # the session's measurements (band, reference, setting) are the person's, kept
+                learning = self.agent.learning
+                self.effort.agent = make_effort_agent(self.settings.seed)
+                self.agent.learning = learning
+            elif value == "weights":
                 learning = self.agent.learning
                 self.decider.agent = make_difficulty_agent(
                     self.settings.seed, task=self.settings.task
@@ -347,13 +581,19 @@ class RlAgent(Service):
             if at_start:
                 raise ConfigError(f"service.rl_agent: model {path}: {exc}") from None
             raise ValueError(f"cannot load {path}: {exc}") from None
-        if agent.features.n_features != self.agent.features.n_features:
-            msg = f"{path} is an agent of another shape"
+        try:  # a difficulty agent for the effort task, or the other way round
+            check_agent_task(agent, self.settings.task, path)
+            if agent.features.n_features != self.agent.features.n_features:
+                raise ValueError(f"{path} is an agent of another shape")
+        except ValueError as exc:
             if at_start:
-                raise ConfigError(f"service.rl_agent: {msg}")
-            raise ValueError(msg)
+                raise ConfigError(f"service.rl_agent: {exc}") from None
+            raise
         agent.learning = bool(learning) if not at_start else self.settings.learns
-        self.decider.agent = agent  # the next state starts an episode
+        if self.effort is not None:
+            self.effort.agent = agent  # the next period starts an episode
+        else:
+            self.decider.agent = agent  # the next state starts an episode
         log.info("rl agent: loaded %s", path)
 
     async def stop(self) -> None:
