@@ -87,18 +87,24 @@ class CommandGate:
         step limits (so also under ``step_policy = "refuse"``), each through the safety."""
         if self.active_ != "level":
             return self._count(Outcome("ignored", self.lokomat.setpoint))
+        return self._reach(speed_kmh=spec.speed_kmh, guidance=spec.guidance, bws=spec.bws)
+
+    def resume(self, speed_kmh: float) -> Outcome:
+        """Walk again at ``speed_kmh`` after a rest stood the belt (the service's own move for
+        any controller but ``level``, which sets its own), in allowed steps like :meth:`level`."""
+        return self._reach(speed_kmh=speed_kmh)
+
+    def _reach(self, **target: float) -> Outcome:
         lk, st = self.lokomat, self.lokomat.settings
-        target = {"speed_kmh": spec.speed_kmh, "guidance": spec.guidance, "bws": spec.bws}
         steps = {"speed_kmh": st.speed_step_kmh, "guidance": st.guidance_step, "bws": st.bws_step}
         try:
             for _ in range(64):  # a few steps reach any setting within the limits
-                cur = lk.setpoint
-                now = {k: getattr(cur, k) for k in target}
+                now = {k: getattr(lk.setpoint, k) for k in target}
                 if all(abs(now[k] - v) <= 1e-12 for k, v in target.items()):
                     break
                 lk.command(**{k: now[k] + max(-steps[k], min(steps[k], v - now[k]))
                               for k, v in target.items()})  # fmt: skip
-        except ValueError as exc:  # a level table beyond the robot's limits: nothing more
+        except ValueError as exc:  # a setting beyond the robot's limits: nothing more
             return self._count(Outcome("refused", lk.setpoint, str(exc)))
         return self._count(Outcome("applied", lk.setpoint))
 

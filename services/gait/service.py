@@ -122,6 +122,7 @@ class Gait(Service):
         self.windows_published = 0
         self.refusals_logged = 0
         self.levels_warned = False
+        self.resume_kmh: float | None = None  # the speed a rest interrupted
         log.info(
             "gait: simulated Lokomat %s at %g Hz, walker %s (impairment %.2f), controller %s",
             s.device,
@@ -145,6 +146,13 @@ class Gait(Service):
             self.period, self.period_start = event, self._sample_at(event.t_ns)
             if self.gate.active_ == "level":
                 self._follow_level(event)
+            elif event.kind == "rest":
+                self._stand(event)
+            elif self.resume_kmh is not None:  # the first task period after a rest
+                self._report(
+                    self.gate.resume(self.resume_kmh), f"walking again (period {event.period})"
+                )
+                self.resume_kmh = None
         elif isinstance(event, m.DifficultyApplied) and self.gate.active_ == "level":
             if self.period is not None and self.period.kind == "task":  # mid-period (manual)
                 self._to_level(event.level, f"level {event.level} by {event.source}")
@@ -168,10 +176,19 @@ class Gait(Service):
             log.warning("gait: the session's levels %d..%d are not the gait levels %d..%d: "
                         "clipped to them", *levels, *GAIT_LEVEL_RANGE)  # fmt: skip
         if start.kind == "rest":
-            self.lokomat.stop_belt()
-            log.info("gait: rest period %d: standing", start.period)
+            self._stand(start)
         else:
             self._to_level(start.difficulty, f"level {start.difficulty} (period {start.period})")
+
+    def _stand(self, start: m.PeriodStart) -> None:
+        """A rest period stands, whoever is in charge: the baseline is a standing one (as the
+        offline gait datasets' and the effort agent's, whose band starts at the resting heart
+        rate); other controllers walk again at the speed they had, at the next task period."""
+        speed = self.lokomat.setpoint.speed_kmh
+        if self.gate.active_ != "level" and speed > 0:
+            self.resume_kmh = speed
+        self.lokomat.stop_belt()
+        log.info("gait: rest period %d: standing", start.period)
 
     def _to_level(self, level: int, who: str) -> None:
         self._report(self.gate.level(gait_level(level)), who)

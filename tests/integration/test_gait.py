@@ -133,7 +133,8 @@ async def test_a_start_speed_beyond_one_step_starts_under_the_refuse_policy(
     bus: Bus, station: StationConfig
 ) -> None:
     """``step_policy = "refuse"`` with a start speed two steps away: the service walks up
-    to it in allowed steps instead of dying on its own first command."""
+    to it in allowed steps instead of dying on its own first command; a rest stands the
+    belt and the next task period walks again at that speed, in allowed steps too."""
     config = _config(station, step_policy="refuse", start_speed_kmh=1.0)
     k = config.keys()
     watch = bus.watch_alive(k.health("gait"))
@@ -143,6 +144,15 @@ async def test_a_start_speed_beyond_one_step_starts_under_the_refuse_policy(
         assert (await watch.next(15))[1] is True
         settings = (await _control(bus, k.control("gait"))).settings
         assert float(settings["speed_set_kmh"]) == 1.0, settings
+        # a rest stands, whoever is in charge (here rl); the next task period walks again
+        raw = bus.subscribe(k.raw("gait"), m.SampleChunk, delivery="latest", maxlen=1)
+        events = bus.publisher(k.game_events(), m.GameEvent, congestion="block")
+        assert await events.wait_matched(5)
+        events.put(m.PeriodStart(period=0, kind="rest", difficulty=4, duration_s=10.0))
+        await _until(bus, k, raw, speed_set_kmh="0.000")
+        events.put(m.PeriodEnd(period=0, kind="rest", difficulty=4))
+        events.put(m.PeriodStart(period=1, kind="task", difficulty=4, duration_s=10.0))
+        await _until(bus, k, raw, speed_set_kmh="1.000", guidance_set="1.000")
     finally:
         stop.set()
         assert await asyncio.wait_for(runner, 10) == 0
