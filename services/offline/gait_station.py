@@ -36,8 +36,24 @@ Period variables
 ----------------
 :func:`~services.state_estimator.variables.gait_period_variables`: ``level`` (the
 performance-like variable: the level played), the rest-relative physiological
-variables (``d_<name>``) and :data:`~common.features.GAIT_NAMES`
-(:data:`~services.state_estimator.variables.GAIT_VARIABLES`, 29).
+variables (``d_<name>``), the rest-relative heart-rate residual (``d_hr_residual_bpm``)
+and :data:`~common.features.GAIT_NAMES`
+(:data:`~services.state_estimator.variables.GAIT_VARIABLES`, 30).
+
+The heart-rate residual
+-----------------------
+Each walker's heart-rate model is its own (:func:`calibrate_hr_model`): before the
+dataset's session, on another day, the walker walks the calibration protocol
+(:data:`CALIBRATION_WALK`: the effort task's warm-up), its heart rate read once a
+second (the chest belt's 1 bpm of noise) with the belt speed and the walker's power
+(the Lokomat's ``power_w``), and the study's model is identified on it
+(:func:`~services.state_estimator.hr_model.identify`, speed and power, seeded; the
+effort task's short global search). In the session the model is then stepped through
+the rest and the task periods exactly as the estimator does online
+(:class:`~services.state_estimator.hr_model.SessionHrModel`: each period's mean speed
+and power held over its duration, the state carried over, the session's measured
+resting heart rate in place of the model's), and ``d_hr_residual_bpm`` is the period's
+residual minus the rest's.
 """
 
 from __future__ import annotations
@@ -57,11 +73,32 @@ from services.offline.station import (
 )
 
 __all__ = [
+    "CALIBRATION_WALK",
     "GaitPeriod",
     "GaitSimStation",
     "GaitStationSettings",
+    "HrCalibration",
+    "calibrate_hr_model",
     "simulate_gait_subject",
 ]
+
+#: the calibration walk a walker's heart-rate model is identified on: (seconds, speed km/h,
+#: guidance), BWS :data:`CALIBRATION_BWS` throughout. The effort task's warm-up
+#: (``services/rl_agent/gait_env.py: WARMUP``; copied, a test holds them equal): standing,
+#: then two speeds and two guidances, the steps that excite the model's speed, acceleration
+#: and power elements
+CALIBRATION_WALK: tuple[tuple[float, float, float], ...] = (
+    (60.0, 0.0, 1.0),
+    (120.0, 1.0, 1.0),
+    (120.0, 1.6, 1.0),
+    (120.0, 1.6, 0.7),
+)
+CALIBRATION_BWS = 0.3
+#: the Lokomat's tick in the calibration: its ramps are per tick (exact at any rate) and the
+#: walker's fastest lag is 8 s (the effort task's training rate)
+CALIBRATION_RATE_HZ = 4.0
+#: the chest belt's noise on the heart rate read once a second
+CALIBRATION_HR_NOISE_BPM = 1.0
 
 
 @dataclass(frozen=True)
@@ -192,6 +229,52 @@ class GaitSimStation:
         return m
 
 
+@dataclass(frozen=True)
+class HrCalibration:
+    """A walker's heart-rate model, identified on its calibration walk."""
+
+    params: Any  # HrParams
+    inputs: tuple[str, ...]
+    r2: float  # on the calibration walk
+    seconds: float  # wall-clock: the walk and the identification
+
+    def summary(self) -> dict[str, Any]:
+        return {"r2": self.r2, "seconds": self.seconds, "params": self.params.as_dict()}
+
+
+def calibrate_hr_model(params: Any, seed: int) -> HrCalibration:
+    """Identify ``params``' (a :class:`~common.sim.walker.WalkerParams`) own heart-rate model
+    on :data:`CALIBRATION_WALK` (see the module docstring); deterministic for ``seed``.
+
+    The walker is a fresh one (another day, rested, its own arousal fluctuations drawn from
+    ``seed``): the dataset's session starts as it would without a calibration."""
+    from common.sim.walker import VirtualWalker
+    from services.gait.lokomat import LokomatSettings, SimulatedLokomat
+    from services.state_estimator.hr_model import identify
+
+    t_wall = time.perf_counter()
+    walker = VirtualWalker(params)
+    lok = SimulatedLokomat(walker, seed=seed, settings=LokomatSettings(rate=CALIBRATION_RATE_HZ))
+    walker.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    ch = {c: i for i, c in enumerate(lok.info.channels)}
+    t, hr, speed, power = [], [], [], []
+    for secs, v, g in CALIBRATION_WALK:
+        for _ in range(64):  # within the step limits
+            if not lok.command(speed_kmh=v, guidance=g, bws=CALIBRATION_BWS).limited:
+                break
+        for _ in range(round(secs)):
+            rows = lok.run(1.0)
+            t.append(lok.t)
+            noise = CALIBRATION_HR_NOISE_BPM * rng.standard_normal()
+            hr.append(walker.output.heart_rate_bpm + noise)
+            speed.append(float(np.mean(rows[:, ch["speed_kmh"]])))
+            power.append(float(np.mean(rows[:, ch["power_w"]])))
+    fit = identify(np.asarray(t), np.asarray(hr), speed=np.asarray(speed),
+                   power=np.asarray(power), seed=seed, maxiter=20, popsize=6)  # fmt: skip
+    return HrCalibration(fit.params, fit.inputs, fit.r2_identify, time.perf_counter() - t_wall)
+
+
 def start_level(walker: Any) -> int:
     """The level whose setting challenges ``walker`` least now (|challenge| smallest)."""
     xs = [abs(walker.demand(g.speed_kmh, g.guidance, g.bws)[2]) for g in GAIT_LEVELS]
@@ -209,32 +292,43 @@ class _Rows:
 
 def simulate_gait_subject(index: int, config: Any) -> dict[str, Any]:
     """One virtual walker through the protocol of ``mimics simulate-dataset`` on the gait
-    station (``config`` a :class:`~services.offline.simulate_dataset.SimConfig`): rest
-    (standing), then task periods at gait levels; after each the walker answers from
+    station (``config`` a :class:`~services.offline.simulate_dataset.SimConfig`): its
+    heart-rate model calibrated (:func:`calibrate_hr_model`), then rest (standing), then task
+    periods at gait levels; after each the walker answers from
     :meth:`~common.sim.walker.VirtualWalker.answer_probabilities` (binary or three) and
-    the level moves as in the arm protocol. The start level is the least challenging
-    for the walker (:func:`start_level`) plus -1, 0 or +1, or ``config.start_level``.
-    ``config.robot_rate`` is the Lokomat's rate. Returns the arrays of
-    :func:`~services.offline.simulate_dataset.simulate_subject` (``X`` with
-    :data:`~services.state_estimator.variables.GAIT_VARIABLES`)."""
+    the level moves as in the arm protocol, or follows the schedule (fixed or drawn at
+    random). The start level is the least challenging for the walker (:func:`start_level`)
+    plus -1, 0 or +1, or ``config.start_level``. ``config.robot_rate`` is the Lokomat's rate.
+    Returns the arrays of :func:`~services.offline.simulate_dataset.simulate_subject` (``X``
+    with :data:`~services.state_estimator.variables.GAIT_VARIABLES`) and ``calibration``
+    (:meth:`HrCalibration.summary`)."""
     import msgspec
 
     from common.sim.populations import short_name
     from common.sim.walker import VirtualWalker, WalkerParams
-    from services.offline.simulate_dataset import _draw_answer, _subject_seeds, level_range
+    from services.offline.simulate_dataset import (
+        _draw_answer,
+        _subject_seeds,
+        level_range,
+        schedule_of,
+    )
+    from services.state_estimator.hr_model import SessionHrModel
     from services.state_estimator.variables import GAIT_VARIABLES, gait_period_variables
 
     t_wall = time.perf_counter()
     c = config
-    ss_params, ss_amp, ss_lok, ss_proto = _subject_seeds(c.seed, index)
+    ss_params, ss_amp, ss_lok, ss_proto, ss_cal = _subject_seeds(c.seed, index, 5)
     rng = np.random.default_rng(ss_proto)
     name = f"{short_name(c.population)}-gait-{c.seed}-{index:03d}"
     params = WalkerParams.sample(c.population, seed=int(ss_params.generate_state(1)[0]))
     params = msgspec.structs.replace(params, subject=name)
+    calibration = calibrate_hr_model(params, int(ss_cal.generate_state(1)[0]))
+    hr = SessionHrModel(calibration.params, calibration.inputs)
     walker = VirtualWalker(params)
     lo, hi = GAIT_LEVEL_RANGE
-    if c.schedule:
-        start = int(c.schedule[0])
+    schedule = schedule_of(c, rng, (lo, hi))
+    if schedule:
+        start = int(schedule[0])
     elif c.start_level is None:
         start = int(min(hi, max(lo, start_level(walker) + int(rng.integers(-1, 2)))))
     else:
@@ -246,13 +340,18 @@ def simulate_gait_subject(index: int, config: Any) -> dict[str, Any]:
         seeds=(int(ss_amp.generate_state(1)[0]), int(ss_lok.generate_state(1)[0])),
         settings=GaitStationSettings(rate=c.robot_rate, amp_rate=c.amp_rate, step_s=c.step_s),
     )
+    hr.reset()
+    hr_rest = None
     if c.rest_s > 0:
-        station.rest(0, c.rest_s)
+        r = station.rest(0, c.rest_s)
+        hr_rest = _hr_vector(hr, r, _STANDING)
     rows = _Rows()
     level = start
     for p in range(1, c.n_periods + 1):
         m = station.task(p, level, c.period_s)
-        row = gait_period_variables(m.physio, station.rest_features, m.gait, m.level)
+        hr_p = _hr_vector(hr, m, m.gait.as_dict() if m.gait is not None else {})
+        row = gait_period_variables(m.physio, station.rest_features, m.gait, m.level, hr_p,
+                                    hr_rest)  # fmt: skip
         answer = _draw_answer(station.walker.answer_probabilities(), float(rng.random()), c.answers)
         rows.X.append(row.values)
         rows.y.append(answer)
@@ -262,8 +361,8 @@ def simulate_gait_subject(index: int, config: Any) -> dict[str, Any]:
         if answer != "same":
             move = int(rng.integers(1, 3)) * (1 if answer == "harder" else -1)
             level = int(min(r_hi, max(r_lo, level + move)))
-        if c.schedule and p < len(c.schedule):
-            level = c.schedule[p]
+        if schedule and p < len(schedule):
+            level = schedule[p]
     n = len(rows.y)
     return {
         "X": np.asarray(rows.X, dtype=np.float64).reshape(n, len(GAIT_VARIABLES)),
@@ -275,5 +374,18 @@ def simulate_gait_subject(index: int, config: Any) -> dict[str, Any]:
         "challenge": np.asarray(rows.challenge, dtype=np.float64),
         "range": (r_lo, r_hi),
         "start": start,
+        "calibration": {"subject": name, **calibration.summary(), "rest_source": hr.rest_source},
         "elapsed_s": time.perf_counter() - t_wall,
     }
+
+
+#: a standing rest's gait means, as the gait service publishes them (the belt stopped)
+_STANDING = {"speed_mean_kmh": 0.0, "power_pos_mean_w": 0.0}
+
+
+def _hr_vector(hr: Any, m: GaitPeriod, gait: dict[str, float]) -> Any:
+    """The period's ``features/hr_model`` vector, as the estimator makes it online."""
+    return hr.vector(
+        m.physio, gait, window="rest" if m.kind == "rest" else "period", period=m.period,
+        t_start_ns=round(m.t_start_s * 1e9), t_end_ns=round(m.t_end_s * 1e9),
+    )  # fmt: skip

@@ -26,7 +26,13 @@ that both answers occur.
 With a ``schedule`` (e.g. ``(1, 3, 5, 7)``) every subject plays those levels instead,
 one period each, in that order, whatever it answers: the design of a study of fixed
 levels of increasing demand (such as the exergame table in ``tests/data/gdd_exergame``),
-for a simulated twin of its table (``dataset.csv``, label ``level``).
+for a simulated twin of its table (``dataset.csv``, label ``level``). With
+``schedule="random"`` (``--schedule random``, ``SimConfig.random_schedule``) each subject
+plays ``n_periods`` levels drawn at random instead: every level once, in a random order,
+before any level comes again (with 6 periods, 6 of the 7 levels). Levels below, in and
+above each person's band all occur, so all three answers do (``--answers three``: the
+answer-driven protocol holds the level on "same", which then dominates), and time and
+fatigue do not line up with the level.
 
 The measurements are those of the running station, made by a
 :class:`~services.offline.station.SimStation`: the simulated amplifier and robot
@@ -52,8 +58,11 @@ Lokomat, rest standing, task periods at the 7 gait levels (speed, guidance) of
 :data:`~common.gait_levels.GAIT_LEVELS`, the answers drawn from the
 walker's answer probabilities; the rows then have the gait station's variables
 (:data:`~services.state_estimator.variables.GAIT_VARIABLES`: ``level``, the
-rest-relative physiological variables and the gait variables) and its input groups
-(``level``, ``gait``, ``psychophysiology``, ``level+gait``, ``all``).
+rest-relative physiological variables, the rest-relative heart-rate residual from the
+walker's own heart-rate model, calibrated on a walk before the session, and the gait
+variables) and its input groups (``level``, ``gait``, ``psychophysiology``,
+``physio_residual``, ``level+gait``, ``all``, ``all_residual``). ``info`` then has
+``hr_calibration``: each walker's model, its R² on the calibration walk and its cost.
 """
 
 from __future__ import annotations
@@ -121,6 +130,7 @@ class SimConfig:
     step_s: float = 0.125
     levels: tuple[int, int] = GAME_LEVELS  # the game's levels
     schedule: tuple[int, ...] = ()  # fixed levels, one period each (empty: answer-driven)
+    random_schedule: bool = False  # levels drawn per subject (schedule_of), not answer-driven
     answers: str = "binary"  # "three": "same" is offered too (and holds the level)
     station: str = "arm"  # "gait": the Lokomat and a virtual walker (gait_station.py)
 
@@ -157,6 +167,8 @@ class SimConfig:
         bad = [v for v in self.schedule if not (isinstance(v, int) and lo <= v <= hi)]
         if bad:
             raise ValueError(f"schedule levels must be integers in [{lo}, {hi}], got {bad[0]!r}")
+        if self.schedule and self.random_schedule:
+            raise ValueError("a fixed schedule or a random one, not both")
         if self.schedule and len(self.schedule) != self.n_periods:
             raise ValueError(
                 f"a schedule of {len(self.schedule)} levels for {self.n_periods} periods"
@@ -181,8 +193,24 @@ def level_range(start: int, levels: tuple[int, int]) -> tuple[int, int]:
     return a, a + width
 
 
-def _subject_seeds(seed: int, index: int) -> list[np.random.SeedSequence]:
-    return np.random.SeedSequence(int(seed), spawn_key=(int(index),)).spawn(4)
+def _subject_seeds(seed: int, index: int, n: int = 4) -> list[np.random.SeedSequence]:
+    """The subject's ``n`` seed sequences (the first four the same for any ``n``)."""
+    return np.random.SeedSequence(int(seed), spawn_key=(int(index),)).spawn(n)
+
+
+def schedule_of(
+    config: SimConfig, rng: np.random.Generator, levels: tuple[int, int]
+) -> tuple[int, ...]:
+    """The subject's levels, one per period: the fixed schedule, or with
+    ``random_schedule`` a draw from ``rng`` (every level of ``levels`` once, in a random
+    order, before any comes again), or ``()`` for the answer-driven protocol."""
+    if not config.random_schedule:
+        return tuple(config.schedule)
+    lo, hi = levels
+    out: list[int] = []
+    while len(out) < config.n_periods:
+        out.extend(int(v) for v in rng.permutation(np.arange(lo, hi + 1)))
+    return tuple(out[: config.n_periods])
 
 
 def simulate_subject(index: int, config: SimConfig) -> dict[str, Any]:
@@ -211,8 +239,9 @@ def simulate_subject(index: int, config: SimConfig) -> dict[str, Any]:
     game = SimGame(c.levels, seed=int(rng.integers(2**31)), params=params, answer_delay_s=0.0)
     subject = game.subject
     lo, hi = subject.levels
-    if c.schedule:
-        start = c.schedule[0]
+    schedule = schedule_of(c, rng, (lo, hi))
+    if schedule:
+        start = schedule[0]
     elif c.start_level is None:
         start = int(min(hi, max(lo, round(subject.capability) + int(rng.integers(-1, 2)))))
     else:
@@ -244,8 +273,8 @@ def simulate_subject(index: int, config: SimConfig) -> dict[str, Any]:
         if answer != "same":  # "same" holds the level (and draws no move)
             move = int(rng.integers(1, 3)) * (1 if answer == "harder" else -1)
             level = int(min(r_hi, max(r_lo, level + move)))
-        if c.schedule and p < len(c.schedule):
-            level = c.schedule[p]
+        if schedule and p < len(schedule):
+            level = schedule[p]
     n = len(y)
     return {
         "X": np.asarray(X, dtype=np.float64).reshape(n, len(ALL_NAMES)),
@@ -305,7 +334,7 @@ def simulate_dataset(
     workers: int | None = None,
     progress: Progress | None = None,
     first_index: int = 0,
-    schedule: Sequence[int] | None = None,
+    schedule: Sequence[int] | str | None = None,
     answers: str = "binary",
     station: str = "arm",
 ) -> Dataset:
@@ -331,8 +360,9 @@ def simulate_dataset(
         Processes (spawn); default ``os.cpu_count()``; 1 runs in this process.
     progress : callable, optional
         ``progress(done, total, subject, elapsed_s)`` after each subject.
-    schedule : sequence of int, optional
-        Fixed levels, one period each (``n_periods`` is then their number).
+    schedule : sequence of int or "random", optional
+        Fixed levels, one period each (``n_periods`` is then their number), or
+        ``"random"``: ``n_periods`` levels drawn per subject (:func:`schedule_of`).
     answers : str
         ``"binary"`` (the study's harder/easier) or ``"three"`` (harder/same/easier:
         labels include ``"same"``, which holds the level).
@@ -350,7 +380,10 @@ def simulate_dataset(
         raise ValueError(f"n_subjects must be a positive integer, got {n_subjects!r}")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
-    sched = tuple(int(v) for v in schedule) if schedule else ()
+    random_schedule = isinstance(schedule, str)
+    if random_schedule and schedule != "random":
+        raise ValueError(f"schedule must be levels or 'random', got {schedule!r}")
+    sched = tuple(int(v) for v in schedule) if schedule and not random_schedule else ()
     config = SimConfig(
         population=population,
         seed=seed,
@@ -358,6 +391,7 @@ def simulate_dataset(
         period_s=float(period_s),
         n_periods=len(sched) if sched else n_periods,
         schedule=sched,
+        random_schedule=random_schedule,
         start_level=start_level,
         adaptive=bool(adaptive),
         robot_rate=float(robot_rate),
@@ -398,6 +432,8 @@ def simulate_dataset(
         "level_ranges": [list(r["range"]) for r in order],
         "start_levels": [int(r["start"]) for r in order],
     }
+    if config.station == "gait":  # each walker's own heart-rate model (gait_station.py)
+        info["hr_calibration"] = [r["calibration"] for r in order]
     names = GAIT_VARIABLES if config.station == "gait" else ALL_NAMES
     return Dataset(names=names, info=info, **cat)
 
@@ -495,9 +531,25 @@ def _summary(ds: Dataset) -> dict[str, Any]:
             for lab in labels
         },
         "station": cfg.get("station", "arm"),
+        **_calibration_summary(ds.info.get("hr_calibration")),
         "config": cfg,
         "seconds_per_subject": float(np.mean(sub_s)) if sub_s else None,
         "wall_s": ds.info.get("wall_s"),
+    }
+
+
+def _calibration_summary(cal: Any) -> dict[str, Any]:
+    """The gait walkers' heart-rate calibrations in brief (nothing for the arm)."""
+    if not cal:
+        return {}
+    r2 = [float(c["r2"]) for c in cal]
+    secs = [float(c["seconds"]) for c in cal]
+    return {
+        "hr_calibration": {
+            "r2_median": float(np.median(r2)),
+            "r2_min": float(np.min(r2)),
+            "seconds_per_subject": float(np.mean(secs)),
+        }
     }
 
 
@@ -512,9 +564,11 @@ def _readme(s: dict[str, Any]) -> str:
             "Station: gait (--station-type gait): a virtual walker in the simulated Lokomat;\n"
             "  rest standing, task periods at gait levels 1-7 (speed 1.0-3.0 km/h,\n"
             "  guidance 1.0-0.4: services/offline/gait_station.py); difficulty = level.\n"
-            "  Variables: level, the rest-relative physiological variables and the gait\n"
+            "  Variables: level, the rest-relative physiological variables, the rest-\n"
+            "  relative heart-rate residual d_hr_residual_bpm (each walker's own heart-rate\n"
+            "  model, identified on a calibration walk before the session) and the gait\n"
             "  variables; groups for mimics evaluate --groups: level, gait,\n"
-            "  psychophysiology, level+gait, all.\n"
+            "  psychophysiology, physio_residual, level+gait, all, all_residual.\n"
             if gait
             else "Station: arm (the ball game, the amplifier and the haptic robot).\n"
         )
@@ -537,6 +591,10 @@ def _readme(s: dict[str, Any]) -> str:
             f"Protocol: rest, then the fixed levels {list(cfg['schedule'])}, one period each,\n"
             "whatever the subject answers (it still answers harder or easier: y).\n"
             if cfg.get("schedule")
+            else "Protocol: rest, then each subject's levels drawn at random (every level\n"
+            "once, in a random order, before any comes again), one period each, whatever\n"
+            "the subject answers (its answers are y).\n"
+            if cfg.get("random_schedule")
             else "Protocol: rest, then task periods; after each the subject answers harder or\n"
             "easier and the level moves 1 or 2 levels that way within 7 levels around the\n"
             "start (see the docstring of services/offline/simulate_dataset.py).\n"

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 
 __all__ = [
+    "GAIT_GROUP_ORDER",
     "GROUP_ORDER",
     "METHOD_ORDER",
     "MULTICLASS",
@@ -31,6 +32,16 @@ GROUP_ORDER: tuple[str, ...] = (
     "performance+haptics",
     "all",
 )
+#: the gait station's groups (``variables.GAIT_GROUPS``, in its order; a test holds them equal)
+GAIT_GROUP_ORDER: tuple[str, ...] = (
+    "level",
+    "gait",
+    "psychophysiology",
+    "physio_residual",
+    "level+gait",
+    "all",
+    "all_residual",
+)
 
 _DATASET_HELP = "dataset.npz files or directories holding one (concatenated), or .mcap sessions"
 
@@ -47,7 +58,10 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
     )
     p.add_argument("--vote", action="store_true",
                    help="a weighted vote of univariate classifiers (not with mlp)")  # fmt: skip
-    p.add_argument("--group", required=True, choices=GROUP_ORDER, help="input variables")
+    p.add_argument("--group", required=True,
+                   choices=tuple(dict.fromkeys((*GROUP_ORDER, *GAIT_GROUP_ORDER))),
+                   help="input variables (the arm's groups, or a gait dataset's: "
+                   f"{','.join(GAIT_GROUP_ORDER)})")  # fmt: skip
     p.add_argument("--out", required=True, metavar="MODEL.npz", help="where to save the model")
     _add_multiclass(p)
     return parser
@@ -80,7 +94,8 @@ def add_evaluate_arguments(parser: argparse.ArgumentParser) -> argparse.Argument
         "--groups",
         nargs="+",
         metavar="G",
-        help=f"input groups (default: {','.join(GROUP_ORDER)})",
+        help=f"input groups (default: {','.join(GROUP_ORDER)}; on a gait dataset "
+        f"{','.join(GAIT_GROUP_ORDER)})",
     )
     v = p.add_mutually_exclusive_group()
     v.add_argument("--vote-only", action="store_true", help="only the weighted votes")

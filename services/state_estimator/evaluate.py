@@ -1108,7 +1108,11 @@ def evaluate_main(
     from services.state_estimator.variables import GAIT_GROUPS, is_gait
 
     default_groups = GAIT_GROUPS if is_gait(dataset.names) else GROUP_ORDER
-    groups = _split_list(args.groups) or list(default_groups)  # a gait station's: its own
+    # a gait station's groups by default, those its variables have (a dataset made before
+    # the heart-rate residual has no residual groups)
+    have = set(dataset.names)
+    default_groups = [g for g in default_groups if set(group_variables(g, dataset.names)) <= have]
+    groups = _split_list(args.groups) or default_groups
     test = None
     if args.train_on is not None:
         train = select_population(dataset, args.train_on)

@@ -83,10 +83,14 @@ from typing import Any
 
 import numpy as np
 
+from common.messages import FeatureVector
+
 __all__ = [
     "FORMAT",
     "GAIN_NAMES",
     "HR_LIMITS",
+    "HR_MODEL_INPUTS",
+    "HR_MODEL_NAMES",
     "PARAM_NAMES",
     "TIME_BOUNDS",
     "TIME_NAMES",
@@ -94,6 +98,7 @@ __all__ = [
     "HeartRateModel",
     "HrFit",
     "HrParams",
+    "SessionHrModel",
     "active_names",
     "check_recording",
     "element_outputs",
@@ -318,6 +323,13 @@ class HeartRateModel:
                 + p.k_power * x[3] + x[4])  # fmt: skip
 
 
+#: the names of a ``features/hr_model`` vector (:meth:`SessionHrModel.window`)
+HR_MODEL_NAMES: tuple[str, ...] = ("hr_predicted_bpm", "hr_residual_bpm")
+#: the gait variables (:data:`common.features.GAIT_NAMES`) the model's inputs are read from:
+#: the model must have been fitted on speed in km/h and power in W
+HR_MODEL_INPUTS: dict[str, str] = {"speed": "speed_mean_kmh", "power": "power_pos_mean_w"}
+
+
 def period_prediction(
     model: HeartRateModel,
     duration_s: float,
@@ -346,6 +358,90 @@ def period_prediction(
     for _ in range(n):
         total += model.step(dt, speed, power)
     return total / n
+
+
+class SessionHrModel:
+    """The model over one session's rest and task windows, as the estimator runs it online
+    (``features/hr_model``) and the offline gait station computes its rows' residual.
+
+    :meth:`reset` at a new session (the person at rest, every state 0); then
+    :meth:`window` per rest or task window, in order: the window's mean speed and power
+    (``gait``, the names of :data:`HR_MODEL_INPUTS`) are held over its duration and the
+    model is stepped through it (:func:`period_prediction`); the state carries over, so the
+    fatigue element builds up over the session.
+
+    **The measured resting heart rate.** The session's first rest window sets the model's
+    baseline to that window's recorded mean heart rate, in place of the file's ``hr_rest``
+    (which was identified on another day: a person's resting rate varies from day to day).
+    Its state is not touched; later rests do not move it (after walking the heart rate has
+    not settled, and the model's states already carry the recovery). Without a valid
+    recorded heart rate the file's value stays (``rest_source`` says which). Because the
+    model is linear in ``hr_rest``, a rest-relative residual (a task window's minus the
+    rest's) is the same either way; the absolute residual is not: with the measured rate it
+    is 0 at a standing rest.
+    """
+
+    def __init__(self, params: HrParams, inputs: Sequence[str]) -> None:
+        bad = [i for i in inputs if i not in HR_MODEL_INPUTS]
+        if bad or not inputs:
+            raise ValueError(
+                f"heart-rate model: inputs {list(inputs)}, expected speed and/or power"
+            )
+        self.inputs = tuple(inputs)
+        self.model = HeartRateModel(params)
+        self.rest_source = "model"
+        self.reset()
+
+    def reset(self) -> None:
+        """A new session: back to rest, the file's ``hr_rest`` until the session's rest."""
+        self.model.reset()
+        self.rest_source = "model"
+        self._rest_taken = False
+
+    def window(
+        self, *, kind: str, hr: float, gait: Mapping[str, float], duration_s: float
+    ) -> tuple[tuple[float, float], tuple[str, str]]:
+        """``((predicted, residual), (flag, flag))`` of a ``rest`` or task window: the mean
+        predicted heart rate over it and ``hr − predicted`` (``hr`` the window's recorded
+        mean, bpm); NaN with a flag when an input is invalid (the model is then not
+        stepped) or ``hr`` is not finite (the prediction stands)."""
+        if kind == "rest" and not self._rest_taken:
+            self._rest_taken = True
+            if math.isfinite(hr) and HR_LIMITS[0] <= hr <= HR_LIMITS[1]:
+                self.model.hr_rest = float(hr)
+                self.rest_source = "measured"
+        inputs = {k: float(gait.get(HR_MODEL_INPUTS[k], math.nan)) for k in self.inputs}
+        bad = [HR_MODEL_INPUTS[k] for k, v in inputs.items() if not math.isfinite(v)]
+        predicted, flag = math.nan, ""
+        if bad:
+            flag = "invalid " + ",".join(bad)
+        elif not (duration_s > 0 and math.isfinite(duration_s)):
+            flag = "window_too_short"
+        else:
+            predicted = period_prediction(self.model, duration_s, **inputs)
+        residual = hr - predicted if math.isfinite(hr) else math.nan
+        flags = (flag, flag or ("" if math.isfinite(residual) else "invalid mean_hr_bpm"))
+        return (predicted, residual), flags
+
+    def vector(
+        self, physio: FeatureVector, gait: Mapping[str, float], *, window: str, period: int,
+        t_start_ns: int, t_end_ns: int,
+    ) -> FeatureVector:  # fmt: skip
+        """The window's ``features/hr_model`` FeatureVector (:data:`HR_MODEL_NAMES`), from
+        its ``physio`` FeatureVector (``mean_hr_bpm``) and ``gait`` means, the duration
+        ``t_end_ns − t_start_ns`` (the gait window's): :meth:`window`, as a message."""
+        hr = physio.as_dict().get("mean_hr_bpm", math.nan)
+        (pred, resid), flags = self.window(
+            kind="rest" if window == "rest" else "task", hr=float(hr), gait=gait,
+            duration_s=(t_end_ns - t_start_ns) / 1e9,
+        )  # fmt: skip
+        values = [pred, resid]
+        valid = [math.isfinite(v) for v in values]
+        return FeatureVector(
+            family="hr_model", window=window, t_start_ns=t_start_ns,  # type: ignore[arg-type]
+            t_end_ns=t_end_ns, names=list(HR_MODEL_NAMES), values=values, valid=valid,
+            flags=list(flags), period=period,
+        )  # fmt: skip
 
 
 # ---------------------------------------------------------------------------

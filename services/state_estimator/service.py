@@ -1,4 +1,4 @@
-"""The state estimator shell: per period, the three feature families → a verdict.
+"""The state estimator shell: per period, the feature families → a verdict.
 
 It owns no algorithm. For each task period (``PeriodStart`` … ``PeriodEnd`` on
 ``game/events``) it collects the physiological features of the period and of the
@@ -7,7 +7,13 @@ last rest (``features/physio``), the haptic variables of the period
 (``features/performance``), or else the robot's period aggregate of ``haptics/trial``
 (``trial = -1``: catching and placing efficiency) — builds the 33 variables
 (:func:`~services.state_estimator.variables.period_variables`), and classifies the
-model's variables with the loaded model:
+model's variables with the loaded model. A model of the gait station's variables
+(:func:`~services.state_estimator.variables.is_gait`) gets the gait station's row
+instead (:func:`~services.state_estimator.variables.gait_period_variables`): the level
+played (``PeriodStart.difficulty``), the period's and the rest's ``features/physio``, the
+period's ``features/gait`` and, when the model uses ``d_hr_residual_bpm``, the period's
+and the rest's heart-rate residual (``features/hr_model``, computed here); it waits for
+no haptic family, and an arm model waits for no gait. Either way:
 
 - ``state/<name>``: a ``UserState``: ``too_easy`` (the model says the subject would
   answer "harder") or ``too_hard`` ("easier"), with the decision value, the weighted
@@ -28,8 +34,9 @@ model's variables with the loaded model:
 - ``features/hr_model`` (when ``hr_model_path`` names a model of ``mimics hr-model fit
   --out``): per rest and task period, once its ``features/physio`` and ``features/gait``
   are in, the heart rate the model predicts from the period's mean speed and power
-  (:func:`~services.state_estimator.hr_model.period_prediction`) and the residual, the
-  recorded mean heart rate minus the predicted one (:meth:`StateEstimator._hr_publish`).
+  (:class:`~services.state_estimator.hr_model.SessionHrModel`, the session's measured
+  resting heart rate in place of the file's) and the residual, the recorded mean heart
+  rate minus the predicted one (:meth:`StateEstimator._hr_arrived`).
 
 It classifies as soon as every family the model needs has arrived, or at the deadline
 (``deadline_s`` after ``PeriodEnd``) with what is there: a weighted-vote model votes
@@ -59,14 +66,20 @@ from common.config import ConfigError
 from common.service import Input, Output, Service
 from services.state_estimator.ada import AdaController, ada_band
 from services.state_estimator.fuzzy import INPUT_NAMES, FuzzyEstimator, fuzzy_inputs
-from services.state_estimator.hr_model import HeartRateModel, period_prediction
+from services.state_estimator.hr_model import SessionHrModel
 from services.state_estimator.settings import DEFAULT_MODEL, EstimatorSettings
 from services.state_estimator.variables import (
+    ALL_NAMES,
+    GAIT_NAMES,
+    GAIT_VARIABLES,
     HAPTIC_NAMES,
+    HR_RESIDUAL,
     PERFORMANCE_NAMES,
     PHYSIO_REL_NAMES,
     Performance,
     PeriodRow,
+    gait_period_variables,
+    is_gait,
     period_variables,
 )
 from services.state_estimator.verdict import (
@@ -89,22 +102,23 @@ COMPACT_NAMES = [
 ]  # fmt: skip
 
 
-FAMILIES = ("physio", "rest", "haptic", "performance")
-HR_MODEL_NAMES = ["hr_predicted_bpm", "hr_residual_bpm"]
-#: the gait variables (common.features.GAIT_NAMES) the heart-rate model's inputs are read
-#: from: the model must have been fitted on speed in km/h and power in W
-HR_MODEL_INPUTS = {"speed": "speed_mean_kmh", "power": "power_pos_mean_w"}
+FAMILIES = ("physio", "rest", "haptic", "performance", "gait", "hr_model")
 
 
 def _families_of(names: list[str]) -> set[str]:
-    """Which inputs a model of these variables waits for."""
+    """Which inputs a model of these variables waits for (``level``, ``difficulty`` and
+    ``period`` come with PeriodStart; ``hr_model``: the period's and the rest's residual)."""
     need: set[str] = set()
     if any(n in PHYSIO_REL_NAMES for n in names):
         need |= {"physio", "rest"}
     if any(n in HAPTIC_NAMES for n in names):
         need.add("haptic")
-    if any(n in PERFORMANCE_NAMES[2:] for n in names):  # difficulty, period: PeriodStart
+    if any(n in PERFORMANCE_NAMES[2:] for n in names):
         need.add("performance")
+    if any(n in GAIT_NAMES for n in names):
+        need.add("gait")
+    if HR_RESIDUAL in names:
+        need.add("hr_model")
     return need
 
 
@@ -119,6 +133,8 @@ class _Period:
     haptic: m.FeatureVector | None = None
     aggregate: m.TrialParameters | None = None  # the robot's period aggregate
     game: m.FeatureVector | None = None  # the game's performance (the bridge), preferred
+    gait: m.FeatureVector | None = None  # the gait station's features/gait, period window
+    hr: m.FeatureVector | None = None  # its features/hr_model (computed here)
     done: bool = False  # classified (or found unknown)
     x: np.ndarray | None = field(default=None, repr=False)  # the model's row, NaN invalid
     row: PeriodRow | None = field(default=None, repr=False)
@@ -147,7 +163,8 @@ class StateEstimator(Service):
     trials = Input("haptics/trial", m.TrialParameters, delivery="fifo")
     performance = Input("features/performance", m.FeatureVector, delivery="fifo")
     events = Input("game/events", m.GameEvent, delivery="fifo")
-    gait = Input("features/gait", m.FeatureVector, delivery="fifo")  # read with hr_model_path
+    # a gait model's family, and the heart-rate model's inputs (hr_model_path)
+    gait = Input("features/gait", m.FeatureVector, delivery="fifo")
     state = Output("state/{estimator}", m.UserState)
     compact = Output("state/compact", m.CompactState)
     command = Output("command/difficulty", m.DifficultyCommand)
@@ -186,6 +203,19 @@ class StateEstimator(Service):
         self.state_key = self.keys.state(s.estimator)
         self.adaptive = hasattr(self.model, "partial_fit")
         self.needs = _families_of(self.names)
+        self.gait_station = is_gait(self.names)  # the gait station's rows, not the arm's
+        row_names = GAIT_VARIABLES if self.gait_station else ALL_NAMES
+        unknown = [n for n in self.names if n not in row_names]
+        if unknown:
+            raise ConfigError(
+                f"service.state_estimator: model {path}: variables {unknown[:4]} are not "
+                f"{'a gait' if self.gait_station else 'an arm'} station's"
+            )
+        if HR_RESIDUAL in self.names and not s.hr_model_path:
+            raise ConfigError(
+                f"service.state_estimator: model {path} uses {HR_RESIDUAL}: set hr_model_path "
+                "(a heart-rate model of this person, `mimics hr-model fit --out`)"
+            )
         self.periods: dict[int, _Period] = {}
         self.rest: m.FeatureVector | None = None
         self.classified = self.unknown = self.learned = 0
@@ -194,25 +224,28 @@ class StateEstimator(Service):
         self.fuzzy_estimator = FuzzyEstimator() if s.fuzzy else None
         self.haptic_ref: m.FeatureVector | None = None  # this session's effort reference
         self.fuzzy_published = self.fuzzy_failed = 0
-        self.hr_model: HeartRateModel | None = None
-        self.hr_inputs: tuple[str, ...] = ()
+        self.hr_model: SessionHrModel | None = None
         self.hr_pending: dict[tuple[str, int], dict[str, m.FeatureVector]] = {}
         self.hr_published = self.hr_failed = 0
+        self.rest_hr: m.FeatureVector | None = None  # the rest baseline's features/hr_model
         if s.hr_model_path:
             from services.state_estimator import hr_model as hm
             from services.state_estimator.hr_model_cli import load_model as load_hr_model
 
             try:
-                params, self.hr_inputs = hm.read_model_document(load_hr_model(s.hr_model_path))
+                params, inputs = hm.read_model_document(load_hr_model(s.hr_model_path))
             except ValueError as exc:  # the message names the file
                 raise ConfigError(f"service.state_estimator: hr_model_path: {exc}") from None
-            self.hr_model = HeartRateModel(params)
+            self.hr_model = SessionHrModel(params, inputs)
+        # the fuzzy state's effort needs the robot's haptic family: none at the gait station
+        self.fuzzy_needs = ("physio", "rest") if self.gait_station else ("physio", "rest", "haptic")
         log.info(
-            "state estimator: %s (%s, %d variables%s) from %s, publishing %s",
+            "state estimator: %s (%s, %d variables%s%s) from %s, publishing %s",
             self.method,
             ("three states" if self.three else "weighted vote" if self.vote else "multivariate"),
             len(self.names),
             ", adaptive" if self.adaptive and s.adapt else "",
+            ", the gait station's" if self.gait_station else "",
             path,
             self.state_key,
         )
@@ -259,6 +292,7 @@ class StateEstimator(Service):
         if self.hr_model is not None:  # a new person starts at rest
             self.hr_model.reset()
             self.hr_pending.clear()
+        self.rest_hr = None
         log.info("state estimator: a new session from level %d", start.difficulty)
 
     def _follow(self, start: m.PeriodStart) -> None:
@@ -278,6 +312,8 @@ class StateEstimator(Service):
 
     async def on_gait(self, fv: m.FeatureVector) -> None:
         self._hr_arrived("gait", fv)
+        if fv.window == "period":
+            self._arrived(fv.period, "gait", fv)
 
     async def on_haptic(self, fv: m.FeatureVector) -> None:
         if fv.window == "period":
@@ -334,8 +370,8 @@ class StateEstimator(Service):
         """Publish the period's FuzzyState once its inputs are in, or at the deadline."""
         if self.fuzzy_estimator is None or p.fuzzy_done:
             return
-        missing = [f for f, v in (("physio", p.physio), ("rest", self.rest),
-                                  ("haptic", p.haptic)) if v is None]  # fmt: skip
+        have = {"physio": p.physio, "rest": self.rest, "haptic": p.haptic}
+        missing = [f for f in self.fuzzy_needs if have[f] is None]
         if missing and not at_deadline:
             return
         p.fuzzy_done = True
@@ -376,7 +412,11 @@ class StateEstimator(Service):
     # -- the heart-rate model (hr_model.py) ------------------------------------------------
 
     def _hr_arrived(self, family: str, fv: m.FeatureVector) -> None:
-        """A rest or task period's physio or gait features; both in: publish its prediction."""
+        """A rest or task period's physio or gait features; both in: its prediction and
+        residual (the model stepped through the period with its mean speed and power held
+        over the gait window's duration, the state carried over; an invalid input is
+        published invalid and not stepped), published on ``features/hr_model`` and kept as
+        the rest's or the period's residual for a gait model's ``d_hr_residual_bpm``."""
         if self.hr_model is None or fv.window not in ("rest", "period"):
             return
         key = (fv.window, fv.period)
@@ -388,51 +428,35 @@ class StateEstimator(Service):
             return
         del self.hr_pending[key]
         try:
-            self._hr_publish(got["physio"], got["gait"])
+            gait = got["gait"]
+            out = self.hr_model.vector(
+                got["physio"], gait.as_dict(), window=gait.window, period=gait.period,
+                t_start_ns=gait.t_start_ns, t_end_ns=gait.t_end_ns,
+            )  # fmt: skip
         except Exception:  # never fatal: the verdict and the command go on without it
             self.hr_failed += 1
             log.exception("state estimator: %s %d: heart-rate model failed", *key)
-
-    def _hr_publish(self, physio: m.FeatureVector, gait: m.FeatureVector) -> None:
-        """Step the model through the period with its mean inputs held over its duration
-        (the gait window's ``t_end − t_start``); its state carries over to the next period.
-        A period whose inputs are invalid is published invalid and not stepped."""
-        assert self.hr_model is not None
-        g = gait.as_dict()
-        inputs = {k: g.get(HR_MODEL_INPUTS[k], math.nan) for k in self.hr_inputs}
-        duration = (gait.t_end_ns - gait.t_start_ns) / 1e9
-        bad = [HR_MODEL_INPUTS[k] for k, v in inputs.items() if not math.isfinite(v)]
-        predicted, flag = math.nan, ""
-        if bad:
-            flag = "invalid " + ",".join(bad)
-        elif duration <= 0:
-            flag = "window_too_short"
-        else:
-            predicted = period_prediction(self.hr_model, duration, **inputs)
-        hr = physio.as_dict().get("mean_hr_bpm", math.nan)
-        residual = hr - predicted
-        values = [predicted, residual]
-        valid = [math.isfinite(v) for v in values]
-        flags = [flag, flag or ("" if valid[1] else "invalid mean_hr_bpm")]
-        self.hr_features.put(
-            m.FeatureVector(
-                family="hr_model", window=gait.window, t_start_ns=gait.t_start_ns,
-                t_end_ns=gait.t_end_ns, names=list(HR_MODEL_NAMES),
-                values=[v if ok else math.nan for v, ok in zip(values, valid, strict=True)],
-                valid=valid, flags=flags, period=gait.period,
-            )
-        )  # fmt: skip
+            return
+        self.hr_features.put(out)
         self.hr_published += 1
+        if out.window == "rest":
+            self.rest_hr = out  # the baseline, as the latest rest's physio is
+        else:
+            self._arrived(out.period, "hr", out)
 
     def _missing(self, p: _Period) -> list[str]:
         """The families the model needs that have not arrived for ``p``."""
         have = {
             "physio": p.physio, "rest": self.rest, "haptic": p.haptic,
-            "performance": p.game or p.aggregate,
+            "performance": p.game or p.aggregate, "gait": p.gait,
+            "hr_model": p.hr if self.rest_hr is not None else None,
         }  # fmt: skip
         return [f for f in FAMILIES if f in self.needs and have[f] is None]
 
     def _row(self, p: _Period) -> PeriodRow:
+        if self.gait_station:
+            return gait_period_variables(p.physio, self.rest, p.gait, p.difficulty, p.hr,
+                                         self.rest_hr)  # fmt: skip
         perf = None
         if p.game is not None:
             g = p.game.as_dict()
@@ -580,10 +604,14 @@ class StateEstimator(Service):
     ) -> None:
         decision = v.decision if v is not None else math.nan
         delta = v.delta if v is not None else 0
+
+        def named(name: str) -> float:  # a gait row has no balls
+            return row[name] if name in row.names else math.nan
+
         values = [
             float(decision), float(delta), float(p.difficulty),
-            row["caught_pct"], row["caught_placed_pct"],
-            row["d_mean_hr_bpm"], row["d_scl_mean_us"],
+            named("caught_pct"), named("caught_placed_pct"),
+            named("d_mean_hr_bpm"), named("d_scl_mean_us"),
             move.band_mean, move.band_sd, move.p_in_band, balls, move.strength,
         ]  # fmt: skip
         self.compact.put(m.CompactState(period=p.period, names=list(COMPACT_NAMES), values=values))
@@ -600,6 +628,9 @@ class StateEstimator(Service):
             "fuzzy_failed": str(self.fuzzy_failed),
             "hr_model": str(self.hr_published) if self.hr_model is not None else "off",
             "hr_model_failed": str(self.hr_failed),
+            # whose resting heart rate the model's baseline is: this session's rest or the file's
+            "hr_rest": self.hr_model.rest_source if self.hr_model is not None else "off",
+            "station": "gait" if self.gait_station else "arm",
             **self._session_figures(),
         }
 

@@ -13,16 +13,20 @@ import msgspec
 
 from common.ball_game import GAME_LEVELS
 
-__all__ = ["DEFAULT_MODEL", "EstimatorSettings"]
+__all__ = ["DEFAULT_MODEL", "GAIT_MODEL", "EstimatorSettings"]
 
 #: the packaged model (`make model`): a weighted vote of KALDAs over the 33 variables
 DEFAULT_MODEL = Path(__file__).resolve().parent / "models" / "default.npz"
+#: the packaged gait model: a weighted vote of ADIMs over the gait station's ``all`` (29
+#: variables; README, "The gait station")
+GAIT_MODEL = DEFAULT_MODEL.with_name("gait.npz")
 
 
 class EstimatorSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
     """``[service.state_estimator]``: which model, how long to wait, who commands."""
 
-    model_path: str = ""  # a model from `mimics train`; "" = the packaged default
+    model_path: str = ""  # a model from `mimics train`; "" = the packaged default (the arm's;
+    # the gait station's is models/gait.npz, GAIT_MODEL)
     estimator: str = "fusion"  # the <estimator> of state/<estimator>; the default model is
     # a weighted vote of KALDAs over all 33 variables (`make model`)
     adapt: bool = True  # adaptive models learn from the subject's answers
@@ -40,7 +44,8 @@ class EstimatorSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True,
     # (fuzzy.py); false: not computed nor published
     fuzzy: bool = True
     # a heart-rate model (`mimics hr-model fit --out FILE`): per period the predicted heart
-    # rate from features/gait and the residual, on features/hr_model; "" = off
+    # rate from features/gait (from the session's measured resting rate) and the residual, on
+    # features/hr_model; a model of d_hr_residual_bpm needs it; "" = off
     hr_model_path: str = ""
 
     def __post_init__(self) -> None:

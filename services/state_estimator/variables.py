@@ -1,4 +1,4 @@
-"""The 33 variables of one period and the five input groups of the classifiers.
+"""The 33 variables of one arm period, the 30 of a gait period, and their input groups.
 
 Pure (numpy only). A period row is built from the three feature families the
 services publish for it, and from the game's counts:
@@ -21,6 +21,13 @@ haptics                  8   :data:`HAPTIC_NAMES` of
 :data:`ALL_NAMES` is performance + psychophysiology + haptics (33);
 :data:`GROUPS` holds the five input sets of the study: ``performance``,
 ``haptics``, ``psychophysiology``, ``performance+haptics`` and ``all``.
+
+The gait station's rows (:func:`gait_period_variables`, :data:`GAIT_VARIABLES`, 30):
+``level`` (the level played), the 20 ``d_*`` variables, :data:`HR_RESIDUAL` (the
+heart-rate residual, rest-relative: the period's recorded-minus-predicted heart rate
+minus the rest's, from ``features/hr_model``) and the 8 gait variables; its groups are
+:data:`GAIT_GROUPS` (``physio_residual`` and ``all_residual``: the residual in place of
+``d_mean_hr_bpm``).
 
 Validity: nothing is fabricated. A variable is invalid (NaN, ``valid`` False,
 with a flag saying why) when any input it needs is missing, not finite or
@@ -46,8 +53,10 @@ __all__ = [
     "GAIT_VARIABLES",
     "GROUPS",
     "HAPTIC_NAMES",
+    "HR_RESIDUAL",
     "PERFORMANCE_NAMES",
     "PHYSIO_REL_NAMES",
+    "PHYSIO_RESIDUAL_NAMES",
     "Performance",
     "PeriodRow",
     "gait_period_variables",
@@ -76,26 +85,41 @@ GROUPS: Mapping[str, tuple[str, ...]] = {
 }
 
 
+#: the rest-relative heart-rate residual of a gait period: its ``hr_residual_bpm``
+#: (recorded minus the heart-rate model's prediction, ``features/hr_model``) minus the
+#: rest's
+HR_RESIDUAL = "d_hr_residual_bpm"
+#: the 20 physiological variables with the residual in place of ``d_mean_hr_bpm``
+PHYSIO_RESIDUAL_NAMES: tuple[str, ...] = tuple(
+    HR_RESIDUAL if n == "d_mean_hr_bpm" else n for n in PHYSIO_REL_NAMES
+)
 #: the gait station's rows (``mimics simulate-dataset --station-type gait``,
-#: :mod:`services.offline.gait_station`): the level played (the performance-like
-#: variable), the 20 rest-relative physiological variables, the 8 gait variables of
-#: :mod:`services.gait.variables` over the period (29)
-GAIT_VARIABLES: tuple[str, ...] = ("level", *PHYSIO_REL_NAMES, *GAIT_NAMES)
+#: :mod:`services.offline.gait_station`; online with a gait model): the level played (the
+#: performance-like variable), the 20 rest-relative physiological variables, the
+#: heart-rate residual, the 8 gait variables of :mod:`services.gait.variables` over the
+#: period (30)
+GAIT_VARIABLES: tuple[str, ...] = ("level", *PHYSIO_REL_NAMES, HR_RESIDUAL, *GAIT_NAMES)
+_GAIT_ONLY = frozenset(GAIT_VARIABLES) - frozenset(ALL_NAMES)
+#: ``all`` is the level, the 20 ``d_*`` and the gait variables (29, without the residual);
+#: ``physio_residual`` and ``all_residual`` put the residual in place of ``d_mean_hr_bpm``
 GAIT_GROUPS: Mapping[str, tuple[str, ...]] = {
     "level": ("level",),
     "gait": GAIT_NAMES,
     "psychophysiology": PHYSIO_REL_NAMES,
+    "physio_residual": PHYSIO_RESIDUAL_NAMES,
     "level+gait": ("level", *GAIT_NAMES),
-    "all": GAIT_VARIABLES,
+    "all": ("level", *PHYSIO_REL_NAMES, *GAIT_NAMES),
+    "all_residual": ("level", *PHYSIO_RESIDUAL_NAMES, *GAIT_NAMES),
 }
 
 
 def is_gait(names: object) -> bool:
-    """Whether variable ``names`` are a gait station's (``level`` and the gait variables)."""
+    """Whether variable ``names`` are (some of) a gait station's: any of them that only a
+    gait row has (``level``, the residual, a gait variable)."""
     if names is None:
         return False
     have = {str(n) for n in names}  # type: ignore[attr-defined]
-    return "level" in have and set(GAIT_NAMES) <= have
+    return bool(have & _GAIT_ONLY)
 
 
 def groups_for(names: object = None) -> Mapping[str, tuple[str, ...]]:
@@ -294,11 +318,19 @@ def gait_period_variables(
     physio_rest: FeatureVector | None,
     gait: NamedValues | None,
     level: float | None,
+    hr_period: FeatureVector | None = None,
+    hr_rest: FeatureVector | None = None,
 ) -> PeriodRow:
     """The :data:`GAIT_VARIABLES` of one gait period: the level, the rest-relative
-    physiological variables (exactly as :func:`period_variables` makes them) and the
-    gait variables (``gait`` a :class:`~services.gait.variables.GaitResult` or any
-    named values with :data:`~common.features.GAIT_NAMES`; None: missing)."""
+    physiological variables (exactly as :func:`period_variables` makes them), the
+    heart-rate residual and the gait variables (``gait`` a
+    :class:`~services.gait.variables.GaitResult` or any named values with
+    :data:`~common.features.GAIT_NAMES`; None: missing).
+
+    ``hr_period`` and ``hr_rest`` are the ``hr_model`` FeatureVectors of the period and
+    of the rest baseline (:meth:`~services.state_estimator.hr_model.SessionHrModel.vector`);
+    :data:`HR_RESIDUAL` is the period's ``hr_residual_bpm`` minus the rest's, invalid
+    (``period:…``/``rest:…``) when either is missing or invalid."""
     arm = period_variables(physio_period, physio_rest, None, None)
     idx = {n: i for i, n in enumerate(arm.names)}
     values = np.full(len(GAIT_VARIABLES), np.nan)
@@ -313,13 +345,20 @@ def gait_period_variables(
     for j, name in enumerate(PHYSIO_REL_NAMES, 1):
         values[j] = arm.values[idx[name]]
         flags.append(arm.flags[idx[name]])
+    off = 1 + len(PHYSIO_REL_NAMES)
+    vp, fp = _lookup(hr_period, "hr_model").get("hr_residual_bpm", (math.nan, "missing"))
+    vr, fr = _lookup(hr_rest, "hr_model").get("hr_residual_bpm", (math.nan, "missing"))
+    why = [f"{w}:{f}" for w, f in (("period", fp), ("rest", fr)) if f]
+    if not why:
+        values[off] = vp - vr
+    flags.append(",".join(why))
     got: dict[str, tuple[float, str]] = {}
     if gait is not None:
         gflags = getattr(gait, "flags", None) or [()] * len(gait.names)
         for n, v, ok, fl in zip(gait.names, gait.values, gait.valid, gflags, strict=True):
-            why = ",".join(fl) if isinstance(fl, tuple | list) else str(fl or "")
-            got[n] = (float(v), "") if ok and _finite(v) else (math.nan, why or "invalid")
-    off = 1 + len(PHYSIO_REL_NAMES)
+            why_g = ",".join(fl) if isinstance(fl, tuple | list) else str(fl or "")
+            got[n] = (float(v), "") if ok and _finite(v) else (math.nan, why_g or "invalid")
+    off += 1
     for j, name in enumerate(GAIT_NAMES):
         v, fl = got.get(name, (math.nan, "missing"))
         if not fl:

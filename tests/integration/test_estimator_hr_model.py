@@ -51,12 +51,14 @@ async def test_each_period_publishes_the_predicted_heart_rate_and_the_residual(
 ) -> None:  # type: ignore[no-untyped-def]
     """A rest and a task period, each physio + gait: the model, stepped through each with
     the period's means held over its duration and its state carried over, gives the
-    prediction; the residual is the recorded mean heart rate minus it."""
+    prediction; the residual is the recorded mean heart rate minus it. Its baseline is the
+    session's measured resting heart rate (63 bpm), not the file's (65): the rest's
+    residual is 0."""
     config = msgspec.structs.replace(station, service={"state_estimator": {
         "hr_model_path": str(_model_file(tmp_path)), "deadline_s": 1.0}})  # fmt: skip
     k = config.keys()
     out = bus.subscribe(k.features("hr_model"), m.FeatureVector)
-    want = hm.HeartRateModel(PARAMS)
+    want = hm.HeartRateModel(PARAMS, hr_rest=63.0)  # the rest's recorded mean
     rest_pred = hm.period_prediction(want, 120.0, speed=0.0, power=0.0)
     task_pred = hm.period_prediction(want, 240.0, speed=2.5, power=40.0)
     async with _running(bus, config):
@@ -78,7 +80,7 @@ async def test_each_period_publishes_the_predicted_heart_rate_and_the_residual(
         rest = await out.next(5)
         assert (rest.family, rest.window, rest.period) == ("hr_model", "rest", 0)
         assert rest.names == ["hr_predicted_bpm", "hr_residual_bpm"] and all(rest.valid)
-        assert abs(rest.values[0] - rest_pred) < 1e-9 and abs(rest.values[1] + 2.0) < 1e-9
+        assert rest.values == [rest_pred, 0.0] and rest_pred == 63.0
 
         events.put(m.PeriodStart(period=1, kind="task", difficulty=5, duration_s=240.0))
         t1 = T0 + 120 * 10**9
@@ -100,6 +102,7 @@ async def test_each_period_publishes_the_predicted_heart_rate_and_the_residual(
         assert bad.flags[0] == "invalid power_pos_mean_w"
         reply = await bus.query(k.control("state_estimator"), m.ControlReply, timeout=3)
         assert reply[0].message.settings["hr_model"] == "3"
+        assert reply[0].message.settings["hr_rest"] == "measured"
 
 
 async def test_off_by_default_and_a_bad_model_file_stops_the_service(

@@ -1,4 +1,6 @@
-"""The gait station (services/offline/gait_station.py) and ``simulate-dataset --station gait``."""
+"""The gait station (services/offline/gait_station.py) and ``simulate-dataset --station gait``:
+the dataset, its heart-rate residual from each walker's own calibrated model, the
+random schedule."""
 
 from __future__ import annotations
 
@@ -11,15 +13,18 @@ import pytest
 
 from common.features import GAIT_NAMES
 from common.gait_levels import GAIT_LEVELS
-from services.offline.gait_station import GaitSimStation
+from services.offline.cli_args import add_simulate_arguments
+from services.offline.gait_station import CALIBRATION_WALK, GaitSimStation
 from services.offline.simulate_dataset import SimConfig, simulate_dataset, simulate_main
 from services.state_estimator import evaluate as ev
 from services.state_estimator.dataset import Dataset
+from services.state_estimator.hr_model import HeartRateModel, HrParams, period_prediction
 from services.state_estimator.variables import (
     ALL_NAMES,
     GAIT_GROUPS,
     GAIT_VARIABLES,
     GROUPS,
+    HR_RESIDUAL,
     PHYSIO_REL_NAMES,
     group_names,
 )
@@ -27,17 +32,18 @@ from services.state_estimator.variables import (
 SHORT = {"rest_s": 30.0, "period_s": 30.0, "workers": 1}
 
 
+#: the Lokomat at 40 Hz in the fixtures (its 200 Hz stream in the CLI's test): its ramps are
+#: per tick, exact at any rate, and the rows' variables need no more
 @pytest.fixture(scope="module")
 def binary() -> Dataset:
-    return simulate_dataset(
-        2, "subacute", seed=1, n_periods=4, start_level=4, station="gait", **SHORT
-    )
+    return simulate_dataset(2, "subacute", seed=1, n_periods=4, start_level=4, station="gait",
+                            robot_rate=40.0, **SHORT)  # fmt: skip
 
 
 @pytest.fixture(scope="module")
 def three() -> Dataset:
-    return simulate_dataset(2, "chronic", seed=0, n_periods=6, station="gait", answers="three",
-                            **SHORT)  # fmt: skip
+    return simulate_dataset(1, "chronic", seed=0, n_periods=6, station="gait", answers="three",
+                            robot_rate=40.0, **SHORT)  # fmt: skip
 
 
 def test_the_levels_go_from_easy_to_hard() -> None:
@@ -65,10 +71,65 @@ def test_a_gait_dataset_has_the_gait_variables_answers_and_moving_levels(binary:
     assert np.isfinite(ds.challenge).all()
 
 
+def test_the_residual_is_each_walkers_own_model_stepped_through_its_session(
+    binary: Dataset,
+) -> None:
+    """``d_hr_residual_bpm`` is the period's recorded minus predicted heart rate minus the
+    rest's: the walker's calibrated model (its parameters in ``info``) stepped through the
+    rest (standing) and then each period with its mean speed and power held, from the
+    session's measured resting rate (so the rest's residual is 0 and the variable is
+    ``d_mean_hr_bpm`` less the load's predicted rise)."""
+    ds = binary
+    col = {n: i for i, n in enumerate(ds.names)}
+    cal = {c["subject"]: c for c in ds.info["hr_calibration"]}
+    assert set(cal) == set(ds.subjects())
+    for s in ds.subjects():
+        c = cal[s]
+        assert c["rest_source"] == "measured" and c["r2"] > 0.5 and c["seconds"] > 0
+        model = HeartRateModel(HrParams.from_mapping(c["params"]), hr_rest=0.0)
+        assert period_prediction(model, SHORT["rest_s"]) == 0.0  # standing: no load
+        X = ds.X[ds.subject == s]
+        for row in X[np.argsort(ds.period[ds.subject == s])]:
+            rise = period_prediction(model, SHORT["period_s"], speed=row[col["speed_mean_kmh"]],
+                                     power=row[col["power_pos_mean_w"]])  # fmt: skip
+            assert np.isfinite(row[col[HR_RESIDUAL]])
+            assert row[col[HR_RESIDUAL]] == pytest.approx(row[col["d_mean_hr_bpm"]] - rise,
+                                                          abs=1e-9)  # fmt: skip
+            assert abs(rise) > 1.0  # the load was predicted, not left in the residual
+
+
+def test_the_calibration_walk_is_the_effort_tasks_warm_up() -> None:
+    from services.rl_agent.gait_env import WARMUP
+
+    assert CALIBRATION_WALK == WARMUP
+
+
+def test_a_random_schedule_gives_all_three_answers(tmp_path: Any) -> None:
+    """``--schedule random``: every walker plays each of the 7 levels once, in a random
+    order, whatever it answers; below, in and above its band, so "harder", "same" and
+    "easier" all occur (the answer-driven protocol holds on "same")."""
+    args = add_simulate_arguments(argparse.ArgumentParser()).parse_args(
+        ["--subjects", "1", "--population", "subacute", "--out", str(tmp_path),
+         "--schedule", "random"])  # fmt: skip
+    assert args.schedule == "random"
+    ds = simulate_dataset(1, "subacute", seed=2, first_index=1, n_periods=7, station="gait",
+                          answers="three", schedule="random", rest_s=20.0, period_s=20.0,
+                          robot_rate=40.0, workers=1)  # fmt: skip
+    assert sorted(ds.difficulty.tolist()) == list(range(1, 8))
+    assert ds.difficulty.tolist() != list(range(1, 8))  # not in order
+    assert set(ds.y.tolist()) == {"harder", "same", "easier"}
+    assert ds.info["config"]["random_schedule"] is True
+    with pytest.raises(ValueError, match="not both"):
+        SimConfig(schedule=(1, 2), n_periods=2, random_schedule=True)
+    with pytest.raises(ValueError, match="'random'"):
+        simulate_dataset(1, schedule="shuffled")
+
+
 def test_evaluate_runs_gait_groups_arm_groups_unchanged(binary: Dataset, tmp_path: Any) -> None:
     assert group_names("all") == ALL_NAMES and group_names("all", ALL_NAMES) == ALL_NAMES
     assert group_names("psychophysiology", GAIT_VARIABLES) == PHYSIO_REL_NAMES
-    assert set(GAIT_GROUPS) == {"level", "gait", "psychophysiology", "level+gait", "all"}
+    assert set(GAIT_GROUPS) == {"level", "gait", "psychophysiology", "physio_residual",
+                                "level+gait", "all", "all_residual"}  # fmt: skip
     assert "gait" not in GROUPS
     assert binary.select("gait").names == GAIT_NAMES
     binary.save(tmp_path / "dataset.npz")
