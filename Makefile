@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 DURATION ?= 60
 
-.PHONY: run test lint bench clean schema model
+.PHONY: run run-gait test lint bench clean schema model
 
 # --no-compile: byte-compiling every installed module took half of the install (~30 of
 # ~65 s here); Python compiles the modules it imports on first use instead
@@ -18,6 +18,10 @@ $(STAMP): pyproject.toml
 ## run: a realistic all-simulated demo station for DURATION seconds (default 60), recorded
 run: $(STAMP)
 	$(BIN)/mimics up --duration $(DURATION) --short-protocol
+
+## run-gait: the gait station (a simulated Lokomat, its walker, the gait game), the same way
+run-gait: $(STAMP)
+	$(BIN)/mimics up --station-type gait --duration $(DURATION) --short-protocol
 
 ## test: lint, then unit, conformance and integration tests: two workers for everything
 ## but the shared end-to-end station, which then runs alone (at 4x it needs the cores)

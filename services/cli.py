@@ -17,6 +17,7 @@ import signal
 import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, NamedTuple
 
 from common import messages as m
@@ -256,6 +257,10 @@ def cmd_rl_train(args: argparse.Namespace) -> int:
 
     rl = _config(args).section("rl_agent", RlSettings)  # a bad section: exit 2
     try:
+        if (args.task or rl.task) == "effort":  # walkers in the simulated Lokomat: offline's
+            from services.offline.gait_effort import effort_train_main
+
+            return effort_train_main(args, rl)
         return rl_train_main(args, rl)
     except ValueError as exc:
         raise ConfigError(f"rl-train: {exc}") from None
@@ -404,11 +409,39 @@ def _as_json(station: str, service: str, s: m.ServiceStats | None) -> dict[str, 
     return out
 
 
+#: the gait station's file (`mimics up --station-type gait`): the Lokomat, its walker and the
+#: gait game, in the repository's deploy/ beside the arm's example
+GAIT_STATION_FILE = Path(__file__).resolve().parents[1] / "deploy" / "station-gait.toml"
+
+
+def _gait_controller(controller: str) -> list[str]:
+    """``--controller`` at the gait station: ``rl`` is the effort-driven agent, which sets
+    the Lokomat's speed and guidance itself (the bridge holds the game's level); the others
+    decide the bridge's level, which the gait service follows (``controller = "level"``)."""
+    if controller == "rl":
+        return ['service.scenario_bridge.controller="fixed"', 'service.gait.controller="rl"',
+                'service.rl_agent.task="effort"']  # fmt: skip
+    return [f'service.scenario_bridge.controller="{controller}"', 'service.gait.controller="level"']
+
+
 def cmd_up(args: argparse.Namespace) -> int:
     from services.up import up
 
+    if args.station_type == "gait":
+        if args.config:
+            raise ConfigError(
+                f"up: --station-type gait is a station file of its own ({GAIT_STATION_FILE}); "
+                "give --config or --station-type, not both"
+            )
+        if not GAIT_STATION_FILE.is_file():
+            raise ConfigError(f"up: the gait station file {GAIT_STATION_FILE} is missing")
+        args.config = str(GAIT_STATION_FILE)  # forwarded to every child by `up`
     if args.controller:
-        args.overrides.append(f'service.scenario_bridge.controller="{args.controller}"')
+        gait = args.station_type == "gait" or "gait" in config_from_args(args).up.services
+        args.overrides.extend(
+            _gait_controller(args.controller) if gait
+            else [f'service.scenario_bridge.controller="{args.controller}"']
+        )  # fmt: skip
     if args.short_protocol:
         for key, value in (("rest_s", 20), ("period_s", 20), ("answer_timeout_s", 6),
                            ("deadline_s", 8)):  # fmt: skip
@@ -435,7 +468,16 @@ def add_up_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser
     parser.add_argument(
         "--controller",
         choices=("protocol", "ada", "rl", "manual", "fixed"),
-        help="the bridge's active difficulty controller (default: the config's, protocol)",
+        help="the active controller (default: the config's, protocol): at the arm station the "
+        "bridge's difficulty controller; at the gait station protocol|ada|manual|fixed decide "
+        "the level the Lokomat follows and rl is the effort-driven agent on speed and guidance",
+    )
+    parser.add_argument(
+        "--station-type",
+        choices=("arm", "gait"),
+        default="arm",
+        help="arm: the config's station (default: the HapticMaster and the ball game); gait: "
+        "deploy/station-gait.toml, the simulated Lokomat, its walker and the gait game",
     )
     parser.add_argument(
         "--short-protocol",

@@ -55,7 +55,6 @@ import asyncio
 import logging
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -67,7 +66,7 @@ from common.service import Input, Output, Service
 from services.state_estimator.ada import AdaController, ada_band
 from services.state_estimator.fuzzy import INPUT_NAMES, FuzzyEstimator, fuzzy_inputs
 from services.state_estimator.hr_model import SessionHrModel
-from services.state_estimator.settings import DEFAULT_MODEL, EstimatorSettings
+from services.state_estimator.settings import EstimatorSettings, model_file
 from services.state_estimator.variables import (
     ALL_NAMES,
     GAIT_NAMES,
@@ -177,11 +176,13 @@ class StateEstimator(Service):
         s: EstimatorSettings = self.settings
         self.levels: tuple[int, int] = tuple(s.levels)  # type: ignore[assignment]
         self.early: dict[int, dict[str, Any]] = {}  # families that came before their period
-        path = Path(s.model_path) if s.model_path else DEFAULT_MODEL
         try:
+            path = model_file(s.model_path)
             loaded = load_model(path)
         except (OSError, ValueError, KeyError) as exc:
-            raise ConfigError(f"service.state_estimator: model {path}: {exc}") from None
+            raise ConfigError(
+                f"service.state_estimator: model_path {s.model_path or '(default)'}: {exc}"
+            ) from None
         if not loaded.variables:
             raise ConfigError(f"service.state_estimator: model {path} names no variables")
         try:

@@ -13,20 +13,36 @@ import msgspec
 
 from common.ball_game import GAME_LEVELS
 
-__all__ = ["DEFAULT_MODEL", "GAIT_MODEL", "EstimatorSettings"]
+__all__ = ["DEFAULT_MODEL", "GAIT_MODEL", "PACKAGED", "EstimatorSettings", "model_file"]
 
 #: the packaged model (`make model`): a weighted vote of KALDAs over the 33 variables
 DEFAULT_MODEL = Path(__file__).resolve().parent / "models" / "default.npz"
 #: the packaged gait model: a weighted vote of ADIMs over the gait station's ``all`` (29
 #: variables; README, "The gait station")
 GAIT_MODEL = DEFAULT_MODEL.with_name("gait.npz")
+#: ``model_path = "packaged:<name>"``: a packaged model by name, wherever the project is
+#: installed (a relative path in a station file would depend on the working directory)
+PACKAGED: dict[str, Path] = {"default": DEFAULT_MODEL, "gait": GAIT_MODEL}
+
+
+def model_file(model_path: str) -> Path:
+    """The model file ``model_path`` names: "" the packaged default, ``packaged:NAME`` a
+    packaged model (ValueError naming the known ones), else the path itself."""
+    if not model_path:
+        return DEFAULT_MODEL
+    if model_path.startswith("packaged:"):
+        name = model_path.removeprefix("packaged:")
+        if name not in PACKAGED:
+            raise ValueError(f"no packaged model {name!r} (packaged: {', '.join(PACKAGED)})")
+        return PACKAGED[name]
+    return Path(model_path)
 
 
 class EstimatorSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
     """``[service.state_estimator]``: which model, how long to wait, who commands."""
 
-    model_path: str = ""  # a model from `mimics train`; "" = the packaged default (the arm's;
-    # the gait station's is models/gait.npz, GAIT_MODEL)
+    model_path: str = ""  # a model from `mimics train`; "" = the packaged default (the arm's);
+    # "packaged:gait" the gait station's (models/gait.npz, GAIT_MODEL): model_file()
     estimator: str = "fusion"  # the <estimator> of state/<estimator>; the default model is
     # a weighted vote of KALDAs over all 33 variables (`make model`)
     adapt: bool = True  # adaptive models learn from the subject's answers

@@ -92,3 +92,16 @@ def test_a_session_takes_its_measured_resting_rate_and_carries_its_state() -> No
                   t_start_ns=0, t_end_ns=30 * 10**9)  # fmt: skip
     assert fv.family == "hr_model" and fv.window == "rest" and s.rest_source == "measured"
     assert fv.values == [70.0, 0.0] and fv.valid == [True, True]
+
+
+def test_packaged_models_are_named_wherever_the_project_is_installed() -> None:
+    """``packaged:gait`` is the packaged gait model whatever the working directory; an
+    unknown name is a one-line error naming the known ones."""
+    import pytest
+
+    from services.state_estimator.settings import DEFAULT_MODEL, GAIT_MODEL, model_file
+
+    assert model_file("") == DEFAULT_MODEL and model_file("packaged:gait") == GAIT_MODEL
+    assert GAIT_MODEL.is_file() and GAIT_MODEL.is_absolute()
+    with pytest.raises(ValueError, match="default, gait"):
+        model_file("packaged:lokomat")
