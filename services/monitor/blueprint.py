@@ -2,8 +2,8 @@
 
 ::
 
-    ┌ raw ─────────────────────┬ features: physio | haptic | performance (tabs) ┐
-    │ raw physio (per channel) ├ state                  │ difficulty            ┤
+    ┌ raw ─────────────────────┬ features: physio | haptic | gait | hr_model | performance ┐
+    │ raw physio (per channel) ├ state          │ difficulty     │ gait setpoints         ┤
     │ raw haptic (per channel) ├ subject latent | haptics (tabs)                 ┤
     │ …one group per device    ├ game events (text log)                          ┤
     └──────────────────────────┴─────────────────────────────────────────────────┘
@@ -21,7 +21,7 @@ import rerun.blueprint as rrb
 
 from services.monitor.rerun_log import SAMPLE_TIME, TIME, RawLayout, path_part
 
-FEATURE_FAMILIES: tuple[str, ...] = ("physio", "haptic", "performance")
+FEATURE_FAMILIES: tuple[str, ...] = ("physio", "haptic", "gait", "hr_model", "performance")
 
 
 def _recent(window_s: float) -> list[rrb.VisibleTimeRange]:
@@ -92,7 +92,8 @@ def station_blueprint(
             contents=["+ command/difficulty/**", "+ game/difficulty"],
             name="difficulty",
         ),
-        name="state and difficulty",
+        rrb.TimeSeriesView(origin="command/gait", name="gait setpoints"),
+        name="state and commands",
     )
     latent = rrb.Tabs(
         rrb.TimeSeriesView(origin="sim/subject", name="subject latent"),

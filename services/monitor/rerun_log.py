@@ -23,6 +23,10 @@ UserState (state/<e>)         ``state/<e>/label``;                              
                               ``state/<e>/{difficulty_delta,confidence,…}``
 CompactState                  ``state/compact/<name>``                          Scalars
 DifficultyCommand             ``command/difficulty/<source>``                   Scalars
+GaitCommand                   ``command/gait/<source>/{speed_kmh,guidance,bws}``  Scalars
+                              (the setpoints it gives; NaN "unchanged" not drawn)
+FuzzyState (state/fuzzy)      ``state/fuzzy/{arousal,valence,effort}`` (valid   Scalars
+                              ones only)
 AssistanceCommand             ``command/assistance``                            TextLog
 game events                   ``game/events``; ``game/difficulty`` (from        TextLog;
                               PeriodStart and DifficultyApplied)                Scalars
@@ -189,6 +193,8 @@ class StationLogger:
             m.UserState: self._user_state,
             m.CompactState: self._compact,
             m.DifficultyCommand: self._difficulty_command,
+            m.GaitCommand: self._gait_command,
+            m.FuzzyState: self._fuzzy,
             m.AssistanceCommand: self._assistance_command,
             m.SubjectLatent: self._subject,
             m.AssistanceState: self._assistance,
@@ -382,6 +388,19 @@ class StationLogger:
     def _difficulty_command(self, _key: str, dc: m.DifficultyCommand) -> None:
         self._at(dc.t_ns, dc.period)
         self._scalar(f"command/difficulty/{path_part(dc.source)}", float(dc.level))
+
+    def _gait_command(self, _key: str, gc: m.GaitCommand) -> None:
+        self._at(gc.t_ns, gc.period)
+        base = f"command/gait/{path_part(gc.source)}"
+        for name in ("speed_kmh", "guidance", "bws"):
+            value = getattr(gc, name)
+            if math.isfinite(value):  # NaN is "leave it", not a hole in the setpoint
+                self._scalar(f"{base}/{name}", value)
+
+    def _fuzzy(self, _key: str, fs: m.FuzzyState) -> None:
+        self._at(fs.t_ns, fs.period)
+        for name in ("arousal", "valence", "effort"):
+            self._scalar(f"state/fuzzy/{name}", getattr(fs, name))
 
     def _assistance_command(self, _key: str, ac: m.AssistanceCommand) -> None:
         self._at(ac.t_ns)

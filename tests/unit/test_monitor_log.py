@@ -158,6 +158,8 @@ def test_state_commands_events_subject_haptics(tmp_path: Path) -> None:
         ("state/lda", us),
         ("state/compact", m.CompactState(period=3, names=["challenge"], values=[0.4], t_ns=t)),
         ("command/difficulty", m.DifficultyCommand(source="ada", level=3, period=3, t_ns=t)),
+        ("command/gait", m.GaitCommand(source="rl", speed_kmh=1.8, period=3, t_ns=t)),
+        ("state/fuzzy", m.FuzzyState(period=3, arousal=0.4, arousal_valid=True, t_ns=t)),
         *[("game/events", e) for e in events],
         ("sim/subject", subject),
         ("haptics/assistance", m.AssistanceState(
@@ -175,6 +177,10 @@ def test_state_commands_events_subject_haptics(tmp_path: Path) -> None:
     assert "state/lda/effort" not in rows  # NaN and never valid: absent
     assert scalars(rows["state/compact/challenge"]) == ([t], [pytest.approx(0.4)])
     assert scalars(rows["command/difficulty/ada"]) == ([t], [3.0])
+    assert scalars(rows["command/gait/rl/speed_kmh"]) == ([t], [pytest.approx(1.8)])
+    assert "command/gait/rl/guidance" not in rows  # NaN: unchanged, nothing drawn
+    assert scalars(rows["state/fuzzy/arousal"]) == ([t], [pytest.approx(0.4)])
+    assert "state/fuzzy/effort" not in rows  # invalid: never a guess
     ev = rows["game/events"]
     assert [r["TextLog:text"][0].split()[0] for r in ev] == [
         "PeriodStart", "Miss", "Place", "DifficultyApplied"]
