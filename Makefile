@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 DURATION ?= 60
 
-.PHONY: run run-gait test lint bench clean schema model
+.PHONY: run run-gait test lint bench clean schema model model-gait model-effort
 
 # --no-compile: byte-compiling every installed module took half of the install (~30 of
 # ~65 s here); Python compiles the modules it imports on first use instead
@@ -48,6 +48,8 @@ bench: $(STAMP)
 	$(BIN)/python tests/bench/rl.py --out bench-results/rl.json
 	$(BIN)/python tests/bench/loop.py --out bench-results/loop.json
 	$(BIN)/python tests/bench/lab.py --out bench-results/lab.json
+	$(BIN)/python tests/bench/effort_rl.py
+	$(BIN)/python tests/bench/evaluate_loop_gait.py --out bench-results/evaluate_loop_gait.json
 
 ## model: rebuild the state estimator's packaged default model from simulated subjects
 ## (8 healthy, 8 subacute, 12 chronic; seeded, ~4 min on 2 cores)
@@ -59,6 +61,20 @@ model: $(STAMP)
 	$(BIN)/mimics evaluate $(MODEL_DATA)/healthy $(MODEL_DATA)/subacute $(MODEL_DATA)/chronic --workers 2
 	$(BIN)/mimics train $(MODEL_DATA)/healthy $(MODEL_DATA)/subacute $(MODEL_DATA)/chronic \
 		--method kalda --vote --group all --out services/state_estimator/models/default.npz
+
+## model-gait: rebuild the gait station's packaged estimator model (8 healthy, 8 subacute,
+## 12 chronic walkers; services/state_estimator/README.md, "The gait station")
+GAIT_DATA := build/gait-data
+model-gait: $(STAMP)
+	$(BIN)/mimics simulate-dataset --station-type gait --subjects 8 --population healthy --seed 2 --workers 2 --out $(GAIT_DATA)/healthy
+	$(BIN)/mimics simulate-dataset --station-type gait --subjects 8 --population subacute --seed 2 --workers 2 --out $(GAIT_DATA)/subacute
+	$(BIN)/mimics simulate-dataset --station-type gait --subjects 12 --population chronic --seed 1 --workers 2 --out $(GAIT_DATA)/chronic
+	$(BIN)/mimics train $(GAIT_DATA)/healthy $(GAIT_DATA)/subacute $(GAIT_DATA)/chronic \
+		--method adim --vote --group all --out services/state_estimator/models/gait.npz
+
+## model-effort: rebuild the effort-driven RL agent's packaged policy (~100 s)
+model-effort: $(STAMP)
+	$(BIN)/mimics rl-train --task effort -o services/rl_agent/models/effort.npz
 
 schema: $(STAMP)
 	$(BIN)/mimics schema

@@ -50,9 +50,10 @@ def add_simulate_arguments(parser: argparse.ArgumentParser) -> argparse.Argument
     )
     parser.add_argument("--adaptive", action="store_true", help="adaptive assistance on")
     parser.add_argument("--robot-rate", type=float, default=200.0, help="robot rate, Hz (200)")
-    parser.add_argument("--schedule", type=_levels, default=None, metavar="L1,L2",
+    parser.add_argument("--schedule", type=_levels, default=None, metavar="L1,L2|random",
                         help="fixed levels, one period each (e.g. 1,3,5,7), whatever the "
-                        "subject answers; --periods is then their number")  # fmt: skip
+                        "subject answers; --periods is then their number; random: --periods "
+                        "levels drawn per subject, each level once before any repeats")  # fmt: skip
     parser.add_argument("--answers", choices=("binary", "three", "ternary"), default="binary",
                         help="binary: harder/easier, the study's protocol (default); three: "
                         "harder/same/easier, 'same' holds the level and is a label "
@@ -64,7 +65,9 @@ def add_simulate_arguments(parser: argparse.ArgumentParser) -> argparse.Argument
     return parser
 
 
-def _levels(text: str) -> tuple[int, ...]:
+def _levels(text: str) -> tuple[int, ...] | str:
+    if text.strip() == "random":
+        return "random"
     try:
         out = tuple(int(x) for x in text.split(",") if x.strip())
     except ValueError:
@@ -89,12 +92,16 @@ def _csv(choices: Sequence[str]) -> Callable[[str], tuple[str, ...]]:
 
 def add_evaluate_loop_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Add the ``evaluate-loop`` options to ``parser``."""
+    parser.add_argument("--station-type", choices=("arm", "gait"), default="arm",
+                        help="arm: the ball game and the haptic robot (default); gait: virtual "
+                        "walkers in the simulated Lokomat, rl the effort task "
+                        "(evaluate_loop_gait.py)")  # fmt: skip
     parser.add_argument("--subjects", type=int, default=4, help="subjects per population (4)")
     parser.add_argument(
         "--populations",
         type=_csv(tuple(POPULATION_ALIASES)),
-        default=POPULATIONS,
-        help="comma-separated: healthy,subacute,chronic (default all three)",
+        default=None,
+        help="comma-separated: healthy,subacute,chronic (default all three; gait: chronic)",
     )
     parser.add_argument(
         "--controllers",
@@ -157,6 +164,19 @@ def add_evaluate_loop_arguments(parser: argparse.ArgumentParser) -> argparse.Arg
         help="the held-out models from start levels 2, 4, 6 with binary answers "
         "(overrides --models, --start-levels, --answers)",
     )
+    parser.add_argument(
+        "--ada-model", default="auto", metavar="auto|train|FILE",
+        help="gait: ada's model; auto: the packaged gait model when it holds none of the "
+        "evaluated walkers, else one trained in the run (default); train: trained in the run",
+    )  # fmt: skip
+    parser.add_argument(
+        "--ada-train", type=int, default=12, metavar="N",
+        help="gait: walkers per population ada's model is trained on in the run (12)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--effort-train", type=int, default=100, metavar="N",
+        help="gait: effort-task sessions rl is trained on, other walkers (100)",
+    )  # fmt: skip
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
     return parser
 

@@ -299,24 +299,37 @@ def _subject_params(population: str, seed: int, index: int, model: str = "refere
 
 
 @lru_cache(maxsize=4)
-def _ada_band(curve: str) -> Any:
+def _ada_band(curve: str, levels: tuple[int, int] = GAME_LEVELS) -> Any:
     """ada's band settings on ``curve`` (read once per process, not once per session)."""
     from services.state_estimator.ada import ada_band
 
-    return ada_band(curve, GAME_LEVELS)
+    return ada_band(curve, levels)
 
 
 class _Ada:
-    """The estimator service's ``ada`` controller (its :class:`AdaController`), no bus."""
+    """The estimator service's ``ada`` controller (its :class:`AdaController`), no bus.
 
-    def __init__(self, start_level: int, options: Sequence[str], curve: str = "") -> None:
+    ``loaded`` (a :class:`~services.state_estimator.methods.LoadedModel`; default the
+    packaged model) and ``levels`` are another station's (the gait station's
+    evaluate-loop, ``evaluate_loop_gait.py``)."""
+
+    def __init__(
+        self,
+        start_level: int,
+        options: Sequence[str],
+        curve: str = "",
+        *,
+        loaded: Any = None,
+        levels: tuple[int, int] = GAME_LEVELS,
+    ) -> None:
         from services.state_estimator.ada import AdaController
         from services.state_estimator.settings import DEFAULT_MODEL
 
-        loaded = _packaged_model(str(DEFAULT_MODEL))
-        band = _ada_band(curve)
+        if loaded is None:
+            loaded = _packaged_model(str(DEFAULT_MODEL))
+        band = _ada_band(curve, levels)
         self.ctl = AdaController(
-            loaded.estimator, GAME_LEVELS, start=start_level, max_step=MAX_STEP, band=band
+            loaded.estimator, levels, start=start_level, max_step=MAX_STEP, band=band
         )
         self.names = list(loaded.variables or ())
         self.options = tuple(options)
@@ -668,28 +681,38 @@ class _SessionRun:
         return decision
 
 
-def _experiment_session(cfg: LoopConfig, seed: int, start_level: int) -> ExperimentSession:
+def _experiment_session(
+    cfg: Any,
+    seed: int,
+    start_level: int,
+    levels: tuple[int, int] = GAME_LEVELS,
+    answer_options: Sequence[str] | None = None,
+) -> ExperimentSession:
+    """The bridge's session for ``cfg``'s ``rest_s``, ``n_periods`` and ``period_s`` (a
+    :class:`LoopConfig`, or the gait station's); ``answer_options`` None: all three."""
     from services.scenario_bridge.session import ExperimentSession, SessionSettings
 
+    extra = {} if answer_options is None else {"answer_options": tuple(answer_options)}
     return ExperimentSession(
         SessionSettings(
             rest_s=float(cfg.rest_s),
             n_periods=cfg.n_periods,
             period_s=float(cfg.period_s),
-            levels=GAME_LEVELS,
+            levels=levels,
             start_level=start_level,
             seed=seed,
+            **extra,
         )
     )
 
 
-def _arbiter(controller: str, start_level: int) -> Arbiter:
+def _arbiter(controller: str, start_level: int, levels: tuple[int, int] = GAME_LEVELS) -> Arbiter:
     from services.scenario_bridge.arbitration import Arbiter, ArbitrationSettings
 
     return Arbiter(
         ArbitrationSettings(
             active=controller,  # type: ignore[arg-type]
-            levels=GAME_LEVELS,
+            levels=levels,
             max_step=MAX_STEP,
             deadline_s=_DEADLINE_S,
             fixed_level=start_level,  # "fixed" holds the session's start level
@@ -997,6 +1020,10 @@ def evaluate_loop_main(args: Sequence[str] | argparse.Namespace | None = None) -
     else:
         parser = add_evaluate_loop_arguments(RaisingParser(prog="mimics evaluate-loop"))
         ns = parser.parse_args(list(sys.argv[1:] if args is None else args))
+    if getattr(ns, "station_type", "arm") == "gait":
+        from services.offline.evaluate_loop_gait import evaluate_loop_gait_main
+
+        return evaluate_loop_gait_main(ns)
     if ns.workers is not None and ns.workers < 1:
         raise ValueError(f"--workers must be >= 1, got {ns.workers}")
     if getattr(ns, "family", False):
@@ -1014,7 +1041,7 @@ def evaluate_loop_main(args: Sequence[str] | argparse.Namespace | None = None) -
         )
 
     res = evaluate_loop(
-        ns.populations,
+        ns.populations or POPULATIONS,
         ns.subjects,
         ns.controllers,
         n_periods=ns.periods,
