@@ -23,12 +23,14 @@ run: $(STAMP)
 run-gait: $(STAMP)
 	$(BIN)/mimics up --station-type gait --duration $(DURATION) --short-protocol
 
-## test: lint, then unit, conformance and integration tests: two workers for everything
-## but the shared end-to-end station, which then runs alone (at 4x it needs the cores)
+## test: lint, then unit, conformance and integration tests on two workers; then the two
+## end-to-end stations (arm and gait, at 4x real time), one per worker, after everything else
+## (each needs about a core; --dist loadfile keeps a station's module, and its one shared
+## run, on one worker)
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q -n 2 -m "not station"
-	$(BIN)/python -m pytest -q -m station tests/integration
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m station tests/integration
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -34,7 +34,7 @@ SESSION = {"rest_s": 10, "period_s": 12, "answer_timeout_s": 4, "deadline_s": 40
 PLAN = {1: "protocol", 2: "ada", 3: "rl", 4: "rl"}
 PREFIX = "gaitlooptest"
 STATION = "gait1"
-pytestmark = pytest.mark.station  # `make test` runs the station modules alone
+pytestmark = pytest.mark.station  # `make test` runs the station modules after the rest
 SPEED, GUIDANCE = CHANNELS.index("speed_kmh"), CHANNELS.index("guidance")
 
 

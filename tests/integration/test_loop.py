@@ -29,7 +29,7 @@ SESSION = {"rest_s": 10, "period_s": 12, "answer_timeout_s": 4, "deadline_s": 40
 #: protocol's moves; the RL agent's rewards), one for ada (its verdict is per period)
 PLAN = {1: "protocol", 2: "protocol", 3: "rl", 4: "rl", 5: "ada"}
 PREFIX = "looptest"
-pytestmark = pytest.mark.station  # `make test` runs this module alone
+pytestmark = pytest.mark.station  # `make test` runs the station modules after the rest
 
 
 @dataclass
