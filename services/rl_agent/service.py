@@ -393,10 +393,14 @@ class RlAgent(Service):
             self.last_reward = move.reward
         self.shielded += move.shielded
         self.last_move = move.reason
+        # only the setpoint the action changes: the other one stays as the robot has it (the
+        # period's measured mean, which the step is taken from, lags a ramp: after a standing
+        # rest the first period's mean speed is below the belt's)
+        _, dg, dv = GAIT_ACTIONS[move.applied]
         self.gait_command.put(
             m.GaitCommand(
-                source="rl", speed_kmh=move.speed_kmh, guidance=move.guidance,
-                period=period, reason=move.reason,
+                source="rl", speed_kmh=move.speed_kmh if dv else math.nan,
+                guidance=move.guidance if dg else math.nan, period=period, reason=move.reason,
             )
         )  # fmt: skip
         self.decisions += 1

@@ -102,7 +102,8 @@ async def test_the_effort_task_commands_the_gait_robot_and_never_the_difficulty(
         physio.put(_fv("physio", PHYSIO_NAMES, {"mean_hr_bpm": 80.0}, "period", 1))
         cmd = await gait_cmds.next(5)
         assert (cmd.source, cmd.period) == ("rl", 1) and cmd.reason.startswith("rl: speed+")
-        assert (cmd.speed_kmh, cmd.guidance) == (1.8, 0.7) and math.isnan(cmd.bws)
+        assert cmd.speed_kmh == 1.8  # only what the action changes: guidance and BWS as they are
+        assert math.isnan(cmd.guidance) and math.isnan(cmd.bws)
         compact.put(m.CompactState(period=1, names=list(COMPACT_NAMES),
                                    values=[0.5] * len(COMPACT_NAMES)))  # fmt: skip
 
