@@ -110,22 +110,15 @@ import numpy as np
 from common.gait_levels import GAIT_LEVEL_RANGE
 from common.game_protocol import (
     Answer,
-    AskPreference,
     BallCaught,
     BallMissed,
     BallPlaced,
     BallSpawned,
-    EndPeriod,
-    EndSession,
-    Error,
-    SetAssistance,
-    SetDifficulty,
-    StartPeriod,
-    Welcome,
 )
 from common.messages import SubjectLatent
 from common.sim.subject import ANSWERS, answer_distribution, check_levels
 from services.sim_game.game import ANSWER_DELAY_S, GameFrame, binary_answer
+from services.sim_game.protocol_game import ProtocolGame
 
 __all__ = [
     "GAIT_GAME_NAME",
@@ -220,7 +213,7 @@ def _usable(latent: SubjectLatent) -> str:
     return ""
 
 
-class GaitGame:
+class GaitGame(ProtocolGame):
     """The gait game on the walker's latents, stepped in game time.
 
     Parameters
@@ -263,16 +256,8 @@ class GaitGame:
         self.answer_delay_s = float(answer_delay_s)
         self.stale_s = float(stale_s)
 
-        self.t = 0.0  # game time the path has been walked to
+        self._init_session()
         self.s = 0.0  # metres walked on the path (in any period)
-        self.level = self.levels[0]
-        self.period = -1
-        self.kind: str = "rest"
-        self.in_task = False
-        self.task_end_s = math.inf
-        self.ended = False
-        self.end_reason = ""
-        self.assistance: dict[str, tuple[bool, dict[str, float]]] = {}
         self.latent: SubjectLatent | None = None  # the walker's last usable state
         self.balls = 0  # targets so far (the next one's id)
         self.counts = {
@@ -345,52 +330,6 @@ class GaitGame:
         self._advance_to(t_s)
         return out
 
-    def on_frame(self, frame: Any, t_s: float) -> list[GameFrame]:
-        """Take a bridge frame at game time ``t_s``; the frames due up to then."""
-        out = self.step(t_s)
-        if self.ended:
-            return out
-        t = self.t
-        if isinstance(frame, Welcome):
-            if frame.level:
-                self._set_level(frame.level, "welcome")
-        elif isinstance(frame, SetDifficulty):
-            self._set_level(frame.level, frame.source or "bridge")
-        elif isinstance(frame, StartPeriod):
-            self.period = frame.period
-            self.kind = frame.kind
-            self._set_level(frame.level, "start_period")
-            if frame.kind == "task":
-                self.in_task = True
-                self.task_end_s = t + frame.duration_s if frame.duration_s > 0 else math.inf
-                if self._phase is None:  # else the one in play set where the next comes
-                    self._next_view_m = self.s + FIRST_SHARE * self.spec.spacing_m
-            else:
-                self._stop_task()
-        elif isinstance(frame, EndPeriod):
-            if frame.period == self.period:
-                self._stop_task()
-            else:
-                log.warning("end_period %d, but period %d runs", frame.period, self.period)
-        elif isinstance(frame, AskPreference):
-            data = {"period": frame.period, "options": frame.options}
-            heapq.heappush(self._queue, (t + self.answer_delay_s, self._qseq, data))
-            self._qseq += 1
-            out.extend(self.step(t_s))  # a zero delay answers now
-        elif isinstance(frame, SetAssistance):
-            self.assistance[frame.mode] = (frame.enabled, dict(frame.params))
-        elif isinstance(frame, EndSession):
-            self.ended = True
-            self.end_reason = frame.reason
-            self._stop_task()
-            self._phase = None
-            self._queue.clear()
-        elif isinstance(frame, Error):
-            log.warning("bridge error %s: %s", frame.code, frame.message)
-        else:
-            raise TypeError(f"not a bridge frame: {type(frame).__name__}")
-        return out
-
     def answer_probabilities(self) -> tuple[dict[str, float], bool]:
         """The walker's answer probabilities now, and whether they come from its latent
         (False: no latent yet, or without ``recent_challenge``: challenge 0)."""
@@ -406,17 +345,21 @@ class GaitGame:
 
     # -- internals --------------------------------------------------------------
 
-    def _set_level(self, level: int, source: str) -> None:
-        lo, hi = self.levels
-        lv = min(max(int(level), lo), hi)
-        if lv != level:
-            log.warning("level %d from %s is outside %d..%d: playing %d", level, source, lo, hi, lv)
-        self.level = lv
+    def _start_task(self, t: float) -> None:
+        if self._phase is None:  # else the one in play sets where the next comes
+            self._next_view_m = self.s + FIRST_SHARE * self.spec.spacing_m
 
     def _stop_task(self) -> None:
-        self.in_task = False
-        self.task_end_s = math.inf
+        super()._stop_task()
         self._next_view_m = math.inf
+
+    def _queue_answer(self, t: float, data: dict[str, Any]) -> None:
+        heapq.heappush(self._queue, (t, self._qseq, data))
+        self._qseq += 1
+
+    def _end(self) -> None:
+        self._phase = None
+        self._queue.clear()
 
     def _next_path_m(self) -> float:
         """Where on the path the next thing happens (inf: nothing to walk to)."""

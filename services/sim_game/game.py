@@ -54,21 +54,14 @@ import numpy as np
 from common.ball_game import GAME_LEVELS, LevelSpec, TaskGeometry, level_spec
 from common.game_protocol import (
     Answer,
-    AskPreference,
     BallCaught,
     BallMissed,
     BallPlaced,
     BallSpawned,
-    EndPeriod,
-    EndSession,
-    Error,
-    SetAssistance,
-    SetDifficulty,
-    StartPeriod,
-    Welcome,
 )
 from common.messages import SubjectLatent
 from common.sim.subject import SubjectParams, VirtualSubject, check_levels
+from services.sim_game.protocol_game import ProtocolGame
 
 __all__ = ["GAME_NAME", "SimGame", "binary_answer"]
 
@@ -101,7 +94,7 @@ def binary_answer(
     return "harder" if u * (p_h + p_e) < p_h else "easier"
 
 
-class SimGame:
+class SimGame(ProtocolGame):
     """The simulated game and its virtual player, stepped in game time.
 
     Parameters
@@ -155,15 +148,7 @@ class SimGame:
         self.assistance_gain = float(assistance_gain)
         self.answer_delay_s = float(answer_delay_s)
 
-        self.t = 0.0  # game time the player has been simulated to
-        self.level = self.levels[0]
-        self.period = -1
-        self.kind: str = "rest"
-        self.in_task = False
-        self.task_end_s = math.inf
-        self.ended = False
-        self.end_reason = ""
-        self.assistance: dict[str, tuple[bool, dict[str, float]]] = {}
+        self._init_session()
         self.balls = 0  # balls spawned so far (the next ball's id)
         self.counts = {"spawned": 0, "caught": 0, "missed": 0, "placed": 0, "placed_ok": 0}
         self._in_play = False  # a ball is rolling or being carried
@@ -208,65 +193,25 @@ class SimGame:
         self._advance_to(t_s)
         return out
 
-    def on_frame(self, frame: Any, t_s: float) -> list[GameFrame]:
-        """Take a bridge frame at game time ``t_s``; the frames due up to then."""
-        out = self.step(t_s)
-        if self.ended:
-            return out
-        t = self.t
-        if isinstance(frame, Welcome):
-            if frame.level:
-                self._set_level(frame.level, "welcome")
-        elif isinstance(frame, SetDifficulty):
-            self._set_level(frame.level, frame.source or "bridge")
-        elif isinstance(frame, StartPeriod):
-            self.period = frame.period
-            self.kind = frame.kind
-            self._set_level(frame.level, "start_period")
-            if frame.kind == "task":
-                self.in_task = True
-                self.subject.set_resting(False)
-                self.task_end_s = t + frame.duration_s if frame.duration_s > 0 else math.inf
-                self._next_spawn = t + FIRST_SPAWN_S
-            else:
-                self._stop_task()
-        elif isinstance(frame, EndPeriod):
-            if frame.period == self.period:
-                self._stop_task()
-            else:
-                log.warning("end_period %d, but period %d runs", frame.period, self.period)
-        elif isinstance(frame, AskPreference):
-            data = {"period": frame.period, "options": frame.options}
-            self._push(t + self.answer_delay_s, "answer", data)
-            out.extend(self.step(t_s))  # a zero delay answers now
-        elif isinstance(frame, SetAssistance):
-            self.assistance[frame.mode] = (frame.enabled, dict(frame.params))
-        elif isinstance(frame, EndSession):
-            self.ended = True
-            self.end_reason = frame.reason
-            self._stop_task()
-            self._queue.clear()
-        elif isinstance(frame, Error):
-            log.warning("bridge error %s: %s", frame.code, frame.message)
-        else:
-            raise TypeError(f"not a bridge frame: {type(frame).__name__}")
-        return out
-
     # -- internals --------------------------------------------------------------
 
-    def _set_level(self, level: int, source: str) -> None:
-        lo, hi = self.levels
-        lv = min(max(int(level), lo), hi)
-        if lv != level:
-            log.warning("level %d from %s is outside %d..%d: playing %d", level, source, lo, hi, lv)
-        self.level = lv
-        self.subject.set_difficulty(lv)
+    def _level_changed(self, level: int) -> None:
+        self.subject.set_difficulty(level)
+
+    def _start_task(self, t: float) -> None:
+        self.subject.set_resting(False)
+        self._next_spawn = t + FIRST_SPAWN_S
 
     def _stop_task(self) -> None:
-        self.in_task = False
-        self.task_end_s = math.inf
+        super()._stop_task()
         self._next_spawn = math.inf
         self.subject.set_resting(True)
+
+    def _queue_answer(self, t: float, data: dict[str, Any]) -> None:
+        self._push(t, "answer", data)
+
+    def _end(self) -> None:
+        self._queue.clear()
 
     def _push(self, t: float, kind: str, data: dict[str, Any]) -> None:
         heapq.heappush(self._queue, (t, self._qseq, kind, data))
