@@ -19,11 +19,10 @@ import pytest
 
 from common import messages as m
 from common.bus import Bus
-from common.config import ZenohSettings
 from common.gait_levels import gait_level
 from common.keys import Keys
 from services.gait.lokomat import CHANNELS
-from tests.support import REPO, free_port, python_env
+from tests.support import drive_station, free_port
 
 SCALE = 4
 # 10 s rest (standing), 12 s task periods: as the arm's loop test
@@ -49,10 +48,13 @@ class Run:
     switches: dict[int, list[m.ControlReply]] = field(default_factory=dict)
 
 
-async def _switch(bus: Bus, keys: Keys, period: int) -> list[m.ControlReply]:
+async def _switch(bus: Bus, start: m.PeriodStart) -> list[m.ControlReply] | None:
     """The operator's switch at a task period's start: rl is the gait service's source,
     the others the bridge's (the gait service following the level)."""
-    who = PLAN[period]
+    who = PLAN.get(start.period)
+    if who is None:
+        return None
+    keys = Keys(PREFIX, STATION)
     sets = [("scenario_bridge", "fixed" if who == "rl" else who),
             ("gait", "rl" if who == "rl" else "level")]  # fmt: skip
     out = []
@@ -63,35 +65,6 @@ async def _switch(bus: Bus, keys: Keys, period: int) -> list[m.ControlReply]:
         )  # fmt: skip
         out.append(replies[0].message)
     return out
-
-
-async def _drive(argv: list[str], endpoint: str) -> tuple[int, str, dict]:
-    proc = await asyncio.create_subprocess_exec(
-        *argv, cwd=REPO, env=python_env(), stderr=asyncio.subprocess.PIPE
-    )
-    err = asyncio.create_task(proc.stderr.read())  # type: ignore[union-attr]
-    switches: dict[int, list[m.ControlReply]] = {}
-    keys = Keys(PREFIX, STATION)
-    try:
-        settings = ZenohSettings(connect=(endpoint,), wait_for_router=True)
-        async with await Bus.open(settings) as bus:
-            events = bus.subscribe(keys.game_events(), m.GameEvent)
-            done = asyncio.create_task(proc.wait())
-            while not done.done():
-                nxt = asyncio.create_task(events.next(1e6))
-                finished, _ = await asyncio.wait({nxt, done}, return_when=asyncio.FIRST_COMPLETED)
-                if nxt not in finished:
-                    nxt.cancel()
-                    break
-                ev = nxt.result()
-                if isinstance(ev, m.PeriodStart) and ev.kind == "task" and ev.period in PLAN:
-                    switches[ev.period] = await _switch(bus, keys, ev.period)
-            code = await asyncio.wait_for(done, 60)
-    finally:
-        if proc.returncode is None:
-            proc.kill()
-            await proc.wait()
-    return code, (await err).decode(errors="replace"), switches
 
 
 @pytest.fixture(scope="module")
@@ -116,7 +89,9 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Run:
             "--duration", "600", "--prefix", PREFIX, "--controller", PLAN[1]]  # fmt: skip
     for k, v in sets.items():
         argv += ["--set", f"{k}={v}"]
-    code, stderr, switches = asyncio.run(asyncio.wait_for(_drive(argv, endpoint), 150))
+    code, stderr, switches = asyncio.run(
+        asyncio.wait_for(drive_station(argv, endpoint, Keys(PREFIX, STATION), _switch), 150)
+    )
     (tmp / "up.stderr").write_text(stderr)
     out = Run(returncode=code, stderr=stderr, rrd=rrd, mcap=mcap, switches=switches)
     if mcap.exists():

@@ -16,9 +16,8 @@ import pytest
 
 from common import messages as m
 from common.bus import Bus
-from common.config import ZenohSettings
 from common.keys import Keys
-from tests.support import REPO, free_port, python_env
+from tests.support import drive_station, free_port
 
 SCALE = 4  # station seconds per wall second: every device, the game and the player are simulated
 # a short protocol: 10 s rest, 12 s task periods (EDA needs >= 10 s). The deadlines are
@@ -45,38 +44,15 @@ class Run:
     switches: dict[int, m.ControlReply] = field(default_factory=dict)
 
 
-async def _drive(argv: list[str], endpoint: str, run_dir: Path) -> tuple[int, str, dict]:
-    """Start `mimics up`, switch the controller at each task period's start, wait for it."""
-    proc = await asyncio.create_subprocess_exec(
-        *argv, cwd=REPO, env=python_env(), stderr=asyncio.subprocess.PIPE
-    )
-    err = asyncio.create_task(proc.stderr.read())  # type: ignore[union-attr]
-    switches: dict[int, m.ControlReply] = {}
-    keys = Keys(PREFIX, "s1")
-    try:
-        settings = ZenohSettings(connect=(endpoint,), wait_for_router=True)
-        async with await Bus.open(settings) as bus:
-            events = bus.subscribe(keys.game_events(), m.GameEvent)
-            done = asyncio.create_task(proc.wait())
-            while not done.done():
-                nxt = asyncio.create_task(events.next(1e6))
-                finished, _ = await asyncio.wait({nxt, done}, return_when=asyncio.FIRST_COMPLETED)
-                if nxt not in finished:
-                    nxt.cancel()
-                    break
-                ev = nxt.result()
-                if isinstance(ev, m.PeriodStart) and ev.kind == "task" and ev.period in PLAN:
-                    replies = await bus.query(
-                        keys.control("scenario_bridge"), m.ControlReply, timeout=5,
-                        payload=m.ControlRequest(set={"controller": PLAN[ev.period]}),
-                    )  # fmt: skip
-                    switches[ev.period] = replies[0].message
-            code = await asyncio.wait_for(done, 60)
-    finally:
-        if proc.returncode is None:
-            proc.kill()
-            await proc.wait()
-    return code, (await err).decode(errors="replace"), switches
+async def _switch(bus: Bus, start: m.PeriodStart) -> m.ControlReply | None:
+    """The controller of ``PLAN`` at each task period's start, through control/scenario_bridge."""
+    if start.period not in PLAN:
+        return None
+    replies = await bus.query(
+        Keys(PREFIX, "s1").control("scenario_bridge"), m.ControlReply, timeout=5,
+        payload=m.ControlRequest(set={"controller": PLAN[start.period]}),
+    )  # fmt: skip
+    return replies[0].message
 
 
 @pytest.fixture(scope="module")
@@ -102,7 +78,9 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Run:
             "--controller", PLAN[1]]  # fmt: skip
     for k, v in sets.items():
         argv += ["--set", f"{k}={v}"]
-    code, stderr, switches = asyncio.run(asyncio.wait_for(_drive(argv, endpoint, tmp), 150))
+    code, stderr, switches = asyncio.run(
+        asyncio.wait_for(drive_station(argv, endpoint, Keys(PREFIX, "s1"), _switch), 150)
+    )
     (tmp / "up.stderr").write_text(stderr)  # the whole log, for a failure's post-mortem
     out = Run(returncode=code, stderr=stderr, rrd=rrd, mcap=mcap, switches=switches)
     if mcap.exists():
@@ -262,4 +240,3 @@ def test_fit_performance_reads_the_recorded_session(run: Run) -> None:
         assert (r.balls, r.caught, r.placed) == counts and r.balls > 0
     fit = fit_curve(sessions)  # the reader's sessions are what the fit takes
     assert fit.sessions == 1 and fit.periods == fit.answered == len(PLAN)
-
