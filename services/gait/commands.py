@@ -95,18 +95,10 @@ class CommandGate:
         return self._reach(speed_kmh=speed_kmh)
 
     def _reach(self, **target: float) -> Outcome:
-        lk, st = self.lokomat, self.lokomat.settings
-        steps = {"speed_kmh": st.speed_step_kmh, "guidance": st.guidance_step, "bws": st.bws_step}
         try:
-            for _ in range(64):  # a few steps reach any setting within the limits
-                now = {k: getattr(lk.setpoint, k) for k in target}
-                if all(abs(now[k] - v) <= 1e-12 for k, v in target.items()):
-                    break
-                lk.command(**{k: now[k] + max(-steps[k], min(steps[k], v - now[k]))
-                              for k, v in target.items()})  # fmt: skip
+            return self._count(Outcome("applied", self.lokomat.reach(**target)))
         except ValueError as exc:  # a setting beyond the robot's limits: nothing more
-            return self._count(Outcome("refused", lk.setpoint, str(exc)))
-        return self._count(Outcome("applied", lk.setpoint))
+            return self._count(Outcome("refused", self.lokomat.setpoint, str(exc)))
 
     def manual(
         self, *, speed_kmh: float = math.nan, guidance: float = math.nan, bws: float = math.nan

@@ -304,6 +304,30 @@ class SimulatedLokomat(DeviceLifecycle):
             self._braking = False
         return self._set
 
+    def reach(
+        self,
+        *,
+        speed_kmh: float | None = None,
+        guidance: float | None = None,
+        bws: float | None = None,
+    ) -> Command:
+        """Command a setting in steps each within the step limits (so also under
+        ``step_policy="refuse"``), for a caller whose decision is already bounded (a level
+        of the bridge's, a session's start): the robot's limits still refuse a value
+        beyond them (``ValueError``, nothing past the last allowed step applied)."""
+        s = self.settings
+        steps = {"speed_kmh": s.speed_step_kmh, "guidance": s.guidance_step, "bws": s.bws_step}
+        target = {k: v for k, v in
+                  (("speed_kmh", speed_kmh), ("guidance", guidance), ("bws", bws))
+                  if v is not None}  # fmt: skip
+        for _ in range(64):  # a few steps reach any setting within the limits
+            now = {k: getattr(self._set, k) for k in target}
+            if all(abs(now[k] - v) <= 1e-12 for k, v in target.items()):
+                break
+            self.command(**{k: now[k] + max(-steps[k], min(steps[k], v - now[k]))
+                            for k, v in target.items()})  # fmt: skip
+        return self._set
+
     def stop_belt(self) -> Command:
         """Bring the belt to a stop (setpoint 0, whatever the step limit; braking ramp)."""
         self._set = Command(speed_kmh=0.0, guidance=self._set.guidance, bws=self._set.bws)

@@ -101,12 +101,9 @@ class Gait(Service):
         self.lokomat = SimulatedLokomat(
             walker, seed=s.seed, settings=settings, name=s.device, clock=self.clock.time_ns
         )
-        step = self.lokomat.settings.speed_step_kmh
-        while s.controller != "level" and (  # a level session starts standing, at its rest
-            (now := self.lokomat.setpoint.speed_kmh) < s.start_speed_kmh
-        ):  # within the step
-            # limit (a larger step is refused under step_policy = "refuse"), ramped
-            self.lokomat.command(speed_kmh=min(s.start_speed_kmh, now + step))
+        if s.controller != "level":  # a level session starts standing, at its rest
+            # in allowed steps (one larger step is refused under step_policy = "refuse")
+            self.lokomat.reach(speed_kmh=s.start_speed_kmh)
         self.gate = CommandGate(self.lokomat, active=s.controller)
         info = self.lokomat.info
         self.stream_info = to_stream_info(info)

@@ -64,7 +64,7 @@ from typing import Any
 
 import numpy as np
 
-from common.gait_levels import GAIT_LEVEL_RANGE, GAIT_LEVELS, GaitLevel, gait_level
+from common.gait_levels import GAIT_LEVEL_RANGE, GAIT_LEVELS, gait_level
 from services.offline.station import (
     check_whole_samples,
     feed_physio,
@@ -179,15 +179,8 @@ class GaitSimStation:
         """A task period at gait ``level`` (:data:`GAIT_LEVELS`)."""
         spec = gait_level(level)
         self.level = spec.level
-        self._command(spec)
+        self.lokomat.reach(speed_kmh=spec.speed_kmh, guidance=spec.guidance, bws=spec.bws)
         return self._play(period, "task", duration_s)
-
-    def _command(self, spec: GaitLevel) -> None:
-        lok = self.lokomat
-        for _ in range(64):  # within the step limits: a few commands reach any setting
-            cmd = lok.command(speed_kmh=spec.speed_kmh, guidance=spec.guidance, bws=spec.bws)
-            if not cmd.limited:
-                return
 
     def _play(self, period: int, kind: str, duration_s: float) -> GaitPeriod:
         walker, lok = self.walker, self.lokomat
@@ -260,9 +253,7 @@ def calibrate_hr_model(params: Any, seed: int) -> HrCalibration:
     ch = {c: i for i, c in enumerate(lok.info.channels)}
     t, hr, speed, power = [], [], [], []
     for secs, v, g in CALIBRATION_WALK:
-        for _ in range(64):  # within the step limits
-            if not lok.command(speed_kmh=v, guidance=g, bws=CALIBRATION_BWS).limited:
-                break
+        lok.reach(speed_kmh=v, guidance=g, bws=CALIBRATION_BWS)
         for _ in range(round(secs)):
             rows = lok.run(1.0)
             t.append(lok.t)
