@@ -35,6 +35,11 @@ The random draws for period ``k`` come from a generator seeded with
 session restored from :meth:`~ExperimentSession.snapshot` continues exactly as the
 original would have.
 
+An operator may **pause** the session (:meth:`~ExperimentSession.pause`): the period that
+runs plays to its end and its question is asked as usual, but the next period does not
+start until :meth:`~ExperimentSession.resume`, and then for its full length (a rest ends
+into the same wait). The hold is part of the snapshot.
+
 Times are seconds on the shell's clock (one clock for the whole session, e.g. the
 station's monotonic clock of :mod:`common.clock`: a game that reconnects does not
 reset it). When
@@ -189,7 +194,8 @@ class ExperimentSession:
     last period, -1 before the start), ``level_`` (the level in force),
     ``proposed_level_`` (the protocol controller's next level after the last
     accepted answer, ``None`` before or when the answer timed out), ``answers_``
-    (one per task period so far, ``None`` when missing), ``seed_``.
+    (one per task period so far, ``None`` when missing), ``seed_``, ``hold_`` (paused: the
+    next period waits for :meth:`resume`).
     """
 
     def __init__(self, settings: SessionSettings) -> None:
@@ -200,6 +206,7 @@ class ExperimentSession:
         self.level_: int = settings.start_level
         self.proposed_level_: int | None = None
         self.answers_: list[str | None] = []
+        self.hold_: bool = False
         # when the current phase began (period start, question, or answer)
         self._t_mark: float = 0.0
 
@@ -219,7 +226,10 @@ class ExperimentSession:
             if self.phase_ == "rest" and t_s >= self._t_mark + s.rest_s:
                 t_end = self._t_mark + s.rest_s
                 actions.append(EndPeriodAction(0, "rest", self.level_, t_end))
-                actions.append(self._start(1, "task", t_end))
+                if self.hold_:  # paused: the first task period waits for resume
+                    self.phase_, self._t_mark = "between", t_end
+                else:
+                    actions.append(self._start(1, "task", t_end))
             elif self.phase_ == "task" and t_s >= self._t_mark + s.period_s:
                 t_end = self._t_mark + s.period_s
                 actions.append(EndPeriodAction(self.period_, "task", self.level_, t_end))
@@ -230,8 +240,12 @@ class ExperimentSession:
             elif self.phase_ == "asking" and t_s >= self._t_mark + s.answer_timeout_s:
                 # missing answer: recorded as None, no protocol move
                 self.answers_.append(None)
-                actions.extend(self._next(self._t_mark + s.answer_timeout_s))
-            elif self.phase_ == "between" and t_s >= self._t_mark:
+                t_out = self._t_mark + s.answer_timeout_s
+                if self.hold_:
+                    self.phase_, self._t_mark = "between", t_out
+                else:
+                    actions.extend(self._next(t_out))
+            elif self.phase_ == "between" and not self.hold_ and t_s >= self._t_mark:
                 actions.extend(self._next(self._t_mark))
             else:
                 return actions
@@ -289,6 +303,21 @@ class ExperimentSession:
         if self.phase_ == "between":
             self._t_mark = max(self._t_mark, t_s)
 
+    def pause(self) -> None:
+        """Hold the session after the running period (and its question): the next one waits
+        for :meth:`resume`. ``ValueError`` when no session runs (idle or done)."""
+        if self.phase_ in ("idle", "done"):
+            raise ValueError(f"no session is running (it is {self.phase_})")
+        self.hold_ = True
+
+    def resume(self, t_s: float) -> None:
+        """End a hold: a period waiting for it starts at ``t_s`` (or when its decision is in),
+        for its full length; harmless when not paused."""
+        _check_number("t_s", t_s, positive=False)
+        self.hold_ = False
+        if self.phase_ == "between":
+            self._t_mark = max(self._t_mark, t_s)
+
     def stop(self, reason: str, t_s: float) -> list[Action]:
         """End the session now (operator, game gone for good): close the period, end."""
         if self.phase_ == "done":
@@ -326,6 +355,7 @@ class ExperimentSession:
             "proposed_level": self.proposed_level_,
             "answers": list(self.answers_),
             "t_mark": self._t_mark,
+            "hold": self.hold_,
         }
 
     def restore(self, snapshot: dict[str, Any]) -> None:
@@ -357,6 +387,7 @@ class ExperimentSession:
             period, level = int(snapshot["period"]), int(snapshot["level"])
             proposed = snapshot["proposed_level"]
             t_mark = float(snapshot["t_mark"])
+            hold = bool(snapshot.get("hold", False))  # a snapshot from before pausing
         except (KeyError, TypeError) as exc:
             raise ValueError(f"not a session snapshot: {exc!r}") from None
         lo, hi = self.settings.levels
@@ -369,6 +400,7 @@ class ExperimentSession:
         self.proposed_level_ = None if proposed is None else int(proposed)
         self.answers_ = answers
         self._t_mark = t_mark
+        self.hold_ = hold
 
     # -- internals -------------------------------------------------------------------
 

@@ -93,6 +93,35 @@ def test_session_timeline() -> None:
     assert s.step(2000.0) == []
 
 
+def test_a_paused_session_ends_its_period_asks_and_waits_for_resume() -> None:
+    """Pause in a task period: it plays to its end and asks; answered or not, the next period
+    waits until resume, then runs its full length; a pause in the rest holds the first task
+    period the same way; the hold survives a snapshot; no pause without a session."""
+    s = ExperimentSession(SHORT)
+    with pytest.raises(ValueError, match="no session"):
+        s.pause()
+    s.step(0.0)
+    s.step(12.0)  # period 1 runs (10..30)
+    s.pause()
+    assert s.step(40.0) == [EndPeriodAction(1, "task", 4, 30.0), AskAction(1, 30.0)]
+    assert s.step(100.0) == [] and s.phase_ == "between" and s.answers_ == [None]  # timed out
+    restored = ExperimentSession(SHORT)
+    restored.restore(json.loads(json.dumps(s.snapshot())))
+    assert restored.hold_ and restored.step(200.0) == []
+    s.resume(120.0)
+    assert s.step(121.0) == [StartPeriodAction(2, "task", 20.0, 4, 120.0)]
+    assert s.step(139.0) == [] and s.remaining_s(139.0) == pytest.approx(1.0)  # full length
+
+    r = ExperimentSession(SHORT)
+    r.step(0.0)
+    r.pause()  # during the rest
+    assert r.step(50.0) == [EndPeriodAction(0, "rest", 4, 10.0)] and r.phase_ == "between"
+    r.resume(60.0)
+    assert r.step(60.0) == [StartPeriodAction(1, "task", 20.0, 4, 60.0)]
+    r.resume(61.0)  # not paused: harmless
+    assert r.period_ == 1 and r.phase_ == "task"
+
+
 def test_session_late_step_catches_up_with_due_times() -> None:
     s = ExperimentSession(SHORT)
     s.step(0.0)
