@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 DURATION ?= 60
 
-.PHONY: run run-gait test lint bench clean schema model model-gait model-effort
+.PHONY: run run-gait test lint bench clean schema model model-gait model-effort browser
 
 # --no-compile: byte-compiling every installed module took half of the install (~30 of
 # ~65 s here); Python compiles the modules it imports on first use instead
@@ -31,6 +31,14 @@ test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q -n 2 -m "not station"
 	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m station tests/integration
+
+## browser: Debian's chromium and its chromedriver, for tests/browser (apt, when absent)
+browser:
+	@if [ -x /usr/bin/chromium ] && [ -x /usr/bin/chromedriver ]; then \
+		echo "browser: $$(/usr/bin/chromium --version 2>/dev/null)"; \
+	else \
+		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium chromium-driver; \
+	fi
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -10,6 +10,12 @@ Version :data:`PROTOCOL_VERSION`. A game opens with :class:`Hello`; the bridge
 answers :class:`Welcome` (or :class:`Error` and closes, for another major version).
 A malformed or unknown frame gets an :class:`Error` back and the connection stays
 open.
+
+Two frames were added within version 1, both optional for a game: :class:`Pointer`
+(game → bridge: the player's pointer as a device) and :class:`Assistance` (bridge →
+game: what the haptic assistance pulls towards), which the bridge sends only on a
+connection that has sent a ``pointer`` frame, so a game that never sends one never
+sees it.
 """
 
 from __future__ import annotations
@@ -22,9 +28,11 @@ __all__ = [
     "ANSWER_OPTIONS",
     "BRIDGE_FRAMES",
     "GAME_FRAMES",
+    "MAX_POINTER_SAMPLES",
     "PROTOCOL_VERSION",
     "Answer",
     "AskPreference",
+    "Assistance",
     "BallCaught",
     "BallMissed",
     "BallPlaced",
@@ -35,6 +43,7 @@ __all__ = [
     "Error",
     "GameFrame",
     "Hello",
+    "Pointer",
     "ProtocolError",
     "SetAssistance",
     "SetDifficulty",
@@ -132,8 +141,29 @@ class Answer(_Frame, tag="answer"):
     answer: Literal["harder", "easier", "same"]
 
 
-GameFrame = Hello | BallSpawned | BallCaught | BallPlaced | BallMissed | Answer
-GAME_FRAMES: tuple[type, ...] = (Hello, BallSpawned, BallCaught, BallPlaced, BallMissed, Answer)
+#: the most samples one pointer frame may carry: ~0.5 s of a 120 Hz display, ten times the
+#: ~50 ms batch a game sends, so a page that was throttled for a moment still gets through
+MAX_POINTER_SAMPLES = 64
+
+
+class Pointer(_Frame, tag="pointer"):
+    """The player's pointer, ``[t, x, y]`` per browser frame, batched (~every 50 ms).
+
+    ``t`` is the game's clock in seconds (the clock of the other frames' ``t``), ``x``
+    and ``y`` the pointer on the table in metres (``common.ball_game.TaskGeometry``: x
+    lateral, y away from the patient). The bridge resamples the samples onto
+    ``raw/pointer`` (``services/scenario_bridge/pointer.py``). A game need not send it.
+    """
+
+    samples: Annotated[
+        list[tuple[float, float, float]], msgspec.Meta(max_length=MAX_POINTER_SAMPLES)
+    ]
+
+
+GameFrame = Hello | BallSpawned | BallCaught | BallPlaced | BallMissed | Answer | Pointer
+GAME_FRAMES: tuple[type, ...] = (
+    Hello, BallSpawned, BallCaught, BallPlaced, BallMissed, Answer, Pointer,
+)  # fmt: skip
 
 
 # -- bridge → game -------------------------------------------------------------------
@@ -212,13 +242,38 @@ class Error(_Frame, tag="error"):
     frame: str = ""
 
 
+class Assistance(_Frame, tag="assistance"):
+    """The haptic assistance now (``haptics/assistance``), for the game to draw.
+
+    ``t`` is the game's clock (the pointer's clock mapping inverted; null when the
+    bridge has no mapping). ``target`` is the basket the assistance pulls towards
+    (its index in ``TaskGeometry.baskets``, -1: none decided), ``target_x`` and
+    ``target_y`` its position on the table in metres (null without a target), and
+    ``probability`` how sure the intention filter is (null: no candidates). ``force``
+    is the pull's magnitude now, ``force_max`` its clamp (N); ``stale`` says the
+    assistance is fading out. Sent at most ``assistance_rate`` times a second, and
+    only on a connection that has sent a ``pointer`` frame.
+    """
+
+    t: float | None = None
+    mode: str = ""
+    force: float = 0.0
+    force_max: float = 0.0
+    stiffness: float = 0.0
+    stale: bool = False
+    target: int = -1
+    target_x: float | None = None
+    target_y: float | None = None
+    probability: float | None = None
+
+
 BridgeFrame = (
     Welcome | SetDifficulty | StartPeriod | EndPeriod | AskPreference | SetAssistance
-    | EndSession | Error
+    | EndSession | Error | Assistance
 )  # fmt: skip
 BRIDGE_FRAMES: tuple[type, ...] = (
     Welcome, SetDifficulty, StartPeriod, EndPeriod, AskPreference, SetAssistance,
-    EndSession, Error,
+    EndSession, Error, Assistance,
 )  # fmt: skip
 
 

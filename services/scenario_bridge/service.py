@@ -31,20 +31,32 @@ import logging
 import math
 import secrets
 import time
+from http import HTTPStatus
 from typing import Annotated, Any, Literal
 
 import msgspec
 from websockets.asyncio.server import Server, ServerConnection, serve
+from websockets.datastructures import Headers
 from websockets.exceptions import ConnectionClosed
+from websockets.http11 import Request, Response
 
 from common import game_protocol as p
 from common import messages as m
+from common.ball_game import TaskGeometry
+from common.bus import IncomingQuery
 from common.config import ConfigError, StationConfig
 from common.service import Input, Output, Service
 from common.sources import forged
+from services.scenario_bridge import http as routes
 from services.scenario_bridge import persist
 from services.scenario_bridge.arbitration import Arbiter, ArbitrationSettings, Decision
+from services.scenario_bridge.console import ConsoleApi
 from services.scenario_bridge.outbox import Outbox
+from services.scenario_bridge.pointer import (
+    PointerResampler,
+    pointer_stream_info,
+    to_chunk_message,
+)
 from services.scenario_bridge.session import (
     AnswerRefused,
     AskAction,
@@ -56,6 +68,9 @@ from services.scenario_bridge.session import (
 )
 
 log = logging.getLogger("mimics.scenario_bridge")
+# websockets logs every plain HTTP answer as a refused handshake at INFO: pages are not news
+_ws_log = logging.getLogger("mimics.scenario_bridge.websockets")
+_ws_log.setLevel(logging.WARNING)
 
 PERFORMANCE_NAMES = ["level", "balls", "caught_pct", "placed_of_caught_pct", "caught_placed_pct"]
 _MAX_LOGS = 20
@@ -99,6 +114,13 @@ class BridgeSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw
     # seconds ago; "" = not kept (persist.py)
     state_file: str = ""
     resume_within_s: Annotated[float, msgspec.Meta(gt=0)] = 300.0
+    # the browser's pointer (pointer frames) resampled onto raw/pointer at this rate, Hz
+    pointer_rate: Annotated[float, msgspec.Meta(gt=0, le=1000)] = 60.0
+    # haptics/assistance forwarded to the game (assistance frames) at most this often, Hz
+    assistance_rate: Annotated[float, msgspec.Meta(gt=0, le=200)] = 20.0
+    # the console's token (the API refuses a request without it); "" = a random one per
+    # start, printed in the bridge's log line with the console's address
+    console_token: str = ""
 
     def __post_init__(self) -> None:
         p.check_answer_options(self.answer_options, "answer_options")
@@ -118,8 +140,11 @@ class ScenarioBridge(Service):
 
     commands = Input("command/difficulty", m.DifficultyCommand, delivery="fifo")
     assistance = Input("command/assistance", m.AssistanceCommand, delivery="fifo")
+    haptic_assist = Input("haptics/assistance", m.AssistanceState, delivery="latest", maxlen=1)
     events = Output("game/events", m.GameEvent)
     performance = Output("features/performance", m.FeatureVector)
+    pointer_raw = Output("raw/pointer", m.SampleChunk)
+    serves = ("info/pointer",)  # StreamInfo of the browser's pointer
 
     async def start(self) -> None:
         s: BridgeSettings = self.settings
@@ -153,9 +178,30 @@ class ScenarioBridge(Service):
         self._await_listeners = False
         if self.state_path:
             self._restore_from_file()
+        self.pointer = PointerResampler(s.pointer_rate, scale=self.clock.scale)
+        self.pointer_frames = 0
+        self._pointer_logged = 0
+        self._assist_on = False  # this connection sent a pointer frame: it gets assistance
+        self._assist_last = -math.inf
+        self.assist_sent = 0
+        self._geometry = TaskGeometry()
+        self.bus.serve(self.keys.info("pointer"), self._serve_pointer_info)
+        self.http_requests = 0
+        self.console_token = s.console_token or secrets.token_urlsafe(18)
+        self.console: ConsoleApi | None = None
+        try:
+            self.console = ConsoleApi(self.bus, self.keys, self.console_token, clock=self.clock)
+        except Exception:  # the console is an extra: the game must run without it
+            log.exception("scenario bridge: the console's API failed to start (503)")
         self.server: Server | None = None
         try:
-            self.server = await serve(self._connection, s.host, s.port)
+            self.server = await serve(
+                self._connection,
+                s.host,
+                s.port,
+                process_request=self._http,
+                logger=_ws_log,
+            )
         except OSError as exc:  # the port is taken, or the host is not this machine's
             raise ConfigError(
                 f"service.scenario_bridge: cannot listen on {s.host}:{s.port} "
@@ -165,10 +211,90 @@ class ScenarioBridge(Service):
         sock = next(iter(self.server.sockets))
         self.port = int(sock.getsockname()[1])
         log.info(
-            "scenario bridge: games connect to ws://%s:%d (controller %s)",
+            "scenario bridge: games connect to ws://%s:%d (controller %s); the game page "
+            "http://%s:%d/game, the console http://%s:%d/console?token=%s",
             s.host,
             self.port,
             s.controller,
+            s.host,
+            self.port,
+            s.host,
+            self.port,
+            self.console_token,
+        )
+
+    # -- HTTP on the same port (http.py routes, console.py answers /api) -----------------
+
+    async def _http(self, conn: ServerConnection, request: Request) -> Response | None:
+        """A plain GET gets a page (``http.py``); a WebSocket upgrade goes on (None)."""
+        if request.headers.get("Upgrade", "").lower() == "websocket":
+            return None
+        self.http_requests += 1
+        # websockets parses GET requests only (older versions have no .method)
+        reply = routes.route(getattr(request, "method", "GET"), request.path)
+        if isinstance(reply, routes.ApiCall):
+            reply = await self._api(reply)
+        headers = Headers(reply.all_headers())
+        headers["Content-Length"] = str(len(reply.body))
+        headers["Connection"] = "close"
+        return Response(reply.status, HTTPStatus(reply.status).phrase, headers, reply.body)
+
+    async def _api(self, call: routes.ApiCall) -> routes.HttpReply:
+        if self.console is None:
+            return routes.HttpReply(503, "text/plain; charset=utf-8", b"no console API\n")
+        try:
+            async with asyncio.timeout(5.0):
+                status, ctype, body = await self.console.handle(call.path, call.query)
+        except Exception:  # a console bug is a 500 for that request, never the bridge's end
+            log.exception("scenario bridge: console API %s failed", call.path)
+            return routes.HttpReply(500, "text/plain; charset=utf-8", b"console API failed\n")
+        return routes.HttpReply(int(status), ctype, bytes(body))
+
+    # -- the pointer (pointer.py) and the assistance back --------------------------------
+
+    async def _serve_pointer_info(self, _q: IncomingQuery) -> m.Message:
+        return pointer_stream_info(self.settings.pointer_rate)
+
+    def _on_pointer(self, frame: p.Pointer) -> None:
+        self.pointer_frames += 1
+        self._assist_on = True
+        before = sum(self.pointer.refused_.values())
+        for chunk in self.pointer.feed(frame.samples, self.clock.time_ns()):
+            self.pointer_raw.put(to_chunk_message(chunk, self.settings.pointer_rate))
+        refused = sum(self.pointer.refused_.values()) - before
+        if refused:
+            self.bus.count_rejected("game/websocket", f"{refused} pointer sample(s) refused")
+            self._pointer_logged += 1
+            if self._pointer_logged <= _MAX_LOGS:
+                log.warning(
+                    "scenario bridge: %d pointer sample(s) refused (so far %s)",
+                    refused,
+                    dict(self.pointer.refused_),
+                )
+
+    async def on_haptic_assist(self, st: m.AssistanceState) -> None:
+        if not self._assist_on or self.outbox is None:
+            return  # only a game that sends its pointer asked for the assistance
+        mono = time.monotonic()
+        if mono - self._assist_last < 1.0 / self.settings.assistance_rate:
+            return
+        self._assist_last = mono
+        baskets = self._geometry.baskets
+        target = st.intent_target if 0 <= st.intent_target < len(baskets) else -1
+        self.assist_sent += 1
+        self._send(
+            p.Assistance(
+                t=self.pointer.to_browser_s(st.t_ns),
+                mode=st.mode,
+                force=_finite(st.force),
+                force_max=_finite(st.force_max),
+                stiffness=_finite(st.stiffness),
+                stale=st.stale,
+                target=target,
+                target_x=baskets[target][0] if target >= 0 else None,
+                target_y=baskets[target][1] if target >= 0 else None,
+                probability=_none_if_nan(st.intent_probability),
+            )
         )
 
     # -- the WebSocket side -----------------------------------------------------------
@@ -184,6 +310,8 @@ class ScenarioBridge(Service):
             return
         s: BridgeSettings = self.settings
         self.ws = ws
+        self.pointer.reconnect()  # a new page, or the same one: its clock is mapped anew
+        self._assist_on = False
         self.outbox = Outbox(ws, s.send_queue_frames, s.send_timeout_s, self._gave_up)
         outbox = self.outbox
         log.info("scenario bridge: game connected from %s", ws.remote_address)
@@ -213,17 +341,21 @@ class ScenarioBridge(Service):
 
     async def _frame(self, data: str | bytes) -> None:
         self.frames_in += 1
-        self._dirty = True  # a ball or an answer: the run loop keeps it (at most 4 a second)
         try:
             frame = p.decode_game(data)
         except p.ProtocolError as exc:
             await self._refuse(exc.code, str(exc), data)
             return
+        if not isinstance(frame, p.Pointer):
+            self._dirty = True  # a ball or an answer: the run loop keeps it (at most 4 a second)
         if isinstance(frame, p.Hello):
             await self._hello(frame)
             return
         if self.session is None:
             await self._refuse("state", "send hello first", data)
+            return
+        if isinstance(frame, p.Pointer):
+            self._on_pointer(frame)
             return
         level = self.session.level_
         if isinstance(frame, p.BallSpawned):
@@ -892,6 +1024,17 @@ class ScenarioBridge(Service):
             "forged_refused": str(self.forged),
             "hello_refused": str(self.hello_refused),
             "answers_refused": str(self.answers_refused),
+            "pointer_frames": str(self.pointer_frames),
+            "pointer_samples": str(self.pointer.accepted_),
+            "pointer_emitted": str(self.pointer.emitted_),
+            "pointer_refused": ",".join(f"{k}:{v}" for k, v in self.pointer.refused_.items())
+            or "0",
+            # the browser → station clock mapping (pointer.py): browser t0 s, station T0 ns
+            "pointer_clock": ""
+            if self.pointer.offset is None
+            else f"{self.pointer.offset[0]!r},{self.pointer.offset[1]}",
+            "assistance_sent": str(self.assist_sent),
+            "http_requests": str(self.http_requests),
         }
         if self.session is not None:
             out.update(
@@ -922,6 +1065,9 @@ class ScenarioBridge(Service):
             self._send(p.EndSession(reason="bridge stopping"))
         if self.outbox is not None:
             await self.outbox.flush(1.0)
+        if self.console is not None:
+            with contextlib.suppress(Exception):
+                await self.console.aclose()
         if self.server is None:
             return  # it never listened
         self.server.close()
@@ -939,3 +1085,11 @@ def _ask(period: int, options: tuple[str, ...] | None) -> p.AskPreference:
 
 def _nan(x: float | None) -> float:
     return math.nan if x is None else float(x)
+
+
+def _finite(x: float) -> float:
+    return float(x) if math.isfinite(x) else 0.0
+
+
+def _none_if_nan(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None

@@ -27,6 +27,7 @@ SHELLS = {
     "services.up",
     "services.recorder.replay",
     "services.scenario_bridge.outbox",  # the bridge's socket writer
+    "services.scenario_bridge.console",  # the console's API: asks the bus on request
 }
 COMPOSITION = ("services.cli", "services.offline")
 FORBIDDEN_IN_CORES = {"zenoh", "asyncio", "websockets"}

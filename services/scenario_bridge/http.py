@@ -1,0 +1,181 @@
+"""HTTP on the bridge's port: which request gets which page, as a pure core.
+
+The bridge's WebSocket server answers plain HTTP GETs too (``service.py`` calls
+:func:`route` from websockets' ``process_request`` hook): the game page, the console
+page, their static files, and the console's API (``/api/...``, answered by
+``console.ConsoleApi``; :func:`route` only says so, with :class:`ApiCall`).
+
+========================  =============================================================
+``/``, ``/game``          ``web/game.html``: the ball game (``game.js``)
+``/console``              ``web/console.html``: the therapist's console
+``/static/<name>``        one of :data:`STATIC` (a fixed whitelist), or ``levels.json``,
+                          generated from ``common.ball_game`` on each request (the
+                          game's level table and table geometry: one source, Python's)
+``/api/<...>``            :class:`ApiCall` (the shell awaits the console's API)
+anything else             404; a method other than GET 405; a target over
+                          :data:`MAX_TARGET` characters 414
+========================  =============================================================
+
+A file's name on disk is always one of the constants below, never text from the
+request, so no path from a request reaches the filesystem (``..``, ``%2e%2e``,
+absolute paths and backslashes are simply not in the whitelist). Every answer says
+``Cache-Control: no-store`` (a page must never run an old ``game.js`` against a new
+bridge) and ``X-Content-Type-Options: nosniff``; the game page also carries a
+Content-Security-Policy that allows only this origin.
+
+No zenoh, no asyncio (the shell does the awaiting).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from urllib.parse import parse_qsl, urlsplit
+
+from common import game_protocol as p
+from common.ball_game import GAME_LEVELS, TaskGeometry, level_spec
+
+__all__ = [
+    "MAX_TARGET",
+    "PAGES",
+    "STATIC",
+    "WEB_DIR",
+    "ApiCall",
+    "HttpReply",
+    "levels_json",
+    "route",
+]
+
+WEB_DIR = Path(__file__).parent / "web"
+MAX_TARGET = 2048  # characters of path and query; a console URL is ~100
+MAX_QUERY_FIELDS = 16
+
+_HTML = "text/html; charset=utf-8"
+_JS = "text/javascript; charset=utf-8"
+_CSS = "text/css; charset=utf-8"
+_JSON = "application/json"
+_TEXT = "text/plain; charset=utf-8"
+
+#: the pages: request path → file in web/
+PAGES: dict[str, str] = {"/": "game.html", "/game": "game.html", "/console": "console.html"}
+#: the static files: name after /static/ → (file in web/, content type)
+STATIC: dict[str, tuple[str, str]] = {
+    "game.js": ("game.js", _JS),
+    "style.css": ("style.css", _CSS),
+    "console.js": ("console.js", _JS),
+    "console.css": ("console.css", _CSS),
+}
+_TYPES = {".html": _HTML, ".js": _JS, ".css": _CSS}
+# only this origin: the page's own scripts and styles, its WebSocket back to the bridge
+_GAME_CSP = (
+    "default-src 'self'; script-src 'self'; style-src 'self'; img-src 'self' data:; "
+    "connect-src 'self' ws: wss:; frame-ancestors 'none'; base-uri 'none'; form-action 'none'"
+)
+
+
+@dataclass(frozen=True, slots=True)
+class HttpReply:
+    """What to answer: status, content type, body, extra headers."""
+
+    status: int
+    content_type: str
+    body: bytes
+    headers: tuple[tuple[str, str], ...] = ()
+
+    def all_headers(self) -> list[tuple[str, str]]:
+        """Every header to send (the shell adds Content-Length and Connection)."""
+        return [
+            ("Content-Type", self.content_type),
+            ("Cache-Control", "no-store"),
+            ("X-Content-Type-Options", "nosniff"),
+            ("Referrer-Policy", "no-referrer"),
+            *self.headers,
+        ]
+
+
+@dataclass(frozen=True, slots=True)
+class ApiCall:
+    """A console API request: the path (``/api/...``) and its query (last value wins)."""
+
+    path: str
+    query: dict[str, str] = field(default_factory=dict)
+
+
+def _plain(status: int, text: str) -> HttpReply:
+    return HttpReply(status, _TEXT, (text + "\n").encode())
+
+
+def levels_json(
+    levels: tuple[int, int] = GAME_LEVELS, geometry: TaskGeometry | None = None
+) -> bytes:
+    """The game's level table (``level_spec``) and table geometry, as the page reads them."""
+    g = geometry or TaskGeometry()
+    lo, hi = levels
+    doc = {
+        "protocol": p.PROTOCOL_VERSION,
+        "levels": [lo, hi],
+        "table": [
+            {
+                "level": s.level,
+                "speed_m_s": s.speed_m_s,
+                "radius_m": s.radius_m,
+                "half_range_m": s.half_range_m,
+                "interval_s": s.interval_s,
+            }
+            for s in (level_spec(lv, levels) for lv in range(lo, hi + 1))
+        ],
+        "geometry": {
+            "y_far": g.y_far,
+            "y_centre": g.y_centre,
+            "y_catch": g.y_catch,
+            "catch_radius": g.catch_radius,
+            "baskets": [[b[0], b[1]] for b in g.baskets],
+            "basket_radius": g.basket_radius,
+            "home": [g.home[0], g.home[1]],
+            "carry_timeout_s": g.carry_timeout_s,
+            "iti_s": g.iti_s,
+            "first_spawn_s": g.first_spawn_s,
+        },
+        "pointer": {"batch_s": 0.05, "max_samples": p.MAX_POINTER_SAMPLES},
+    }
+    return json.dumps(doc).encode()
+
+
+def _file(name: str, content_type: str, extra: tuple[tuple[str, str], ...] = ()) -> HttpReply:
+    try:
+        body = (WEB_DIR / name).read_bytes()
+    except OSError:  # a whitelisted file not shipped (yet): absent, not an error page
+        return _plain(404, "not found")
+    return HttpReply(200, content_type, body, extra)
+
+
+def route(method: str, target: str) -> HttpReply | ApiCall:
+    """The answer to ``method target`` (target: path and query, as in the request line)."""
+    if method != "GET":
+        return HttpReply(405, _TEXT, b"only GET\n", (("Allow", "GET"),))
+    if len(target) > MAX_TARGET:
+        return _plain(414, "request target too long")
+    try:
+        parts = urlsplit(target)
+    except ValueError:
+        return _plain(400, "bad request target")
+    path = parts.path
+    if path.startswith("/api/"):
+        try:
+            pairs = parse_qsl(parts.query, keep_blank_values=True, max_num_fields=MAX_QUERY_FIELDS)
+        except ValueError:
+            return _plain(400, "too many query fields")
+        return ApiCall(path=path, query=dict(pairs))
+    page = PAGES.get(path)
+    if page is not None:
+        headers = (("Content-Security-Policy", _GAME_CSP),) if page == "game.html" else ()
+        return _file(page, _TYPES[".html"], headers)
+    if path.startswith("/static/"):
+        name = path[len("/static/") :]
+        if name == "levels.json":
+            return HttpReply(200, _JSON, levels_json())
+        entry = STATIC.get(name)
+        if entry is not None:
+            return _file(*entry)
+    return _plain(404, "not found")
