@@ -266,9 +266,12 @@ class TrialParameters(Message, kw_only=True):
     intent_lead_ms: float = math.nan  # ms before reaching since the decision was that basket
     intent_reached: int = -1  # the basket the hand reached first (-1: none)
     intent_correct: bool | None = None  # intent_target == intent_reached; None: none reached
+    flags: list[str] = []  # empty, or one per name: why its value is NaN ("," joined)
 
     def __post_init__(self) -> None:
         _check_same_length("TrialParameters", names=self.names, values=self.values)
+        if self.flags and len(self.flags) != len(self.names):
+            raise ValueError("TrialParameters: flags must be empty or one per name")
 
 
 class AssistanceState(Message, kw_only=True):

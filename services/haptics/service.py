@@ -48,9 +48,17 @@ from services.haptics.controller import (
     Movement,
 )
 from services.haptics.devices.base import HapticDevice
+from services.haptics.devices.pointer import (
+    MOVEMENT_NAMES,
+    UNMEASURED_PARAMETERS,
+    UNMEASURED_VARIABLES,
+    PointerRobot,
+    movement_parameters,
+    pointer_context,
+)
 from services.haptics.devices.replay import ReplayRobot
 from services.haptics.devices.simulated import SimulatedRobot
-from services.haptics.loop import ControlLoop, LoopBlock
+from services.haptics.loop import ControlLoop, LoopBlock, context_of
 from services.haptics.parameters import period_parameters, to_trial_parameters
 from services.haptics.safety import LimiterSettings
 from services.haptics.trials import Trial, TrialAssembler
@@ -62,8 +70,13 @@ log = logging.getLogger("mimics.haptics")
 class HapticsSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
     """``[service.haptics]``: which robot, the assistance, and how features are windowed."""
 
-    source: Literal["sim", "replay"] = "sim"
+    source: Literal["sim", "replay", "pointer"] = "sim"
     device: str = "haptic"
+    # source = "pointer": the browser's pointer (raw/<pointer_device> from the bridge)
+    pointer_device: str = "pointer"
+    pointer_rate: Annotated[float, msgspec.Meta(gt=0, le=1000)] = 60.0  # the rows' rate
+    pointer_delay_s: Annotated[float, msgspec.Meta(ge=0, le=2)] = 0.15
+    stale_s: Annotated[float, msgspec.Meta(gt=0)] = 1.0  # no chunk this long: stale
     rate: Annotated[float, msgspec.Meta(gt=0, le=10_000)] = 1000.0
     seed: int = 0
     chunk_s: Annotated[float, msgspec.Meta(gt=0, le=1)] = 0.02
@@ -88,13 +101,23 @@ class HapticsSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, k
             raise ValueError("replay_path is required when source = 'replay'")
         if self.sliding_window_s > self.horizon_s:
             raise ValueError("sliding_window_s must not exceed horizon_s")
+        if self.source == "pointer" and self.device == self.pointer_device:
+            # both would be raw/<device>: the rows we publish would come back as input
+            raise ValueError("device and pointer_device must differ when source = 'pointer'")
 
 
 def _for_robot(settings: ControllerSettings, device: HapticDevice) -> ControllerSettings:
     """``settings`` with what the controller must know of the robot and its task: the
     mass and damping the robot renders (the intention filter's admittance model) and the
     task's place radius. The simulated robot gives its arm's and task's; any other
-    device keeps the defaults (which are the simulated robot's)."""
+    device keeps the defaults (which are the simulated robot's). The pointer reports
+    missing samples as NaN itself, so the limiter's frozen-row staleness (meant for a
+    robot whose sensors always carry noise) is off: a still mouse reads the same pixel."""
+    if isinstance(device, PointerRobot):
+        limiter = dataclasses.replace(settings.limiter, stale_timeout=1e9)
+        return dataclasses.replace(
+            settings, limiter=limiter, place_radius_m=device.geometry.basket_radius
+        )
     if not isinstance(device, SimulatedRobot):
         return settings
     arm = device.arm.settings
@@ -115,6 +138,7 @@ class Haptics(Service):
     subject = Input("sim/subject", m.SubjectLatent, delivery="latest", maxlen=1)
     events = Input("game/events", m.GameEvent, delivery="fifo")
     commands = Input("command/assistance", m.AssistanceCommand, delivery="fifo")
+    pointer = Input("raw/{pointer_device}", m.SampleChunk, delivery="fifo")
     serves = ("info/*",)  # StreamInfo of its device
     raw = Output("raw/{device}", m.SampleChunk)
     trials = Output("haptics/trial", m.TrialParameters)
@@ -146,6 +170,7 @@ class Haptics(Service):
             self.device,
             self.controller,
             chunk_n=max(1, round(s.chunk_s * info.rate)),
+            context=pointer_context if isinstance(self.device, PointerRobot) else context_of,
             clock=self.clock,
         )
         self.bus.serve(self.keys.info(s.device), self._serve_info)
@@ -161,6 +186,8 @@ class Haptics(Service):
         self.windows_published = 0
         self.trial_errors = 0
         self.fault = ""
+        self.pointer_stale = True  # until the first chunk
+        self.pointer_rejected = 0
         self.loop.start()
         log.info(
             "haptics: %s %s at %g Hz, modes %s, force clamp %g N",
@@ -172,6 +199,14 @@ class Haptics(Service):
         )
 
     def _make_device(self, s: HapticsSettings) -> HapticDevice:
+        if s.source == "pointer":
+            return PointerRobot(
+                s.pointer_rate,
+                delay_s=s.pointer_delay_s,
+                stale_s=s.stale_s,
+                name=s.device,
+                clock=self.clock.time_ns,
+            )
         if s.source == "sim":
             return SimulatedRobot(
                 rate=s.rate,
@@ -200,6 +235,50 @@ class Haptics(Service):
                 self.bus.count_rejected(self.keys.sim_subject(), str(exc))
                 return
             self.loop.call(lambda: dev.set_latent(latent))
+
+    async def on_pointer(self, chunk: m.SampleChunk) -> None:
+        dev = self.device
+        if not isinstance(dev, PointerRobot):
+            return
+        info = self.pointer_info
+        channels = info.channels if info is not None else ["x", "y", "gap"]
+        data = chunk.data.to_numpy()
+        if data.ndim != 2 or data.shape[1] != len(channels) or data.shape[0] > 10_000:
+            self.pointer_rejected += 1
+            self.bus.count_rejected(
+                self.keys.raw(self.settings.pointer_device),
+                f"pointer chunk of shape {data.shape} for channels {channels}",
+            )
+            return
+        t0, rate, first = chunk.t0_ns, chunk.rate, chunk.first_sample
+
+        def feed() -> None:  # in the loop thread: the device is only touched there
+            try:
+                dev.feed(t0, rate, first, data, channels)
+            except ValueError as exc:
+                log.warning("haptics: pointer chunk refused: %s", exc)
+
+        self.loop.call(feed)
+
+    @property
+    def pointer_info(self) -> m.StreamInfo | None:
+        return getattr(self, "_pointer_info", None)
+
+    async def _fetch_pointer_info(self) -> None:
+        """``info/<pointer_device>``: the channels' order (x, y, gap until it answers)."""
+        key = self.keys.info(self.settings.pointer_device)
+        while True:
+            try:
+                got = await self.bus.query(key, m.StreamInfo, timeout=2.0)
+            except Exception as exc:  # a query that fails is asked again, never fatal
+                log.debug("haptics: info/pointer query failed: %s", exc)
+                got = []
+            for reply in got:
+                info = reply.message
+                if {"x", "y"} <= set(info.channels) and info.kind == "pointer":
+                    self._pointer_info = info
+                    return
+            await asyncio.sleep(self.clock.real_s(self.settings.stale_s))
 
     async def on_commands(self, cmd: m.AssistanceCommand) -> None:
         params = dict(cmd.params)
@@ -232,6 +311,8 @@ class Haptics(Service):
 
     async def on_events(self, event: m.GameEvent) -> None:
         dev = self.device
+        if isinstance(dev, PointerRobot):
+            self._pointer_event(dev, event)
         if isinstance(event, m.DifficultyApplied) and isinstance(dev, SimulatedRobot):
             # the robot's task level of the game's level, as the offline station maps it
             level = level_spec(event.level, self.game_levels).task_level
@@ -256,10 +337,28 @@ class Haptics(Service):
             self.period = None
             self.assembler.new_period(-1)  # balls between periods belong to none
 
+    def _pointer_event(self, dev: PointerRobot, event: m.GameEvent) -> None:
+        """The game's ball events to the pointer's task, played back in row time."""
+        t = event.t_ns
+        if isinstance(event, m.Spawn):
+            ball, x, speed = event.ball, event.x, event.speed
+            self.loop.call(lambda: dev.game_event("spawn", t, ball=ball, x=x, speed=speed))
+        elif isinstance(event, m.Catch):
+            ball = event.ball
+            self.loop.call(lambda: dev.game_event("catch", t, ball=ball))
+        elif isinstance(event, m.Place):
+            ball, ok = event.ball, event.success
+            self.loop.call(lambda: dev.game_event("place", t, ball=ball, success=ok))
+        elif isinstance(event, m.Miss):
+            ball = event.ball
+            self.loop.call(lambda: dev.game_event("miss", t, ball=ball))
+
     # -- the shell loop ------------------------------------------------------------
 
     async def run(self) -> None:
         s: HapticsSettings = self.settings
+        if isinstance(self.device, PointerRobot):
+            self._info_task = asyncio.create_task(self._fetch_pointer_info())
         while True:
             for block in self.loop.drain():
                 self._handle(block)
@@ -276,9 +375,16 @@ class Haptics(Service):
 
     def _handle(self, block: LoopBlock) -> None:
         info = self.device.info
-        chunk = DeviceChunk(block.t0_ns, block.first_sample, block.data)
-        self.raw.put(to_sample_chunk(chunk, info))
-        self.last_t0_ns, self.last_first_sample = block.t0_ns, block.first_sample
+        dev = self.device
+        t0_ns = block.t0_ns
+        if isinstance(dev, PointerRobot):
+            t0_ns -= dev.delay_ns  # a pointer row is the pointer delay_s before its tick
+            self._pointer_block(dev, block)
+        chunk = DeviceChunk(t0_ns, block.first_sample, block.data)
+        if not isinstance(dev, PointerRobot) or np.isfinite(block.data[:, 0]).any():
+            # no pointer: no rows published (first_sample shows the hole), none invented
+            self.raw.put(to_sample_chunk(chunk, info))
+        self.last_t0_ns, self.last_first_sample = t0_ns, block.first_sample
         rows = block.data.astype(np.float64)
         line = block.context.line if block.context is not None else None
         self.transports.extend(mv for mv in block.movements if mv.kind == "transport")
@@ -286,6 +392,23 @@ class Haptics(Service):
         for tr in self.assembler.completed():
             self._publish_trial(tr)
         self._publish_state(block.state)
+
+    def _pointer_block(self, dev: PointerRobot, block: LoopBlock) -> None:
+        """The transport's line of a ball placed in this block (the assembler takes the
+        line before the place closes the trial), and the stream's staleness."""
+        cur = self.assembler.current
+        for ev in block.events:
+            if ev.kind == "release":  # type: ignore[attr-defined]
+                line = dev.trial_line(ev.trial)  # type: ignore[attr-defined]
+                if cur is not None and cur.index == ev.trial and cur.line is None:  # type: ignore[attr-defined]
+                    cur.line = line  # type: ignore[assignment]
+        stale = dev.stale
+        if stale != self.pointer_stale:
+            if stale:
+                log.warning("haptics: pointer stream stale (no chunk for %g s)", dev.stale_s)
+            else:
+                log.info("haptics: pointer stream back")
+            self.pointer_stale = stale
 
     def _publish_state(self, st: ControllerState) -> None:
         if st.fault != self.fault:
@@ -301,11 +424,14 @@ class Haptics(Service):
                 force=st.force,
                 force_max=st.force_max,
                 mode=",".join(st.modes),
-                stale=st.stale or bool(st.fault),
+                stale=st.stale or bool(st.fault) or self._device_stale(),
                 intent_target=st.intent_target,
                 intent_probability=st.intent_probability,
             )
         )
+
+    def _device_stale(self) -> bool:
+        return isinstance(self.device, PointerRobot) and self.pointer_stale
 
     def _publish_trial(self, tr: Trial) -> None:
         if tr.result is None:
@@ -330,8 +456,33 @@ class Haptics(Service):
                 intent_reached=mv.reached,
                 intent_correct=mv.intent_correct,
             )
+        if isinstance(self.device, PointerRobot):
+            msg = self._pointer_trial(msg, tr)
         self.trials.put(msg)
         self.trials_published += 1
+
+    def _pointer_trial(self, msg: m.TrialParameters, tr: Trial) -> m.TrialParameters:
+        """The pointer's trial: what it cannot measure flagged ``not_measured``, and its
+        movement's duration, path and peak speed appended (``MOVEMENT_NAMES``)."""
+        assert tr.result is not None
+        flags = [
+            "not_measured" if name in UNMEASURED_PARAMETERS else ",".join(fl)
+            for name, fl in zip(tr.result.names, tr.result.flags, strict=True)
+        ]
+        rate = self.device.info.rate
+        i0 = math.floor(tr.t_spawn * rate)
+        first, data = self.assembler.rows.get(i0, math.ceil(tr.t_end * rate) + 1)
+        t_catch = tr.t_catch if tr.caught else math.nan
+        t_place = tr.t_place if tr.caught else math.nan
+        values, mflags = movement_parameters(
+            (first + np.arange(len(data))) / rate, data, tr.t_spawn, t_catch, t_place
+        )
+        return msgspec.structs.replace(
+            msg,
+            names=[*msg.names, *MOVEMENT_NAMES],
+            values=[*msg.values, *values],
+            flags=[*flags, *(",".join(f) for f in mflags)],
+        )
 
     def _transport_of(self, tr: Trial) -> Movement | None:
         """The controller's transport movement of a trial: started between its grasp and
@@ -373,16 +524,21 @@ class Haptics(Service):
         except ValueError as exc:
             log.warning("haptics: window %.1f-%.1f s not computed: %s", t0, t1, exc)
             return
-        self.features.put(
-            to_feature_vector(
-                res,
-                family="haptic",
-                window=window,  # type: ignore[arg-type]
-                t_start_ns=self._wall_ns(t0),
-                t_end_ns=self._wall_ns(t1),
-                period=period,
-            )
+        fv = to_feature_vector(
+            res,
+            family="haptic",
+            window=window,  # type: ignore[arg-type]
+            t_start_ns=self._wall_ns(t0),
+            t_end_ns=self._wall_ns(t1),
+            period=period,
         )
+        if isinstance(self.device, PointerRobot):
+            # a force the pointer has no sensor for is not measured, not a NaN glitch
+            fv = msgspec.structs.replace(fv, flags=[
+                "not_measured" if n in UNMEASURED_VARIABLES else f
+                for n, f in zip(fv.names, fv.flags or [""] * len(fv.names), strict=True)
+            ])  # fmt: skip
+        self.features.put(fv)
         self.windows_published += 1
 
     # -- time ---------------------------------------------------------------------
@@ -401,13 +557,16 @@ class Haptics(Service):
         return max(0, self.last_t0_ns + round((t_s - self.last_first_sample / rate) * 1e9))
 
     async def stop(self) -> None:
+        task = getattr(self, "_info_task", None)
+        if task is not None:
+            task.cancel()
         self.loop.stop()
         self.device.stop()
 
     def control_get(self) -> dict[str, str]:
         timing = self.loop.timing()
         st = self.controller.state()
-        return {
+        out = {
             "source": self.settings.source,
             "ticks": str(self.loop.ticks),
             "tick_late_p99_us": f"{timing['p99_us']:.0f}",
@@ -417,3 +576,16 @@ class Haptics(Service):
             "trials": str(self.trials_published),
             "windows": str(self.windows_published),
         }
+        dev = self.device
+        if isinstance(dev, PointerRobot):
+            c = dev.counts  # read across threads: plain ints, a stats line may lag a tick
+            out.update(
+                pointer_stale=str(self.pointer_stale).lower(),
+                pointer_rows_valid=str(c["rows_valid"]),
+                pointer_rows_gap=str(c["rows_gap"]),
+                pointer_rows_missing=str(c["rows_missing"]),
+                pointer_chunks=str(c["chunks"]),
+                pointer_rejected=str(self.pointer_rejected + c["rejected"]),
+                not_measured=",".join((*UNMEASURED_VARIABLES, *UNMEASURED_PARAMETERS)),
+            )
+        return out
