@@ -168,6 +168,7 @@ class ScenarioBridge(Service):
         self._end_reason = ""
         self._pending_active: str | None = None
         self._ending: EndSessionAction | None = None  # held until the last decision is made
+        self._end_request: str | None = None  # the operator's end, for the run loop
         self.outbox: Outbox | None = None
         self.games_dropped = 0
         self.forged = 0  # "protocol" commands from the bus, refused
@@ -809,7 +810,12 @@ class ScenarioBridge(Service):
             waiting = self.session.phase_ == "between" and self.arbiter.awaiting
             if waiting:
                 self.session.wait(t)
-            for action in () if waiting else self.session.step(t):
+            reason, self._end_request = self._end_request, None
+            if reason:
+                actions = self.session.stop(reason, t)
+            else:
+                actions = [] if waiting else self.session.step(t)
+            for action in actions:
                 if isinstance(action, EndSessionAction) and self.arbiter.awaiting:
                     self._ending = action  # the last period's decision first
                     continue
@@ -1041,6 +1047,7 @@ class ScenarioBridge(Service):
                 period=str(self.session.period_),
                 phase=self.session.phase_,
                 level=str(self.session.level_),
+                paused="true" if self.session.hold_ else "false",
             )
         if a is not None:
             out["ignored"] = ",".join(f"{k}:{v}" for k, v in a.ignored_.items() if v) or "0"
@@ -1049,14 +1056,36 @@ class ScenarioBridge(Service):
         return out
 
     def control_set(self, name: str, value: str) -> None:
+        if name == "session":
+            self._session_set(value)
+            return
         if name != "controller":
-            raise ValueError(f"scenario_bridge has no runtime setting {name!r}")
+            raise ValueError(
+                f"scenario_bridge has no runtime setting {name!r} (controller, session)"
+            )
         if value not in ("protocol", "ada", "rl", "manual", "fixed"):
             raise ValueError("controller must be protocol, ada, rl, manual or fixed")
         if self.arbiter is None:
             self._pending_active = value
             return
         self._apply(self.arbiter.set_active(value))
+
+    def _session_set(self, value: str) -> None:
+        """The operator's ``session`` = ``pause`` (after the running period and its
+        question, the next waits), ``resume``, or ``end`` (now: the running period closes, its
+        decision is awaited as at a session's end, then the game is told)."""
+        if value not in ("pause", "resume", "end"):
+            raise ValueError("session must be pause, resume or end")
+        if self.session is None or self.session.phase_ in ("idle", "done") or self.done:
+            raise ValueError("no session is running")
+        if value == "pause":
+            self.session.pause()
+        elif value == "resume":
+            self.session.resume(max(0.0, self._now()))
+        else:  # the run loop closes it: control_set cannot await the game's frames
+            self._end_request = "ended by the operator"
+        self._dirty = True
+        log.info("scenario bridge: session %s by the operator (control/scenario_bridge)", value)
 
     async def stop(self) -> None:
         if self._starting is not None:

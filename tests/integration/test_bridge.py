@@ -482,3 +482,47 @@ async def test_a_bridge_killed_mid_session_resumes_it_when_started_again(
                 proc.wait()
         if second is not None and second.stderr is not None:
             print(second.stderr.read())
+
+
+async def test_the_operator_pauses_resumes_and_ends_a_session(
+    bus: Bus, station: StationConfig
+) -> None:
+    """control/scenario_bridge ``session``: pause lets the running period end and ask, then
+    holds the next one until resume; end closes the running period now and the game is told
+    once its decision is in; without a session, or with an unknown value, refused."""
+    async with _bridge(bus, station, port=0, wait_for=[], rest_s=0, n_periods=3,
+                       period_s=0.5, answer_timeout_s=0.3, deadline_s=0.5,
+                       seed=1) as (k, control):  # fmt: skip
+        events = bus.subscribe(k.game_events(), m.GameEvent)
+
+        async def set_(value: str) -> m.ControlReply:
+            r = await bus.query(k.control("scenario_bridge"), m.ControlReply, timeout=3,
+                                payload=m.ControlRequest(set={"session": value}))  # fmt: skip
+            return r[0].message
+
+        refused = await set_("pause")
+        assert not refused.ok and "no session is running" in refused.error
+        url = f"ws://127.0.0.1:{(await control())['port']}"
+        async with connect(url) as ws:
+            await ws.send(p.encode(p.Hello(game="test", protocol=1, levels=(1, 7))))
+            await _recv(ws, p.Welcome)
+            assert (await _recv(ws, p.StartPeriod)).period == 1
+            assert (await set_("pause")).settings["paused"] == "true"
+            assert (await _event(events, m.PeriodEnd)).period == 1  # it plays to its end
+            assert (await _recv(ws, p.AskPreference)).period == 1  # and asks
+            held = await control()
+            async with asyncio.timeout(5):  # the question times out; the next period waits
+                while held["phase"] != "between":
+                    await _event(events, m.DifficultyApplied)
+                    held = await control()
+            assert held["period"] == "1" and held["paused"] == "true"
+            assert (await set_("resume")).settings["paused"] == "false"
+            assert (await _recv(ws, p.StartPeriod)).period == 2
+            bad = await set_("later")
+            assert not bad.ok and "pause, resume or end" in bad.error
+            assert (await set_("end")).ok
+            end = await _event(events, m.PeriodEnd)
+            assert end.period == 2  # closed now, not after its 0.5 s
+            assert (await _recv(ws, p.EndSession)).reason == "ended by the operator"
+        assert (await control())["phase"] == "done"
+        assert not (await set_("resume")).ok
