@@ -23,6 +23,13 @@ absolute paths and backslashes are simply not in the whitelist). Every answer sa
 bridge) and ``X-Content-Type-Options: nosniff``; the game page also carries a
 Content-Security-Policy that allows only this origin.
 
+**Who may open the game's WebSocket** (:func:`origin_allowed`): a browser always sends the
+page's ``Origin`` with a WebSocket handshake, so a page of another site open in the patient's
+browser could otherwise play (or hijack) the session; a native game (Unity, the simulated
+game) sends none. Allowed: no ``Origin``, the bridge's own origin (the page it served:
+``Origin`` ``http(s)://`` + the request's ``Host``), and the origins of the setting
+``allowed_origins``; any other is refused with 403 before the handshake.
+
 No zenoh, no asyncio (the shell does the awaiting).
 """
 
@@ -44,6 +51,7 @@ __all__ = [
     "ApiCall",
     "HttpReply",
     "levels_json",
+    "origin_allowed",
     "route",
 ]
 
@@ -179,3 +187,17 @@ def route(method: str, target: str) -> HttpReply | ApiCall:
         if entry is not None:
             return _file(*entry)
     return _plain(404, "not found")
+
+
+def origin_allowed(origin: str | None, host: str | None, allowed: tuple[str, ...] = ()) -> bool:
+    """May a WebSocket handshake with this ``Origin`` (None: not sent) and ``Host`` play?
+    See the module docstring."""
+    if origin is None:
+        return True  # not a browser: a native game
+    origin = origin.strip().rstrip("/").lower()
+    if origin in {a.strip().rstrip("/").lower() for a in allowed}:
+        return True
+    parts = urlsplit(origin)
+    if parts.scheme not in ("http", "https") or not host or parts.path or parts.query:
+        return False
+    return parts.netloc == host.strip().lower()

@@ -121,6 +121,9 @@ class BridgeSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw
     # the console's token (the API refuses a request without it); "" = a random one per
     # start, printed in the bridge's log line with the console's address
     console_token: str = ""
+    # browser pages of other origins that may open the game's WebSocket (e.g. a game served
+    # elsewhere: "https://games.lab.example"); the bridge's own page and native games may
+    allowed_origins: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         p.check_answer_options(self.answer_options, "answer_options")
@@ -188,6 +191,7 @@ class ScenarioBridge(Service):
         self._geometry = TaskGeometry()
         self.bus.serve(self.keys.info("pointer"), self._serve_pointer_info)
         self.http_requests = 0
+        self.origins_refused = 0
         self.console_token = s.console_token or secrets.token_urlsafe(18)
         self.console: ConsoleApi | None = None
         try:
@@ -229,7 +233,20 @@ class ScenarioBridge(Service):
     async def _http(self, conn: ServerConnection, request: Request) -> Response | None:
         """A plain GET gets a page (``http.py``); a WebSocket upgrade goes on (None)."""
         if request.headers.get("Upgrade", "").lower() == "websocket":
-            return None
+            origin = request.headers.get("Origin")
+            if routes.origin_allowed(origin, request.headers.get("Host"),
+                                     self.settings.allowed_origins):  # fmt: skip
+                return None
+            self.origins_refused += 1
+            self.bus.count_rejected("game/websocket", f"origin {origin[:80]!r} refused")
+            if self.origins_refused <= _MAX_LOGS:
+                log.warning("scenario bridge: a game from origin %r refused (not this bridge's "
+                            "page nor in allowed_origins)", origin[:200])  # fmt: skip
+            body = b"origin not allowed\n"
+            headers = Headers({"Content-Type": "text/plain; charset=utf-8",
+                               "Content-Length": str(len(body)),
+                               "Connection": "close"})  # fmt: skip
+            return Response(403, "Forbidden", headers, body)
         self.http_requests += 1
         # websockets parses GET requests only (older versions have no .method)
         reply = routes.route(getattr(request, "method", "GET"), request.path)
@@ -1041,6 +1058,7 @@ class ScenarioBridge(Service):
             else f"{self.pointer.offset[0]!r},{self.pointer.offset[1]}",
             "assistance_sent": str(self.assist_sent),
             "http_requests": str(self.http_requests),
+            "origins_refused": str(self.origins_refused),
         }
         if self.session is not None:
             out.update(

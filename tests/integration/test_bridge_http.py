@@ -184,3 +184,27 @@ async def test_pointer_frames_become_raw_pointer_chunks_with_the_gap_flag(
             assert (frame.target, frame.force, frame.force_max) == (1, 6.0, 40.0)
             assert (frame.target_x, frame.target_y) == (0.25, 0.10)
             assert frame.probability == 0.8 and frame.t is not None
+
+
+async def test_a_page_of_another_origin_cannot_open_the_game(
+    bus: Bus, station: StationConfig
+) -> None:
+    """A browser sends its page's Origin with the WebSocket handshake: another site's page is
+    refused (403, counted) before any frame, the bridge's own page and a listed origin play,
+    and a native game (no Origin) plays as before."""
+    async with _bridge(bus, station, allowed_origins=["https://games.lab.example"]) as (k, port):
+        url = f"ws://127.0.0.1:{port}"
+        hello = p.encode(p.Hello(game="test", protocol=1, levels=(1, 7), replace=True))
+        for origin in (f"http://127.0.0.1:{port}", "https://games.lab.example", None):
+            extra = {} if origin is None else {"origin": origin}
+            async with connect(url, **extra) as ws:  # type: ignore[arg-type]
+                await ws.send(hello)
+                assert isinstance(p.decode_bridge(await ws.recv()), p.Welcome), origin
+        for origin in ("https://evil.example", f"http://127.0.0.1:{port + 1}", "null"):
+            try:
+                async with connect(url, origin=origin):  # type: ignore[arg-type]
+                    raise AssertionError(f"{origin} was let in")
+            except Exception as exc:  # the handshake is refused: no frame was exchanged
+                assert "403" in str(exc), (origin, exc)
+        r = await bus.query(k.control("scenario_bridge"), m.ControlReply, timeout=3)
+        assert r[0].message.settings["origins_refused"] == "3"
