@@ -424,6 +424,34 @@ def _gait_controller(controller: str) -> list[str]:
     return [f'service.scenario_bridge.controller="{controller}"', 'service.gait.controller="level"']
 
 
+def _browser_game(args: argparse.Namespace) -> None:
+    """``--game browser``: a person plays the ball game in a browser, with the pointer as the
+    robot (haptics ``source = "pointer"``) instead of the simulated game and player; the
+    session ends the station (the bridge's ``end_when_done``). Prints the two addresses."""
+    import secrets
+
+    if args.station_type == "gait":
+        raise ConfigError("up: --game browser is the ball game's (the arm station), not gait's")
+    config = config_from_args(args)
+    services = [n for n in config.up.services if n != "sim_game"]
+    bridge = config.section("scenario_bridge", service_class("scenario_bridge").Settings)
+    token = bridge.console_token or secrets.token_urlsafe(18)
+    args.overrides.extend([
+        f"up.services={json.dumps(services)}",
+        'service.haptics.source="pointer"',
+        "service.scenario_bridge.end_when_done=true",
+        f"service.scenario_bridge.console_token={json.dumps(token)}",
+    ])  # fmt: skip
+    host = "127.0.0.1" if bridge.host in ("0.0.0.0", "") else bridge.host
+    if bridge.port:
+        base = f"http://{host}:{bridge.port}"
+        print(f"up: play in a browser: {base}/game", file=sys.stderr)
+        print(f"up: the therapist's console: {base}/console?token={token}", file=sys.stderr)
+    else:
+        print("up: the bridge picks a free port (port = 0): its log line names the game's and "
+              "the console's addresses", file=sys.stderr)  # fmt: skip
+
+
 def cmd_up(args: argparse.Namespace) -> int:
     from services.up import up
 
@@ -436,6 +464,8 @@ def cmd_up(args: argparse.Namespace) -> int:
         if not GAIT_STATION_FILE.is_file():
             raise ConfigError(f"up: the gait station file {GAIT_STATION_FILE} is missing")
         args.config = str(GAIT_STATION_FILE)  # forwarded to every child by `up`
+    if args.game == "browser":
+        _browser_game(args)
     if args.controller:
         gait = args.station_type == "gait" or "gait" in config_from_args(args).up.services
         args.overrides.extend(
@@ -471,6 +501,14 @@ def add_up_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser
         help="the active controller (default: the config's, protocol): at the arm station the "
         "bridge's difficulty controller; at the gait station protocol|ada|manual|fixed decide "
         "the level the Lokomat follows and rl is the effort-driven agent on speed and guidance",
+    )
+    parser.add_argument(
+        "--game",
+        choices=("sim", "browser"),
+        default="sim",
+        help="sim: the simulated game and its virtual player; browser: a person plays the ball "
+        "game in a browser (the pointer is the robot); up prints the game's and the "
+        "therapist console's addresses",
     )
     parser.add_argument(
         "--station-type",

@@ -9,7 +9,6 @@ Screenshots go to ``test-artifacts/``.
 
 from __future__ import annotations
 
-import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -18,6 +17,7 @@ import pytest
 
 from common import messages as m
 from tests.browser.bridge_thread import BridgeThread
+from tests.browser.page import _pointer, _state, _wait
 
 pytestmark = pytest.mark.browser
 
@@ -42,41 +42,6 @@ def station() -> Iterator[BridgeThread]:
         yield bridge
     finally:
         bridge.stop()
-
-
-def _state(browser: Any) -> dict[str, Any]:
-    return browser.execute_script(
-        "const g = window.mimicsGame; return g && {connected: g.connected, session: g.session,"
-        " level: g.level, period: g.period, phase: g.phase, balls: g.balls, counts: g.counts,"
-        " fps: g.fps, errors: g.errors, question: g.question, sent: g.sent,"
-        " reconnects: g.reconnects};"
-    )
-
-
-def _wait(browser: Any, what: str, pred: Any, timeout: float = 8.0) -> dict[str, Any]:
-    """Poll the page's state (bounded) until ``pred`` holds."""
-    deadline = time.monotonic() + timeout
-    st: dict[str, Any] = {}
-    while time.monotonic() < deadline:
-        st = _state(browser) or {}
-        if st and pred(st):
-            return st
-        time.sleep(0.02)
-    raise AssertionError(f"{what}: not within {timeout} s; the page: {st}")
-
-
-def _pointer(browser: Any, steps: list[tuple[str, float, float]]) -> None:
-    """Real pointer input: ``("move"|"down"|"up", x, y)`` in CSS pixels of the viewport."""
-    from selenium.webdriver.common.actions.action_builder import ActionBuilder
-
-    ab = ActionBuilder(browser, duration=30)
-    for kind, x, y in steps:
-        ab.pointer_action.move_to_location(int(x), int(y))
-        if kind == "down":
-            ab.pointer_action.pointer_down()
-        elif kind == "up":
-            ab.pointer_action.pointer_up()
-    ab.perform()
 
 
 def test_a_person_catches_places_answers_and_sees_the_level_change(
