@@ -58,7 +58,7 @@ def test_the_level_is_reached_in_allowed_steps_only_while_level_is_active() -> N
     assert (lk.setpoint.speed_kmh, lk.setpoint.guidance, lk.setpoint.bws) == (3.0, 0.4, 0.0)
     assert gate.level(gait_level(99)).command.speed_kmh == 3.0  # clipped to the table
     assert gate.offer("rl", 1.0, math.nan, math.nan).result == "ignored"
-    with pytest.raises(ValueError, match="3.2 km/h"):  # reach keeps the robot's limits
+    with pytest.raises(ValueError, match=r"3\.2 km/h"):  # reach keeps the robot's limits
         lk.reach(speed_kmh=3.5)
     assert lk.setpoint.speed_kmh == 3.0
 
