@@ -426,18 +426,19 @@ def _gait_controller(controller: str) -> list[str]:
 
 def _browser_game(args: argparse.Namespace) -> None:
     """``--game browser``: a person plays the ball game in a browser, with the pointer as the
-    robot (haptics ``source = "pointer"``) instead of the simulated game and player; the
-    session ends the station (the bridge's ``end_when_done``). Prints the two addresses."""
+    robot (haptics ``source = "pointer"``) instead of the simulated game and player, and
+    sim_game a shadow of the person (``mode = "shadow"``: the simulated amplifier's subject
+    from their results on ``game/events``); the session ends the station (the bridge's
+    ``end_when_done``). Prints the two addresses."""
     import secrets
 
     if args.station_type == "gait":
         raise ConfigError("up: --game browser is the ball game's (the arm station), not gait's")
     config = config_from_args(args)
-    services = [n for n in config.up.services if n != "sim_game"]
     bridge = config.section("scenario_bridge", service_class("scenario_bridge").Settings)
     token = bridge.console_token or secrets.token_urlsafe(18)
     args.overrides.extend([
-        f"up.services={json.dumps(services)}",
+        'service.sim_game.mode="shadow"',
         'service.haptics.source="pointer"',
         "service.scenario_bridge.end_when_done=true",
         f"service.scenario_bridge.console_token={json.dumps(token)}",

@@ -20,6 +20,11 @@ With ``game = "gait"`` the player is the gait service's walker: the service read
 ``sim/subject`` and publishes nothing on it. It runs on the station's clock: at
 ``[clock] scale`` 4 the game plays four game seconds a wall second (the client's
 ``speed``).
+
+With ``mode = "shadow"`` (a person plays, ``mimics up --game browser``) it plays no game:
+a :class:`~services.sim_game.shadow.ShadowSubject` follows the session on ``game/events``
+and publishes, on ``sim/subject``, a virtual subject whose challenge follows the person's
+results in the game, so the simulated amplifier expresses the player through the game.
 """
 
 from __future__ import annotations
@@ -54,6 +59,7 @@ from common.sim.family import get_model, sample_person
 from services.sim_game.gait_game import GaitGame
 from services.sim_game.game import GAME_NAME, SimGame
 from services.sim_game.script import Script
+from services.sim_game.shadow import ShadowSubject
 
 __all__ = ["SimGameClient", "SimGameService", "SimGameSettings"]
 
@@ -274,7 +280,9 @@ class SimGameSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, k
 
     ``mode = "game"`` plays against the scenario bridge at ``url``; ``"scripted"`` plays
     a protocol of its own (``rest_s``, then ``period_s`` periods through ``schedule``)
-    with no bridge, so an amplifier and a robot can express a person without a game.
+    with no bridge, so an amplifier and a robot can express a person without a game;
+    ``"shadow"`` plays nothing and follows a person's session on ``game/events``,
+    publishing a subject whose challenge follows their results (ball game only).
     ``game = "balls"`` is the ball game, whose player (``seed``, ``model``,
     ``population``) it publishes on ``sim/subject``; ``"gait"`` the gait station's
     navigation task, whose player is the gait service's walker, read from ``sim/subject``
@@ -282,7 +290,7 @@ class SimGameSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, k
     station's clock (``[clock] scale``).
     """
 
-    mode: Literal["game", "scripted"] = "game"
+    mode: Literal["game", "scripted", "shadow"] = "game"
     game: Literal["balls", "gait"] = "balls"
     url: str = "ws://127.0.0.1:8765"
     seed: int = 0
@@ -323,9 +331,26 @@ class SimGameService(Service):
 
     subject = Output("sim/subject", m.SubjectLatent)  # the ball game's player only
     walker = Input("sim/subject", m.SubjectLatent, delivery="latest", maxlen=4)  # gait only
+    events = Input("game/events", m.GameEvent, delivery="fifo")  # shadow only
+    shadow: ShadowSubject | None = None
+
+    @classmethod
+    def real_time_only(cls, settings: SimGameSettings, config: Any) -> str:
+        if settings.mode == "shadow":
+            return 'mode = "shadow" follows a person\'s game'
+        return ""
 
     async def start(self) -> None:
         s: SimGameSettings = self.settings
+        if s.mode == "shadow":
+            # the person's stand-in: resting physiology and reactivity drawn, the rest
+            # from their game; named so that a recording says it was no simulated player
+            params = sample_person(s.model, s.population, s.seed, levels=s.levels,
+                                   subject=f"shadow-{s.population}-{s.seed}")  # fmt: skip
+            self.shadow = ShadowSubject(params, s.levels)
+            log.info("%s: shadow of the person's game (game/events), stand-in %s, %g Hz",
+                     self.instance, params.subject, s.rate_hz)  # fmt: skip
+            return
         self.game: Game
         if s.game == "gait":
             self.game = GaitGame(s.levels, seed=s.seed)
@@ -349,10 +374,17 @@ class SimGameService(Service):
 
     async def on_walker(self, latent: m.SubjectLatent) -> None:
         # the ball game publishes its own player here: zenoh hands it back, and it is ignored
-        if isinstance(self.game, GaitGame):
+        if self.shadow is None and isinstance(self.game, GaitGame):
             self.game.observe(latent)
 
+    async def on_events(self, event: m.GameEvent) -> None:
+        if self.shadow is not None:  # the games learn the session from the bridge's frames
+            self.shadow.on_event(event)
+
     async def run(self) -> None:
+        if self.shadow is not None:
+            await self._run_shadow(self.shadow)
+            return
         if self.script is not None:
             await self._run_scripted(self.script)
             return
@@ -388,7 +420,28 @@ class SimGameService(Service):
             next_t += period_s
             await asyncio.sleep(max(0.0, next_t - time.monotonic()))
 
+    async def _run_shadow(self, shadow: ShadowSubject) -> None:
+        """Publish the shadow at ``rate_hz`` until stopped: the session's end is not on
+        ``game/events``, and exiting at the last ``PeriodEnd`` would stop `up`'s station
+        (a child exiting 0 on its own does) before the bridge has the last answer and
+        decision; under `up` the bridge ends the station (``end_when_done``)."""
+        period_s = self.clock.real_s(1.0 / self.settings.rate_hz)
+        t0 = self.clock.monotonic()
+        next_t = time.monotonic()
+        while True:
+            shadow.step(self.clock.monotonic() - t0)
+            self.subject.put(shadow.latent())
+            next_t += period_s
+            await asyncio.sleep(max(0.0, next_t - time.monotonic()))
+
     def control_get(self) -> dict[str, str]:
+        sh = self.shadow
+        if sh is not None:
+            out = {"mode": "shadow", "game": self.settings.game, "level": str(sh.level),
+                   "period": str(sh.period), "in_task": str(sh.in_task).lower(),
+                   "challenge": f"{sh.challenge:.3f}"}  # fmt: skip
+            out.update({k: str(v) for k, v in sh.counts.items()})
+            return out
         g = self.game
         out = {
             "mode": self.settings.mode,
@@ -410,6 +463,8 @@ class SimGameService(Service):
         return out
 
     def control_set(self, name: str, value: str) -> None:
+        if self.shadow is not None:
+            raise ValueError(f"sim_game has no runtime setting {name!r} (shadow: the game's)")
         if name != "difficulty" or self.script is None:
             raise ValueError(
                 f"sim_game has no runtime setting {name!r}"

@@ -14,6 +14,7 @@ import socket
 import subprocess
 import sys
 import time
+from bisect import bisect_left, bisect_right
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
@@ -97,7 +98,7 @@ def test_up_prints_the_addresses_and_the_session_ends_the_station(session: dict)
     assert session["code"] == 0, session["stderr"][-3000:]
     assert f"play in a browser: http://127.0.0.1:{port}/game" in session["stderr"]
     assert f"http://127.0.0.1:{port}/console?token=" in session["stderr"]
-    assert "sim_game" not in session["stderr"].split("exit codes")[-1]  # no simulated game
+    assert '"sim_game": 0' in session["stderr"].split("exit codes")[-1]  # the shadow, stopped
     assert session["complete"]
 
 
@@ -127,3 +128,26 @@ def test_the_person_played_and_the_loop_adapted_to_them(session: dict) -> None:
     assert all(t.flags[t.names.index("reach_force_n")] == "not_measured" for t in trials)
     chunks = by["raw/pointer"]
     assert chunks and sum(c.n_samples for c in chunks) > 100
+
+
+def test_the_amplifiers_subject_is_the_persons_shadow(session: dict) -> None:
+    """sim_game in shadow mode: sim/subject recorded, its challenge moved by the person's
+    balls (up after a miss, down after a catch: the last latent before each against the
+    first 50 ms after, when nothing else that moves it came between)."""
+    latents = sorted(session["by_key"]["sim/subject"], key=lambda x: x.t_ns)
+    assert latents and all(x.subject.startswith("shadow-") for x in latents)
+    moving = [e for e in session["by_key"]["game/events"] if isinstance(
+        e, m.Catch | m.Miss | m.Place | m.DifficultyApplied | m.PeriodStart)]  # fmt: skip
+    stamps = [x.t_ns for x in latents]
+    right = wrong = 0
+    for e in moving:
+        i, j = bisect_left(stamps, e.t_ns) - 1, bisect_right(stamps, e.t_ns + 50_000_000)
+        if not isinstance(e, m.Catch | m.Miss) or i < 0 or j >= len(latents):
+            continue
+        if any(stamps[i] < o.t_ns <= stamps[j] for o in moving if o is not e):
+            continue
+        moved = latents[j].challenge - latents[i].challenge
+        moved *= 1 if isinstance(e, m.Miss) else -1
+        right += moved > 0
+        wrong += moved < 0
+    assert right >= 1 and wrong == 0, (right, wrong)
