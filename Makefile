@@ -58,6 +58,7 @@ bench: $(STAMP)
 	$(BIN)/python tests/bench/rl.py --out bench-results/rl.json
 	$(BIN)/python tests/bench/loop.py --out bench-results/loop.json
 	$(BIN)/python tests/bench/lab.py --out bench-results/lab.json
+	$(BIN)/python tests/bench/browser.py --out bench-results/browser.json
 	$(BIN)/python tests/bench/effort_rl.py
 	$(BIN)/python tests/bench/evaluate_loop_gait.py --out bench-results/evaluate_loop_gait.json
 
