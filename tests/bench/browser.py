@@ -149,9 +149,11 @@ Reading them:
   ~270 ms); when it held none, a new segment starts (``first_sample`` jumps by ~16 grid
   points) and its first grid point waits for a second sample (data back ~330 ms). No
   sample sent on a connection was lost but for the one slow abort above.
-- Ball frames the page makes while offline are lost (it does not queue them): about one
-  in ten drops of 0.26 s. A lost ``ball_placed`` / ``ball_missed`` leaves the bridge
-  counting that ball as in play, so the period's close waits ``close_grace_s`` for it.
+- Ball frames the page made while offline were lost (it did not queue them): about one
+  in ten drops of 0.26 s, in the runs above. Since then the page keeps them in an outbox
+  and sends them after the resume (``game.js: sendGame``), so the "ball lost" column now
+  counts frames made while offline, held rather than lost: in a run of 10 + 10 drops after
+  the change (2026-12-18) the page made 70 ball frames and all 70 reached ``game/events``.
 """
 
 from __future__ import annotations

@@ -40,7 +40,8 @@ const S = {
   pointer: null, // {x, y, down} in table metres
   samples: [],
   lastBatch: 0,
-  sent: { pointerFrames: 0, pointerSamples: 0, frames: 0 },
+  sent: { pointerFrames: 0, pointerSamples: 0, frames: 0, resent: 0, dropped: 0 },
+  outbox: [], // ball frames waiting for the connection (sendGame)
   reconnects: 0,
   backoff: RECONNECT_MIN_S,
   fps: 0,
@@ -78,6 +79,26 @@ function send(frame) {
   S.ws.send(JSON.stringify(frame));
   S.sent.frames += 1;
   return true;
+}
+
+// The game's ball frames are the session's data: one produced while the connection is down
+// (or not yet welcomed) waits here and goes out after the bridge resumes the session, in
+// order, as the simulated game does; bounded, the oldest dropped and counted. A new session
+// (not a resume) starts without the old one's frames.
+const OUTBOX_MAX = 500;
+function sendGame(frame) {
+  if (S.welcomed && S.outbox.length === 0 && send(frame)) return;
+  S.outbox.push(frame);
+  if (S.outbox.length > OUTBOX_MAX) {
+    S.outbox.shift();
+    S.sent.dropped += 1;
+  }
+}
+function flushOutbox() {
+  while (S.outbox.length && S.welcomed && send(S.outbox[0])) {
+    S.outbox.shift();
+    S.sent.resent += 1;
+  }
 }
 
 function connect() {
@@ -136,6 +157,8 @@ function onFrame(f) {
       } else {
         S.nextBall = Math.max(S.nextBall, Number(sessionStorage.getItem("mimics.nextBall") || 1));
       }
+      if (f.resumed) flushOutbox();
+      else S.outbox = [];
       S.session = f.session;
       sessionStorage.setItem("mimics.session", f.session);
       setLevel(f.level, false);
@@ -270,7 +293,7 @@ function spawn(t) {
   sessionStorage.setItem("mimics.nextBall", String(S.nextBall));
   S.balls.push(ball);
   S.counts.spawned += 1;
-  send({ type: "ball_spawned", ball: ball.id, t, x, speed: ball.speed, level: S.level });
+  sendGame({ type: "ball_spawned", ball: ball.id, t, x, speed: ball.speed, level: S.level });
   S.nextSpawn = t + sp.interval_s;
 }
 
@@ -291,10 +314,10 @@ function step(t, dt) {
         ball.state = "carried";
         ball.catchT = t;
         S.counts.caught += 1;
-        send({ type: "ball_caught", ball: ball.id, t, reaction_time_s: t - ball.spawnT });
+        sendGame({ type: "ball_caught", ball: ball.id, t, reaction_time_s: t - ball.spawnT });
       } else if (ball.y < g.y_catch - g.catch_radius) {
         S.counts.missed += 1;
-        send({ type: "ball_missed", ball: ball.id, t });
+        sendGame({ type: "ball_missed", ball: ball.id, t });
         resolve(ball);
       }
     } else if (ball.state === "carried") {
@@ -315,7 +338,7 @@ function place(ball, t) {
   S.counts.placed += 1;
   if (success) S.counts.placedOk += 1;
   $("score").textContent = `${S.counts.placedOk} placed`;
-  send({ type: "ball_placed", ball: ball.id, t, success, error_m: err });
+  sendGame({ type: "ball_placed", ball: ball.id, t, success, error_m: err });
   resolve(ball);
 }
 
@@ -350,6 +373,8 @@ function samplePointer(t) {
     if (send({ type: "pointer", samples: batch })) {
       S.sent.pointerFrames += 1;
       S.sent.pointerSamples += batch.length;
+    } else {
+      S.samples = batch.slice(-max); // not sent: the newest go with the next batch
     }
     S.lastBatch = t;
   }
