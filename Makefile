@@ -23,13 +23,15 @@ run: $(STAMP)
 run-gait: $(STAMP)
 	$(BIN)/mimics up --station-type gait --duration $(DURATION) --short-protocol
 
-## test: lint, then unit, conformance and integration tests on two workers; then the two
+## test: lint, then unit, conformance, integration and browser tests on two workers (an idle
+## worker takes the other's remaining tests; the longest start first: tests/conftest.py);
+## then the two
 ## end-to-end stations (arm and gait, at 4x real time), one per worker, after everything else
 ## (each needs about a core; --dist loadfile keeps a station's module, and its one shared
 ## run, on one worker)
 test: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -q -n 2 -m "not station"
+	$(BIN)/python -m pytest -q -n 2 --dist worksteal -m "not station"
 	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m station tests/integration
 
 ## browser: Debian's chromium and its chromedriver, for tests/browser (apt, when absent)

@@ -21,6 +21,24 @@ from tests.support import DATA, REPO, free_port, python_env, spawn
 __all__ = ["DATA", "REPO", "free_port", "python_env", "spawn"]
 
 
+#: the suite's longest tests, each at the head of one worker's share (`make test` runs two
+#: workers with --dist worksteal, which splits the list in halves and lets an idle worker take
+#: the other's remaining tests): one that starts last is the run's tail (the rig alone takes
+#: ~70 s). The order of the others is unchanged.
+LONG_FIRST = ("tests/integration/test_rig.py", "tests/browser/test_session.py")
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    def which(item: pytest.Item) -> int:
+        path = str(item.fspath).replace("\\", "/")
+        return next((i for i, p in enumerate(LONG_FIRST) if path.endswith(p)), -1)
+
+    heads = [[it for it in items if which(it) == i] for i in range(len(LONG_FIRST))]
+    rest = [it for it in items if which(it) < 0]
+    half = max(0, len(items) // 2 - len(heads[0]))
+    items[:] = [*heads[0], *rest[:half], *heads[1], *rest[half:]]
+
+
 @pytest.fixture
 def endpoint() -> str:
     """A free loopback TCP endpoint for this test's router."""
