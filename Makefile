@@ -8,11 +8,15 @@ DURATION ?= 60
 
 .PHONY: run run-gait test lint bench clean schema model model-gait model-effort browser
 
-# --no-compile: byte-compiling every installed module took half of the install (~30 of
-# ~65 s here); Python compiles the modules it imports on first use instead
+# pip's byte-compiling (one file at a time) took half of the install (~30 of ~65 s here), so
+# pip does not, and compileall does it on both cores instead. It must be done: where
+# PYTHONDONTWRITEBYTECODE is set (this machine's and CI's environment) Python never caches
+# what it compiles, and every process the tests start (each service of each `mimics up`)
+# paid 2-3 s of CPU compiling numpy, scipy and zenoh's wrappers again
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --no-compile -e '.[test]'
+	-$(BIN)/python -m compileall -q -j 2 $$($(BIN)/python -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])') common services tests > /dev/null
 	@touch $(STAMP)
 
 ## run: a realistic all-simulated demo station for DURATION seconds (default 60), recorded
