@@ -13,6 +13,7 @@ import contextlib
 import importlib
 import json
 import math
+import os
 import signal
 import sys
 import time
@@ -441,8 +442,10 @@ def _browser_game(args: argparse.Namespace) -> None:
         'service.sim_game.mode="shadow"',
         'service.haptics.source="pointer"',
         "service.scenario_bridge.end_when_done=true",
-        f"service.scenario_bridge.console_token={json.dumps(token)}",
     ])  # fmt: skip
+    from services.scenario_bridge.console import CONSOLE_TOKEN_ENV
+
+    os.environ[CONSOLE_TOKEN_ENV] = token  # the children's environment, not their argv
     host = "127.0.0.1" if bridge.host in ("0.0.0.0", "") else bridge.host
     if bridge.port:
         base = f"http://{host}:{bridge.port}"

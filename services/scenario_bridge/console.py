@@ -39,6 +39,7 @@ from common.keys import Keys
 log = logging.getLogger("mimics.scenario_bridge.console")
 
 __all__ = [
+    "CONSOLE_TOKEN_ENV",
     "CONTROLS",
     "ConsoleApi",
     "ConsoleMemory",
@@ -51,6 +52,10 @@ __all__ = [
     "services_json",
     "verdict_json",
 ]
+
+#: the environment variable `mimics up --game browser` hands the console's token to the
+#: bridge in (a command line is readable by every local user)
+CONSOLE_TOKEN_ENV = "MIMICS_CONSOLE_TOKEN"
 
 JSON = "application/json"
 BRIDGE = "scenario_bridge"

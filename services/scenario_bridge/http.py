@@ -28,7 +28,12 @@ page's ``Origin`` with a WebSocket handshake, so a page of another site open in 
 browser could otherwise play (or hijack) the session; a native game (Unity, the simulated
 game) sends none. Allowed: no ``Origin``, the bridge's own origin (the page it served:
 ``Origin`` ``http(s)://`` + the request's ``Host``), and the origins of the setting
-``allowed_origins``; any other is refused with 403 before the handshake.
+``allowed_origins``; any other is refused with 403 before the handshake. "The request's
+``Host``" must also be one of the bridge's own names (:func:`bridge_hosts`: its bind address,
+the loopback names, the machine's names and the setting ``allowed_hosts``), for every request
+(421 otherwise): a hostile page whose own name was made to resolve to the bridge (DNS
+rebinding) sends its own name as ``Host`` and ``Origin``. ``/api`` refuses a request another
+site's page made (``Sec-Fetch-Site``: :func:`cross_site`), the token notwithstanding.
 
 No zenoh, no asyncio (the shell does the awaiting).
 """
@@ -50,6 +55,9 @@ __all__ = [
     "WEB_DIR",
     "ApiCall",
     "HttpReply",
+    "bridge_hosts",
+    "cross_site",
+    "host_allowed",
     "levels_json",
     "origin_allowed",
     "route",
@@ -79,6 +87,11 @@ _TYPES = {".html": _HTML, ".js": _JS, ".css": _CSS}
 _GAME_CSP = (
     "default-src 'self'; script-src 'self'; style-src 'self'; img-src 'self' data:; "
     "connect-src 'self' ws: wss:; frame-ancestors 'none'; base-uri 'none'; form-action 'none'"
+)
+
+_CONSOLE_CSP = (
+    "default-src 'self'; script-src 'self'; style-src 'self'; img-src 'self' data:; "
+    "connect-src 'self'; frame-ancestors 'none'; base-uri 'none'; form-action 'none'"
 )
 
 
@@ -177,8 +190,8 @@ def route(method: str, target: str) -> HttpReply | ApiCall:
         return ApiCall(path=path, query=dict(pairs))
     page = PAGES.get(path)
     if page is not None:
-        headers = (("Content-Security-Policy", _GAME_CSP),) if page == "game.html" else ()
-        return _file(page, _TYPES[".html"], headers)
+        csp = _GAME_CSP if page == "game.html" else _CONSOLE_CSP
+        return _file(page, _TYPES[".html"], (("Content-Security-Policy", csp),))
     if path.startswith("/static/"):
         name = path[len("/static/") :]
         if name == "levels.json":
@@ -189,9 +202,32 @@ def route(method: str, target: str) -> HttpReply | ApiCall:
     return _plain(404, "not found")
 
 
-def origin_allowed(origin: str | None, host: str | None, allowed: tuple[str, ...] = ()) -> bool:
+def bridge_hosts(names: tuple[str, ...], port: int) -> frozenset[str]:
+    """The ``host:port`` names the bridge answers to: ``names`` (the bind address, the
+    machine's names, ``allowed_hosts``) and the loopback ones, lower case; IPv6 bracketed."""
+    out = {"127.0.0.1", "localhost", "[::1]"}
+    for n in names:
+        n = n.strip().lower().rstrip(".")
+        if n and n not in ("0.0.0.0", "::"):
+            out.add(f"[{n}]" if ":" in n and not n.startswith("[") else n)
+    # a Host without a port is a client that left the port out (a browser never does, at a
+    # port other than 80): the name is what rebinding fakes, and the name is checked
+    return frozenset({*(f"{n}:{port}" for n in out), *out})
+
+
+def host_allowed(host: str | None, hosts: frozenset[str]) -> bool:
+    """Is the request's ``Host`` one of the bridge's own names? A page whose name was made to
+    point at the bridge (DNS rebinding) sends its own name, which is not."""
+    return host is not None and host.strip().lower() in hosts
+
+
+def origin_allowed(
+    origin: str | None, host: str | None, allowed: tuple[str, ...] = (),
+    hosts: frozenset[str] | None = None,
+) -> bool:  # fmt: skip
     """May a WebSocket handshake with this ``Origin`` (None: not sent) and ``Host`` play?
-    See the module docstring."""
+    See the module docstring. With ``hosts`` (:func:`bridge_hosts`), the bridge's own page
+    is one served under one of the bridge's own names, not any name that resolves to it."""
     if origin is None:
         return True  # not a browser: a native game
     origin = origin.strip().rstrip("/").lower()
@@ -200,4 +236,12 @@ def origin_allowed(origin: str | None, host: str | None, allowed: tuple[str, ...
     parts = urlsplit(origin)
     if parts.scheme not in ("http", "https") or not host or parts.path or parts.query:
         return False
+    if hosts is not None and parts.netloc not in hosts:
+        return False
     return parts.netloc == host.strip().lower()
+
+
+def cross_site(fetch_site: str | None) -> bool:
+    """A browser's request that another site's page made (``Sec-Fetch-Site``): refused on
+    ``/api`` (a GET with a side effect must not be reachable by an ``<img>`` elsewhere)."""
+    return fetch_site is not None and fetch_site.strip().lower() not in ("same-origin", "none")

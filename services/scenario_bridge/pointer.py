@@ -63,6 +63,9 @@ UNITS = ("m", "m", "1")
 DEVICE = "pointer"
 #: a pointer farther than this from the table's origin is no table position
 MAX_ABS_M = 5.0
+#: a browser time beyond this (s; ~115 days of ``performance.now()``) is no frame time: refused
+#: before the clock mapping, whose nanoseconds it would overflow
+MAX_ABS_T_S = 1e7
 
 
 @dataclass(frozen=True, slots=True)
@@ -163,7 +166,7 @@ class PointerResampler:
             t, x, y = float(s[0]), float(s[1]), float(s[2])
             if not (math.isfinite(t) and math.isfinite(x) and math.isfinite(y)):
                 self.refused_["non_finite"] += 1
-            elif abs(x) > MAX_ABS_M or abs(y) > MAX_ABS_M:
+            elif abs(x) > MAX_ABS_M or abs(y) > MAX_ABS_M or abs(t) > MAX_ABS_T_S:
                 self.refused_["out_of_range"] += 1
             else:
                 good.append((t, x, y))

@@ -29,7 +29,9 @@ import asyncio
 import contextlib
 import logging
 import math
+import os
 import secrets
+import socket
 import time
 from http import HTTPStatus
 from typing import Annotated, Any, Literal
@@ -50,7 +52,7 @@ from common.sources import forged
 from services.scenario_bridge import http as routes
 from services.scenario_bridge import persist
 from services.scenario_bridge.arbitration import Arbiter, ArbitrationSettings, Decision
-from services.scenario_bridge.console import ConsoleApi
+from services.scenario_bridge.console import CONSOLE_TOKEN_ENV, ConsoleApi
 from services.scenario_bridge.outbox import Outbox
 from services.scenario_bridge.pointer import (
     PointerResampler,
@@ -124,6 +126,10 @@ class BridgeSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw
     # browser pages of other origins that may open the game's WebSocket (e.g. a game served
     # elsewhere: "https://games.lab.example"); the bridge's own page and native games may
     allowed_origins: tuple[str, ...] = ()
+    # names (or addresses) this bridge is reached by besides its bind address, the loopback
+    # names and, bound to every interface, the machine's own: a request for another host
+    # name is refused (421), so a page whose name was made to resolve here cannot use it
+    allowed_hosts: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         p.check_answer_options(self.answer_options, "answer_options")
@@ -192,7 +198,12 @@ class ScenarioBridge(Service):
         self.bus.serve(self.keys.info("pointer"), self._serve_pointer_info)
         self.http_requests = 0
         self.origins_refused = 0
-        self.console_token = s.console_token or secrets.token_urlsafe(18)
+        self.hosts_refused = 0
+        self._host_names: frozenset[str] | None = None
+        # the token from `mimics up --game browser` comes in the environment, not on the
+        # command line, where every local user could read it (ps)
+        self.console_token = (s.console_token or os.environ.get(CONSOLE_TOKEN_ENV, "")
+                              or secrets.token_urlsafe(18))  # fmt: skip
         self.console: ConsoleApi | None = None
         try:
             self.console = ConsoleApi(self.bus, self.keys, self.console_token, clock=self.clock)
@@ -232,30 +243,52 @@ class ScenarioBridge(Service):
 
     async def _http(self, conn: ServerConnection, request: Request) -> Response | None:
         """A plain GET gets a page (``http.py``); a WebSocket upgrade goes on (None)."""
-        if request.headers.get("Upgrade", "").lower() == "websocket":
+        try:
+            host = request.headers.get("Host")
             origin = request.headers.get("Origin")
-            if routes.origin_allowed(origin, request.headers.get("Host"),
-                                     self.settings.allowed_origins):  # fmt: skip
+            fetch_site = request.headers.get("Sec-Fetch-Site")
+            upgrade = request.headers.get("Upgrade", "")
+        except Exception:  # a header sent twice: nobody's honest request
+            return _refusal(400, "Bad Request", b"a header sent twice\n")
+        if not routes.host_allowed(host, self._hosts()):
+            self.hosts_refused += 1
+            if self.hosts_refused <= _MAX_LOGS:
+                log.warning("scenario bridge: a request for host %r refused (not this bridge's "
+                            "name: set allowed_hosts to serve it)", (host or "")[:200])  # fmt: skip
+            return _refusal(421, "Misdirected Request", b"not this bridge's host name\n")
+        if upgrade.lower() == "websocket":
+            if routes.origin_allowed(origin, host, self.settings.allowed_origins,
+                                     self._hosts()):  # fmt: skip
                 return None
             self.origins_refused += 1
-            self.bus.count_rejected("game/websocket", f"origin {origin[:80]!r} refused")
+            self.bus.count_rejected("game/websocket", f"origin {(origin or '')[:80]!r} refused")
             if self.origins_refused <= _MAX_LOGS:
                 log.warning("scenario bridge: a game from origin %r refused (not this bridge's "
-                            "page nor in allowed_origins)", origin[:200])  # fmt: skip
-            body = b"origin not allowed\n"
-            headers = Headers({"Content-Type": "text/plain; charset=utf-8",
-                               "Content-Length": str(len(body)),
-                               "Connection": "close"})  # fmt: skip
-            return Response(403, "Forbidden", headers, body)
+                            "page nor in allowed_origins)", (origin or "")[:200])  # fmt: skip
+            return _refusal(403, "Forbidden", b"origin not allowed\n")
         self.http_requests += 1
         # websockets parses GET requests only (older versions have no .method)
         reply = routes.route(getattr(request, "method", "GET"), request.path)
         if isinstance(reply, routes.ApiCall):
+            if routes.cross_site(fetch_site):  # another site's page: never, token or not
+                return _refusal(403, "Forbidden", b"cross-site request refused\n")
             reply = await self._api(reply)
         headers = Headers(reply.all_headers())
         headers["Content-Length"] = str(len(reply.body))
         headers["Connection"] = "close"
         return Response(reply.status, HTTPStatus(reply.status).phrase, headers, reply.body)
+
+    def _hosts(self) -> frozenset[str]:
+        """The bridge's own ``host:port`` names (``http.bridge_hosts``), once its port is known."""
+        if self._host_names is None:
+            s: BridgeSettings = self.settings
+            names = [s.host, *s.allowed_hosts]
+            if s.host in ("0.0.0.0", "::", ""):  # every interface: the machine's own names
+                with contextlib.suppress(OSError):
+                    me = socket.gethostname()
+                    names += [me, socket.getfqdn(), *socket.gethostbyname_ex(me)[2]]
+            self._host_names = routes.bridge_hosts(tuple(names), self.port)
+        return self._host_names
 
     async def _api(self, call: routes.ApiCall) -> routes.HttpReply:
         if self.console is None:
@@ -1059,6 +1092,7 @@ class ScenarioBridge(Service):
             "assistance_sent": str(self.assist_sent),
             "http_requests": str(self.http_requests),
             "origins_refused": str(self.origins_refused),
+            "hosts_refused": str(self.hosts_refused),
         }
         if self.session is not None:
             out.update(
@@ -1120,6 +1154,12 @@ class ScenarioBridge(Service):
         self.server.close()
         with contextlib.suppress(asyncio.TimeoutError):
             await asyncio.wait_for(self.server.wait_closed(), 1.0)
+
+
+def _refusal(status: int, phrase: str, body: bytes) -> Response:
+    headers = Headers({"Content-Type": "text/plain; charset=utf-8",
+                       "Content-Length": str(len(body)), "Connection": "close"})  # fmt: skip
+    return Response(status, phrase, headers, body)
 
 
 def _ask(period: int, options: tuple[str, ...] | None) -> p.AskPreference:

@@ -208,3 +208,34 @@ async def test_a_page_of_another_origin_cannot_open_the_game(
                 assert "403" in str(exc), (origin, exc)
         r = await bus.query(k.control("scenario_bridge"), m.ControlReply, timeout=3)
         assert r[0].message.settings["origins_refused"] == "3"
+
+
+async def test_a_rebound_host_name_and_another_sites_request_are_refused(
+    bus: Bus, station: StationConfig
+) -> None:
+    """DNS rebinding: a hostile page whose own name now resolves to the bridge sends its own
+    name as Host and Origin: every request for a name that is not the bridge's is refused
+    (421), its WebSocket too; ``allowed_hosts`` names another one. A console call another
+    site's page makes (an ``<img>`` with a leaked token) is refused by Sec-Fetch-Site."""
+    async with _bridge(bus, station, allowed_hosts=["bed1.lab"]) as (k, port):
+        async def get(host: str, target: str = "/game", extra: str = "") -> int:
+            reader, writer = await asyncio.open_connection("127.0.0.1", port)
+            writer.write(f"GET {target} HTTP/1.1\r\nHost: {host}\r\n{extra}\r\n".encode())
+            await writer.drain()
+            async with asyncio.timeout(5):
+                raw = await reader.read()
+            writer.close()
+            return int(raw.split(b" ", 2)[1])
+
+        assert await get(f"evil.example:{port}") == 421
+        assert await get(f"127.0.0.1:{port}") == 200
+        assert await get(f"bed1.lab:{port}") == 200  # allowed_hosts
+        assert await get(f"localhost:{port + 1}") == 421  # another port: another site
+        api = "/api/state?token=whatever"
+        assert await get(f"127.0.0.1:{port}", api, "Sec-Fetch-Site: cross-site\r\n") == 403
+        upgrade = ("Upgrade: websocket\r\nConnection: Upgrade\r\nSec-WebSocket-Version: 13\r\n"
+                   "Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n")  # fmt: skip
+        rebound = f"Origin: http://evil.example:{port}\r\n"
+        assert await get(f"evil.example:{port}", "/", upgrade + rebound) == 421
+        r = await bus.query(k.control("scenario_bridge"), m.ControlReply, timeout=3)
+        assert int(r[0].message.settings["hosts_refused"]) >= 2

@@ -145,3 +145,16 @@ def test_the_messages_carry_the_stream_description() -> None:
     msg = to_chunk_message(chunk, RATE)
     assert msg.device == "pointer" and msg.rate == RATE and msg.data.shape == (len(chunk.data), 3)
     assert msg.t0_ns == chunk.t0_ns and msg.first_sample == chunk.first_sample
+
+
+def test_a_hostile_frame_time_is_refused_not_an_overflow() -> None:
+    """A finite but absurd browser time (1e300 s) would overflow the nanosecond mapping and
+    drop the game's connection: refused and counted as out of range, the stream goes on."""
+    r = PointerResampler()
+    T = 10**12
+    r.feed([(1.0, 0.0, 0.3)], T)
+    assert r.feed([(1e300, 0.0, 0.3)], T + 10**7) == []
+    assert r.feed([(-1.7e308, 0.0, 0.3), (1.7e308, 0.0, 0.3)], T + 2 * 10**7) == []
+    assert r.refused_["out_of_range"] == 3
+    r.feed([(1.1, 0.01, 0.3), (1.2, 0.02, 0.3)], T + 2 * 10**8)
+    assert r.accepted_ == 3

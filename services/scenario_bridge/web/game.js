@@ -166,14 +166,19 @@ function onFrame(f) {
       $("replace").hidden = true;
       setStatus(f.resumed ? "connected (resumed)" : "connected", "ok");
       break;
-    case "start_period":
+    case "start_period": {
+      // a resume sends the running period again: its balls keep their schedule
+      const again = f.period === S.period && S.phase === (f.kind === "rest" ? "rest" : "task");
       S.period = f.period;
       S.periodEnds = now() + f.duration_s;
       setLevel(f.level, false);
       closeQuestion();
       setPhase(f.kind === "rest" ? "rest" : "task");
-      if (f.kind === "task") S.nextSpawn = now() + S.spec.geometry.first_spawn_s;
+      if (f.kind === "task" && !(again && Number.isFinite(S.nextSpawn))) {
+        S.nextSpawn = now() + S.spec.geometry.first_spawn_s;
+      }
       break;
+    }
     case "end_period":
       if (f.period === S.period) setPhase("between");
       S.nextSpawn = Infinity;
