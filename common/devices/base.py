@@ -122,6 +122,52 @@ class DeviceLifecycle:
         self.stop()
 
 
+class ClockedDevice(DeviceLifecycle):
+    """The lifecycle of a ticked device (the simulated robots, the pointer): its ``info``,
+    running from :meth:`start` to :meth:`stop`, sample 0 due at ``start_ns`` on its clock,
+    never ``ended``. A subclass sets ``_info`` and ``_clock``; :meth:`_on_start` runs at each
+    start (a fresh state); with ``restartable`` False a second start while running is an
+    error, with True it only moves ``start_ns`` (the device goes on from where it was)."""
+
+    _info: DeviceInfo
+    _clock: Callable[[], int]
+    _start_ns: int | None = None
+    restartable: bool = False
+
+    @property
+    def info(self) -> DeviceInfo:
+        return self._info
+
+    @property
+    def running(self) -> bool:
+        return self._start_ns is not None
+
+    @property
+    def ended(self) -> bool:
+        """Never: a simulation does not run out, and a stale stream may come back."""
+        return False
+
+    @property
+    def start_ns(self) -> int | None:
+        """When sample 0 is (or was) due; None before the first start and after stop."""
+        return self._start_ns
+
+    def start(self, start_ns: int | None = None) -> Self:
+        """Begin: sample 0 is due at ``start_ns`` (default now by the device's clock)."""
+        if self.running and not self.restartable:
+            raise RuntimeError(f"device {self._info.name!r} is already running")
+        t0 = start_time_ns(self._clock, start_ns)
+        self._on_start()
+        self._start_ns = t0
+        return self
+
+    def stop(self) -> None:
+        self._start_ns = None
+
+    def _on_start(self) -> None:
+        """A fresh state at each start (none by default)."""
+
+
 def start_time_ns(clock: Callable[[], int], start_ns: int | None) -> int:
     """When sample 0 is due: ``start_ns``, or now by ``clock``; never negative."""
     t0 = int(clock() if start_ns is None else start_ns)

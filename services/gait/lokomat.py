@@ -29,12 +29,12 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from typing import Literal, Self
+from typing import Literal
 
 import msgspec
 import numpy as np
 
-from common.devices.base import DeviceInfo, DeviceLifecycle, start_time_ns
+from common.devices.base import ClockedDevice, DeviceInfo
 from common.sim.walker import (
     GAIT_TEMPLATE,
     HIP_OFFSET_DEG,
@@ -165,7 +165,7 @@ def _ramp(x: float, target: float, step: float) -> float:
     return target if abs(d) <= step else x + math.copysign(step, d)
 
 
-class SimulatedLokomat(DeviceLifecycle):
+class SimulatedLokomat(ClockedDevice):
     """A seeded simulated Lokomat with a :class:`~common.sim.walker.VirtualWalker` in it.
 
     Parameters
@@ -214,30 +214,7 @@ class SimulatedLokomat(DeviceLifecycle):
 
     # --- lifecycle -------------------------------------------------------------
 
-    @property
-    def info(self) -> DeviceInfo:
-        return self._info
-
-    @property
-    def running(self) -> bool:
-        return self._start_ns is not None
-
-    @property
-    def ended(self) -> bool:
-        return False
-
-    @property
-    def start_ns(self) -> int | None:
-        return self._start_ns
-
-    def start(self, start_ns: int | None = None) -> Self:
-        """Begin: sample 0 is due at ``start_ns`` (default now)."""
-        self._start_ns = start_time_ns(self._clock, start_ns)
-        return self
-
-    def stop(self) -> None:
-        """Stop the device (idempotent); the next :meth:`start` goes on from where it was."""
-        self._start_ns = None
+    restartable = True  # a start after stop goes on from where it was
 
     def reset(self) -> None:
         """Back to tick 0: belt still, the start guidance and support, the walker reset."""

@@ -66,12 +66,12 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Final, Self
+from typing import Final
 
 import numpy as np
 
 from common.ball_game import TaskGeometry, Vec3
-from common.devices.base import DeviceInfo, DeviceLifecycle, start_time_ns
+from common.devices.base import ClockedDevice, DeviceInfo
 from services.haptics.channels import CHANNELS, N_CHANNELS, UNITS
 from services.haptics.controller import TaskContext
 from services.haptics.task import TaskEvent
@@ -127,7 +127,7 @@ class _Ball:
     basket: Vec3 | None = None
 
 
-class PointerRobot(DeviceLifecycle):
+class PointerRobot(ClockedDevice):
     """The browser's pointer as a 10-channel, input-only haptic device (module doc).
 
     Parameters
@@ -194,33 +194,8 @@ class PointerRobot(DeviceLifecycle):
 
     # -- protocol ---------------------------------------------------------------
 
-    @property
-    def info(self) -> DeviceInfo:
-        return self._info
-
-    @property
-    def running(self) -> bool:
-        return self._start_ns is not None
-
-    @property
-    def ended(self) -> bool:
-        """Never: a tab closed is a stale stream, which may come back."""
-        return False
-
-    @property
-    def start_ns(self) -> int | None:
-        return self._start_ns
-
-    def start(self, start_ns: int | None = None) -> Self:
-        if self.running:
-            raise RuntimeError(f"device {self._info.name!r} is already running")
-        t0 = start_time_ns(self._clock, start_ns)
+    def _on_start(self) -> None:
         self._reset()
-        self._start_ns = t0
-        return self
-
-    def stop(self) -> None:
-        self._start_ns = None
 
     def command(self, force: np.ndarray | Sequence[float]) -> None:
         """Kept, not applied (a mouse feels no force); ValueError unless 3 finite numbers."""

@@ -31,12 +31,12 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
-from typing import Literal, Self
+from typing import Literal
 
 import numpy as np
 
 from common.ball_game import TaskGeometry
-from common.devices.base import DeviceInfo, DeviceLifecycle, start_time_ns
+from common.devices.base import ClockedDevice, DeviceInfo
 from common.messages import SubjectLatent
 from services.haptics.arm import ArmSettings, SubjectState, VirtualArm
 from services.haptics.channels import CHANNELS, N_CHANNELS, UNITS
@@ -62,7 +62,7 @@ def _force3(force: object, name: str) -> tuple[float, float, float]:
     return (fx, fy, fz)
 
 
-class SimulatedRobot(DeviceLifecycle):
+class SimulatedRobot(ClockedDevice):
     """A seeded simulated HapticMaster with the virtual subject's arm on it.
 
     Parameters
@@ -149,34 +149,8 @@ class SimulatedRobot(DeviceLifecycle):
 
     # -- protocol ---------------------------------------------------------------
 
-    @property
-    def info(self) -> DeviceInfo:
-        return self._info
-
-    @property
-    def running(self) -> bool:
-        return self._start_ns is not None
-
-    @property
-    def ended(self) -> bool:
-        """Never: a simulation does not run out."""
-        return False
-
-    @property
-    def start_ns(self) -> int | None:
-        return self._start_ns
-
-    def start(self, start_ns: int | None = None) -> Self:
-        """Start with tick 0 (the initial state, hand at rest at home) due at ``start_ns``."""
-        if self.running:
-            raise RuntimeError(f"device {self._info.name!r} is already running")
-        t0 = start_time_ns(self._clock, start_ns)
+    def _on_start(self) -> None:
         self._reset()
-        self._start_ns = t0
-        return self
-
-    def stop(self) -> None:
-        self._start_ns = None
 
     def tick(self, k: int) -> np.ndarray:
         """The sensors' reading at tick ``k`` (float64 ``(N_CHANNELS,)``).
