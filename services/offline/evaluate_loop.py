@@ -1009,6 +1009,18 @@ def evaluate_loop(
 # ---------------------------------------------------------------------- command line
 
 
+def progress_line(what: str) -> Callable[[int, int, str, float], None]:
+    """The progress callback of a long offline run: one line on stderr per finished session,
+    with its own and the run's elapsed time."""
+    t0 = time.perf_counter()
+
+    def progress(done: int, total: int, label: str, elapsed: float) -> None:
+        print(f"{what}: {done}/{total} {label} {elapsed:.1f} s "
+              f"(total {time.perf_counter() - t0:.1f} s)", file=sys.stderr, flush=True)  # fmt: skip
+
+    return progress
+
+
 def evaluate_loop_main(args: Sequence[str] | argparse.Namespace | None = None) -> int:
     """``mimics evaluate-loop``: the table (or ``--json``) on stdout, progress on stderr.
 
@@ -1030,15 +1042,7 @@ def evaluate_loop_main(args: Sequence[str] | argparse.Namespace | None = None) -
         from common.sim.family import HELD_OUT_MODELS
 
         ns.models, ns.start_levels, ns.answers = HELD_OUT_MODELS, FAMILY_STARTS, "binary"
-    t0 = time.perf_counter()
-
-    def progress(done: int, total: int, label: str, elapsed: float) -> None:
-        print(
-            f"evaluate-loop: {done}/{total} {label} {elapsed:.1f} s "
-            f"(total {time.perf_counter() - t0:.1f} s)",
-            file=sys.stderr,
-            flush=True,
-        )
+    progress = progress_line("evaluate-loop")
 
     res = evaluate_loop(
         ns.populations or POPULATIONS,

@@ -178,6 +178,7 @@ from services.offline.evaluate_loop import (
     _clean,
     _experiment_session,
     _share,
+    progress_line,
 )
 from services.rl_agent.gait_env import GaitEnvSettings
 
@@ -1095,15 +1096,7 @@ def evaluate_loop_gait_main(args: Sequence[str] | argparse.Namespace | None = No
             raise ValueError(f"--{name.replace('_', '-')} is the arm station's, not the gait's")
     if ns.workers is not None and ns.workers < 1:
         raise ValueError(f"--workers must be >= 1, got {ns.workers}")
-    t0 = time.perf_counter()
-
-    def progress(done: int, total: int, label: str, elapsed: float) -> None:
-        print(
-            f"evaluate-loop gait: {done}/{total} {label} {elapsed:.1f} s "
-            f"(total {time.perf_counter() - t0:.1f} s)",
-            file=sys.stderr,
-            flush=True,
-        )
+    progress = progress_line("evaluate-loop gait")
 
     res = evaluate_loop_gait(
         ns.populations or GAIT_POPULATIONS,
