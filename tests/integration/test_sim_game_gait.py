@@ -85,6 +85,11 @@ async def test_the_gait_game_plays_a_session_on_the_walkers_latents(
         assert (await game_alive.next(15))[1] is True
         fvs = [await perf.next(15) for _ in range(PERIODS)]
         assert await asyncio.wait_for(game, 15) == 0  # the session ended: so did the game
+        # the last answer may still be on its way through the router: wait for it (bounded)
+        evs: list[m.Message] = []
+        async with asyncio.timeout(10):
+            while sum(isinstance(e, m.PreferenceAnswer) for e in evs) < PERIODS:
+                evs.append(await events.next(10))
     finally:
         walking.cancel()
         with contextlib.suppress(asyncio.CancelledError):
@@ -92,7 +97,7 @@ async def test_the_gait_game_plays_a_session_on_the_walkers_latents(
         stop.set()
         assert await asyncio.wait_for(bridge, 10) == 0
 
-    evs = events.take_pending()
+    evs += events.take_pending()
     spawns = [e for e in evs if isinstance(e, m.Spawn)]
     answers = [e for e in evs if isinstance(e, m.PreferenceAnswer)]
     total = reached = 0
