@@ -27,7 +27,7 @@ from tests.support import REPO, free_port, python_env
 
 pytestmark = pytest.mark.browser
 
-SESSION = {"rest_s": 4, "n_periods": 2, "period_s": 8, "answer_timeout_s": 3,
+SESSION = {"rest_s": 4, "n_periods": 2, "period_s": 8, "answer_timeout_s": 6,
            "deadline_s": 8, "close_grace_s": 3, "seed": 5}  # fmt: skip
 PREFIX = "browsersession"
 
